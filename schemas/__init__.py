@@ -1,0 +1,15 @@
+"""Wire schemas of aerial-ibvs: pydantic models encoded as msgpack.
+
+>>> from schemas import Twist, Header, encode, decode
+>>> t = Twist(header=Header(stamp=0.0, seq=1))
+>>> decode(encode(t), Twist) == t
+True
+"""
+
+from schemas.codec import DecodeError, decode, encode
+from schemas.keys import DEFAULT_ROBOT, SERVICES, Keys
+from schemas.messages import *  # noqa: F403
+from schemas.messages import ALL_MESSAGES, TAG_FAMILIES, quat_norm
+
+__all__ = ["DecodeError", "decode", "encode", "Keys", "DEFAULT_ROBOT", "SERVICES", "ALL_MESSAGES",
+           "TAG_FAMILIES", "quat_norm"] + [m.__name__ for m in ALL_MESSAGES]

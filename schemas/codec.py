@@ -1,0 +1,55 @@
+"""msgpack encoding of the wire models, with one error type for everything malformed."""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+import msgpack
+from pydantic import BaseModel, ValidationError
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class DecodeError(ValueError):
+    """Raised by :func:`decode` for any payload that is not a valid message of the model.
+
+    ``str(err)`` names the model and every offending field (dotted path), e.g.
+    ``TagDetection: corners: List should have at least 4 items after validation, not 3``.
+    ``err.fields`` holds the dotted field paths.
+    """
+
+    def __init__(self, model: str, message: str, fields: tuple[str, ...] = ()) -> None:
+        super().__init__(f"{model}: {message}")
+        self.model = model
+        self.fields = fields
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Serialize a model to msgpack bytes (field names as map keys, bytes as bin)."""
+    return msgpack.packb(msg.model_dump(mode="python"), use_bin_type=True)
+
+
+def _loc(loc: tuple) -> str:
+    return ".".join(str(p) for p in loc) or "<root>"
+
+
+def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
+    """Parse msgpack bytes into ``model``; raise :class:`DecodeError` when malformed."""
+    name = model.__name__
+    try:
+        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise DecodeError(name, f"not msgpack ({type(exc).__name__}: {exc})") from None
+    if not isinstance(obj, dict):
+        raise DecodeError(name, f"expected a map, got {type(obj).__name__}")
+    try:
+        return model.model_validate(obj)
+    except ValidationError as exc:
+        errs = exc.errors(include_url=False)
+        fields = tuple(_loc(e["loc"]) for e in errs)
+        text = "; ".join(f"{_loc(e['loc'])}: {e['msg']}" for e in errs[:5])
+        if len(errs) > 5:
+            text += f"; (+{len(errs) - 5} more)"
+        raise DecodeError(name, text, fields) from None
+    except (TypeError, ValueError) as exc:
+        raise DecodeError(name, str(exc)) from None

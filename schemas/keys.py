@@ -1,0 +1,56 @@
+"""Key expressions of the bus, in one place. Everything lives under ``ibvs/<robot>``."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+DEFAULT_ROBOT = "uav"
+_ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+SERVICES = ("sim", "detector", "controller")
+
+
+@dataclass(frozen=True)
+class Keys:
+    """``Keys("uav").cmd_vel == "ibvs/uav/cmd_vel"``."""
+
+    robot: str = DEFAULT_ROBOT
+
+    def __post_init__(self) -> None:
+        if not _ROBOT_RE.match(self.robot):
+            raise ValueError(f"robot name {self.robot!r}: only letters, digits, '_' and '-' allowed")
+
+    @property
+    def ns(self) -> str:
+        return f"ibvs/{self.robot}"
+
+    def _k(self, suffix: str) -> str:
+        return f"{self.ns}/{suffix}"
+
+    # sensors and commands
+    camera_image = property(lambda self: self._k("camera/image"))
+    camera_info = property(lambda self: self._k("camera/info"))
+    imu = property(lambda self: self._k("imu"))
+    state = property(lambda self: self._k("state"))
+    tags = property(lambda self: self._k("tags"))
+    cmd_vel = property(lambda self: self._k("cmd_vel"))
+    # action
+    servo_goal = property(lambda self: self._k("servo/goal"))
+    servo_cancel = property(lambda self: self._k("servo/cancel"))
+    servo_status = property(lambda self: self._k("servo/status"))
+    servo_feedback = property(lambda self: self._k("servo/feedback"))
+    servo_result = property(lambda self: self._k("servo/result"))
+    servo_params = property(lambda self: self._k("servo/params"))
+    # simulator services
+    sim_reset = property(lambda self: self._k("sim/reset"))
+    sim_world = property(lambda self: self._k("sim/world"))
+
+    def alive(self, service: str) -> str:
+        """Liveliness token of a service."""
+        return self._k(f"alive/{service}")
+
+    @property
+    def all(self) -> str:
+        """Wildcard for everything of this robot (recorders)."""
+        return self._k("**")

@@ -1,0 +1,336 @@
+"""Every message on the wire. The single source of truth: no service builds message dicts by hand.
+
+Conventions (all messages):
+- Time: ``Header.stamp`` is SIMULATION time in seconds; the sim's clock is the only clock on the wire.
+- Quaternions are (x, y, z, w), as in geometry_msgs, unit norm, Hamilton convention.
+- World frame: ENU-like, z up, the ground is z = 0. Body frame: FLU (x forward, y left, z up).
+- Camera optical frame: x right in the image, y down in the image, z along the optical axis.
+- Pixels: OpenCV convention, (u, v) = (column, row), the centre of the top-left pixel is (0, 0).
+- Decoding is strict: ints are not accepted for strings, strings not for numbers, NaN/inf are
+  rejected wherever a number is required. See :mod:`schemas.codec`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+# -- base -----------------------------------------------------------------------------------------
+
+
+class Msg(BaseModel):
+    """Base of all wire models: strict types, finite floats, no unknown fields, immutable."""
+
+    model_config = ConfigDict(strict=True, allow_inf_nan=False, extra="forbid", frozen=True)
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+TAG_FAMILIES = ("16h5", "25h9", "36h10", "36h11")
+TagFamily = Literal["16h5", "25h9", "36h10", "36h11"]
+
+
+class Header(Msg):
+    stamp: NonNeg = Field(description="simulation time of the data, seconds")
+    seq: int = Field(ge=0, description="sequence number; for camera-derived messages the camera frame's seq")
+    frame_id: str = Field(default="", description="frame the data is expressed in (e.g. 'camera_optical', 'body', 'world')")
+
+
+class Vector3(Msg):
+    x: Finite = 0.0
+    y: Finite = 0.0
+    z: Finite = 0.0
+
+    def as_list(self) -> list[float]:
+        return [self.x, self.y, self.z]
+
+
+class Quaternion(Msg):
+    """Rotation as a unit quaternion (x, y, z, w). Norm is not enforced on the wire: consumers
+    that need a rotation check it (a goal with (0, 0, 0, 0) is rejected by the controller with
+    a reason, not by the decoder)."""
+
+    x: Finite = 0.0
+    y: Finite = 0.0
+    z: Finite = 0.0
+    w: Finite = 1.0
+
+    def as_list(self) -> list[float]:
+        return [self.x, self.y, self.z, self.w]
+
+
+class Pose(Msg):
+    """Pose of a child frame in a parent frame: position in metres, orientation rotating child
+    coordinates into parent coordinates (p_parent = R p_child + t)."""
+
+    position: Vector3 = Field(default_factory=Vector3, description="m, in the parent frame")
+    orientation: Quaternion = Field(default_factory=Quaternion, description="child -> parent rotation")
+
+
+class Point2(Msg):
+    u: Finite = Field(description="pixel column (x), OpenCV pixel-centre convention")
+    v: Finite = Field(description="pixel row (y), OpenCV pixel-centre convention")
+
+
+# -- sensors --------------------------------------------------------------------------------------
+
+
+class Image(Msg):
+    """A camera frame. Only mono8 (one byte per pixel, row-major, row 0 = top of the image)."""
+
+    header: Header
+    width: int = Field(gt=0, le=8192, description="pixels")
+    height: int = Field(gt=0, le=8192, description="pixels")
+    encoding: Literal["mono8"] = "mono8"
+    data: bytes = Field(description="width*height bytes, row-major, top row first")
+
+    @model_validator(mode="after")
+    def _check_size(self) -> Image:
+        if len(self.data) != self.width * self.height:
+            raise ValueError(
+                f"data: length {len(self.data)} does not match width*height = {self.width * self.height}"
+            )
+        return self
+
+
+class CameraInfo(Msg):
+    """Pinhole intrinsics (OpenCV pixel-centre convention) and the camera mount on the body."""
+
+    header: Header
+    width: int = Field(gt=0, description="pixels")
+    height: int = Field(gt=0, description="pixels")
+    fx: Positive = Field(description="focal length, pixels")
+    fy: Positive = Field(description="focal length, pixels")
+    cx: Finite = Field(description="principal point column, pixels")
+    cy: Finite = Field(description="principal point row, pixels")
+    distortion: list[Finite] = Field(default_factory=lambda: [0.0] * 5, max_length=14,
+                                     description="OpenCV plumb-bob k1, k2, p1, p2, k3 (zeros for the sim)")
+    mount: Pose = Field(description="pose of the camera optical frame in the body (FLU) frame")
+    rate_hz: Positive = Field(default=30.0, description="nominal frame rate, Hz")
+
+
+class Imu(Msg):
+    """Attitude and rates of the body. ``header.stamp`` is sim time; one sample is published at
+    every camera frame's exact stamp."""
+
+    header: Header
+    orientation: Quaternion = Field(description="body (FLU) -> world rotation")
+    angular_velocity: Vector3 = Field(description="body rates in the body frame, rad/s")
+    linear_acceleration: Vector3 = Field(default_factory=Vector3,
+                                         description="specific force in the body frame, m/s^2")
+
+
+class State(Msg):
+    """Ground truth from the simulator. For tests, recorders and plots only: no service steers by it."""
+
+    header: Header
+    body: Pose = Field(description="body (FLU) pose in the world frame")
+    linear_velocity: Vector3 = Field(description="body velocity in the world frame, m/s")
+    angular_velocity: Vector3 = Field(description="body rates in the body frame, rad/s")
+    camera: Pose = Field(description="camera optical-frame pose in the world frame")
+
+
+# -- detector -------------------------------------------------------------------------------------
+
+
+class TagDetection(Msg):
+    """One detected AprilTag.
+
+    ``corners`` are in pixels, in the order of the printed tag's own image: top-left, top-right,
+    bottom-right, bottom-left (clockwise on screen when the tag is seen from the front), with
+    "top" the top of the tag's official image. OpenCV pixel-centre convention.
+    """
+
+    id: int = Field(ge=0)
+    family: TagFamily = "36h11"
+    corners: list[Point2] = Field(min_length=4, max_length=4, description="TL, TR, BR, BL, pixels")
+    center: Point2 = Field(description="tag centre (homography image of the tag centre), pixels")
+    decision_margin: NonNeg = Field(default=0.0, description="detector confidence, larger is better")
+    hamming: int = Field(default=0, ge=0, description="corrected bit errors")
+
+
+class TagDetections(Msg):
+    """Published for EVERY processed camera frame, with an empty list when no tag is seen."""
+
+    header: Header = Field(description="the camera frame's header (stamp and seq)")
+    detections: list[TagDetection] = Field(default_factory=list)
+    processing_time_ms: NonNeg = Field(default=0.0, description="wall time of the detection, ms")
+    image_width: int = Field(default=0, ge=0, description="pixels")
+    image_height: int = Field(default=0, ge=0, description="pixels")
+    skipped_frames: int = Field(default=0, ge=0, description="frames dropped (latest-only) so far")
+
+
+# -- commands -------------------------------------------------------------------------------------
+
+
+class Twist(Msg):
+    """Velocity command on ``cmd_vel``: body frame FLU (x forward, y left, z up), m/s and rad/s.
+    ``header.stamp``/``header.seq`` are those of the camera frame the command answers."""
+
+    header: Header
+    linear: Vector3 = Field(default_factory=Vector3, description="m/s, body FLU")
+    angular: Vector3 = Field(default_factory=Vector3, description="rad/s, body FLU (only z is used)")
+
+
+# -- action: goal / feedback / result -------------------------------------------------------------
+
+GoalStatus = Literal["SUCCEEDED", "ABORTED", "PREEMPTED", "CANCELED", "REJECTED"]
+Phase = Literal["IDLE", "ACQUIRING", "SERVOING", "HOLDING", "SEARCHING", "CONVERGED"]
+FEATURE_NAMES = ("xn", "yn", "an", "theta")
+
+
+class Features(Msg):
+    """IBVS features s = (xn, yn, an, theta) (thesis 4.2): normalized centroid (m), normalized
+    area (m) and tag yaw in the image (rad)."""
+
+    xn: Finite = 0.0
+    yn: Finite = 0.0
+    an: Finite = 0.0
+    theta: Finite = 0.0
+
+    def as_list(self) -> list[float]:
+        return [self.xn, self.yn, self.an, self.theta]
+
+
+class Goal(Msg):
+    """Desired pose of the tag relative to the camera (ViSP's cdMo): ``pose`` is the pose of the
+    tag frame {O} (x right of the printed tag, y toward its bottom, z into the ground) in the
+    camera optical frame {C}. Position (0, 0, 1) with identity orientation = hover 1 m above the
+    tag, image-up along the tag's top."""
+
+    tag_id: int = Field(description="AprilTag id (validated >= 0 by the server, with a reason)")
+    tag_family: str = Field(default="36h11", description="AprilTag family name")
+    pose: Pose = Field(description="desired pose of the tag frame in the camera optical frame (cdMo)")
+    tag_size: float | None = Field(default=None, description="black-square edge, m; default from params")
+    tolerance_translation: float | None = Field(default=None, description="feature error norm, m")
+    tolerance_rotation: float | None = Field(default=None, description="yaw error, rad")
+    timeout_s: float | None = Field(default=None, description="abort after this many sim seconds")
+
+
+class GoalAccepted(Msg):
+    goal_id: str
+    stamp: NonNeg = Field(default=0.0, description="sim time of acceptance, s")
+
+
+class GoalRejected(Msg):
+    """Payload of the error reply that rejects a goal."""
+
+    reason: str
+
+
+class Feedback(Msg):
+    goal_id: str
+    stamp: NonNeg = Field(description="sim time of the camera frame, s")
+    seq: int = Field(default=0, ge=0, description="camera frame seq")
+    phase: Phase
+    tag_visible: bool
+    error: Features = Field(description="e = s - s_star per axis (thesis F3)")
+    error_norm: NonNeg = Field(description="translation part |(e_xn, e_yn, e_an)|, m")
+    s: Features = Field(description="current features")
+    s_star: Features = Field(description="desired features")
+    command: Twist = Field(description="the cmd_vel sent for this frame (body FLU)")
+
+
+class Result(Msg):
+    goal_id: str
+    status: GoalStatus
+    final_error: NonNeg = Field(default=0.0, description="translation error norm at the end, m")
+    final_error_rotation: NonNeg = Field(default=0.0, description="|yaw error| at the end, rad")
+    message: str = ""
+    duration_s: NonNeg = Field(default=0.0, description="sim seconds from acceptance to the end")
+    iterations: int = Field(default=0, ge=0, description="control iterations (frames) served")
+
+
+class CancelRequest(Msg):
+    goal_id: str | None = Field(default=None, description="goal to cancel; None = the active one")
+
+
+class CancelResponse(Msg):
+    ok: bool
+    goal_id: str | None = None
+    message: str = ""
+
+
+class StatusRequest(Msg):
+    pass
+
+
+class ServoStatus(Msg):
+    active: bool
+    goal_id: str | None = None
+    goal: Goal | None = None
+    phase: Phase = "IDLE"
+    last_feedback: Feedback | None = None
+    last_result: Result | None = None
+
+
+ParamValue = bool | int | float | str | list[float] | dict[str, float]
+
+
+class ParamsRequest(Msg):
+    """``set`` empty = read. Otherwise the keys are validated and applied between frames."""
+
+    set: dict[str, ParamValue] = Field(default_factory=dict)
+
+
+class ParamsResponse(Msg):
+    ok: bool
+    params: dict[str, ParamValue] = Field(default_factory=dict)
+    message: str = ""
+
+
+# -- simulator services ---------------------------------------------------------------------------
+
+
+class ResetRequest(Msg):
+    """Put the robot at a body pose in the world frame, at rest."""
+
+    x: Finite = Field(description="m, world")
+    y: Finite = Field(description="m, world")
+    z: Finite = Field(description="m, world (above ground)")
+    yaw: Finite = Field(default=0.0, description="rad, about world z")
+
+
+class ResetResponse(Msg):
+    ok: bool
+    message: str = ""
+    stamp: NonNeg = Field(default=0.0, description="sim time after the reset, s")
+    episode: int = Field(default=0, ge=0)
+
+
+class WorldRequest(Msg):
+    pass
+
+
+class TagInfo(Msg):
+    id: int = Field(ge=0)
+    family: TagFamily = "36h11"
+    size: Positive = Field(description="black-square edge, m")
+    position: Vector3 = Field(description="tag centre in the world frame, m")
+    yaw: Finite = Field(description="rad about world z; 0 = top of the print toward world +x")
+
+
+class WorldInfo(Msg):
+    tags: list[TagInfo] = Field(default_factory=list)
+
+
+class ErrorReply(Msg):
+    """Payload of an error reply from any queryable."""
+
+    reason: str
+
+
+def quat_norm(q: Quaternion) -> float:
+    return math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+
+
+ALL_MESSAGES: tuple[type[Msg], ...] = (
+    Header, Vector3, Quaternion, Pose, Point2, Image, CameraInfo, Imu, State, TagDetection,
+    TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result,
+    CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
+    ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
+)

@@ -1,0 +1,1 @@
+"""aerial-ibvs services: sim, detector, controller, task_cli, and the shared bus layer."""

@@ -1,0 +1,1 @@
+"""Code shared by every service: the bus layer, the goal protocol, the router, logging."""

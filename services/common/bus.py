@@ -1,0 +1,526 @@
+"""The one way every service and command talks to zenoh.
+
+- :func:`make_config` / :func:`open_session`: client mode, endpoint from ``--endpoint`` or
+  ``IBVS_ENDPOINT`` (default ``tcp/127.0.0.1:7447``) or a zenoh config file (``--zenoh-config`` /
+  ``ZENOH_CONFIG``), waiting for the router with retry, multicast scouting off, scouting delay 0,
+  shared memory off unless asked for (see ``shared/notes/zenoh.md`` for why each).
+- :class:`Node`: a session, the service's liveliness token ``alive/<service>``, typed publishers,
+  subscribers and queryables, and SIGINT/SIGTERM ending in a clean close.
+
+Zenoh callbacks run on zenoh's threads: ours only decode and append to a bounded deque (never block,
+never call zenoh). A malformed payload is counted and logged (rate-limited), never raised.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Generic, TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from schemas import DecodeError, ErrorReply, Keys, decode, encode
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+ENV_ENDPOINT = "IBVS_ENDPOINT"
+ENV_ROBOT = "IBVS_ROBOT"
+ENV_ZENOH_CONFIG = "ZENOH_CONFIG"
+ENV_SHM = "IBVS_SHM"
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class BusError(RuntimeError):
+    """The bus could not be reached (router down, bad endpoint, bad config file)."""
+
+
+@dataclass(frozen=True)
+class BusSettings:
+    """Where and as whom to connect. Build with :meth:`from_env` to honour the environment."""
+
+    robot: str = "uav"
+    endpoint: str = DEFAULT_ENDPOINT
+    config_file: Path | None = None
+    shm: bool = False
+
+    @classmethod
+    def from_env(cls, robot: str | None = None, endpoint: str | None = None,
+                 config_file: str | Path | None = None, shm: bool | None = None) -> BusSettings:
+        cfg = config_file or os.environ.get(ENV_ZENOH_CONFIG) or None
+        return cls(
+            robot=robot or os.environ.get(ENV_ROBOT) or "uav",
+            endpoint=endpoint or os.environ.get(ENV_ENDPOINT) or DEFAULT_ENDPOINT,
+            config_file=Path(cfg) if cfg else None,
+            shm=bool(shm) if shm is not None else os.environ.get(ENV_SHM, "0") in ("1", "true", "yes"),
+        )
+
+    @property
+    def keys(self) -> Keys:
+        return Keys(self.robot)
+
+
+def _insert(cfg: zenoh.Config, key: str, value: object) -> None:
+    cfg.insert_json5(key, json.dumps(value))
+
+
+def make_config(settings: BusSettings | None = None, *, mode: str = "client",
+                listen: list[str] | None = None, connect_timeout_ms: int = 1000) -> zenoh.Config:
+    """A zenoh config for this project. A config file, when given, is the base; our settings for
+    scouting, retry and shared memory are applied on top unless the file sets the endpoints."""
+    s = settings or BusSettings.from_env()
+    if s.config_file is not None:
+        try:
+            cfg = zenoh.Config.from_file(str(s.config_file))
+        except Exception as exc:
+            raise BusError(f"cannot read zenoh config file {s.config_file}: {exc}") from None
+        try:
+            has_endpoints = bool(json.loads(cfg.get_json("connect/endpoints")))
+        except Exception:
+            has_endpoints = False
+    else:
+        cfg = zenoh.Config()
+        has_endpoints = False
+    _insert(cfg, "mode", mode)
+    _insert(cfg, "scouting/multicast/enabled", False)
+    _insert(cfg, "scouting/gossip/enabled", False)
+    _insert(cfg, "scouting/delay", 0)
+    _insert(cfg, "transport/shared_memory/enabled", bool(s.shm))
+    if mode == "router":
+        _insert(cfg, "listen/endpoints", listen or [s.endpoint])
+        _insert(cfg, "adminspace/enabled", True)
+    else:
+        if not has_endpoints:
+            _insert(cfg, "connect/endpoints", [s.endpoint])
+        _insert(cfg, "connect/timeout_ms", connect_timeout_ms)
+        # Reconnect by ourselves after a router restart (measured: ~0.2 s).
+        _insert(cfg, "connect/retry", {"period_init_ms": 100, "period_max_ms": 1000,
+                                       "period_increase_factor": 2})
+    return cfg
+
+
+def open_session(settings: BusSettings | None = None, *, wait_s: float | None = None,
+                 stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a client session, retrying until the router answers.
+
+    ``wait_s=None`` waits forever (services); a number gives up after that long with
+    :class:`BusError` (commands). ``stop`` aborts the wait (SIGTERM during start-up).
+    """
+    s = settings or BusSettings.from_env()
+    deadline = None if wait_s is None else time.monotonic() + wait_s
+    warned = False
+    while True:
+        try:
+            return zenoh.open(make_config(s, connect_timeout_ms=500))
+        except BusError:
+            raise
+        except Exception as exc:  # zenoh.ZError and friends
+            if deadline is not None and time.monotonic() >= deadline:
+                raise BusError(f"no zenoh router at {s.endpoint} ({exc})") from None
+            if not warned:
+                log.warning("waiting for the zenoh router at %s ...", s.endpoint)
+                warned = True
+            if stop is not None and stop.wait(0.2):
+                raise BusError("stopped while waiting for the router") from None
+            if stop is None:
+                time.sleep(0.2)
+
+
+class RateLimitedLog:
+    """Log at most one message per ``period_s`` per instance, counting the ones suppressed."""
+
+    def __init__(self, logger: logging.Logger, period_s: float = 2.0) -> None:
+        self._log = logger
+        self._period = period_s
+        self._last = -1e9
+        self._suppressed = 0
+        self._lock = threading.Lock()
+
+    def warning(self, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last < self._period:
+                self._suppressed += 1
+                return
+            n, self._suppressed, self._last = self._suppressed, 0, now
+        if n:
+            msg = msg + f" (+{n} similar suppressed)"
+        self._log.warning(msg, *args)
+
+
+class TypedPublisher(Generic[M]):
+    """Publishes one model type on one key."""
+
+    def __init__(self, session: zenoh.Session, key: str, model: type[M], *, reliable: bool) -> None:
+        self.key = key
+        self.model = model
+        cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+        self._pub = session.declare_publisher(key, congestion_control=cc, express=reliable)
+        self.count = 0
+
+    def put(self, msg: M) -> None:
+        if not isinstance(msg, self.model):
+            raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(msg).__name__}")
+        self._pub.put(encode(msg))
+        self.count += 1
+
+    def undeclare(self) -> None:
+        try:
+            self._pub.undeclare()
+        except Exception:  # already closed with its session
+            pass
+
+
+class TypedSubscriber(Generic[M]):
+    """Decodes every sample into ``model``; malformed ones are counted in :attr:`malformed`.
+
+    ``latest_only=True`` keeps only the newest message (camera frames): older unread ones are
+    counted in :attr:`dropped`. Otherwise a FIFO of ``depth``: overflow drops the oldest (and
+    counts it) rather than blocking zenoh's thread. ``on_message`` is called on zenoh's thread
+    instead of queueing: it must be quick and must not call zenoh.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, model: type[M], *, latest_only: bool = False,
+                 depth: int = 64, on_message: Callable[[M], None] | None = None,
+                 logger: logging.Logger | None = None) -> None:
+        self.key = key
+        self.model = model
+        self.received = 0
+        self.malformed = 0
+        self.dropped = 0
+        self.last_error: str | None = None
+        self._q: collections.deque[M] = collections.deque(maxlen=1 if latest_only else depth)
+        self._cv = threading.Condition()
+        self._on_message = on_message
+        self._warn = RateLimitedLog(logger or log)
+        self._sub = session.declare_subscriber(key, self._callback)
+
+    def _callback(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), self.model)
+        except DecodeError as exc:
+            self.malformed += 1
+            self.last_error = str(exc)
+            self._warn.warning("malformed message on %s (#%d): %s", self.key, self.malformed, exc)
+            return
+        except Exception as exc:  # never raise into zenoh
+            self.malformed += 1
+            self.last_error = repr(exc)
+            self._warn.warning("undecodable message on %s: %r", self.key, exc)
+            return
+        self.received += 1
+        if self._on_message is not None:
+            try:
+                self._on_message(msg)
+            except Exception:
+                log.exception("on_message handler for %s failed", self.key)
+            return
+        with self._cv:
+            if len(self._q) == self._q.maxlen:
+                self.dropped += 1
+            self._q.append(msg)
+            self._cv.notify()
+
+    def recv(self, timeout: float | None = None) -> M | None:
+        """Oldest queued message (the newest when latest-only), or None after ``timeout`` s."""
+        with self._cv:
+            if not self._q and not self._cv.wait_for(lambda: bool(self._q), timeout):
+                return None
+            return self._q.popleft()
+
+    def try_recv(self) -> M | None:
+        with self._cv:
+            return self._q.popleft() if self._q else None
+
+    def drain(self) -> list[M]:
+        with self._cv:
+            items = list(self._q)
+            self._q.clear()
+            return items
+
+    def undeclare(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
+class ServeError(Exception):
+    """Raised by a queryable handler: the query gets an error reply carrying the reason."""
+
+
+class QueryInbox:
+    """Queues incoming queries for a worker thread (zenoh's callback only appends)."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.key = key
+        self._q: collections.deque[zenoh.Query] = collections.deque(maxlen=256)
+        self._cv = threading.Condition()
+        self._qbl = session.declare_queryable(key, self._callback)
+
+    def _callback(self, query: zenoh.Query) -> None:
+        with self._cv:
+            self._q.append(query)
+            self._cv.notify()
+
+    def recv(self, timeout: float | None = None) -> zenoh.Query | None:
+        with self._cv:
+            if not self._q and not self._cv.wait_for(lambda: bool(self._q), timeout):
+                return None
+            return self._q.popleft()
+
+    def undeclare(self) -> None:
+        try:
+            self._qbl.undeclare()
+        except Exception:
+            pass
+
+
+def query_payload(query: zenoh.Query) -> bytes:
+    p = query.payload
+    return p.to_bytes() if p is not None else b""
+
+
+def reply(query: zenoh.Query, msg: BaseModel) -> None:
+    query.reply(query.key_expr, encode(msg), congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def reply_err(query: zenoh.Query, reason: str) -> None:
+    query.reply_err(encode(ErrorReply(reason=reason)))
+
+
+class Server(Generic[M]):
+    """A typed queryable: ``handler(request) -> reply model`` runs on a worker thread.
+
+    An empty payload is decoded as ``request_model()`` when that model has no required fields
+    (plain ``get`` from any zenoh tool works for read-only services). A malformed request gets an
+    error reply naming the field and is counted in :attr:`malformed`.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, request_model: type[M],
+                 handler: Callable[[M], BaseModel], stop: threading.Event,
+                 logger: logging.Logger | None = None) -> None:
+        self.key = key
+        self.request_model = request_model
+        self.handler = handler
+        self.malformed = 0
+        self.served = 0
+        self._log = logger or log
+        self._warn = RateLimitedLog(self._log)
+        self._stop = stop
+        self._inbox = QueryInbox(session, key)
+        self._thread = threading.Thread(target=self._run, name=f"serve:{key}", daemon=True)
+        self._thread.start()
+
+    def _decode(self, data: bytes) -> M:
+        if not data:
+            try:
+                return self.request_model()
+            except Exception:
+                raise DecodeError(self.request_model.__name__, "empty request") from None
+        return decode(data, self.request_model)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            query = self._inbox.recv(timeout=0.2)
+            if query is None:
+                continue
+            try:
+                try:
+                    req = self._decode(query_payload(query))
+                except DecodeError as exc:
+                    self.malformed += 1
+                    self._warn.warning("malformed request on %s: %s", self.key, exc)
+                    reply_err(query, f"malformed request: {exc}")
+                    continue
+                try:
+                    reply(query, self.handler(req))
+                    self.served += 1
+                except ServeError as exc:
+                    reply_err(query, str(exc))
+                except Exception as exc:
+                    self._log.exception("handler for %s failed", self.key)
+                    reply_err(query, f"internal error: {exc!r}")
+            except Exception:
+                self._log.exception("could not reply on %s", self.key)
+            finally:
+                query.drop()
+
+    def undeclare(self) -> None:
+        self._inbox.undeclare()
+
+
+@dataclass
+class Node:
+    """A service's bus presence. Use as a context manager::
+
+        with Node("detector", settings) as node:
+            frames = node.subscriber(node.keys.camera_image, Image, latest_only=True)
+            tags = node.publisher(node.keys.tags, TagDetections)
+            while not node.stopped:
+                ...
+
+    On enter: opens the session (waiting for the router), declares ``alive/<service>`` and makes
+    SIGINT/SIGTERM set :attr:`stop_event` (when entered on the main thread). On exit: undeclares
+    everything and closes the session.
+    """
+
+    service: str
+    settings: BusSettings = field(default_factory=BusSettings.from_env)
+    liveliness: bool = True
+    handle_signals: bool = True
+    wait_s: float | None = None
+    stop_event: threading.Event = field(default_factory=threading.Event)
+
+    def __post_init__(self) -> None:
+        self.keys = self.settings.keys
+        self.log = logging.getLogger(f"ibvs.{self.service}")
+        self._entities: list = []
+        self._token = None
+        self.session: zenoh.Session | None = None
+        self._old_handlers: dict[int, object] = {}
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def __enter__(self) -> Node:
+        if self.handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        self.session = open_session(self.settings, wait_s=self.wait_s, stop=self.stop_event)
+        if self.liveliness:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
+        self.log.info("connected to %s as %s (robot %s)", self.settings.endpoint, self.service,
+                      self.settings.robot)
+        return self
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.log.info("signal %d: stopping", signum)
+        self.stop_event.set()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.stop_event.set()
+        for ent in reversed(self._entities):
+            ent.undeclare()
+        self._entities.clear()
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
+            self._token = None
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:
+                self.log.exception("closing the session failed")
+            self.session = None
+        for sig, old in self._old_handlers.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+        self._old_handlers.clear()
+
+    @property
+    def stopped(self) -> bool:
+        return self.stop_event.is_set()
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep up to ``timeout`` s; True when stopping."""
+        return self.stop_event.wait(timeout)
+
+    # -- entities --------------------------------------------------------------------------------
+    def _s(self) -> zenoh.Session:
+        if self.session is None:
+            raise BusError("node is not open")
+        return self.session
+
+    def publisher(self, key: str, model: type[M], *, reliable: bool = True) -> TypedPublisher[M]:
+        """``reliable=True``: congestion control BLOCK (commands, goals, results); ``False``:
+        DROP (camera frames)."""
+        pub = TypedPublisher(self._s(), key, model, reliable=reliable)
+        self._entities.append(pub)
+        return pub
+
+    def subscriber(self, key: str, model: type[M], *, latest_only: bool = False, depth: int = 64,
+                   on_message: Callable[[M], None] | None = None) -> TypedSubscriber[M]:
+        sub = TypedSubscriber(self._s(), key, model, latest_only=latest_only, depth=depth,
+                              on_message=on_message, logger=self.log)
+        self._entities.append(sub)
+        return sub
+
+    def serve(self, key: str, request_model: type[M],
+              handler: Callable[[M], BaseModel]) -> Server[M]:
+        srv = Server(self._s(), key, request_model, handler, self.stop_event, logger=self.log)
+        self._entities.append(srv)
+        return srv
+
+    def query_inbox(self, key: str) -> QueryInbox:
+        inbox = QueryInbox(self._s(), key)
+        self._entities.append(inbox)
+        return inbox
+
+    def call(self, key: str, request: BaseModel, reply_model: type[M], *,
+             timeout: float = 5.0) -> M:
+        """One request, one reply (see :func:`call`)."""
+        return call(self._s(), key, request, reply_model, timeout=timeout)
+
+
+class CallError(RuntimeError):
+    """A query got an error reply (``reason`` is the server's text) or no reply at all."""
+
+    def __init__(self, reason: str, *, no_server: bool = False) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.no_server = no_server
+
+
+def call(session: zenoh.Session, key: str, request: BaseModel | None, reply_model: type[M], *,
+         timeout: float = 5.0) -> M:
+    """Send ``request`` as a ``get`` on ``key`` and decode the single reply as ``reply_model``."""
+    payload = encode(request) if request is not None else None
+    replies = session.get(key, payload=payload, timeout=timeout,
+                          consolidation=zenoh.ConsolidationMode.NONE,
+                          congestion_control=zenoh.CongestionControl.BLOCK)
+    got_any = False
+    for r in replies:
+        got_any = True
+        if r.ok is not None:
+            try:
+                return decode(r.ok.payload.to_bytes(), reply_model)
+            except DecodeError as exc:
+                raise CallError(f"bad reply on {key}: {exc}") from None
+        raise CallError(error_reason(r.err))
+    raise CallError(f"no reply on {key}" + ("" if got_any else " (is the service running?)"),
+                    no_server=not got_any)
+
+
+def error_reason(err: zenoh.ReplyError) -> str:
+    """The text of an error reply: our :class:`ErrorReply`, or zenoh's own (e.g. 'Timeout')."""
+    data = err.payload.to_bytes()
+    try:
+        return decode(data, ErrorReply).reason
+    except DecodeError:
+        return data.decode("utf-8", "replace")
+
+
+def wait_for_liveliness(session: zenoh.Session, key: str, timeout: float) -> bool:
+    """True once a liveliness token on ``key`` exists, False after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        for r in session.liveliness().get(key, timeout=max(0.1, min(1.0, left))):
+            if r.ok is not None:
+                return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.05)

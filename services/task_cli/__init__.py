@@ -1,0 +1,1 @@
+"""The ``ibvs`` command: the user's front door to the stack."""

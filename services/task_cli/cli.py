@@ -1,0 +1,60 @@
+"""``ibvs``: one console script, one sub-command per job.
+
+Sub-commands live next to the code they drive and are imported only when used (fast ``--help``,
+and a service's dependencies are not loaded by another's command). The table below is the one
+place that names them.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import click
+
+# name -> "module:attribute" of a click command
+COMMANDS: dict[str, str] = {
+    "router": "services.task_cli.cmd_router:command",
+    "schemas": "services.task_cli.cmd_schemas:command",
+    "sim": "services.sim.cli:command",
+    "detector": "services.detector.cli:command",
+    "controller": "services.controller.cli:command",
+    "tags": "services.detector.cli:tags_command",
+}
+
+
+class LazyGroup(click.Group):
+    """A group whose commands are imported on first use (click's documented lazy pattern)."""
+
+    def __init__(self, *args: object, lazy: dict[str, str], **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.lazy = dict(lazy)
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(super().list_commands(ctx)) | set(self.lazy))
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in self.lazy:
+            mod_name, attr = self.lazy[cmd_name].split(":")
+            try:
+                mod = importlib.import_module(mod_name)
+            except ModuleNotFoundError as exc:
+                if exc.name and mod_name.startswith(exc.name):
+                    return None  # that service is not built (yet)
+                raise
+            return getattr(mod, attr, None)
+        return super().get_command(ctx, cmd_name)
+
+
+@click.group(cls=LazyGroup, lazy=COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="aerial-ibvs")
+def main() -> None:
+    """aerial-ibvs: image-based visual servoing of a quadrotor over AprilTags, on zenoh.
+
+    \b
+    Exit codes of `ibvs task send`: 0 SUCCEEDED, 2 usage error, 3 REJECTED, 4 ABORTED,
+    5 PREEMPTED, 6 CANCELED, 7 no server / server lost / timed out.
+    """
+
+
+if __name__ == "__main__":
+    main()
