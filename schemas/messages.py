@@ -37,7 +37,7 @@ TagFamily = Literal["16h5", "25h9", "36h10", "36h11"]
 class Header(Msg):
     stamp: NonNeg = Field(description="simulation time of the data, seconds")
     seq: int = Field(ge=0, description="sequence number; for camera-derived messages the camera frame's seq")
-    frame_id: str = Field(default="", description="frame the data is expressed in (e.g. 'camera_optical', 'body', 'world')")
+    frame_id: str = Field(default="", description="frame of the data ('camera_optical', 'body', 'world')")
 
 
 class Vector3(Msg):
