@@ -145,8 +145,8 @@ class TagDetection(Msg):
     "top" the top of the tag's official image. OpenCV pixel-centre convention.
     """
 
-    id: int = Field(ge=0)
-    family: TagFamily = "36h11"
+    id: int = Field(ge=0, description="AprilTag id")
+    family: TagFamily = Field(default="36h11", description="AprilTag family")
     corners: list[Point2] = Field(min_length=4, max_length=4, description="TL, TR, BR, BL, pixels")
     center: Point2 = Field(description="tag centre (homography image of the tag centre), pixels")
     decision_margin: NonNeg = Field(default=0.0, description="detector confidence, larger is better")
@@ -157,7 +157,7 @@ class TagDetections(Msg):
     """Published for EVERY processed camera frame, with an empty list when no tag is seen."""
 
     header: Header = Field(description="the camera frame's header (stamp and seq)")
-    detections: list[TagDetection] = Field(default_factory=list)
+    detections: list[TagDetection] = Field(default_factory=list, description="every tag found in the frame")
     processing_time_ms: NonNeg = Field(default=0.0, description="wall time of the detection, ms")
     image_width: int = Field(default=0, ge=0, description="pixels")
     image_height: int = Field(default=0, ge=0, description="pixels")
@@ -212,7 +212,7 @@ class Goal(Msg):
 
 
 class GoalAccepted(Msg):
-    goal_id: str
+    goal_id: str = Field(description="server-assigned id of the accepted goal")
     stamp: NonNeg = Field(default=0.0, description="sim time of acceptance, s")
 
 
@@ -223,11 +223,11 @@ class GoalRejected(Msg):
 
 
 class Feedback(Msg):
-    goal_id: str
+    goal_id: str = Field(description="the goal this feedback belongs to")
     stamp: NonNeg = Field(description="sim time of the camera frame, s")
     seq: int = Field(default=0, ge=0, description="camera frame seq")
-    phase: Phase
-    tag_visible: bool
+    phase: Phase = Field(description="what the servo is doing now")
+    tag_visible: bool = Field(description="the requested tag was detected in this frame")
     error: Features = Field(description="e = s - s_star per axis (thesis F3)")
     error_norm: NonNeg = Field(description="translation part |(e_xn, e_yn, e_an)|, m")
     s: Features = Field(description="current features")
@@ -236,13 +236,31 @@ class Feedback(Msg):
 
 
 class Result(Msg):
-    goal_id: str
-    status: GoalStatus
+    goal_id: str = Field(description="the goal this result ends")
+    status: GoalStatus = Field(description="how the goal ended")
     final_error: NonNeg = Field(default=0.0, description="translation error norm at the end, m")
     final_error_rotation: NonNeg = Field(default=0.0, description="|yaw error| at the end, rad")
-    message: str = ""
+    message: str = Field(default="", description="human-readable reason or summary")
     duration_s: NonNeg = Field(default=0.0, description="sim seconds from acceptance to the end")
     iterations: int = Field(default=0, ge=0, description="control iterations (frames) served")
+
+
+class GoalReply(Msg):
+    """One reply on the ``servo/goal`` stream: exactly one of the three bodies is set, named by
+    ``type``. The stream is: ``accepted``, then ``feedback`` replies, then exactly one ``result``.
+    A rejection is an error reply carrying :class:`ErrorReply` instead."""
+
+    type: Literal["accepted", "feedback", "result"]
+    accepted: GoalAccepted | None = None
+    feedback: Feedback | None = None
+    result: Result | None = None
+
+    @model_validator(mode="after")
+    def _one_body(self) -> GoalReply:
+        bodies = {"accepted": self.accepted, "feedback": self.feedback, "result": self.result}
+        if bodies[self.type] is None or sum(b is not None for b in bodies.values()) != 1:
+            raise ValueError(f"{self.type}: exactly the '{self.type}' body must be set")
+        return self
 
 
 class CancelRequest(Msg):
@@ -250,9 +268,9 @@ class CancelRequest(Msg):
 
 
 class CancelResponse(Msg):
-    ok: bool
-    goal_id: str | None = None
-    message: str = ""
+    ok: bool = Field(description="a goal was canceled")
+    goal_id: str | None = Field(default=None, description="the canceled (or active) goal")
+    message: str = Field(default="", description="why not, when ok is false")
 
 
 class StatusRequest(Msg):
@@ -260,12 +278,12 @@ class StatusRequest(Msg):
 
 
 class ServoStatus(Msg):
-    active: bool
-    goal_id: str | None = None
-    goal: Goal | None = None
-    phase: Phase = "IDLE"
-    last_feedback: Feedback | None = None
-    last_result: Result | None = None
+    active: bool = Field(description="a goal is running")
+    goal_id: str | None = Field(default=None, description="the active goal")
+    goal: Goal | None = Field(default=None, description="the active goal's request")
+    phase: Phase = Field(default="IDLE", description="phase of the active goal")
+    last_feedback: Feedback | None = Field(default=None, description="latest feedback")
+    last_result: Result | None = Field(default=None, description="result of the latest finished goal")
 
 
 ParamValue = bool | int | float | str | list[float] | dict[str, float]
@@ -274,13 +292,13 @@ ParamValue = bool | int | float | str | list[float] | dict[str, float]
 class ParamsRequest(Msg):
     """``set`` empty = read. Otherwise the keys are validated and applied between frames."""
 
-    set: dict[str, ParamValue] = Field(default_factory=dict)
+    set: dict[str, ParamValue] = Field(default_factory=dict, description="parameter name -> new value")
 
 
 class ParamsResponse(Msg):
-    ok: bool
-    params: dict[str, ParamValue] = Field(default_factory=dict)
-    message: str = ""
+    ok: bool = Field(description="the request was applied (all keys valid)")
+    params: dict[str, ParamValue] = Field(default_factory=dict, description="all parameters after the request")
+    message: str = Field(default="", description="rejection reason when ok is false")
 
 
 # -- simulator services ---------------------------------------------------------------------------
@@ -296,10 +314,10 @@ class ResetRequest(Msg):
 
 
 class ResetResponse(Msg):
-    ok: bool
-    message: str = ""
+    ok: bool = Field(description="the robot was reset")
+    message: str = Field(default="", description="rejection reason when ok is false")
     stamp: NonNeg = Field(default=0.0, description="sim time after the reset, s")
-    episode: int = Field(default=0, ge=0)
+    episode: int = Field(default=0, ge=0, description="episode counter, +1 per reset")
 
 
 class WorldRequest(Msg):
@@ -330,7 +348,7 @@ def quat_norm(q: Quaternion) -> float:
 
 ALL_MESSAGES: tuple[type[Msg], ...] = (
     Header, Vector3, Quaternion, Pose, Point2, Image, CameraInfo, Imu, State, TagDetection,
-    TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result,
+    TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result, GoalReply,
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
     ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
 )
