@@ -297,7 +297,7 @@ class ParamsRequest(Msg):
 
 class ParamsResponse(Msg):
     ok: bool = Field(description="the request was applied (all keys valid)")
-    params: dict[str, ParamValue] = Field(default_factory=dict, description="all parameters after the request")
+    params: dict[str, ParamValue] = Field(default_factory=dict, description="all parameters now")
     message: str = Field(default="", description="rejection reason when ok is false")
 
 

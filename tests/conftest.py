@@ -7,66 +7,21 @@
 - ``node``: an open :class:`Node` ("test") on those settings.
 - ``spawn``: start ``ibvs <args>`` as a subprocess (stdout+stderr to a log file); every process it
   started is SIGTERMed (then SIGKILLed) at the end of the test. ``spawn.wait_alive(node, service)``.
+
+Plain helpers (``start_router``, ``stop_proc``, ``ibvs_cmd``, ``shared_path``, ``Spawner``) live in
+``tests/ibvs_testing.py``: ``from ibvs_testing import shared_path``.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from ibvs_testing import Spawner, ibvs_cmd, shared_path, start_router, stop_proc  # noqa: F401 (re-exported)
 
-from services.common.bus import BusSettings, Node, wait_for_liveliness
-
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-
-def shared_path(*parts: str) -> Path:
-    """A path under ../shared/; skips the test when absent (a user's clone), never in CI."""
-    p = SHARED.joinpath(*parts)
-    if not p.exists():
-        if os.environ.get("CI"):
-            pytest.fail(f"{p} is missing in CI")
-        pytest.skip(f"{p} not present")
-    return p
-
-
-def ibvs_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "services.task_cli.cli", *args]
-
-
-def start_router() -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen(ibvs_cmd("router", "--endpoint", "tcp/127.0.0.1:0", "--log-level", "WARNING"),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    deadline = time.monotonic() + 20
-    assert proc.stdout is not None
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        if line.startswith("listening on "):
-            return proc, line.split("listening on ", 1)[1].strip()
-    proc.kill()
-    raise RuntimeError("router did not start")
-
-
-def stop_proc(proc: subprocess.Popen, timeout: float = 5.0) -> int | None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    return proc.returncode
+from services.common.bus import BusSettings, Node
 
 
 @pytest.fixture(scope="module")
@@ -87,40 +42,6 @@ def settings(router: str) -> BusSettings:
 def node(settings: BusSettings) -> Iterator[Node]:
     with Node("test", settings, liveliness=False, handle_signals=False, wait_s=10) as n:
         yield n
-
-
-class Spawner:
-    def __init__(self, settings: BusSettings, tmp: Path) -> None:
-        self.settings = settings
-        self.tmp = tmp
-        self.procs: list[tuple[subprocess.Popen, Path]] = []
-
-    def __call__(self, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen:
-        """``spawn("sim", "--mode", "lockstep")``: bus options are added after the sub-command."""
-        log = self.tmp / f"{args[0]}-{len(self.procs)}.log"
-        full_env = {**os.environ, "IBVS_ENDPOINT": self.settings.endpoint,
-                    "IBVS_ROBOT": self.settings.robot, **(env or {})}
-        f = log.open("w")
-        proc = subprocess.Popen(ibvs_cmd(*args), stdout=f, stderr=subprocess.STDOUT, cwd=REPO,
-                                env=full_env, start_new_session=True)
-        self.procs.append((proc, log))
-        return proc
-
-    def log_of(self, proc: subprocess.Popen) -> str:
-        for p, log in self.procs:
-            if p is proc:
-                return log.read_text()
-        return ""
-
-    def wait_alive(self, node: Node, service: str, timeout: float = 30.0) -> None:
-        assert node.session is not None
-        if not wait_for_liveliness(node.session, node.keys.alive(service), timeout):
-            logs = "\n".join(f"--- {lg.name}\n{lg.read_text()[-3000:]}" for _, lg in self.procs)
-            raise AssertionError(f"service {service} not alive after {timeout}s\n{logs}")
-
-    def stop_all(self) -> None:
-        for proc, _ in reversed(self.procs):
-            stop_proc(proc)
 
 
 @pytest.fixture

@@ -292,7 +292,7 @@ def query_payload(query: zenoh.Query) -> bytes:
 
 
 def reply(query: zenoh.Query, msg: BaseModel) -> None:
-    query.reply(query.key_expr, encode(msg), congestion_control=zenoh.CongestionControl.BLOCK)
+    query.reply(query.key_expr, encode(msg))
 
 
 def reply_err(query: zenoh.Query, reason: str) -> None:

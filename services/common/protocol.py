@@ -97,8 +97,7 @@ class GoalHandle:
 
     def _reply(self, msg: GoalReply) -> None:
         if self._query is not None:
-            self._query.reply(self._query.key_expr, encode(msg),
-                              congestion_control=zenoh.CongestionControl.BLOCK)
+            self._query.reply(self._query.key_expr, encode(msg))
 
     def _close_query(self) -> None:
         if self._query is not None:
