@@ -1,0 +1,95 @@
+"""The detector service: ``camera/image`` (latest frame only) -> ``tags`` for EVERY processed frame.
+
+Thin wiring around pure functions (:func:`frame_to_array`, :func:`process_frame`) that the tests
+call without zenoh. A frame that arrives while one is being detected replaces the waiting one
+(never a queue behind a slow detection); the frames replaced so far go out as ``skipped_frames``.
+Bad frames are dropped, counted and logged; the service never dies of one.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from schemas import Image, TagDetections
+from services.common.bus import BusSettings, Node, RateLimitedLog
+from services.detector.detect import Backend, BadImage, Detector
+
+log = logging.getLogger("ibvs.detector")
+
+
+class BadFrame(ValueError):
+    """A camera message that cannot be turned into an image."""
+
+
+def frame_to_array(msg: Image) -> np.ndarray:
+    """The frame as a (height, width) uint8 array (no copy). The wire model already validates the
+    size, but a model built without validation (``model_construct``) must not crash us."""
+    if msg.encoding != "mono8":
+        raise BadFrame(f"encoding {msg.encoding!r} is not mono8")
+    n = msg.width * msg.height
+    if msg.width <= 0 or msg.height <= 0 or len(msg.data) != n:
+        raise BadFrame(f"data length {len(msg.data)} does not match {msg.width}x{msg.height}")
+    return np.frombuffer(msg.data, dtype=np.uint8).reshape(msg.height, msg.width)
+
+
+def process_frame(detector: Detector, msg: Image, *, skipped_frames: int = 0) -> TagDetections:
+    """Detect on one frame; the result carries the frame's header. Raises :class:`BadFrame`."""
+    img = frame_to_array(msg)
+    t0 = time.perf_counter()
+    try:
+        dets = detector.detect(img)
+    except BadImage as exc:
+        raise BadFrame(str(exc)) from None
+    ms = (time.perf_counter() - t0) * 1e3
+    return TagDetections(header=msg.header, detections=dets, processing_time_ms=ms,
+                         image_width=msg.width, image_height=msg.height, skipped_frames=skipped_frames)
+
+
+@dataclass
+class Stats:
+    processed: int = 0
+    bad: int = 0
+    failed: int = 0
+
+
+def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "opencv", threads: int = 1,
+        stats_period_s: float = 30.0) -> Stats:
+    """Run until SIGINT/SIGTERM. ``threads``: OpenCV's (and pupil's) worker threads; 1 makes the
+    output a pure function of the image (lockstep determinism)."""
+    cv2.setNumThreads(threads)
+    detector = Detector(family=family, backend=backend, threads=threads)
+    stats = Stats()
+    warn = RateLimitedLog(log)
+    with Node("detector", settings) as node:
+        frames = node.subscriber(node.keys.camera_image, Image, latest_only=True)
+        tags = node.publisher(node.keys.tags, TagDetections, reliable=True)
+        log.info("detecting %s tags (%s backend, %d thread(s)) on %s -> %s", family, backend, threads,
+                 frames.key, tags.key)
+        last_stats = time.monotonic()
+        while not node.stopped:
+            msg = frames.recv(timeout=0.2)
+            if msg is not None:
+                try:
+                    out = process_frame(detector, msg, skipped_frames=frames.dropped)
+                except BadFrame as exc:
+                    stats.bad += 1
+                    warn.warning("dropped bad frame seq %s (#%d): %s", msg.header.seq, stats.bad, exc)
+                    continue
+                except Exception:  # a detector bug must not stop the stream
+                    stats.failed += 1
+                    log.exception("detection failed on frame seq %s", msg.header.seq)
+                    continue
+                tags.put(out)
+                stats.processed += 1
+            if time.monotonic() - last_stats >= stats_period_s:
+                last_stats = time.monotonic()
+                log.info("processed %d frames, skipped %d, malformed %d, bad %d, failed %d",
+                         stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed)
+        log.info("stopping: processed %d frames, skipped %d, malformed %d, bad %d, failed %d",
+                 stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed)
+    return stats
