@@ -54,3 +54,25 @@ class Keys:
     def all(self) -> str:
         """Wildcard for everything of this robot (recorders)."""
         return self._k("**")
+
+
+def topic_models() -> dict[str, type]:
+    """Published (pub/sub) key suffix -> message model, for recorders and tools.
+
+    Queried keys (``servo/goal``, ``servo/cancel``, ``servo/params``, ``sim/reset``, ...) are not
+    here: they carry request/reply pairs, not a stream."""
+    from schemas import messages as m
+
+    return {
+        "camera/image": m.Image,
+        "camera/info": m.CameraInfo,
+        "imu": m.Imu,
+        "state": m.State,
+        "tags": m.TagDetections,
+        "cmd_vel": m.Twist,
+        "servo/feedback": m.Feedback,
+        "servo/result": m.Result,
+        # written by `ibvs record` itself from queries, so that a recording is self-contained
+        "servo/status": m.ServoStatus,
+        "sim/world": m.WorldInfo,
+    }

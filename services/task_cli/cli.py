@@ -19,6 +19,15 @@ COMMANDS: dict[str, str] = {
     "detector": "services.detector.cli:command",
     "controller": "services.controller.cli:command",
     "tags": "services.detector.cli:tags_command",
+    "task": "services.task_cli.cmd_task:command",
+    "reset": "services.task_cli.cmd_sim_tools:reset_command",
+    "state": "services.task_cli.cmd_sim_tools:state_command",
+    "world": "services.task_cli.cmd_sim_tools:world_command",
+    "up": "services.task_cli.cmd_up:command",
+    "demo": "services.task_cli.cmd_demo:command",
+    "record": "services.task_cli.cmd_record:record_command",
+    "export": "services.task_cli.cmd_record:export_command",
+    "plot": "services.task_cli.cmd_record:plot_command",
 }
 
 
