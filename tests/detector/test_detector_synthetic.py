@@ -1,0 +1,185 @@
+"""The pure detection module on synthetic frames with exactly known corners (no zenoh)."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from schemas import Header, Image
+from services.detector.detect import (
+    OPENCV_DICTS,
+    BadImage,
+    Detector,
+    corners_array,
+    official_tag_image,
+    opencv_tag_image,
+    pupil_available,
+    tag_yaw,
+)
+from services.detector.main import BadFrame, frame_to_array, process_frame
+from services.detector.synthetic import match, random_scene, render, tag_free_scene
+
+cv2.setNumThreads(1)
+
+
+@pytest.fixture(scope="module")
+def detector() -> Detector:
+    return Detector()
+
+
+def test_random_scenes_all_found_with_subpixel_corners(detector: Detector) -> None:
+    rng = np.random.default_rng(1234)
+    n_truth = n_found = n_false = 0
+    errs: list[float] = []
+    for _ in range(40):
+        scene = random_scene(rng, size_range=(40.0, 200.0), noise_range=(1.0, 4.0))
+        found = detector.detect(scene.image)
+        m, e, f = match(scene.tags, found)
+        n_truth += len(scene.tags)
+        n_found += m
+        n_false += f
+        errs += e
+    assert n_found == n_truth
+    assert n_false == 0
+    assert float(np.median(errs)) < 0.5
+    assert float(np.percentile(errs, 95)) < 1.5
+
+
+def test_tag_free_frames_give_nothing(detector: Detector) -> None:
+    rng = np.random.default_rng(7)
+    for kind in ("texture", "noise", "checker", "flat", "aruco"):
+        for _ in range(3):
+            assert detector.detect(tag_free_scene(rng, kind)) == [], kind
+
+
+@pytest.mark.parametrize("yaw_deg", [0, 30, 90, 135, 180, -150, -90, -45])
+def test_corner_order_follows_the_official_image_over_the_full_circle(detector: Detector,
+                                                                        yaw_deg: float) -> None:
+    """Corner 0 is the top-left of the official image wherever the tag points: the direction of
+    the top edge (corner 0 -> 1) gives the yaw over the full circle."""
+    rng = np.random.default_rng(3)
+    yaw = math.radians(yaw_deg)
+    scene = render(rng, [dict(id=42, center=(320.0, 240.0), size_px=150.0, yaw=yaw)], noise=1.0)
+    (d,) = detector.detect(scene.image)
+    assert d.id == 42
+    assert np.abs(corners_array(d) - scene.tags[0].corners).max() < 0.6
+    err = (tag_yaw(d) - yaw + math.pi) % (2 * math.pi) - math.pi
+    assert abs(err) < math.radians(1.0)
+    # the centre is the intersection of the diagonals
+    c = corners_array(d)
+    assert np.linalg.norm(c.mean(axis=0) - [d.center.u, d.center.v]) < 1.0
+
+
+def test_upright_official_image_corners_exactly() -> None:
+    """Upright official image, 20 px cells, at (100, 100): the black square's outer corners sit at
+    pixel EDGES 120 and 280, i.e. 119.5 and 279.5 in OpenCV's pixel-centre convention."""
+    canvas = np.full((400, 400), 255, np.uint8)
+    canvas[100:300, 100:300] = official_tag_image(0, cell_px=20)
+    (d,) = Detector().detect(canvas)
+    want = np.array([[119.5, 119.5], [279.5, 119.5], [279.5, 279.5], [119.5, 279.5]])
+    assert np.abs(corners_array(d) - want).max() < 0.25
+    assert abs(tag_yaw(d)) < 1e-2
+
+
+@pytest.mark.parametrize("tag_id", [0, 1, 17, 586])
+def test_opencv_generated_marker_is_the_official_image_turned_180(tag_id: int) -> None:
+    """generateImageMarker draws the tag upside down w.r.t. the official image: seen upright, our
+    corner 0 (official top-left) is the generated picture's bottom-right."""
+    gen = opencv_tag_image(tag_id, cell_px=20)
+    canvas = np.full((400, 400), 255, np.uint8)
+    canvas[120:280, 120:280] = gen  # generated picture upright on screen
+    (d,) = Detector().detect(canvas)
+    want = np.array([[279.5, 279.5], [119.5, 279.5], [119.5, 119.5], [279.5, 119.5]])  # BR, BL, TL, TR
+    assert d.id == tag_id
+    assert np.abs(corners_array(d) - want).max() < 0.25
+    assert abs(abs(tag_yaw(d)) - math.pi) < 1e-2
+
+
+@pytest.mark.skipif(not pupil_available(), reason="pupil-apriltags not installed")
+def test_official_image_matches_the_apriltag_c_library() -> None:
+    """Our official image equals what AprilTag's own family tables draw (apriltag_to_image)."""
+    from services.detector.detect import _pupil_detector
+
+    fam = _pupil_detector("36h11", 1, 2.0, True).tag_families["tag36h11"].contents
+    for idx in (0, 5, 300):
+        tw = fam.total_width
+        im = np.zeros((tw, tw), np.uint8)
+        im[0, :] = im[-1, :] = im[:, 0] = im[:, -1] = 255
+        bs = (tw - fam.width_at_border) // 2
+        for i in range(fam.nbits):
+            if fam.codes[idx] & (1 << (fam.nbits - i - 1)):
+                im[fam.bit_y[i] + bs, fam.bit_x[i] + bs] = 255
+        assert (official_tag_image(idx) == im).all()
+
+
+@pytest.mark.parametrize("family", sorted(OPENCV_DICTS))
+def test_every_family(family: str) -> None:
+    rng = np.random.default_rng(11)
+    scene = render(rng, [dict(id=3, center=(200.0, 200.0), size_px=120.0, yaw=0.4),
+                         dict(id=5, center=(460.0, 260.0), size_px=90.0, yaw=-2.0, tilt=(0.3, 0.1))],
+                   family=family, noise=1.5)
+    found = Detector(family=family).detect(scene.image)
+    m, errs, false = match(scene.tags, found)
+    assert (m, false) == (2, 0)
+    assert max(errs) < 1.0
+    assert {d.family for d in found} == {family}
+
+
+def test_output_is_a_pure_function_of_the_image(detector: Detector) -> None:
+    rng = np.random.default_rng(5)
+    scene = random_scene(rng, n_max=3)
+    a = detector.detect(scene.image)
+    b = Detector().detect(scene.image.copy())
+    assert a == b and a == detector.detect(scene.image)
+
+
+def test_empty_and_odd_images(detector: Detector) -> None:
+    assert detector.detect(np.zeros((1, 1), np.uint8)) == []
+    assert detector.detect(np.full((30, 40), 255, np.uint8)) == []
+    with pytest.raises(BadImage):
+        detector.detect(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(BadImage):
+        detector.detect(np.zeros((10, 10), np.float32))
+    with pytest.raises(BadImage):
+        detector.detect(np.zeros((0, 10), np.uint8))
+
+
+def test_bad_options() -> None:
+    with pytest.raises(ValueError, match="family"):
+        Detector(family="99h9")
+    with pytest.raises(ValueError, match="backend"):
+        Detector(backend="magic")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="36h10"):
+        Detector(family="36h10", backend="pupil")
+
+
+def _image(arr: np.ndarray, seq: int = 7) -> Image:
+    h, w = arr.shape
+    return Image(header=Header(stamp=1.5, seq=seq, frame_id="camera_optical"), width=w, height=h,
+                 data=arr.tobytes())
+
+
+def test_process_frame_carries_the_header(detector: Detector) -> None:
+    rng = np.random.default_rng(9)
+    scene = render(rng, [dict(id=8, center=(320.0, 240.0), size_px=100.0)])
+    msg = _image(scene.image, seq=41)
+    out = process_frame(detector, msg, skipped_frames=3)
+    assert out.header == msg.header
+    assert [d.id for d in out.detections] == [8]
+    assert (out.image_width, out.image_height, out.skipped_frames) == (640, 480, 3)
+    empty = process_frame(detector, _image(np.full((480, 640), 128, np.uint8), seq=42))
+    assert empty.detections == [] and empty.header.seq == 42
+
+
+def test_frame_guards() -> None:
+    good = _image(np.zeros((4, 6), np.uint8))
+    assert frame_to_array(good).shape == (4, 6)
+    short = Image.model_construct(header=good.header, width=6, height=4, encoding="mono8", data=b"\0" * 23)
+    with pytest.raises(BadFrame, match="length"):
+        frame_to_array(short)
+    rgb = Image.model_construct(header=good.header, width=6, height=4, encoding="rgb8", data=b"\0" * 72)
+    with pytest.raises(BadFrame, match="encoding"):
+        frame_to_array(rgb)
