@@ -17,6 +17,7 @@ import collections
 import json
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -126,14 +127,21 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
             raise
         except Exception as exc:  # zenoh.ZError and friends
             if deadline is not None and time.monotonic() >= deadline:
-                raise BusError(f"no zenoh router at {s.endpoint} ({exc})") from None
+                raise BusError(f"no zenoh router at {s.endpoint} ({_zenoh_reason(exc)})") from None
             if not warned:
-                log.warning("waiting for the zenoh router at %s ...", s.endpoint)
+                # services wait forever and say so; commands fail after wait_s with one line
+                log.log(logging.WARNING if wait_s is None else logging.DEBUG,
+                        "waiting for the zenoh router at %s ...", s.endpoint)
                 warned = True
             if stop is not None and stop.wait(0.2):
                 raise BusError("stopped while waiting for the router") from None
             if stop is None:
                 time.sleep(0.2)
+
+
+def _zenoh_reason(exc: BaseException) -> str:
+    """zenoh's error text without the Rust source location."""
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(exc)).strip()
 
 
 class RateLimitedLog:

@@ -8,6 +8,8 @@ place that names them.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 
 import click
 
@@ -65,5 +67,31 @@ def main() -> None:
     """
 
 
+def run(argv: list[str] | None = None) -> None:
+    """Console entry point: usage errors and failures are ONE line on stderr, never a traceback
+    (set IBVS_TRACEBACK=1 to see it)."""
+    try:
+        rv = main.main(args=argv, prog_name="ibvs", standalone_mode=False)
+    except click.UsageError as exc:
+        where = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx is not None else ""
+        click.echo(f"ibvs: error: {exc.format_message()}{where}", err=True)
+        sys.exit(2)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click.Abort:
+        click.echo("ibvs: aborted", err=True)
+        sys.exit(130)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except Exception as exc:
+        if os.environ.get("IBVS_TRACEBACK"):
+            raise
+        click.echo(f"ibvs: internal error: {type(exc).__name__}: {exc} (IBVS_TRACEBACK=1 for details)",
+                   err=True)
+        sys.exit(1)
+    sys.exit(rv if isinstance(rv, int) else 0)
+
+
 if __name__ == "__main__":
-    main()
+    run()

@@ -1,0 +1,105 @@
+"""``ibvs reset``, ``ibvs state``, ``ibvs world``: the simulator's services from the shell."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import click
+
+from schemas import ResetRequest, ResetResponse, State, WorldInfo, WorldRequest
+from services.common.bus import BusSettings, CallError
+from services.common.cli_options import bus_options
+from services.task_cli.errors import EXIT_USAGE, CliError, NoServer
+from services.task_cli.session import cli_node
+
+
+def parse_pose4(text: str) -> tuple[float, float, float, float]:
+    """``X,Y,Z,YAW_DEG`` -> (x m, y m, z m, yaw rad)."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 4:
+        raise CliError(f"expected X,Y,Z,YAW_DEG (4 numbers), got {text!r}", EXIT_USAGE)
+    try:
+        x, y, z, yaw_deg = (float(p) for p in parts)
+    except ValueError:
+        raise CliError(f"expected X,Y,Z,YAW_DEG as numbers, got {text!r}", EXIT_USAGE) from None
+    if not all(math.isfinite(v) for v in (x, y, z, yaw_deg)):
+        raise CliError(f"non-finite number in {text!r}", EXIT_USAGE)
+    return x, y, z, math.radians(yaw_deg)
+
+
+def state_json(st: State) -> dict:
+    """The documented script shape of ``ibvs state --json``."""
+    return {
+        "stamp": st.header.stamp,
+        "body": {"position": st.body.position.as_list(), "orientation": st.body.orientation.as_list()},
+        "camera": {"position": st.camera.position.as_list(),
+                   "orientation": st.camera.orientation.as_list()},
+        "linear_velocity": st.linear_velocity.as_list(),
+        "angular_velocity": st.angular_velocity.as_list(),
+    }
+
+
+def world_json(w: WorldInfo) -> dict:
+    return {"tags": [{"id": t.id, "family": t.family, "size": t.size, "position": t.position.as_list(),
+                      "yaw": t.yaw} for t in w.tags]}
+
+
+@click.command("reset")
+@click.argument("pose", metavar="X,Y,Z,YAW_DEG")
+@bus_options
+def reset_command(pose: str, settings: BusSettings) -> None:
+    """Put the simulated robot at a body pose in the world (m, deg), at rest."""
+    x, y, z, yaw = parse_pose4(pose)
+    with cli_node(settings) as node:
+        try:
+            req = ResetRequest(x=x, y=y, z=z, yaw=yaw)
+            r = node.call(node.keys.sim_reset, req, ResetResponse, timeout=10)
+        except CallError as exc:
+            if exc.no_server:
+                raise NoServer(f"no simulator answered on {node.keys.sim_reset}") from None
+            raise CliError(str(exc)) from None
+    if not r.ok:
+        raise CliError(f"reset refused: {r.message}", 1)
+    click.echo(f"reset to ({x:g}, {y:g}, {z:g}) yaw {math.degrees(yaw):g} deg at t={r.stamp:.3f} s "
+               f"(episode {r.episode})")
+
+
+@click.command("state")
+@click.option("--json", "as_json", is_flag=True)
+@click.option("--timeout", type=float, default=3.0, show_default=True, help="Wall s to wait.")
+@bus_options
+def state_command(as_json: bool, timeout: float, settings: BusSettings) -> None:
+    """The latest ground-truth state (world frame)."""
+    with cli_node(settings) as node:
+        sub = node.subscriber(node.keys.state, State, latest_only=True)
+        st = sub.recv(timeout=timeout)
+    if st is None:
+        raise NoServer(f"no state on {node.keys.state} within {timeout:g} s (is the simulator running?)")
+    if as_json:
+        click.echo(json.dumps(state_json(st)))
+        return
+    p, c = st.body.position, st.camera.position
+    from services.task_cli.metrics import rpy_deg
+
+    r, pi, y = rpy_deg(st.body.orientation)
+    click.echo(f"t={st.header.stamp:.3f} s  body ({p.x:+.3f}, {p.y:+.3f}, {p.z:+.3f}) m  "
+               f"rpy ({r:+.1f}, {pi:+.1f}, {y:+.1f}) deg  camera ({c.x:+.3f}, {c.y:+.3f}, {c.z:+.3f}) m")
+
+
+@click.command("world")
+@click.option("--json", "as_json", is_flag=True)
+@bus_options
+def world_command(as_json: bool, settings: BusSettings) -> None:
+    """The tags in the simulated world."""
+    with cli_node(settings) as node:
+        try:
+            w = node.call(node.keys.sim_world, WorldRequest(), WorldInfo)
+        except CallError as exc:
+            raise NoServer(f"no simulator answered on {node.keys.sim_world}: {exc}") from None
+    if as_json:
+        click.echo(json.dumps(world_json(w)))
+        return
+    for t in w.tags:
+        click.echo(f"tag {t.family} id {t.id}: size {t.size:g} m at ({t.position.x:+.3f}, "
+                   f"{t.position.y:+.3f}) m, yaw {math.degrees(t.yaw):+.1f} deg")

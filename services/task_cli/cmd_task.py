@@ -1,0 +1,281 @@
+"""``ibvs task send | cancel | status``: the thesis' action client (listing 5.4), on zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import click
+import yaml
+from pydantic import ValidationError
+
+from schemas import TAG_FAMILIES, Feedback, Goal, Pose, Quaternion, Result, Vector3
+from services.common.bus import BusSettings, CallError
+from services.common.cli_options import bus_options
+from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
+from services.task_cli.errors import (
+    EXIT_CODES_HELP,
+    EXIT_NO_SERVER,
+    EXIT_USAGE,
+    STATUS_EXIT,
+    CliError,
+    NoServer,
+)
+from services.task_cli.session import cli_node
+
+
+def yaw_quaternion(yaw_rad: float) -> Quaternion:
+    """Rotation about the optical axis z."""
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2))
+
+
+def _vec(data: object, names: tuple[str, ...], where: str) -> dict[str, float]:
+    if isinstance(data, list | tuple):
+        if len(data) != len(names):
+            raise CliError(f"{where}: expected {len(names)} numbers {list(names)}, got {len(data)}",
+                           EXIT_USAGE)
+        data = dict(zip(names, data, strict=True))
+    if not isinstance(data, dict):
+        raise CliError(f"{where}: expected a mapping with {list(names)} or a list", EXIT_USAGE)
+    out = {}
+    for n in names:
+        if n not in data:
+            raise CliError(f"{where}.{n}: missing", EXIT_USAGE)
+        v = data[n]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise CliError(f"{where}.{n}: expected a number, got {v!r}", EXIT_USAGE)
+        out[n] = float(v)
+    return out
+
+
+def load_pose_file(path: Path) -> Pose:
+    """YAML ``{position: {x, y, z}, orientation: {x, y, z, w}}`` (or lists): the desired pose of
+    the tag frame in the camera optical frame (cdMo)."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise CliError(f"pose file {path}: {exc.strerror}", EXIT_USAGE) from None
+    except yaml.YAMLError as exc:
+        raise CliError(f"pose file {path}: not valid YAML ({exc})", EXIT_USAGE) from None
+    if isinstance(data, dict) and "pose" in data:
+        data = data["pose"]
+    if not isinstance(data, dict):
+        raise CliError(f"pose file {path}: expected a mapping with position and orientation", EXIT_USAGE)
+    for k in ("position", "orientation"):
+        if k not in data:
+            raise CliError(f"pose file {path}: {k}: missing", EXIT_USAGE)
+    p = _vec(data["position"], ("x", "y", "z"), f"pose file {path}: position")
+    q = _vec(data["orientation"], ("x", "y", "z", "w"), f"pose file {path}: orientation")
+    try:
+        return Pose(position=Vector3(**p), orientation=Quaternion(**q))
+    except ValidationError as exc:
+        raise CliError(f"pose file {path}: {exc.errors()[0]['msg']}", EXIT_USAGE) from None
+
+
+def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float,
+               pose_file: Path | None, tag_size: float | None, timeout: float | None,
+               tol_t: float | None, tol_r: float | None) -> Goal:
+    if family not in TAG_FAMILIES:
+        raise CliError(f"unknown tag family {family!r} (known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
+    pose = load_pose_file(pose_file) if pose_file else Pose(
+        position=Vector3(x=x, y=y, z=depth), orientation=yaw_quaternion(math.radians(yaw_deg)))
+    try:
+        return Goal(tag_id=tag, tag_family=family, pose=pose, tag_size=tag_size, timeout_s=timeout,
+                    tolerance_translation=tol_t, tolerance_rotation=tol_r)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise CliError(f"goal: {'.'.join(map(str, e['loc']))}: {e['msg']}", EXIT_USAGE) from None
+
+
+def result_json(res: Result) -> dict:
+    return {"type": "result", "goal_id": res.goal_id, "status": res.status,
+            "final_error": res.final_error, "final_error_rotation": res.final_error_rotation,
+            "duration_s": res.duration_s, "iterations": res.iterations, "message": res.message}
+
+
+def _fmt_fb(fb: Feedback) -> str:
+    e = fb.error
+    vis = "" if fb.tag_visible else " (tag not seen)"
+    return (f"{fb.phase:<10} |e| {fb.error_norm:.4f} m  xn {e.xn:+.3f} yn {e.yn:+.3f} an {e.an:+.3f} "
+            f"theta {math.degrees(e.theta):+6.1f} deg{vis}")
+
+
+class _Progress:
+    """Live error bar on stderr (a terminal), or one plain line per second (logs)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._live = None
+        self._e0: float | None = None
+        self._last = 0.0
+        if enabled and sys.stderr.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._live = Progress(TextColumn("[bold]{task.fields[phase]:<10}"), BarColumn(),
+                                  TextColumn("{task.fields[detail]}"), TimeElapsedColumn(),
+                                  console=Console(stderr=True))
+            self._task = self._live.add_task("servo", total=1.0, phase="SENT", detail="")
+            self._live.start()
+
+    def update(self, fb: Feedback) -> None:
+        if not self.enabled:
+            return
+        if self._e0 is None and fb.tag_visible and fb.error_norm > 0:
+            self._e0 = fb.error_norm
+        done = 0.0 if not self._e0 else max(0.0, min(1.0, 1.0 - fb.error_norm / self._e0))
+        if self._live is not None:
+            self._live.update(self._task, completed=done, phase=fb.phase, detail=_fmt_fb(fb)[11:])
+        elif time.monotonic() - self._last >= 1.0:
+            self._last = time.monotonic()
+            click.echo(f"t={fb.stamp:7.2f}s {_fmt_fb(fb)}", err=True)
+
+    def close(self) -> None:
+        if self._live is not None:
+            self._live.stop()
+            self._live = None
+
+
+def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout: float,
+             wall_timeout: float | None) -> int:
+    """Send, follow and report; returns the exit code."""
+    out = click.echo
+    progress = _Progress(enabled=not as_json)
+    ev: GoalEvent | None = None
+    try:
+        for ev in client.send(goal, server_timeout=server_timeout, wall_timeout=wall_timeout):
+            if ev.kind == "accepted":
+                assert ev.accepted is not None
+                if as_json:
+                    out(json.dumps({"type": "accepted", "goal_id": ev.accepted.goal_id,
+                                    "stamp": ev.accepted.stamp}))
+                else:
+                    click.echo(f"goal {ev.accepted.goal_id} accepted (tag {goal.tag_id})", err=True)
+            elif ev.kind == "feedback":
+                assert ev.feedback is not None
+                if as_json:
+                    out(json.dumps({"type": "feedback", **ev.feedback.model_dump(mode="json")}))
+                progress.update(ev.feedback)
+    except ServerUnavailable as exc:
+        progress.close()
+        raise NoServer(str(exc)) from None
+    except KeyboardInterrupt:
+        progress.close()
+        try:
+            resp = client.cancel(timeout=3)
+            click.echo(f"interrupted: {resp.message}", err=True)
+        except CallError as exc:
+            click.echo(f"interrupted; cancel failed: {exc}", err=True)
+        return STATUS_EXIT["CANCELED"]
+    finally:
+        progress.close()
+    if ev is None:
+        raise NoServer("no reply from the servo server")
+    if ev.kind == "rejected":
+        if as_json:
+            out(json.dumps({"type": "result", "status": "REJECTED", "message": ev.text,
+                            "final_error": None, "duration_s": 0.0}))
+        else:
+            click.echo(f"REJECTED: {ev.text}", err=True)
+        return STATUS_EXIT["REJECTED"]
+    if ev.kind in ("lost", "timeout"):
+        if as_json:
+            out(json.dumps({"type": "error", "kind": ev.kind, "message": ev.text}))
+        click.echo(f"ibvs: error: {ev.text}", err=True)
+        return EXIT_NO_SERVER
+    res = ev.result
+    assert res is not None
+    if as_json:
+        out(json.dumps(result_json(res)))
+    else:
+        out(f"{res.status}: {res.message}" if res.message else res.status)
+        out(f"  final error {res.final_error:.6f} m, {math.degrees(res.final_error_rotation):.3f} deg; "
+            f"{res.duration_s:.2f} s sim, {res.iterations} iterations")
+    return STATUS_EXIT[res.status]
+
+
+@click.group("task", help="Send, cancel and watch visual-servoing goals.")
+def command() -> None:
+    pass
+
+
+@command.command("send", epilog=EXIT_CODES_HELP)
+@click.option("--tag", "tag", type=int, required=True, help="AprilTag id to servo on.")
+@click.option("--family", default="36h11", show_default=True, help="AprilTag family.")
+@click.option("--depth", type=float, default=1.0, show_default=True,
+              help="Desired tag position along the optical axis (m): the height above the tag.")
+@click.option("--x", "x", type=float, default=0.0, show_default=True,
+              help="Desired tag position along the image x axis (m, camera frame).")
+@click.option("--y", "y", type=float, default=0.0, show_default=True,
+              help="Desired tag position along the image y axis (m, camera frame).")
+@click.option("--yaw", "yaw_deg", type=float, default=0.0, show_default=True,
+              help="Desired tag rotation about the optical axis (deg).")
+@click.option("--pose-file", type=click.Path(path_type=Path),
+              help="YAML with the full desired pose of the tag in the camera frame "
+                   "(position x,y,z; orientation quaternion x,y,z,w); overrides the flags above.")
+@click.option("--tag-size", type=float, default=None, help="Black-square size (m); default: server's.")
+@click.option("--timeout", "timeout", type=float, default=None, help="Goal timeout (sim s).")
+@click.option("--tol-translation", type=float, default=None, help="Translation tolerance (m).")
+@click.option("--tol-rotation", type=float, default=None, help="Rotation tolerance (rad).")
+@click.option("--server-timeout", type=float, default=10.0, show_default=True,
+              help="How long to wait for the servo server (wall s).")
+@click.option("--wall-timeout", type=float, default=None,
+              help="Give up after this many wall seconds (default from --timeout).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per line on stdout.")
+@bus_options
+def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float, pose_file: Path | None,
+         tag_size: float | None, timeout: float | None, tol_translation: float | None,
+         tol_rotation: float | None, server_timeout: float, wall_timeout: float | None, as_json: bool,
+         settings: BusSettings) -> None:
+    """Send a goal, show its progress, print the result."""
+    goal = build_goal(tag, family, depth, x, y, yaw_deg, pose_file, tag_size, timeout, tol_translation,
+                      tol_rotation)
+    with cli_node(settings) as node:
+        assert node.session is not None
+        code = run_goal(ActionClient(node.session, node.keys), goal, as_json=as_json,
+                        server_timeout=server_timeout, wall_timeout=wall_timeout)
+    sys.exit(code)
+
+
+@command.command("cancel")
+@click.option("--goal-id", default=None, help="Cancel only this goal (default: the active one).")
+@bus_options
+def cancel(goal_id: str | None, settings: BusSettings) -> None:
+    """Cancel the active goal (it ends CANCELED, the robot stops)."""
+    with cli_node(settings) as node:
+        assert node.session is not None
+        try:
+            resp = ActionClient(node.session, node.keys).cancel(goal_id)
+        except CallError as exc:
+            raise NoServer(str(exc)) from None
+    if not resp.ok:
+        raise CliError(resp.message or "nothing canceled", 1)
+    click.echo(f"canceled goal {resp.goal_id}")
+
+
+@command.command("status")
+@click.option("--json", "as_json", is_flag=True)
+@bus_options
+def status(as_json: bool, settings: BusSettings) -> None:
+    """The servo's current goal, phase and error."""
+    with cli_node(settings) as node:
+        assert node.session is not None
+        try:
+            st = ActionClient(node.session, node.keys).status()
+        except CallError as exc:
+            raise NoServer(str(exc)) from None
+    if as_json:
+        click.echo(st.model_dump_json())
+        return
+    if not st.active:
+        click.echo("idle")
+    else:
+        click.echo(f"goal {st.goal_id}: tag {st.goal.tag_id if st.goal else '?'}, phase {st.phase}")
+        if st.last_feedback:
+            click.echo("  " + _fmt_fb(st.last_feedback))
+    if st.last_result:
+        r = st.last_result
+        click.echo(f"last result: {r.status} ({r.message}) goal {r.goal_id}, error {r.final_error:.6f} m")

@@ -1,0 +1,42 @@
+"""Exit codes of the ``ibvs`` command and the one-line error that goes with them."""
+
+from __future__ import annotations
+
+import click
+
+EXIT_SUCCEEDED = 0
+EXIT_USAGE = 2
+EXIT_REJECTED = 3
+EXIT_ABORTED = 4
+EXIT_PREEMPTED = 5
+EXIT_CANCELED = 6
+EXIT_NO_SERVER = 7  # no server / server lost / timed out / router unreachable
+
+STATUS_EXIT = {
+    "SUCCEEDED": EXIT_SUCCEEDED,
+    "REJECTED": EXIT_REJECTED,
+    "ABORTED": EXIT_ABORTED,
+    "PREEMPTED": EXIT_PREEMPTED,
+    "CANCELED": EXIT_CANCELED,
+}
+
+EXIT_CODES_HELP = (
+    "Exit codes: 0 SUCCEEDED, 2 usage error, 3 REJECTED, 4 ABORTED, 5 PREEMPTED, 6 CANCELED, "
+    "7 no server / server lost / timed out."
+)
+
+
+class CliError(click.ClickException):
+    """One clear line on stderr (``ibvs: error: ...``) and a chosen exit code, no traceback."""
+
+    def __init__(self, message: str, exit_code: int = 1) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+    def show(self, file=None) -> None:  # noqa: ANN001 - click's signature
+        click.echo(f"ibvs: error: {self.format_message()}", err=True)
+
+
+class NoServer(CliError):
+    def __init__(self, message: str) -> None:
+        super().__init__(message, EXIT_NO_SERVER)
