@@ -1,0 +1,120 @@
+"""Downward camera: configuration, and intrinsics/mount DERIVED FROM THE COMPILED MODEL.
+
+The MJCF camera looks down with image-up = body +x (forward) and image-right = body -y
+(``xyaxes="0 -1 0 1 0 0"``). MuJoCo's camera frame is x right, y up, looking along -z; the
+optical frame (x right, y down, z forward) is ``R_body_opt = R_body_mjcam @ diag(1, -1, -1)``.
+Intrinsics (OpenCV pixel-centre convention): ``fx = fy = (H/2) / tan(fovy/2)``,
+``cx = W/2 - 0.5``, ``cy = H/2 - 0.5``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from schemas import CameraInfo, Header, Pose, Quaternion, Vector3
+
+CAMERA_NAME = "downward"
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """What the user chooses; everything else is computed from the compiled model."""
+
+    width: int = 640
+    height: int = 480
+    fov_deg: float = 100.0  # horizontal field of view (hector's downward_cam)
+    rate_hz: float = 30.0
+    mount_z: float = -0.035  # optical centre below the body centre, m (body frame)
+    znear: float = 0.01  # m; the near clip plane
+
+    def __post_init__(self) -> None:
+        if not (8 <= self.width <= 8192 and 8 <= self.height <= 8192):
+            raise ValueError(f"camera size {self.width}x{self.height}: each side must be in 8..8192")
+        if not (1.0 <= self.fov_deg <= 170.0):
+            raise ValueError(f"fov {self.fov_deg} deg: must be in 1..170")
+        if not (0.1 <= self.rate_hz <= 1000.0):
+            raise ValueError(f"camera rate {self.rate_hz} Hz: must be in 0.1..1000")
+
+    @property
+    def fovy_deg(self) -> float:
+        """Vertical fov from the horizontal one and the aspect ratio (MuJoCo takes fovy)."""
+        t = math.tan(math.radians(self.fov_deg) / 2) * self.height / self.width
+        return math.degrees(2 * math.atan(t))
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+def quat_wxyz_to_mat(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, dtype=float))
+    return m.reshape(3, 3)
+
+
+def mat_to_quat_xyzw(r: np.ndarray) -> Quaternion:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).reshape(9))
+    return Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0]))
+
+
+OPT_FROM_MJCAM = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole model and mount read back from the compiled model (never typed twice)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    t_body_cam: tuple[float, float, float]  # optical centre in the body frame, m
+    r_body_opt: tuple[tuple[float, float, float], ...]  # optical axes (columns) in the body frame
+    rate_hz: float
+
+    @classmethod
+    def from_model(cls, model: mujoco.MjModel, cfg: CameraConfig, name: str = CAMERA_NAME) -> CameraModel:
+        cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if cid < 0:
+            raise ValueError(f"no camera {name!r} in the model")
+        fovy = math.radians(float(model.cam_fovy[cid]))
+        f = (cfg.height / 2) / math.tan(fovy / 2)
+        r_body_mjcam = quat_wxyz_to_mat(model.cam_quat[cid])
+        r_body_opt = r_body_mjcam @ OPT_FROM_MJCAM
+        return cls(width=cfg.width, height=cfg.height, fx=f, fy=f, cx=cfg.width / 2 - 0.5,
+                   cy=cfg.height / 2 - 0.5,
+                   t_body_cam=tuple(float(v) for v in model.cam_pos[cid]),  # type: ignore[arg-type]
+                   r_body_opt=tuple(tuple(float(v) for v in row) for row in r_body_opt),
+                   rate_hz=cfg.rate_hz)
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the usual name
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def R_body_opt(self) -> np.ndarray:  # noqa: N802
+        return np.array(self.r_body_opt)
+
+    def mount(self) -> Pose:
+        t = self.t_body_cam
+        return Pose(position=Vector3(x=t[0], y=t[1], z=t[2]), orientation=mat_to_quat_xyzw(self.R_body_opt))
+
+    def camera_info(self, stamp: float = 0.0, seq: int = 0) -> CameraInfo:
+        return CameraInfo(header=Header(stamp=stamp, seq=seq, frame_id="camera_optical"),
+                          width=self.width, height=self.height, fx=self.fx, fy=self.fy, cx=self.cx,
+                          cy=self.cy, distortion=[0.0] * 5, mount=self.mount(), rate_hz=self.rate_hz)
+
+    def project(self, p_world: np.ndarray, r_world_body: np.ndarray, p_world_body: np.ndarray) -> np.ndarray:
+        """Pinhole projection of world points (N x 3) to pixels (N x 2) for a body pose."""
+        r_world_opt = r_world_body @ self.R_body_opt
+        p_world_cam = p_world_body + r_world_body @ np.array(self.t_body_cam)
+        p_opt = (np.asarray(p_world, dtype=float) - p_world_cam) @ r_world_opt  # = R^T (p - t)
+        uv = p_opt[:, :2] / p_opt[:, 2:3]
+        return np.column_stack([self.fx * uv[:, 0] + self.cx, self.fy * uv[:, 1] + self.cy])

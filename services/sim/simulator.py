@@ -1,0 +1,403 @@
+"""The simulator without any bus: MuJoCo physics + low-level controller + rendered camera.
+
+Drive it in-process (tests, benchmarks, flight experiments)::
+
+    sim = Simulator(camera=CameraConfig(width=640, height=480), seed=0)
+    sim.reset(-0.9, -0.5, 2.0, math.radians(18))
+    frame = sim.frame()                       # frame at the reset state (Image, Imu, State)
+    for _ in range(300):
+        cmd = my_controller(frame.image)      # a schemas.Twist, body FLU; or None = keep the last
+        frame = sim.step_to_next_frame(cmd)   # physics to the next camera time, then render
+    sim.close()
+
+Time: ``sim.time`` is the sim clock (s), used in every header; it never goes backwards (a reset
+jumps it forward by one camera period) and frame seqs never restart. The physics timestep divides
+the camera period exactly (``sim.dt``, ``sim.steps_per_frame``), frames fall on physics steps.
+The Renderer's EGL context is bound to the creating thread: use a Simulator from one thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import mujoco
+import numpy as np
+
+from schemas import CameraInfo, Header, Image, Imu, Pose, Quaternion, State, Twist, Vector3, WorldInfo
+from services.sim.camera import CameraConfig, CameraModel, mat_to_quat_xyzw
+from services.sim.control import GRAVITY, Controller, ControllerGains
+from services.sim.disturbances import Disturbances, Gusts, add_noise
+from services.sim.model import (
+    BODY_NAME,
+    ROBOT_GEOM_GROUP,
+    TAG_GEOM_PREFIX,
+    QuadParams,
+    build_model,
+    physics_timestep,
+)
+from services.sim.world import World, load_world
+
+log = logging.getLogger("ibvs.sim")
+
+# Command limits: anything beyond is rejected (hector's yaw-rate limit is 3.14 rad/s).
+MAX_SPEED = 5.0  # m/s, norm of the linear command
+MAX_YAW_RATE = 3.14  # rad/s
+WATCHDOG_S = 0.5  # sim seconds without a valid command -> hover
+# Reset bounds: the body must be above ground and over the 120 m ground plane.
+RESET_Z_MIN = 0.05
+RESET_Z_MAX = 50.0
+RESET_XY_MAX = 50.0
+
+
+@dataclass
+class SimStats:
+    frames: int = 0
+    physics_steps: int = 0
+    commands_accepted: int = 0
+    commands_rejected: int = 0
+    watchdog_trips: int = 0
+    resets: int = 0
+
+
+@dataclass
+class Frame:
+    """One camera frame and the samples published since the previous one."""
+
+    image: Image
+    imu: Imu  # at the frame's exact stamp
+    state: State  # at the frame's exact stamp
+    pixels: np.ndarray  # the same image as a (H, W) uint8 array
+    imu_samples: list[Imu] = field(default_factory=list)  # between the frames, stamps < frame
+    state_samples: list[State] = field(default_factory=list)
+
+    @property
+    def seq(self) -> int:
+        return self.image.header.seq
+
+    @property
+    def stamp(self) -> float:
+        return self.image.header.stamp
+
+
+def check_command(cmd: Twist) -> str | None:
+    """Why a (decoded, hence finite) command is unacceptable, or None."""
+    v = cmd.linear
+    speed = math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
+    if speed > MAX_SPEED:
+        return f"linear speed {speed:.3g} m/s exceeds {MAX_SPEED} m/s"
+    if abs(cmd.angular.z) > MAX_YAW_RATE:
+        return f"yaw rate {cmd.angular.z:.3g} rad/s exceeds {MAX_YAW_RATE} rad/s"
+    return None
+
+
+def check_pose(x: float, y: float, z: float, yaw: float) -> str | None:
+    """Why a reset pose is invalid, or None."""
+    for name, val in (("x", x), ("y", y), ("z", z), ("yaw", yaw)):
+        if not isinstance(val, (int, float)) or not math.isfinite(val):
+            return f"{name} must be a finite number, got {val!r}"
+    if z < RESET_Z_MIN:
+        return f"z = {z} m is below ground (minimum {RESET_Z_MIN} m)"
+    if z > RESET_Z_MAX:
+        return f"z = {z} m is above the {RESET_Z_MAX} m ceiling"
+    if abs(x) > RESET_XY_MAX or abs(y) > RESET_XY_MAX:
+        return f"(x, y) = ({x}, {y}) m is off the ground plane (|x|, |y| <= {RESET_XY_MAX} m)"
+    return None
+
+
+class Simulator:
+    """Physics, controller and camera. See the module docstring for a usage example.
+
+    ``render=False`` skips the Renderer (controller tests, physics benchmarks): ``frame()`` then
+    returns a black image.
+    """
+
+    def __init__(self, world: World | None = None, camera: CameraConfig | None = None,
+                 disturbances: Disturbances | None = None, gains: ControllerGains | None = None,
+                 quad: QuadParams | None = None, seed: int = 0, dt_max: float = 0.002,
+                 imu_rate_hz: float = 100.0, state_rate_hz: float = 50.0,
+                 start: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0),
+                 render: bool = True) -> None:
+        self.world = world if world is not None else load_world()
+        self.camera = camera or CameraConfig()
+        self.disturbances = disturbances or Disturbances()
+        self.quad = quad or QuadParams()
+        self.seed = int(seed)
+        tag_ids = {t.id for t in self.world.tags}
+        for h in self.disturbances.hide:
+            if h.tag_id not in tag_ids:
+                raise ValueError(f"hide-tag: no tag {h.tag_id} in the world (tags {sorted(tag_ids)})")
+        self.dt, self.steps_per_frame = physics_timestep(self.camera.rate_hz, dt_max)
+        # imu >= imu_rate_hz and state >= state_rate_hz, on whole physics steps
+        self.imu_every = max(1, math.floor(1.0 / (imu_rate_hz * self.dt) + 1e-9))
+        self.state_every = max(1, math.floor(1.0 / (state_rate_hz * self.dt) + 1e-9))
+        self.model, self.xml = build_model(self.world, self.camera, self.quad, self.dt)
+        self.data = mujoco.MjData(self.model)
+        self.cam = CameraModel.from_model(self.model, self.camera)
+        self.controller = Controller(quad=self.quad, gains=gains or ControllerGains())
+        self.stats = SimStats()
+        self._body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, BODY_NAME)
+        self._cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "downward")
+        self._tag_geom = {t.id: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM,
+                                                  f"{TAG_GEOM_PREFIX}{t.id}") for t in self.world.tags}
+        self._t_body_cam = np.array(self.cam.t_body_cam)
+        self._r_body_opt = self.cam.R_body_opt
+        self._renderer: mujoco.Renderer | None = None
+        self._scene_opt = mujoco.MjvOption()
+        self._scene_opt.geomgroup[ROBOT_GEOM_GROUP] = 0  # the camera does not see the airframe
+        if render:
+            self._renderer = mujoco.Renderer(self.model, self.camera.height, self.camera.width)
+        self._rgb = np.zeros((self.camera.height, self.camera.width, 3), np.uint8)
+        self._gray = np.zeros((self.camera.height, self.camera.width), np.uint8)
+        self._wind_on = self.disturbances.wind.enabled
+        # episode state
+        self.episode = -1
+        self.frame_seq = -1  # seq of the last frame; monotonic over the whole process
+        self._imu_seq = 0
+        self._state_seq = 0
+        self._t0 = 0.0
+        self._n = 0
+        self._cmd = (0.0, 0.0, 0.0, 0.0)
+        self._last_cmd_t = 0.0
+        self._watchdog = False
+        self.reset(*start, _first=True)
+
+    # -- clock ------------------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Sim time, s (monotonic over the process)."""
+        return self._t0 + self._n * self.dt
+
+    @property
+    def episode_time(self) -> float:
+        return self._n * self.dt
+
+    @property
+    def step_index(self) -> int:
+        """Physics steps since the episode began."""
+        return self._n
+
+    @property
+    def frame_period(self) -> float:
+        return self.steps_per_frame * self.dt
+
+    @property
+    def watchdog_active(self) -> bool:
+        return self._watchdog
+
+    # -- episode ----------------------------------------------------------------------------------
+    def reset(self, x: float, y: float, z: float, yaw: float = 0.0, *, _first: bool = False) -> float:
+        """Put the body at (x, y, z) m, world, with ``yaw`` rad, at rest; reset the controller,
+        the watchdog and the disturbances' random generators; start a new episode. Raises
+        ValueError for an invalid pose. Deterministic (mj_resetData, then the pose). Returns the
+        new sim time."""
+        why = check_pose(x, y, z, yaw)
+        if why is not None:
+            raise ValueError(why)
+        if not _first:
+            self._t0 = self.time + self.frame_period  # the clock never goes backwards
+            self.stats.resets += 1
+        self._n = 0
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[0:3] = (x, y, z)
+        d.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        self.controller.reset()
+        self._cmd = (0.0, 0.0, 0.0, 0.0)
+        self._last_cmd_t = self.time
+        self._watchdog = False
+        self._watchdog_logged = False
+        self._gusts = Gusts(self.disturbances.wind, self.seed)
+        self._noise_rng = np.random.default_rng(self.seed)
+        self.episode += 1
+        return self.time
+
+    # -- commands ---------------------------------------------------------------------------------
+    def command(self, cmd: Twist) -> bool:
+        """Apply a velocity command (body FLU) from now on. Returns False (and counts it) when
+        it is beyond the limits: it then never reaches the physics."""
+        why = check_command(cmd)
+        if why is not None:
+            self.stats.commands_rejected += 1
+            log.debug("command rejected: %s", why)
+            return False
+        self._cmd = (cmd.linear.x, cmd.linear.y, cmd.linear.z, cmd.angular.z)
+        self._last_cmd_t = self.time
+        if self._watchdog:
+            log.info("command received: watchdog released at t=%.3f", self.time)
+        self._watchdog = False
+        self.stats.commands_accepted += 1
+        return True
+
+    @property
+    def current_command(self) -> tuple[float, float, float, float]:
+        """(vx, vy, vz, wz) body FLU actually tracked (zero while the watchdog holds)."""
+        return (0.0, 0.0, 0.0, 0.0) if self._watchdog else self._cmd
+
+    # -- physics ----------------------------------------------------------------------------------
+    def _physics_step(self) -> None:
+        m, d = self.model, self.data
+        if not self._watchdog and self.time - self._last_cmd_t > WATCHDOG_S + 1e-9:
+            self._watchdog = True
+            self.stats.watchdog_trips += 1
+            if not self._watchdog_logged:
+                self._watchdog_logged = True
+                log.warning("watchdog: no valid cmd_vel for %.1f s (t=%.3f, episode %d): hovering",
+                            WATCHDOG_S, self.time, self.episode)
+        vx, vy, vz, wz = (0.0, 0.0, 0.0, 0.0) if self._watchdog else self._cmd
+        qp = d.qpos.tolist()
+        qv = d.qvel.tolist()
+        f = self.controller.update((vx, vy, vz), wz, (qp[3], qp[4], qp[5], qp[6]),
+                                   (qv[0], qv[1], qv[2]), (qv[3], qv[4], qv[5]), self.dt)
+        d.ctrl[:] = f
+        if self._wind_on:
+            w = self._gusts.step(self.dt)
+            c = self.disturbances.wind.drag_coef
+            d.xfrc_applied[self._body, 0:3] = (c * (w[0] - qv[0]), c * (w[1] - qv[1]), c * (w[2] - qv[2]))
+        mujoco.mj_step(m, d)
+        self._n += 1
+        self.stats.physics_steps += 1
+
+    def next_frame_step(self) -> int:
+        """Episode step index of the next camera frame."""
+        return (self._n // self.steps_per_frame + 1) * self.steps_per_frame
+
+    def is_frame_step(self) -> bool:
+        return self._n % self.steps_per_frame == 0
+
+    def advance(self, target_step: int, emit: Callable[[Imu | State], None] | None = None) -> None:
+        """Step the physics up to episode step ``target_step``, calling ``emit`` with every imu
+        and state sample due on the way (not with those at a frame step: :meth:`frame` makes
+        them)."""
+        spf, ie, se = self.steps_per_frame, self.imu_every, self.state_every
+        while self._n < target_step:
+            self._physics_step()
+            n = self._n
+            if emit is not None and n % spf != 0:
+                if n % ie == 0:
+                    emit(self.imu())
+                if n % se == 0:
+                    emit(self.state())
+
+    def step_to_next_frame(self, cmd: Twist | None = None) -> Frame:
+        """Apply ``cmd`` (None: keep the last), step to the next camera time, render."""
+        if cmd is not None:
+            self.command(cmd)
+        imus: list[Imu] = []
+        states: list[State] = []
+
+        def emit(msg: Imu | State) -> None:
+            (imus if isinstance(msg, Imu) else states).append(msg)
+
+        self.advance(self.next_frame_step(), emit)
+        fr = self.frame()
+        fr.imu_samples, fr.state_samples = imus, states
+        return fr
+
+    # -- sensors ----------------------------------------------------------------------------------
+    def imu(self) -> Imu:
+        """Attitude, body rates and specific force at the current step (sim-time stamp)."""
+        d = self.data
+        qw, qx, qy, qz = d.qpos[3:7].tolist()
+        wx, wy, wz = d.qvel[3:6].tolist()
+        # specific force = R^T (a - g), with a the last step's acceleration (world)
+        ax, ay, az = d.qacc[0:3].tolist()
+        r = np.zeros(9)
+        mujoco.mju_quat2Mat(r, d.qpos[3:7])
+        f_world = np.array([ax, ay, az + GRAVITY])
+        f_body = r.reshape(3, 3).T @ f_world
+        self._imu_seq += 1
+        return Imu(header=Header(stamp=self.time, seq=self._imu_seq, frame_id="body"),
+                   orientation=Quaternion(x=qx, y=qy, z=qz, w=qw),
+                   angular_velocity=Vector3(x=wx, y=wy, z=wz),
+                   linear_acceleration=Vector3(x=float(f_body[0]), y=float(f_body[1]), z=float(f_body[2])))
+
+    def body_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_world_body (3,), R_world_body (3, 3)) at the current step."""
+        d = self.data
+        r = np.zeros(9)
+        mujoco.mju_quat2Mat(r, d.qpos[3:7])
+        return d.qpos[0:3].copy(), r.reshape(3, 3)
+
+    def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_world_cam, R_world_opt): optical-frame pose in the world, from the body pose and
+        the mount (exact at the current step)."""
+        p, r = self.body_pose()
+        return p + r @ self._t_body_cam, r @ self._r_body_opt
+
+    def state(self) -> State:
+        """Ground truth at the current step. For tests, recorders and plots only."""
+        d = self.data
+        x, y, z, qw, qx, qy, qz = d.qpos[0:7].tolist()
+        vx, vy, vz, wx, wy, wz = d.qvel[0:6].tolist()
+        p_cam, r_cam = self.camera_pose()
+        self._state_seq += 1
+        return State(header=Header(stamp=self.time, seq=self._state_seq, frame_id="world"),
+                     body=Pose(position=Vector3(x=x, y=y, z=z),
+                               orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
+                     linear_velocity=Vector3(x=vx, y=vy, z=vz),
+                     angular_velocity=Vector3(x=wx, y=wy, z=wz),
+                     camera=Pose(position=Vector3(x=float(p_cam[0]), y=float(p_cam[1]), z=float(p_cam[2])),
+                                 orientation=mat_to_quat_xyzw(r_cam)))
+
+    def hidden_tags(self) -> list[int]:
+        t = self.episode_time
+        return [h.tag_id for h in self.disturbances.hide if h.active(t)]
+
+    def render(self) -> np.ndarray:
+        """The camera image at the current step: (H, W) uint8, row 0 = top. Camera noise is
+        applied when configured. No side effect on the physics."""
+        if self._renderer is None:
+            self._gray[:] = 0
+            return self._gray.copy()
+        m, d = self.model, self.data
+        mujoco.mj_forward(m, d)  # kinematics of the CURRENT state (mj_step leaves them one step old)
+        r = self._renderer
+        r.update_scene(d, camera=self._cam_id, scene_option=self._scene_opt)
+        hidden = self.hidden_tags()
+        if hidden:
+            gids = {self._tag_geom[i] for i in hidden}
+            scn = r.scene
+            for i in range(scn.ngeom):
+                g = scn.geoms[i]
+                if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
+                    g.rgba[3] = 0.0
+        r.render(out=self._rgb)
+        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._gray)
+        sigma = self.disturbances.camera_noise_sigma
+        if sigma > 0.0:
+            return add_noise(self._gray, sigma, self._noise_rng)
+        return self._gray.copy()
+
+    def frame(self) -> Frame:
+        """Render a camera frame at the current step, with the imu and state at its exact stamp.
+        Takes the next frame seq."""
+        pixels = self.render()
+        self.frame_seq += 1
+        self.stats.frames += 1
+        hdr = Header(stamp=self.time, seq=self.frame_seq, frame_id="camera_optical")
+        img = Image(header=hdr, width=self.camera.width, height=self.camera.height, data=pixels.tobytes())
+        return Frame(image=img, imu=self.imu(), state=self.state(), pixels=pixels)
+
+    # -- descriptions -----------------------------------------------------------------------------
+    def camera_info(self) -> CameraInfo:
+        return self.cam.camera_info(stamp=self.time)
+
+    def world_info(self) -> WorldInfo:
+        return self.world.info()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> Simulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,49 @@
+"""AprilTag 36h11 textures, generated at start from OpenCV's dictionary (no binary assets).
+
+OpenCV's ``generateImageMarker`` images are the official AprilTag images rotated 180 degrees
+(checked against the AprilTag C library: it reads the rotated image as upright). The textures
+here are the OFFICIAL images, so OpenCV's detector reports, for a tag seen upright, its corners
+starting at the official bottom-right: ``opencv_corners[i] == official_corners[(i + 2) % 4]``
+(see :data:`OPENCV_TO_OFFICIAL_SHIFT`).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from services.sim.world import TAG_CELLS_BLACK, TAG_CELLS_TOTAL
+
+OPENCV_TO_OFFICIAL_SHIFT = 2
+"""``official = np.roll(opencv_corners, -2, axis=0)``... i.e. opencv index i is official index
+(i + 2) % 4, for corners in TL, TR, BR, BL order."""
+
+DEFAULT_CELL_PX = 40  # texture pixels per tag cell: 400x400 px per tag, sharp at 1 m altitude
+
+_DICTS = {"36h11": cv2.aruco.DICT_APRILTAG_36h11}
+
+
+def official_tag_image(tag_id: int, family: str = "36h11", cell_px: int = DEFAULT_CELL_PX) -> np.ndarray:
+    """The official print of a tag: 10x10 cells (8x8 black-bordered code plus a 1-cell white
+    margin), ``cell_px`` pixels per cell, uint8 gray, row 0 = top of the print."""
+    if family not in _DICTS:
+        raise ValueError(f"family {family!r}: only {sorted(_DICTS)} supported")
+    d = cv2.aruco.getPredefinedDictionary(_DICTS[family])
+    black = cv2.aruco.generateImageMarker(d, tag_id, TAG_CELLS_BLACK * cell_px, borderBits=1)
+    official = np.rot90(black, 2)  # OpenCV's marker images are the official ones rotated 180 deg
+    margin = (TAG_CELLS_TOTAL - TAG_CELLS_BLACK) // 2 * cell_px
+    return np.pad(official, margin, mode="constant", constant_values=255)
+
+
+def tag_texture_png(tag_id: int, family: str = "36h11", cell_px: int = DEFAULT_CELL_PX) -> bytes:
+    """PNG bytes of :func:`official_tag_image` (RGB, as MuJoCo textures want)."""
+    img = official_tag_image(tag_id, family, cell_px)
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def opencv_to_official(corners: np.ndarray) -> np.ndarray:
+    """Reorder OpenCV-detected corners (4x2) into the official TL, TR, BR, BL order."""
+    return np.roll(np.asarray(corners), -OPENCV_TO_OFFICIAL_SHIFT, axis=0)
