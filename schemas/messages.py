@@ -324,6 +324,10 @@ class WorldRequest(Msg):
     pass
 
 
+class CameraInfoRequest(Msg):
+    """Empty request of the ``camera/info`` queryable (late joiners get the intrinsics)."""
+
+
 class TagInfo(Msg):
     id: int = Field(ge=0)
     family: TagFamily = "36h11"
@@ -350,5 +354,5 @@ ALL_MESSAGES: tuple[type[Msg], ...] = (
     Header, Vector3, Quaternion, Pose, Point2, Image, CameraInfo, Imu, State, TagDetection,
     TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result, GoalReply,
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
-    ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
+    ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply, CameraInfoRequest,
 )
