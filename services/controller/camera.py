@@ -1,0 +1,50 @@
+"""The camera as the controller sees it: pinhole intrinsics and the mount, from ``camera/info``.
+
+Never hard-code the mount: it is whatever :class:`schemas.CameraInfo` says.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from schemas import CameraInfo
+
+from .geometry import Mat3, Vec3, quat_to_matrix
+
+Point = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class CameraModel:
+    """Intrinsics (pixels, OpenCV pixel-centre convention) and the mount: ``R_body_cam`` and
+    ``t_body_cam`` are the pose of the camera optical frame in the body FLU frame
+    (p_body = R_body_cam p_cam + t_body_cam)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    R_body_cam: Mat3
+    t_body_cam: Vec3
+
+    @classmethod
+    def from_info(cls, info: CameraInfo) -> CameraModel:
+        q = info.mount.orientation
+        p = info.mount.position
+        return cls(width=info.width, height=info.height, fx=info.fx, fy=info.fy, cx=info.cx,
+                   cy=info.cy, R_body_cam=quat_to_matrix(q.x, q.y, q.z, q.w),
+                   t_body_cam=(p.x, p.y, p.z))
+
+    def normalize(self, u: float, v: float) -> Point:
+        """Pixel -> normalized image coordinates x = (u - cx)/fx, y = (v - cy)/fy (thesis eq. 2.6)."""
+        return ((u - self.cx) / self.fx, (v - self.cy) / self.fy)
+
+    def to_pixel(self, x: float, y: float) -> Point:
+        return (self.fx * x + self.cx, self.fy * y + self.cy)
+
+    def inside(self, u: float, v: float, margin_px: float = 0.0) -> bool:
+        """True when pixel (u, v) lies in the image, at least ``margin_px`` from every border."""
+        return (margin_px - 0.5 <= u <= self.width - 0.5 - margin_px
+                and margin_px - 0.5 <= v <= self.height - 0.5 - margin_px)

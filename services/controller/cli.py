@@ -1,0 +1,36 @@
+"""``ibvs controller [--params FILE | --profile default|thesis]``."""
+
+from __future__ import annotations
+
+import logging
+
+import click
+
+from services.common.bus import BusSettings, Node
+from services.common.cli_options import bus_options
+
+from .params import ParamError, Params
+
+log = logging.getLogger("ibvs.controller")
+
+
+@click.command("controller")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="Parameter YAML (flat keys as in the thesis' params.yaml); overrides --profile.")
+@click.option("--profile", default="default", show_default=True,
+              help="Built-in parameter profile: default (tuned) or thesis (the thesis' values).")
+@bus_options
+def command(params_file: str | None, profile: str, settings: BusSettings) -> None:
+    """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
+
+    Environment overrides: IBVS_CTRL_<KEY> (key upper-cased, '/' -> '_'), e.g. IBVS_CTRL_K_P=1.2.
+    """
+    try:
+        params = Params.load(params_file, profile=profile)
+    except ParamError as exc:
+        raise click.BadParameter(str(exc)) from None
+    from .server import ControllerService
+
+    with Node("controller", settings) as node:
+        ControllerService(node, params).run()
+    log.info("controller stopped")

@@ -1,0 +1,267 @@
+"""Controller parameters: the thesis' ``params.yaml`` (listing 5.5) keys, plus ours.
+
+Sources, later wins: the built-in defaults below < a profile or ``--params FILE`` (flat YAML,
+keys exactly as listed here, the thesis' slashes kept) < environment variables
+``IBVS_CTRL_<KEY>`` (key upper-cased, '/' -> '_', e.g. ``IBVS_CTRL_K_P=1.0``,
+``IBVS_CTRL_LAMBDA_ZERO=1.5``; values parsed as YAML scalars) < runtime ``servo/params`` sets.
+
+Every value is validated (type and range) and unknown keys are rejected with the reason.
+
+Clocks: every ``*_timeout``/``lost_hold`` is SIMULATION seconds (frame stamps), except
+``stale_zero_s`` and ``stale_timeout`` which are WALL seconds (the input watchdog must work when
+the sim clock itself stopped).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .law import Gains
+
+PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
+ENV_PREFIX = "IBVS_CTRL_"
+
+
+class ParamError(ValueError):
+    """A parameter file, environment variable or runtime set was rejected; the text says why."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    kind: str  # "float", "int", "bool", "str", "sizes"
+    default: Any
+    help: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple[str, ...] = ()
+
+
+def _f(default: float, help: str, lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False) -> Spec:
+    return Spec("float", default, help, lo, hi, lo_open)
+
+
+SPECS: dict[str, Spec] = {
+    # -- thesis listing 5.5 -----------------------------------------------------------------------
+    "depth": _f(1.0, "thesis' default depth, m; kept for the listing: Z* comes from the goal pose "
+                "and is used only as the depth estimate of the interaction matrix in feedback",
+                0.0, 100.0, True),
+    "use_adapt_lambda": Spec("bool", True, "adaptive gain (ViSP vpAdaptiveGain) instead of lambda/lambda"),
+    "lambda/lambda": _f(1.0, "constant visual gain when use_adapt_lambda is false, 1/s", 0.0, 100.0, True),
+    "lambda/zero": _f(1.2, "adaptive gain at zero error (l0)", 0.0, 100.0, True),
+    "lambda/inf": _f(0.4, "adaptive gain for large errors (linf)", 0.0, 100.0, True),
+    "lambda/slope": _f(5.0, "slope of the adaptive gain at zero error (l0')", 0.0, 1000.0),
+    "lambda/w": _f(0.25, "yaw gain: wz = lambda/w * e_theta, 1/s", 0.0, 100.0, True),
+    "tol/error/translation": _f(1e-5, "success: |(e_xn, e_yn, e_an)| below this, m", 0.0, 1.0, True),
+    "tol/error/rotation": _f(5e-3, "success: |e_theta| below this, rad", 0.0, 1.0, True),
+    "rate": _f(20.0, "control law rate cap, Hz of SIM time (every frame is still answered; between "
+               "updates the last command is repeated); the mean update rate equals it when the camera "
+               "is faster", 0.1, 1000.0),
+    "k/p": _f(0.8, "PID proportional gain (times lambda)", 0.0, 100.0),
+    "k/i": _f(0.005, "PID integral gain (times lambda), 1/s", 0.0, 100.0),
+    "k/d": _f(0.001, "PID derivative gain (times lambda), s", 0.0, 100.0),
+    # -- ours -------------------------------------------------------------------------------------
+    "k/i_max": _f(0.05, "anti-windup: bound on |k/i * integral|, m", 0.0, 10.0),
+    "lambda/w_i": _f(0.0, "yaw integral gain, 1/s^2", 0.0, 100.0),
+    "lambda/w_d": _f(0.0, "yaw derivative gain", 0.0, 100.0),
+    "v_max": _f(0.2, "linear speed cap, m/s (vector scaled)", 0.0, 10.0, True),
+    "w_max": _f(0.2, "yaw rate cap, rad/s", 0.0, 10.0, True),
+    "tag_size": _f(0.2, "black-square edge of every tag, m (goal.tag_size overrides)", 0.0, 10.0, True),
+    "tag_sizes": Spec("sizes", {}, "per-id sizes, m: {\"18\": 0.2}; overrides tag_size"),
+    "attitude_compensation": Spec("bool", True, "rotate points onto a virtual level camera by the "
+                                  "IMU roll/pitch at the frame's stamp"),
+    "cmd_frame": Spec("str", "body", "with attitude compensation: 'body' rotates the level command "
+                      "into the tilted body frame; 'heading' publishes it in the heading frame",
+                      choices=("body", "heading")),
+    "imu_wait_s": _f(0.02, "WALL s to wait for the IMU sample of a frame's stamp before using the "
+                     "nearest one", 0.0, 1.0),
+    "imu_max_age": _f(0.05, "SIM s: an IMU sample further than this from the frame is not used",
+                      0.0, 10.0),
+    "success_frames": Spec("int", 5, "tolerances must hold this many consecutive frames", 1, 10000),
+    "goal_timeout": _f(120.0, "SIM s, used when the goal gives no timeout_s", 0.0, 1e6, True),
+    "acquire_timeout": _f(5.0, "SIM s without ever seeing the tag after acceptance -> ABORTED",
+                          0.0, 1e6, True),
+    "lost_hold": _f(0.5, "SIM s: tag missing this long while servoing -> SEARCHING (hold before)",
+                    0.0, 1e6),
+    "lost_timeout": _f(10.0, "SIM s: tag missing this long -> ABORTED 'target lost'", 0.0, 1e6, True),
+    "search/speed": _f(0.1, "SEARCHING: horizontal speed back toward the last-seen tag, m/s", 0.0, 10.0),
+    "search/climb": _f(0.05, "SEARCHING: climb rate, m/s", 0.0, 10.0),
+    "search/max_climb": _f(1.0, "SEARCHING: climb at most this much, m", 0.0, 100.0),
+    "stale_zero_s": _f(0.3, "WALL s without tags -> zero cmd_vel on a timer", 0.01, 60.0),
+    "stale_timeout": _f(5.0, "WALL s without tags while a goal runs -> ABORTED", 0.0, 1e6, True),
+    "feedback_rate": _f(30.0, "max Feedback replies per WALL second on the goal stream (0 = all)",
+                        0.0, 1e4),
+    "image_margin_px": _f(5.0, "goal validation: desired tag corners this far inside the image, px",
+                          0.0, 1000.0),
+    "min_depth": _f(0.3, "goal validation: min desired depth, m", 0.0, 100.0, True),
+    "max_depth": _f(10.0, "goal validation: max desired depth, m", 0.0, 1000.0, True),
+    "max_goal_tilt_deg": _f(2.0, "goal validation: max tilt of the tag plane to the image plane, deg",
+                            0.0, 90.0),
+}
+
+THESIS_KEYS = ("depth", "use_adapt_lambda", "lambda/lambda", "lambda/zero", "lambda/inf", "lambda/slope",
+               "lambda/w", "tol/error/translation", "tol/error/rotation", "rate", "k/p", "k/i", "k/d")
+
+
+def env_name(key: str) -> str:
+    return ENV_PREFIX + key.upper().replace("/", "_")
+
+
+_ENV_TO_KEY = {env_name(k): k for k in SPECS}
+assert len(_ENV_TO_KEY) == len(SPECS), "two parameter keys map to one environment variable"
+
+
+def _check(key: str, value: Any) -> Any:
+    """The value converted to the key's type, or ParamError saying why."""
+    spec = SPECS.get(key)
+    if spec is None:
+        raise ParamError(f"unknown parameter {key!r} (known: {', '.join(sorted(SPECS))})")
+    k = spec.kind
+    if k == "bool":
+        if not isinstance(value, bool):
+            raise ParamError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if k == "str":
+        if not isinstance(value, str) or (spec.choices and value not in spec.choices):
+            raise ParamError(f"{key}: expected one of {', '.join(spec.choices)}, got {value!r}")
+        return value
+    if k == "sizes":
+        if not isinstance(value, Mapping):
+            raise ParamError(f"{key}: expected a mapping tag id -> size in m, got {value!r}")
+        out: dict[str, float] = {}
+        for tid, size in value.items():
+            try:
+                tid_i = int(tid)
+            except (TypeError, ValueError):
+                raise ParamError(f"{key}: tag id {tid!r} is not an integer") from None
+            if tid_i < 0:
+                raise ParamError(f"{key}: tag id {tid_i} is negative")
+            if isinstance(size, bool) or not isinstance(size, int | float) or not math.isfinite(size) \
+                    or size <= 0:
+                raise ParamError(f"{key}: size of tag {tid_i} must be a positive number of m, got {size!r}")
+            out[str(tid_i)] = float(size)
+        return out
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParamError(f"{key}: expected a number, got {value!r}")
+    if k == "int" and (not float(value).is_integer()):
+        raise ParamError(f"{key}: expected an integer, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParamError(f"{key}: must be finite, got {value!r}")
+    if spec.lo is not None and (v < spec.lo or (spec.lo_open and v == spec.lo)):
+        op = ">" if spec.lo_open else ">="
+        raise ParamError(f"{key}: {value!r} is out of range (must be {op} {spec.lo})")
+    if spec.hi is not None and v > spec.hi:
+        raise ParamError(f"{key}: {value!r} is out of range (must be <= {spec.hi})")
+    return int(v) if k == "int" else v
+
+
+def _cross_check(values: Mapping[str, Any]) -> None:
+    if values["lambda/inf"] > values["lambda/zero"]:
+        raise ParamError(f"lambda/inf ({values['lambda/inf']}) must not exceed lambda/zero "
+                         f"({values['lambda/zero']})")
+    if values["min_depth"] >= values["max_depth"]:
+        raise ParamError("min_depth must be below max_depth")
+
+
+def defaults() -> dict[str, Any]:
+    return {k: (dict(s.default) if isinstance(s.default, dict) else s.default) for k, s in SPECS.items()}
+
+
+def profile_path(name: str) -> Path:
+    p = PROFILES_DIR / f"{name}.yaml"
+    if not p.is_file():
+        known = sorted(q.stem for q in PROFILES_DIR.glob("*.yaml"))
+        raise ParamError(f"unknown profile {name!r} (known: {', '.join(known)})")
+    return p
+
+
+def load_file(path: str | Path) -> dict[str, Any]:
+    """A flat YAML mapping of parameters, validated (not merged)."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParamError(f"cannot read parameter file {path}: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ParamError(f"{path}: expected a mapping of parameters")
+    out = {}
+    for k, v in data.items():
+        try:
+            out[str(k)] = _check(str(k), v)
+        except ParamError as exc:
+            raise ParamError(f"{path}: {exc}") from None
+    return out
+
+
+def from_env(environ: Mapping[str, str] | None = None) -> dict[str, Any]:
+    env = os.environ if environ is None else environ
+    out = {}
+    for name, raw in env.items():
+        if not name.startswith(ENV_PREFIX):
+            continue
+        key = _ENV_TO_KEY.get(name)
+        if key is None:
+            raise ParamError(f"environment variable {name}: no such controller parameter")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ParamError(f"{name}: cannot parse {raw!r}: {exc}") from None
+        try:
+            out[key] = _check(key, value)
+        except ParamError as exc:
+            raise ParamError(f"{name}: {exc}") from None
+    return out
+
+
+class Params:
+    """The current parameters; :meth:`update` validates all keys first, then applies them all."""
+
+    def __init__(self, values: Mapping[str, Any] | None = None) -> None:
+        self.values: dict[str, Any] = defaults()
+        if values:
+            self.update(values)
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, profile: str | None = "default",
+             environ: Mapping[str, str] | None = None) -> Params:
+        p = cls()
+        src = Path(path) if path is not None else (profile_path(profile) if profile else None)
+        if src is not None:
+            p.update(load_file(src))
+        p.update(from_env(environ))
+        return p
+
+    def update(self, changes: Mapping[str, Any]) -> dict[str, Any]:
+        checked = {str(k): _check(str(k), v) for k, v in changes.items()}
+        merged = {**self.values, **checked}
+        _cross_check(merged)
+        self.values = merged
+        return checked
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    def as_wire(self) -> dict[str, Any]:
+        return dict(self.values)
+
+    def gains(self) -> Gains:
+        v = self.values
+        return Gains(kp=v["k/p"], ki=v["k/i"], kd=v["k/d"], i_max=v["k/i_max"],
+                     use_adapt_lambda=v["use_adapt_lambda"], lambda_=v["lambda/lambda"],
+                     lambda_zero=v["lambda/zero"], lambda_inf=v["lambda/inf"],
+                     lambda_slope=v["lambda/slope"], lambda_w=v["lambda/w"], ki_w=v["lambda/w_i"],
+                     kd_w=v["lambda/w_d"], v_max=v["v_max"], w_max=v["w_max"])
+
+    def tag_size(self, tag_id: int) -> float:
+        return float(self.values["tag_sizes"].get(str(tag_id), self.values["tag_size"]))
+

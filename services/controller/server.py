@@ -1,0 +1,246 @@
+"""``ibvs controller``: the thesis' ``vs_action_server`` on zenoh. Thin: the control is in
+:class:`services.controller.servo.Servo`.
+
+Bus:
+- subscribes ``tags`` (FIFO: every frame is answered), ``imu`` (buffered, looked up at each
+  frame's stamp), ``camera/info`` (and queries its queryable at start, for late joining);
+- publishes ``cmd_vel`` for EVERY ``tags`` message with that frame's stamp and seq (zero when
+  idle, holding, acquiring or just finished);
+- serves the goal protocol (:mod:`services.common.protocol`) and ``servo/params``.
+
+Clocks: control, PID dt and the goal/acquire/lost timeouts run on the frames' SIM time (see
+:mod:`servo`); only the stale-input watchdog is WALL time: no ``tags`` for ``stale_zero_s``
+(0.3 s) -> zero ``cmd_vel`` every 0.1 s while a goal runs or the last command was not zero
+(stamped with the last frame's stamp and seq); no ``tags`` for ``stale_timeout`` while a goal
+runs -> ABORTED.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from schemas import (
+    CameraInfo,
+    Features,
+    Feedback,
+    Header,
+    Imu,
+    ParamsRequest,
+    ParamsResponse,
+    Result,
+    TagDetections,
+    Twist,
+)
+from services.common.bus import CallError, Node, ServeError
+from services.common.protocol import ActionServer, GoalHandle
+
+from .camera import CameraModel
+from .features import FeatureVector
+from .imu_buffer import ImuBuffer
+from .params import ParamError, Params
+from .servo import Servo, StepOutput
+from .validation import GoalInvalid, validate_goal
+
+log = logging.getLogger("ibvs.controller")
+
+STALE_REPEAT_S = 0.1
+
+
+def _features(f: FeatureVector) -> Features:
+    return Features(xn=f.xn, yn=f.yn, an=f.an, theta=f.theta)
+
+
+class ControllerService:
+    def __init__(self, node: Node, params: Params) -> None:
+        self.node = node
+        self.params = params
+        self.servo = Servo(params)
+        self.imu = ImuBuffer()
+        self._lock = threading.Lock()
+        self._pending_camera: CameraInfo | None = None
+        self._pending_params: Params | None = None
+        self.handle: GoalHandle | None = None
+        self.last_header: Header | None = None
+        self.last_tags_wall = time.monotonic()
+        self.last_stale_pub = 0.0
+        self.last_out: StepOutput | None = None
+        self.last_cmd_nonzero = False
+        self.goal_wall = 0.0
+        self.errors = 0
+        k = node.keys
+        self.cmd_pub = node.publisher(k.cmd_vel, Twist)
+        self.tags_sub = node.subscriber(k.tags, TagDetections, depth=256)
+        self.imu_sub = node.subscriber(k.imu, Imu, on_message=self.imu.add)
+        self.info_sub = node.subscriber(k.camera_info, CameraInfo, on_message=self._on_camera_info)
+        self.action = ActionServer(node, stream_feedback_period_s=self._feedback_period(params))
+        node.serve(k.servo_params, ParamsRequest, self._on_params)
+        self._info_thread = threading.Thread(target=self._fetch_camera_info, name="camera-info", daemon=True)
+        self._info_thread.start()
+
+    @staticmethod
+    def _feedback_period(p: Params) -> float:
+        return 1.0 / p["feedback_rate"] if p["feedback_rate"] > 0 else 0.0
+
+    # -- callbacks and workers (never touch the servo: hand over under the lock) ----------------
+    def _on_camera_info(self, info: CameraInfo) -> None:
+        with self._lock:
+            self._pending_camera = info
+
+    def _fetch_camera_info(self) -> None:
+        """Late joining: ask the ``camera/info`` queryable until intrinsics are known."""
+        while not self.node.stopped and self.servo.camera is None and self._pending_camera is None:
+            try:
+                info = self.node.call(self.node.keys.camera_info, None, CameraInfo, timeout=1.0)
+            except CallError:
+                self.node.wait(0.5)
+                continue
+            except Exception:
+                log.exception("camera/info query failed")
+                self.node.wait(1.0)
+                continue
+            self._on_camera_info(info)
+
+    def _on_params(self, req: ParamsRequest) -> ParamsResponse:
+        with self._lock:
+            base = self._pending_params or self.params
+        if not req.set:
+            return ParamsResponse(ok=True, params=base.as_wire(), message="current parameters")
+        new = Params(base.values)
+        try:
+            changed = new.update(req.set)
+        except ParamError as exc:
+            raise ServeError(f"rejected: {exc}") from None
+        with self._lock:
+            self._pending_params = new
+        log.info("parameters set: %s", changed)
+        return ParamsResponse(ok=True, params=new.as_wire(),
+                              message=f"set {', '.join(sorted(changed))}; applied from the next frame")
+
+    # -- loop ----------------------------------------------------------------------------------
+    def _apply_pending(self) -> None:
+        with self._lock:
+            info, self._pending_camera = self._pending_camera, None
+            params, self._pending_params = self._pending_params, None
+        if info is not None:
+            cam = CameraModel.from_info(info)
+            if cam != self.servo.camera:
+                log.info("camera: %dx%d fx=%.2f fy=%.2f cx=%.2f cy=%.2f mount t=%s", cam.width, cam.height,
+                         cam.fx, cam.fy, cam.cx, cam.cy, cam.t_body_cam)
+                self.servo.set_camera(cam)
+        if params is not None:
+            self.params = params
+            self.servo.apply_params(params)
+            self.action.stream_feedback_period_s = self._feedback_period(params)
+
+    def _poll_goals(self) -> None:
+        h = self.handle
+        if h is not None and h.done:  # canceled or preempted by the protocol
+            log.info("goal %s ended (%s): stopping", h.goal_id, h.result.status if h.result else "?")
+            self.handle = None
+            self.servo.stop()
+        while True:
+            new = self.action.poll()
+            if new is None:
+                return
+            try:
+                task = validate_goal(new.goal, self.params, self.servo.camera)
+            except GoalInvalid as exc:
+                log.info("goal %s rejected: %s", new.goal_id, exc)
+                new.reject(str(exc))
+                continue
+            stamp = self.last_header.stamp if self.last_header is not None else 0.0
+            new.accept(stamp)  # preempts the active goal (its stream ends PREEMPTED)
+            if not new.active:
+                continue
+            log.info("goal %s accepted: tag %s:%d at %s", new.goal_id, task.tag_family, task.tag_id,
+                     task.t_cam_tag)
+            self.handle = new
+            self.servo.start(task)
+            self.goal_wall = time.monotonic()
+
+    def _result(self, h: GoalHandle, status: str, message: str, out: StepOutput | None,
+                stamp: float) -> Result:
+        e = out.e if out is not None else (0.0, 0.0, 0.0, 0.0)
+        return Result(goal_id=h.goal_id, status=status,  # type: ignore[arg-type]
+                      final_error=out.error_norm if out is not None else 0.0,
+                      final_error_rotation=abs(e[3]), message=message,
+                      duration_s=max(0.0, stamp - h.accepted_stamp) if out is not None else 0.0,
+                      iterations=self.servo.iterations)
+
+    def _publish(self, tw: Twist) -> None:
+        self.cmd_pub.put(tw)
+        lin, ang = tw.linear, tw.angular
+        self.last_cmd_nonzero = bool(lin.x or lin.y or lin.z or ang.z)
+
+    def handle_tags(self, msg: TagDetections) -> None:
+        """One frame: command, feedback, maybe the result."""
+        self.last_header = msg.header
+        self.last_tags_wall = time.monotonic()
+        P = self.params
+        imu = None
+        if P["attitude_compensation"] and self.handle is not None:
+            imu = self.imu.at(msg.header.stamp, P["imu_max_age"],
+                              P["imu_wait_s"] if len(self.imu) else 0.0)
+        h = self.handle
+        try:
+            out = self.servo.step(msg, imu)
+        except Exception:  # never fly on a failed computation
+            self.errors += 1
+            log.exception("control step failed on frame %d: zero command", msg.header.seq)
+            self._publish(Twist(header=Header(stamp=msg.header.stamp, seq=msg.header.seq, frame_id="body")))
+            return
+        self._publish(out.twist)
+        self.last_out = out
+        if h is None or h.done:
+            return
+        h.feedback(Feedback(goal_id=h.goal_id, stamp=msg.header.stamp, seq=msg.header.seq,
+                            phase=out.phase, tag_visible=out.tag_visible,  # type: ignore[arg-type]
+                            error=Features(xn=out.e[0], yn=out.e[1], an=out.e[2], theta=out.e[3]),
+                            error_norm=out.error_norm, s=_features(out.s), s_star=_features(out.s_star),
+                            command=out.twist))
+        if out.outcome is not None:
+            res = self._result(h, out.outcome.status, out.outcome.message, out, msg.header.stamp)
+            log.info("goal %s %s: %s", h.goal_id, res.status, res.message)
+            h.finish(res)
+            self.handle = None
+            self.servo.stop()
+
+    def _watchdog(self) -> None:
+        now = time.monotonic()
+        since = now - max(self.last_tags_wall, self.goal_wall if self.handle is not None else 0.0)
+        if since < self.params["stale_zero_s"]:
+            return
+        if (self.handle is not None or self.last_cmd_nonzero) and now - self.last_stale_pub >= STALE_REPEAT_S:
+            hd = self.last_header or Header(stamp=0.0, seq=0)
+            self._publish(Twist(header=Header(stamp=hd.stamp, seq=hd.seq, frame_id="body")))
+            self.last_stale_pub = now
+        h = self.handle
+        if h is not None and since > self.params["stale_timeout"]:
+            msg = (f"stale input: no tags message for {since:.1f} s wall (stale_timeout "
+                   f"{self.params['stale_timeout']:g} s): is the detector running?")
+            log.warning("goal %s ABORTED: %s", h.goal_id, msg)
+            stamp = self.last_header.stamp if self.last_header else 0.0
+            h.finish(self._result(h, "ABORTED", msg, self.last_out, stamp))
+            self.handle = None
+            self.servo.stop()
+
+    def run(self) -> None:
+        log.info("controller ready (rate cap %g Hz, v_max %g m/s, w_max %g rad/s, attitude compensation %s)",
+                 self.params["rate"], self.params["v_max"], self.params["w_max"],
+                 self.params["attitude_compensation"])
+        while not self.node.stopped:
+            self._apply_pending()
+            self._poll_goals()
+            msg = self.tags_sub.recv(timeout=0.05)
+            if msg is not None:
+                self._apply_pending()
+                self._poll_goals()
+                self.handle_tags(msg)
+            else:
+                self._watchdog()
+        h = self.handle
+        if h is not None:
+            h.finish(self._result(h, "ABORTED", "controller shutting down", self.last_out,
+                                  self.last_header.stamp if self.last_header else 0.0))

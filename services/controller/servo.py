@@ -1,0 +1,262 @@
+"""The per-frame controller without any bus: goal state machine + features + law.
+
+    servo = Servo(Params.load(profile="default"), CameraModel.from_info(info))
+    servo.start(validate_goal(goal, servo.params, servo.camera))
+    out = servo.step(tags, imu)     # every TagDetections message, imu at its stamp (or None)
+    publish(out.twist)              # always, header = the frame's stamp and seq
+    if out.outcome: ...             # SUCCEEDED / ABORTED with message, goal over
+
+Clocks: every timeout here (goal timeout, acquire_timeout, lost_hold, lost_timeout) and the
+PID's dt are SIMULATION time from ``tags.header.stamp``; the wall-clock stale watchdog lives
+in the server. Same frames in, same commands out.
+
+Rate: the law runs at most ``rate`` Hz of sim time, phase-locked (next update due one period after
+the previous due time), so with a 30 Hz camera and ``rate: 20`` two frames in three update the
+command (mean 20 Hz) and the others repeat the last command; every frame is still answered.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from schemas import Header, Imu, TagDetection, TagDetections, Twist, Vector3
+
+from .attitude import NO_TILT, LevelingRotation, level_points, leveling_rotation
+from .camera import CameraModel, Point
+from .features import FeatureVector, Moments, current_features, error
+from .geometry import matvec, transpose
+from .law import ZERO_COMMAND, Command, ControlLaw, saturate, twist_cam_to_body
+from .params import Params
+from .validation import ServoTask
+
+log = logging.getLogger(__name__)
+
+ZERO_S = FeatureVector(0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    status: str  # "SUCCEEDED" | "ABORTED"
+    message: str
+
+
+@dataclass(frozen=True, slots=True)
+class StepOutput:
+    twist: Twist
+    phase: str
+    tag_visible: bool
+    s: FeatureVector
+    s_star: FeatureVector
+    e: tuple[float, float, float, float]
+    error_norm: float
+    command: Command
+    outcome: Outcome | None = None
+    updated: bool = False
+    """True when the law ran on this frame (False: command repeated, or not servoing)."""
+
+
+def zero_twist(header: Header) -> Twist:
+    return Twist(header=Header(stamp=header.stamp, seq=header.seq, frame_id="body"))
+
+
+def select_detection(dets: Sequence[TagDetection], tag_id: int, family: str) -> TagDetection | None:
+    """The requested tag; several with the same id: the most confident one (first on a tie)."""
+    best: TagDetection | None = None
+    for d in dets:
+        if d.id != tag_id or d.family != family:
+            continue
+        if best is None or d.decision_margin > best.decision_margin:
+            best = d
+    return best
+
+
+def measure(det: TagDetection, camera: CameraModel, leveling: LevelingRotation,
+            a_star: float, z_star: float) -> tuple[FeatureVector, Moments, list[Point]]:
+    """F2 (+ attitude compensation): normalized, levelled corners -> s."""
+    cx, cy, fx, fy = camera.cx, camera.cy, camera.fx, camera.fy
+    pts = [((c.u - cx) / fx, (c.v - cy) / fy) for c in det.corners]
+    if leveling is not NO_TILT:
+        pts = level_points(pts, leveling.R_v_c)
+    s, m = current_features(pts, a_star, z_star)
+    return s, m, pts
+
+
+class Servo:
+    """One goal at a time; :meth:`step` for every ``tags`` message."""
+
+    def __init__(self, params: Params, camera: CameraModel | None = None) -> None:
+        self.params = params
+        self.camera = camera
+        self.task: ServoTask | None = None
+        self.law = ControlLaw(params.gains())
+        self._reset_goal_state()
+
+    # -- configuration -------------------------------------------------------------------------
+    def set_camera(self, camera: CameraModel) -> None:
+        self.camera = camera
+
+    def apply_params(self, params: Params) -> None:
+        """New parameters between frames; the running goal keeps its integrals."""
+        self.params = params
+        old = self.law
+        self.law = ControlLaw(params.gains())
+        for new_pid, old_pid in zip([*self.law.pids, self.law.pid_w], [*old.pids, old.pid_w], strict=True):
+            new_pid.integral = old_pid.integral
+            new_pid._e_prev = old_pid._e_prev
+
+    # -- goal lifecycle ------------------------------------------------------------------------
+    def _reset_goal_state(self) -> None:
+        self.t0: float | None = None
+        self.last_seen: float | None = None
+        self.last_s: FeatureVector | None = None
+        self.last_e: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.last_update: float | None = None
+        self.next_due: float | None = None
+        self.last_cmd: Command = ZERO_COMMAND
+        self.success_count = 0
+        self.iterations = 0
+        self.resume = True
+        self.search_travel = (0.0, 0.0)
+        self.search_climbed = 0.0
+        self.last_stamp: float | None = None
+        self.phase = "IDLE"
+
+    def start(self, task: ServoTask, stamp: float | None = None) -> None:
+        """Begin servoing ``task``; ``stamp`` (sim s) of acceptance, else the next frame's."""
+        self.task = task
+        self.law.reset()
+        self._reset_goal_state()
+        self.t0 = stamp
+        self.phase = "ACQUIRING"
+
+    def stop(self) -> None:
+        """End the goal (cancel, preempt, finish): the next commands are zero."""
+        self.task = None
+        self._reset_goal_state()
+
+    @property
+    def active(self) -> bool:
+        return self.task is not None
+
+    def elapsed(self, stamp: float) -> float:
+        return 0.0 if self.t0 is None else max(0.0, stamp - self.t0)
+
+    # -- the frame -----------------------------------------------------------------------------
+    def _out(self, header: Header, phase: str, visible: bool, s: FeatureVector, e, cmd: Command,
+             outcome: Outcome | None = None, updated: bool = False) -> StepOutput:
+        self.phase = phase
+        tw = Twist(header=Header(stamp=header.stamp, seq=header.seq, frame_id="body"),
+                   linear=Vector3(x=cmd.v_body[0], y=cmd.v_body[1], z=cmd.v_body[2]),
+                   angular=Vector3(z=cmd.wz_body))
+        star = self.task.desired.s_star if self.task is not None else ZERO_S
+        return StepOutput(twist=tw, phase=phase, tag_visible=visible, s=s, s_star=star, e=e,
+                          error_norm=math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]), command=cmd,
+                          outcome=outcome, updated=updated)
+
+    def _finish(self, header: Header, status: str, message: str, visible: bool, s: FeatureVector,
+                e) -> StepOutput:
+        out = self._out(header, "CONVERGED" if status == "SUCCEEDED" else self.phase, visible, s, e,
+                        ZERO_COMMAND, Outcome(status, message))
+        self.task = None  # the caller reports the result; later frames are answered with zeros
+        return out
+
+    def step(self, tags: TagDetections, imu: Imu | None = None) -> StepOutput:
+        h = tags.header
+        t = h.stamp
+        task, cam, P = self.task, self.camera, self.params
+        if task is None or cam is None:
+            return self._out(h, "IDLE", False, ZERO_S, (0.0, 0.0, 0.0, 0.0), ZERO_COMMAND)
+        if self.t0 is None:
+            self.t0 = t
+        dt_frame = 0.0 if self.last_stamp is None else max(0.0, t - self.last_stamp)
+        self.last_stamp = t
+        self.iterations += 1
+        elapsed = t - self.t0
+        s, e = self.last_s or ZERO_S, self.last_e
+
+        det = select_detection(tags.detections, task.tag_id, task.tag_family)
+        leveling = NO_TILT
+        if P["attitude_compensation"] and imu is not None:
+            q = imu.orientation
+            leveling = leveling_rotation((q.x, q.y, q.z, q.w), cam.R_body_cam)
+        R_tilt = leveling.R_tilt if (leveling is not NO_TILT and P["cmd_frame"] == "body") else None
+
+        if det is not None:
+            try:
+                s, _m, _pts = measure(det, cam, leveling, task.desired.a_star, task.desired.z_star)
+            except ValueError as exc:  # degenerate corners: treat as not seen
+                log.debug("frame %d: %s", h.seq, exc)
+                det = None
+        if elapsed > task.timeout_s:
+            return self._finish(h, "ABORTED", f"timeout: goal not reached within {task.timeout_s:g} s",
+                                det is not None, s, e)
+        if det is None:
+            return self._not_seen(h, t, dt_frame, s, e, R_tilt)
+
+        # -- servoing: F3, F4, F5 -------------------------------------------------------------
+        e = error(s, task.desired.s_star)  # thesis eq. 2.1, yaw wrapped
+        self.last_s, self.last_e, self.last_seen = s, e, t
+        self.search_travel, self.search_climbed = (0.0, 0.0), 0.0
+        e_lin = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        if e_lin <= task.tol_translation and abs(e[3]) <= task.tol_rotation:
+            self.success_count += 1
+            if self.success_count >= P["success_frames"]:
+                return self._finish(h, "SUCCEEDED", f"converged: |e| = {e_lin:.3g} m, "
+                                    f"|e_theta| = {abs(e[3]):.3g} rad", True, s, e)
+        else:
+            self.success_count = 0
+        period = 1.0 / P["rate"]
+        updated = False
+        if self.resume or self.next_due is None or t >= self.next_due - 1e-9:
+            dt = 0.0 if (self.resume or self.last_update is None) else t - self.last_update
+            self.last_cmd = self.law.compute(e, dt, cam.R_body_cam, cam.t_body_cam, R_tilt)
+            self.last_update = t
+            due = (self.next_due if self.next_due is not None else t) + period
+            self.next_due = due if due > t else t + period
+            self.resume = False
+            updated = True
+        return self._out(h, "SERVOING", True, s, e, self.last_cmd, updated=updated)
+
+    def _not_seen(self, h: Header, t: float, dt: float, s: FeatureVector, e, R_tilt) -> StepOutput:
+        task, P = self.task, self.params
+        assert task is not None
+        self.success_count = 0
+        self.resume = True  # the first update after reacquiring has no dt (no wind-up over the gap)
+        if self.last_seen is None:
+            if t - (self.t0 or t) > P["acquire_timeout"]:
+                return self._finish(h, "ABORTED", f"target not found: tag {task.tag_family}:{task.tag_id} "
+                                    f"not seen within {P['acquire_timeout']:g} s", False, s, e)
+            return self._out(h, "ACQUIRING", False, s, e, ZERO_COMMAND)
+        lost_for = t - self.last_seen
+        if lost_for > P["lost_timeout"]:
+            return self._finish(h, "ABORTED", f"target lost: tag {task.tag_family}:{task.tag_id} not seen "
+                                f"for {lost_for:.1f} s (lost_timeout {P['lost_timeout']:g} s)", False, s, e)
+        if lost_for <= P["lost_hold"]:
+            return self._out(h, "HOLDING", False, s, e, ZERO_COMMAND)
+        return self._out(h, "SEARCHING", False, s, e, self._search(dt, R_tilt))
+
+    def _search(self, dt: float, R_tilt) -> Command:
+        """Move back toward where the tag was last seen (its metric offset xn, yn in the level
+        camera frame, minus what we already travelled) and climb gently to widen the view."""
+        P, cam = self.params, self.camera
+        assert cam is not None and self.last_s is not None
+        speed, climb = P["search/speed"], P["search/climb"]
+        rx = self.last_s.xn - self.search_travel[0]
+        ry = self.last_s.yn - self.search_travel[1]
+        r = math.hypot(rx, ry)
+        vx = vy = 0.0
+        if r > 0.01 and speed > 0.0:
+            k = min(speed, r / dt if dt > 0 else speed) / r
+            vx, vy = rx * k, ry * k
+        vz = -climb if self.search_climbed < P["search/max_climb"] else 0.0  # optical z is down
+        self.search_travel = (self.search_travel[0] + vx * dt, self.search_travel[1] + vy * dt)
+        self.search_climbed += -vz * dt
+        v_b, w_b = twist_cam_to_body((vx, vy, vz), (0.0, 0.0, 0.0), cam.R_body_cam, cam.t_body_cam)
+        if R_tilt is not None:
+            v_b = matvec(transpose(R_tilt), v_b)
+        v_b, wz, sv, sw = saturate(v_b, 0.0, P["v_max"], P["w_max"])
+        return Command(v_cam=(vx, vy, vz), wz_cam=0.0, v_body=v_b, wz_body=wz, lambda_=0.0,
+                       saturated_linear=sv, saturated_yaw=sw)
