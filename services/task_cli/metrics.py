@@ -80,7 +80,8 @@ def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
 class PoseError:
     stamp: float
     position_m: float
-    angle_deg: float
+    angle_deg: float  # full rotation angle between actual and desired camera orientation
+    yaw_deg: float  # signed heading error of the camera about world z
     offset_world: tuple[float, float, float]
 
 
@@ -90,8 +91,11 @@ def camera_error(state: State, desired: tuple[np.ndarray, np.ndarray]) -> PoseEr
     t = np.array(state.camera.position.as_list())
     R = quat_to_R(state.camera.orientation)
     d = t - t_des
+    # heading of the camera's image-x axis projected on the ground plane
+    yaw = math.atan2(R[1, 0], R[0, 0]) - math.atan2(R_des[1, 0], R_des[0, 0])
+    yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
     return PoseError(state.header.stamp, float(np.linalg.norm(d)), math.degrees(rotation_angle(R_des, R)),
-                     (float(d[0]), float(d[1]), float(d[2])))
+                     math.degrees(yaw), (float(d[0]), float(d[1]), float(d[2])))
 
 
 def settling_time(errors: Sequence[PoseError], t0: float, *, tol_m: float = 0.01,
