@@ -44,7 +44,8 @@ def _print_report(rep: FlightReport, plot: Path | None) -> None:
               help="Where the demo's own router listens (port 0: any free port).")
 @click.option("--log-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Keep the services' logs here.")
-@click.option("--timeout", "timeout", type=float, default=60.0, show_default=True, help="Goal timeout (sim s).")
+@click.option("--timeout", "timeout", type=float, default=60.0, show_default=True,
+              help="Goal timeout (sim s).")
 @click.option("--log-level", default="WARNING", show_default=True)
 def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool, robot: str, endpoint: str,
             log_dir: Path | None, timeout: float, log_level: str) -> None:
