@@ -6,7 +6,10 @@ the same frames give the same commands (bit-reproducible lockstep flights).
 Anti-windup is by clamping (conditional integration): :meth:`PID.update` proposes the integral
 including this step's error; the caller, after saturating the whole command, calls
 :meth:`PID.commit` telling whether this axis was saturated. A saturated axis whose error pushes
-further into saturation keeps its old integral. The integral term is also clamped to ``i_max``.
+further into saturation keeps its old integral. The integral term is also clamped to ``i_max``,
+and with ``i_zone`` the error is integrated only near the goal (integral separation): with the
+thesis' tiny k/i, an integral of the whole approach leaves a bias that decays with a time
+constant of k/p / k/i ~ 160 s.
 """
 
 from __future__ import annotations
@@ -53,6 +56,8 @@ class PID:
     kd: float = 0.0
     i_max: float = math.inf
     """bound on |Ki int(e)|, in the output's unit"""
+    i_zone: float = math.inf
+    """integral separation: integrate only while |e| <= i_zone (no wind-up over the transient)"""
     integral: float = 0.0
     _e_prev: float | None = field(default=None, repr=False)
     _pending: float = field(default=0.0, repr=False)
@@ -69,7 +74,8 @@ class PID:
         integral = self.integral
         de = 0.0
         if dt > 0.0:
-            integral += e * dt
+            if abs(e) <= self.i_zone:
+                integral += e * dt
             if self._e_prev is not None:
                 de = (e - self._e_prev) / dt
         if self.ki > 0.0 and math.isfinite(self.i_max):
