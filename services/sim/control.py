@@ -26,7 +26,7 @@ GRAVITY = 9.81
 
 @dataclass(frozen=True)
 class ControllerGains:
-    kp_xy: float = 3.0  # 1/s, horizontal velocity loop
+    kp_xy: float = 2.5  # 1/s, horizontal velocity loop (3.0 overshoots a step by 9 %)
     ki_xy: float = 0.0
     kp_z: float = 5.0  # 1/s, vertical velocity loop
     ki_z: float = 0.0

@@ -1,0 +1,108 @@
+"""``ibvs sim``: the simulator service."""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import click
+
+from services.common.bus import BusError, BusSettings, Node
+from services.common.cli_options import bus_options
+
+log = logging.getLogger("ibvs.sim")
+
+
+def _floats(text: str, n: int | tuple[int, ...], what: str) -> tuple[float, ...]:
+    ns = (n,) if isinstance(n, int) else n
+    try:
+        vals = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        raise click.BadParameter(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if len(vals) not in ns or not all(math.isfinite(v) for v in vals):
+        raise click.BadParameter(f"{what}: expected {' or '.join(map(str, ns))} finite numbers, got {text!r}")
+    return vals
+
+
+def parse_start(text: str) -> tuple[float, float, float, float]:
+    """``X,Y,Z,YAW_DEG`` -> (x, y, z, yaw rad)."""
+    x, y, z, yaw_deg = _floats(text, 4, "--start X,Y,Z,YAW_DEG")
+    return x, y, z, math.radians(yaw_deg)
+
+
+def parse_hide(text: str):  # -> TagHide
+    from services.sim.disturbances import TagHide
+
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise click.BadParameter(f"--hide-tag: expected ID:T0:T1, got {text!r}")
+    try:
+        return TagHide(int(parts[0]), float(parts[1]), float(parts[2]))
+    except ValueError as exc:
+        raise click.BadParameter(f"--hide-tag {text!r}: {exc}") from None
+
+
+@click.command("sim")
+@click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
+              help="realtime: paced to the wall clock. lockstep: frame k+1 only after the cmd_vel "
+                   "answering frame k (or the timeout); bit-reproducible.")
+@click.option("--world", "world_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="World YAML (tags, ground, light). Default: the packaged default world.")
+@click.option("--camera-rate", type=float, default=30.0, show_default=True, help="Camera frames per sim s.")
+@click.option("--width", type=int, default=640, show_default=True, help="Image width, px.")
+@click.option("--height", type=int, default=480, show_default=True, help="Image height, px.")
+@click.option("--fov", "fov_deg", type=float, default=100.0, show_default=True,
+              help="Horizontal field of view, deg.")
+@click.option("--start", default="0,0,1,0", show_default=True, metavar="X,Y,Z,YAW_DEG",
+              help="Initial body pose (m, world; yaw deg).")
+@click.option("--noise", type=float, default=0.0, show_default=True,
+              help="Camera Gaussian noise sigma on the 0..1 gray scale (the thesis tested 0.1).")
+@click.option("--wind", default="0,0,0", show_default=True, metavar="VX,VY[,VZ]",
+              help="Constant wind velocity, m/s, world frame.")
+@click.option("--gust", type=float, default=0.0, show_default=True,
+              help="Wind gust standard deviation, m/s (Ornstein-Uhlenbeck, 2 s correlation).")
+@click.option("--hide-tag", "hide", multiple=True, metavar="ID:T0:T1",
+              help="Hide tag ID from the camera between T0 and T1 s of episode time (repeatable).")
+@click.option("--lockstep-timeout", type=float, default=2.0, show_default=True,
+              help="Lockstep: wall s to wait for a frame's cmd_vel before going on (a miss).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
+@bus_options
+def command(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
+            start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...], lockstep_timeout: float,
+            seed: int, settings: BusSettings) -> None:
+    """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
+    from services.sim.camera import CameraConfig
+    from services.sim.disturbances import Disturbances, Wind
+    from services.sim.service import LoopConfig, run_service
+    from services.sim.simulator import Simulator, check_pose
+    from services.sim.world import WorldError, load_world
+
+    x, y, z, yaw = parse_start(start)
+    why = check_pose(x, y, z, yaw)
+    if why is not None:
+        raise click.BadParameter(f"--start: {why}")
+    wv = _floats(wind, (2, 3), "--wind VX,VY[,VZ]")
+    if lockstep_timeout <= 0 or not math.isfinite(lockstep_timeout):
+        raise click.BadParameter("--lockstep-timeout must be > 0")
+    try:
+        world = load_world(world_file)
+        camera = CameraConfig(width=width, height=height, fov_deg=fov_deg, rate_hz=camera_rate)
+        dist = Disturbances(wind=Wind(velocity=(wv[0], wv[1], wv[2] if len(wv) > 2 else 0.0),
+                                      gust_sigma=gust),
+                            camera_noise_sigma=noise, hide=tuple(parse_hide(h) for h in hide))
+    except WorldError as exc:
+        raise click.ClickException(str(exc)) from None
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+    try:
+        sim = Simulator(world=world, camera=camera, disturbances=dist, seed=seed, start=(x, y, z, yaw))
+    except ValueError as exc:
+        raise click.ClickException(str(exc)) from None
+    try:
+        with Node("sim", settings) as node:
+            run_service(sim, node, LoopConfig(mode=mode, lockstep_timeout_s=lockstep_timeout))  # type: ignore[arg-type]
+    except BusError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        sim.close()

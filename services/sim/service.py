@@ -1,0 +1,368 @@
+"""The bus around :class:`~services.sim.simulator.Simulator`: realtime and lockstep loops.
+
+Publishes ``camera/image`` (DROP), ``camera/info`` (at start and every second, also served),
+``imu`` (>= 100 Hz plus one at every frame's exact stamp), ``state`` (>= 50 Hz); subscribes
+``cmd_vel``; serves ``sim/world`` and ``sim/reset``. For each frame the imu and state at its stamp
+are published BEFORE the image, so a consumer of the image already has the attitude.
+
+- realtime: paced to the wall clock. A frame that would be more than one period late is dropped
+  (not rendered). Commands apply as they arrive; camera-to-command latency (wall time from
+  publishing frame k to receiving the cmd_vel with seq k) and misses are logged every few seconds.
+- lockstep: publish frame k, wait for the cmd_vel with header.seq == k (older seqs ignored) or a
+  wall timeout (then go on with the last command, a miss), step to frame k+1. No wall-clock
+  input reaches the physics: the same start and the same answers give the same flight bit for bit.
+
+Only the main thread touches the Simulator (its renderer is thread-bound); zenoh callbacks and
+the queryable threads hand work over through :class:`Inbox`.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import statistics
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+from schemas import (
+    CameraInfo,
+    CameraInfoRequest,
+    Image,
+    Imu,
+    ResetRequest,
+    ResetResponse,
+    State,
+    Twist,
+    WorldInfo,
+    WorldRequest,
+)
+from services.common.bus import Node, RateLimitedLog, ServeError
+from services.sim.simulator import Frame, Simulator, check_command, check_pose
+
+log = logging.getLogger("ibvs.sim")
+
+Mode = Literal["realtime", "lockstep"]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    mode: Mode = "realtime"
+    lockstep_timeout_s: float = 2.0  # wall s to wait for the cmd_vel of a frame
+    info_period_s: float = 1.0  # wall s between camera/info publications
+    stats_period_s: float = 5.0  # wall s between stats log lines
+    max_frames: int | None = None  # stop after this many frames (benchmarks, tests)
+
+
+@dataclass
+class LoopStats:
+    """Counters of the service loop; also logged every ``stats_period_s``."""
+
+    frames_published: int = 0
+    frames_dropped: int = 0  # realtime: not rendered because the loop was late
+    misses: int = 0  # frames whose cmd_vel never came (lockstep: timeout)
+    commands: int = 0  # valid commands applied
+    rejected: int = 0  # decoded but beyond the limits
+    stale: int = 0  # answered an older frame (or a previous episode)
+    malformed: int = 0  # undecodable cmd_vel (counted by the bus layer)
+    resets: int = 0
+    latency_s: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=2000))
+
+    def latency_summary_ms(self) -> tuple[float, float, float] | None:
+        """(median, p95, max) camera-to-command latency, ms, over the recent window."""
+        if not self.latency_s:
+            return None
+        xs = sorted(self.latency_s)
+        p95 = xs[min(len(xs) - 1, int(0.95 * len(xs)))]
+        return statistics.median(xs) * 1e3, p95 * 1e3, xs[-1] * 1e3
+
+
+@dataclass
+class _PendingReset:
+    request: ResetRequest
+    done: threading.Event = field(default_factory=threading.Event)
+    response: ResetResponse | None = None
+
+
+class Inbox:
+    """Commands (with their wall arrival time) and reset requests for the main loop."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self.commands: collections.deque[tuple[float, Twist]] = collections.deque(maxlen=256)
+        self.resets: collections.deque[_PendingReset] = collections.deque()
+        self.overflow = 0
+
+    def on_command(self, msg: Twist) -> None:  # zenoh's thread: append only
+        with self._cv:
+            if len(self.commands) == self.commands.maxlen:
+                self.overflow += 1
+            self.commands.append((time.monotonic(), msg))
+            self._cv.notify_all()
+
+    def post_reset(self, req: ResetRequest) -> _PendingReset:
+        p = _PendingReset(req)
+        with self._cv:
+            self.resets.append(p)
+            self._cv.notify_all()
+        return p
+
+    def wake(self) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
+    def take_commands(self) -> list[tuple[float, Twist]]:
+        with self._cv:
+            out = list(self.commands)
+            self.commands.clear()
+            return out
+
+    def take_reset(self) -> _PendingReset | None:
+        with self._cv:
+            return self.resets.popleft() if self.resets else None
+
+    def wait(self, timeout: float) -> None:
+        """Until a command or reset is queued, or ``timeout`` s."""
+        with self._cv:
+            if not self.commands and not self.resets:
+                self._cv.wait(timeout)
+
+
+class SimService:
+    """Wires a Simulator to a Node. ``run()`` blocks until the node stops (or ``max_frames``)."""
+
+    def __init__(self, sim: Simulator, node: Node, cfg: LoopConfig) -> None:
+        self.sim, self.node, self.cfg = sim, node, cfg
+        self.stats = LoopStats()
+        self.inbox = Inbox()
+        k = node.keys
+        self.pub_image = node.publisher(k.camera_image, Image, reliable=False)
+        self.pub_info = node.publisher(k.camera_info, CameraInfo)
+        self.pub_imu = node.publisher(k.imu, Imu)
+        self.pub_state = node.publisher(k.state, State)
+        self.sub_cmd = node.subscriber(k.cmd_vel, Twist, on_message=self.inbox.on_command)
+        self._world = sim.world_info()
+        self._info = sim.camera_info()
+        node.serve(k.sim_world, WorldRequest, self._serve_world)
+        node.serve(k.camera_info, CameraInfoRequest, self._serve_info)
+        node.serve(k.sim_reset, ResetRequest, self._serve_reset)
+        self._published_wall: dict[int, float] = {}  # frame seq -> wall time published
+        self._episode_first_seq = 0
+        self._last_answered = -1  # highest frame seq that got its command
+        self._miss_log = RateLimitedLog(log, 5.0)
+        self._reject_log = RateLimitedLog(log, 2.0)
+        self._next_info = 0.0
+        self._next_stats = time.monotonic() + cfg.stats_period_s
+        self._stats_t = time.monotonic()
+        self._stats_frames = 0
+
+    # -- queryables (worker threads) --------------------------------------------------------------
+    def _serve_world(self, _req: WorldRequest) -> WorldInfo:
+        return self._world
+
+    def _serve_info(self, _req: CameraInfoRequest) -> CameraInfo:
+        return self._info
+
+    def _serve_reset(self, req: ResetRequest) -> ResetResponse:
+        why = check_pose(req.x, req.y, req.z, req.yaw)
+        if why is not None:
+            log.warning("reset refused: %s", why)
+            return ResetResponse(ok=False, message=why, stamp=self.sim.time, episode=self.sim.episode)
+        pending = self.inbox.post_reset(req)
+        if not pending.done.wait(10.0) or pending.response is None:
+            raise ServeError("simulator did not apply the reset within 10 s")
+        return pending.response
+
+    # -- publishing -------------------------------------------------------------------------------
+    def _emit(self, msg: Imu | State) -> None:
+        (self.pub_imu if isinstance(msg, Imu) else self.pub_state).put(msg)
+
+    def _publish_frame(self, fr: Frame) -> None:
+        self.pub_imu.put(fr.imu)
+        self.pub_state.put(fr.state)
+        self._published_wall[fr.seq] = time.monotonic()
+        if len(self._published_wall) > 512:
+            for s in sorted(self._published_wall)[:256]:
+                del self._published_wall[s]
+        self.pub_image.put(fr.image)
+        self.stats.frames_published += 1
+
+    def _periodic(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_info:
+            self._next_info = now + self.cfg.info_period_s
+            self.pub_info.put(self.sim.camera_info())
+        if now >= self._next_stats:
+            self._next_stats = now + self.cfg.stats_period_s
+            self.log_stats(now)
+
+    def log_stats(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        s = self.stats
+        s.malformed = self.sub_cmd.malformed
+        fps = (s.frames_published - self._stats_frames) / max(1e-9, now - self._stats_t)
+        self._stats_t, self._stats_frames = now, s.frames_published
+        lat = s.latency_summary_ms()
+        lat_txt = "n/a" if lat is None else f"{lat[0]:.1f}/{lat[1]:.1f}/{lat[2]:.1f} ms"
+        log.info("stats: t=%.2f s frames=%d (%.1f/s wall) dropped=%d misses=%d cmds=%d rejected=%d "
+                 "stale=%d malformed=%d resets=%d latency p50/p95/max=%s watchdog=%s",
+                 self.sim.time, s.frames_published, fps, s.frames_dropped, s.misses, s.commands,
+                 s.rejected, s.stale, s.malformed, s.resets, lat_txt,
+                 "HOVER" if self.sim.watchdog_active else "ok")
+
+    # -- commands and resets (main thread) --------------------------------------------------------
+    def _accept(self, cmd: Twist) -> bool:
+        why = check_command(cmd)
+        if why is not None:
+            self.stats.rejected += 1
+            self._reject_log.warning("cmd_vel seq %d rejected: %s", cmd.header.seq, why)
+            return False
+        return self.sim.command(cmd)
+
+    def _note_latency(self, wall: float, seq: int) -> None:
+        t_pub = self._published_wall.get(seq)
+        if t_pub is not None and seq > self._last_answered:
+            self.stats.latency_s.append(wall - t_pub)
+
+    def _apply_reset(self, pending: _PendingReset) -> None:
+        r = pending.request
+        try:
+            t = self.sim.reset(r.x, r.y, r.z, r.yaw)
+        except ValueError as exc:
+            log.warning("reset refused: %s", exc)
+            pending.response = ResetResponse(ok=False, message=str(exc), stamp=self.sim.time,
+                                             episode=self.sim.episode)
+            pending.done.set()
+            return
+        self.stats.resets += 1
+        log.info("reset to (%.3f, %.3f, %.3f) yaw %.3f rad: episode %d at t=%.3f s", r.x, r.y, r.z, r.yaw,
+                 self.sim.episode, t)
+        self.inbox.take_commands()  # whatever is queued answers the previous episode
+        fr = self.sim.frame()
+        self._episode_first_seq = fr.seq
+        self._publish_frame(fr)
+        pending.response = ResetResponse(ok=True, message="", stamp=t, episode=self.sim.episode)
+        pending.done.set()
+
+    # -- loops ------------------------------------------------------------------------------------
+    def run(self) -> LoopStats:
+        log.info("simulating in %s mode: camera %dx%d at %g Hz, physics dt %.6f s (%d steps/frame), "
+                 "world tags %s", self.cfg.mode, self.sim.camera.width, self.sim.camera.height,
+                 self.sim.camera.rate_hz, self.sim.dt, self.sim.steps_per_frame,
+                 [t.id for t in self.sim.world.tags])
+        self.pub_info.put(self.sim.camera_info())
+        self._next_info = time.monotonic() + self.cfg.info_period_s
+        fr = self.sim.frame()
+        self._episode_first_seq = fr.seq
+        self._publish_frame(fr)
+        try:
+            if self.cfg.mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            # answer resets still waiting, so their callers do not hang
+            while (p := self.inbox.take_reset()) is not None:
+                p.response = ResetResponse(ok=False, message="simulator stopping", stamp=self.sim.time,
+                                           episode=self.sim.episode)
+                p.done.set()
+            self.log_stats()
+        return self.stats
+
+    def _done(self) -> bool:
+        mf = self.cfg.max_frames
+        return self.node.stopped or (mf is not None and self.stats.frames_published >= mf)
+
+    def _run_lockstep(self) -> None:
+        sim = self.sim
+        while not self._done():
+            k = sim.frame_seq
+            deadline = time.monotonic() + self.cfg.lockstep_timeout_s
+            answer: Twist | None = None
+            reset_done = False
+            while answer is None and not self.node.stopped:
+                pending = self.inbox.take_reset()
+                if pending is not None:
+                    self._apply_reset(pending)
+                    if pending.response is not None and pending.response.ok:
+                        reset_done = True
+                        break
+                for wall, cmd in self.inbox.take_commands():
+                    seq = cmd.header.seq
+                    if seq == k:
+                        self._note_latency(wall, seq)
+                        answer = cmd  # the first answer to frame k counts
+                        break
+                    self.stats.stale += 1
+                if answer is not None:
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._periodic()
+                self.inbox.wait(min(left, 0.25))
+            if self.node.stopped:
+                break
+            if reset_done:
+                continue  # the reset published the episode's first frame: wait for its answer
+            if answer is None:
+                self.stats.misses += 1
+                self._miss_log.warning("lockstep: no cmd_vel for frame %d within %.1f s: going on with "
+                                       "the last command (%d misses)", k, self.cfg.lockstep_timeout_s,
+                                       self.stats.misses)
+            else:
+                self._last_answered = k
+                if self._accept(answer):
+                    self.stats.commands += 1
+            sim.advance(sim.next_frame_step(), self._emit)
+            self._publish_frame(sim.frame())
+            self._periodic()
+
+    def _run_realtime(self) -> None:
+        sim = self.sim
+        wall0, sim0 = time.monotonic(), sim.time
+        answered: set[int] = set()
+        while not self._done():
+            pending = self.inbox.take_reset()
+            if pending is not None:
+                self._apply_reset(pending)
+                wall0, sim0 = time.monotonic(), sim.time  # re-base the pacing on the new episode
+                continue
+            for wall, cmd in self.inbox.take_commands():
+                seq = cmd.header.seq
+                if seq < self._episode_first_seq:
+                    self.stats.stale += 1
+                    continue
+                if seq not in answered:
+                    self._note_latency(wall, seq)
+                    answered.add(seq)
+                    self._last_answered = max(self._last_answered, seq)
+                if self._accept(cmd):
+                    self.stats.commands += 1
+            # advance to the next imu sample or frame, whichever comes first
+            n = sim.step_index
+            target = min(sim.next_frame_step(), (n // sim.imu_every + 1) * sim.imu_every)
+            sim.advance(target, self._emit)
+            lag = (time.monotonic() - wall0) - (sim.time - sim0)
+            if lag < 0:
+                if self.node.wait(-lag):
+                    break
+            if sim.is_frame_step():
+                prev = sim.frame_seq
+                if lag > sim.frame_period:
+                    self.stats.frames_dropped += 1
+                    self._emit(sim.imu())  # the imu stream keeps its rate
+                    self._emit(sim.state())
+                else:
+                    self._publish_frame(sim.frame())
+                    if prev >= self._episode_first_seq and prev not in answered and prev >= 0:
+                        self.stats.misses += 1
+                if len(answered) > 1024:
+                    answered = {s for s in answered if s > sim.frame_seq - 512}
+            self._periodic()
+
+
+def run_service(sim: Simulator, node: Node, cfg: LoopConfig) -> LoopStats:
+    """Serve ``sim`` on ``node`` until it stops; returns the loop's counters."""
+    return SimService(sim, node, cfg).run()
