@@ -87,18 +87,24 @@ def pupil_available() -> bool:
     return True
 
 
-def opencv_params(refine: Refine = "subpix", *, fast: bool = False) -> cv2.aruco.DetectorParameters:
+# Adaptive-threshold window sizes (min, max, step). OpenCV's default (3, 23, 10) thresholds three
+# times (3, 13, 23); the work is mostly per window. (3, 13, 10) keeps windows 3 (small tags) and 13:
+# measured (bench/detector.py) ~1.8x faster with the same synthetic recall and corner error
+# (also on 250-420 px tags, blur, low contrast, lighting gradients) and 35 vs 36 of the 47 small
+# real tags of the Swarmathon photos (pupil-apriltags default: 29). Window 3 alone is not enough:
+# a single 7 or 9 px window drops to 23 of 47.
+DEFAULT_THRESH_WINDOWS = (3, 13, 10)
+OPENCV_THRESH_WINDOWS = (3, 23, 10)
+
+
+def opencv_params(refine: Refine = "subpix", *, thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
+                  ) -> cv2.aruco.DetectorParameters:
     """The detector parameters we use. ``minDistanceToBorder = 0``: OpenCV 4.12+/5.x otherwise
-    miss ~3.7 % of clearly visible tags (shared/notes/apriltag.md). ``fast`` trims the adaptive
-    threshold scales (see the benchmark for what it costs in recall)."""
+    miss ~3.7 % of clearly visible tags (shared/notes/apriltag.md)."""
     p = cv2.aruco.DetectorParameters()
     p.cornerRefinementMethod = _REFINE_METHODS[refine]
     p.minDistanceToBorder = 0
-    if fast:
-        # One threshold window instead of three (3, 13, 23): the work is mostly per window.
-        p.adaptiveThreshWinSizeMin = 9
-        p.adaptiveThreshWinSizeMax = 9
-        p.adaptiveThreshWinSizeStep = 10
+    p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax, p.adaptiveThreshWinSizeStep = thresh_windows
     return p
 
 
@@ -183,7 +189,8 @@ class Detector:
     thread, ``cv2.setNumThreads(1)``, for bit-identical results).
 
     - ``backend="opencv"`` (default): ``cv2.aruco`` with ``refine`` corner refinement
-      (``subpix`` = CORNER_REFINE_SUBPIX, the speed/accuracy choice measured in bench/detector.py).
+      (``subpix`` = CORNER_REFINE_SUBPIX, the speed/accuracy choice measured in bench/detector.py)
+      and adaptive-threshold windows ``thresh_windows`` (see DEFAULT_THRESH_WINDOWS).
     - ``backend="pupil"``: pupil-apriltags (optional extra), converted to our corner order and
       pixel convention; ``decimate`` is its ``quad_decimate``.
     """
@@ -194,14 +201,15 @@ class Detector:
     threads: int = 1
     decimate: float = 2.0
     refine_edges: bool = True
-    fast: bool = False
+    thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
 
     def __post_init__(self) -> None:
         if self.family not in TAG_FAMILIES:
             raise ValueError(f"family {self.family!r}: one of {', '.join(TAG_FAMILIES)}")
         if self.backend == "opencv":
             dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[self.family])
-            self._aruco = cv2.aruco.ArucoDetector(dic, opencv_params(self.refine, fast=self.fast))
+            params = opencv_params(self.refine, thresh_windows=self.thresh_windows)
+            self._aruco = cv2.aruco.ArucoDetector(dic, params)
         elif self.backend == "pupil":
             if self.family not in PUPIL_FAMILIES:
                 raise ValueError(f"family {self.family!r} is not in pupil-apriltags "
