@@ -1,0 +1,260 @@
+"""Benchmark of the AprilTag detector: speed, synthetic accuracy, agreement with AprilTag on real photos.
+
+    .venv/bin/python bench/detector.py            # table
+    .venv/bin/python bench/detector.py --json     # one JSON object
+    .venv/bin/python bench/detector.py --n 100 --configs opencv,pupil-d2
+
+Every configuration runs on ONE thread (``cv2.setNumThreads(1)``, pupil ``nthreads=1``) on the same
+seeded synthetic 640x480 set (1-3 tags of 20-250 px, any yaw, tilt <= 40 deg, noise, blur,
+contrast; exact corners known) and tag-free frames, then on the photos of ``../shared/realdata``
+against AprilTag's own reference outputs (those measure agreement with AprilTag, not truth).
+
+Targets (issue 4): >= 200 frames/s at 640x480 on one core, median corner error <= 0.3 px on the
+synthetic set, real-photo recall not below pupil-apriltags' at its default settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from services.detector.detect import (  # noqa: E402
+    OPENCV_THRESH_WINDOWS,
+    Detector,
+    corners_array,
+    pupil_available,
+)
+from services.detector.reference import (  # noqa: E402
+    apriltag_to_ours,
+    match_reference,
+    read_swarmathon,
+    read_visp_detections,
+)
+from services.detector.synthetic import match, random_scene, tag_free_scene  # noqa: E402
+
+REALDATA = REPO.parent / "shared" / "realdata"
+TARGET_FPS = 200.0
+TARGET_MEDIAN_ERR = 0.3
+
+
+@dataclass
+class Config:
+    name: str
+    make: Callable[[], Detector]
+    note: str
+    needs_pupil: bool = False
+
+
+CONFIGS: list[Config] = [
+    Config("opencv", lambda: Detector(), "the service's default: SUBPIX, threshold windows 3, 13"),
+    Config("opencv-winall", lambda: Detector(thresh_windows=OPENCV_THRESH_WINDOWS),
+           "SUBPIX, OpenCV's default windows 3, 13, 23"),
+    Config("opencv-norefine", lambda: Detector(refine="none"), "no corner refinement"),
+    Config("opencv-apriltag", lambda: Detector(refine="apriltag"), "CORNER_REFINE_APRILTAG (slow)"),
+    Config("pupil-d2", lambda: Detector(backend="pupil", decimate=2.0), "pupil-apriltags defaults",
+           needs_pupil=True),
+    Config("pupil-d1", lambda: Detector(backend="pupil", decimate=1.0), "pupil-apriltags, decimate 1",
+           needs_pupil=True),
+]
+DEFAULT_CONFIGS = "opencv,opencv-winall,opencv-norefine,pupil-d2,pupil-d1"
+
+
+def synthetic_set(n: int, seed: int) -> tuple[list, list[np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    scenes = [random_scene(rng, size_range=(20.0, 250.0)) for _ in range(n)]
+    kinds = ("texture", "noise", "checker", "flat", "aruco")
+    free = [tag_free_scene(rng, kinds[i % len(kinds)]) for i in range(max(10, n // 5))]
+    return scenes, free
+
+
+def bench_synthetic(det: Detector, scenes: list, free: list[np.ndarray]) -> dict:
+    for s in scenes[:5]:  # warm-up
+        det.detect(s.image)
+    times: list[float] = []
+    matched = total = false = 0
+    errs: list[float] = []
+    for s in scenes:
+        t0 = time.perf_counter()
+        found = det.detect(s.image)
+        times.append(time.perf_counter() - t0)
+        m, e, f = match(s.tags, found)
+        matched += m
+        total += len(s.tags)
+        false += f
+        errs += e
+    free_false = sum(len(det.detect(img)) for img in free)
+    ms = np.array(times) * 1e3
+    return {
+        "ms_median": round(float(np.median(ms)), 3), "ms_p95": round(float(np.percentile(ms, 95)), 3),
+        "fps_median": round(1000.0 / float(np.median(ms)), 1),
+        "recall": round(matched / max(1, total), 4), "tags": total,
+        "corner_err_median_px": round(float(np.median(errs)), 4) if errs else None,
+        "corner_err_p95_px": round(float(np.percentile(errs, 95)), 4) if errs else None,
+        "false_detections": false, "tag_free_frames": len(free), "tag_free_false_detections": free_false,
+    }
+
+
+def _gray(path: Path) -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FileNotFoundError(path)
+    return img
+
+
+def bench_real(det: Detector) -> dict:
+    out: dict = {}
+    sw = REALDATA / "apriltag-swarmathon"
+    if sw.is_dir():
+        matched = total = extra = 0
+        errs: list[float] = []
+        for txt in sorted(p for p in sw.glob("*.txt") if p.name.lower() != "readme.txt"):
+            ref = read_swarmathon(txt)
+            found = det.detect(_gray(txt.with_suffix(".jpg")))
+            m, e = match_reference(ref, found)
+            matched, total, extra = matched + m, total + len(ref), extra + len(found) - m
+            errs += e
+        out["swarmathon"] = {"matched": matched, "reference": total, "extra": extra,
+                             "recall": round(matched / max(1, total), 4),
+                             "max_corner_err_median_px": round(float(np.median(errs)), 3) if errs else None}
+    for name, img_path, ref_path, row_first in (
+        ("visp_photo", REALDATA / "visp" / "AprilTag.png", REALDATA / "visp" / "ground_truth_detection.txt",
+         True),
+        ("visp_rendered", REALDATA / "visp" / "benchmark" / "640x480" / "tag36_11_640x480.png",
+         REALDATA / "visp" / "benchmark" / "640x480" / "corners_tag36_11.txt", False),
+    ):
+        if not img_path.exists():
+            continue
+        ref = read_visp_detections(ref_path, row_first=row_first)
+        found = det.detect(_gray(img_path))
+        errs = [np.linalg.norm(corners_array(d) - apriltag_to_ours(ref[d.id]), axis=1)
+                for d in found if d.id in ref]
+        flat = np.concatenate(errs) if errs else np.array([])
+        out[name] = {"matched": len(errs), "reference": len(ref), "extra": len(found) - len(errs),
+                     "corner_err_mean_px": round(float(flat.mean()), 3) if flat.size else None,
+                     "corner_err_max_px": round(float(flat.max()), 3) if flat.size else None}
+    pl = REALDATA / "pupil-labs"
+    if pl.is_dir():
+        out["pupil_labs_tags_reported"] = sum(len(det.detect(_gray(p))) for p in sorted(pl.glob("*.png")))
+    return out
+
+
+def real_matched(r: dict) -> int:
+    """Reference tags matched over all real photos (the recall figure the target compares)."""
+    return sum(r[k]["matched"] for k in ("swarmathon", "visp_photo") if k in r)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap.add_argument("--n", type=int, default=300, help="synthetic frames (default 300)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--configs", default=DEFAULT_CONFIGS,
+                    help=f"comma list of {', '.join(c.name for c in CONFIGS)} or 'all' "
+                         f"(default: {DEFAULT_CONFIGS})")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    args = ap.parse_args(argv)
+
+    cv2.setNumThreads(1)
+    wanted = [c.name for c in CONFIGS] if args.configs == "all" else args.configs.split(",")
+    unknown = set(wanted) - {c.name for c in CONFIGS}
+    if unknown:
+        ap.error(f"unknown configs: {', '.join(sorted(unknown))}")
+    have_pupil = pupil_available()
+    scenes, free = synthetic_set(args.n, args.seed)
+    results: dict[str, dict] = {}
+    skipped: list[str] = []
+    for cfg in CONFIGS:
+        if cfg.name not in wanted:
+            continue
+        if cfg.needs_pupil and not have_pupil:
+            skipped.append(cfg.name)
+            continue
+        det = cfg.make()
+        results[cfg.name] = {"note": cfg.note, "synthetic": bench_synthetic(det, scenes, free),
+                             "real": bench_real(det)}
+
+    report: dict = {
+        "machine": {"python": platform.python_version(), "opencv": cv2.__version__,
+                    "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                    "threads": 1},
+        "synthetic_frames": args.n, "seed": args.seed, "image": "640x480",
+        "pupil_apriltags": have_pupil, "skipped_configs": skipped, "configs": results,
+    }
+    if "opencv" in results:
+        o = results["opencv"]
+        t: dict = {"fps_median": o["synthetic"]["fps_median"], "fps_target": TARGET_FPS,
+                   "fps_ok": o["synthetic"]["fps_median"] >= TARGET_FPS,
+                   "corner_err_median_px": o["synthetic"]["corner_err_median_px"],
+                   "corner_err_target_px": TARGET_MEDIAN_ERR,
+                   "corner_err_ok": (o["synthetic"]["corner_err_median_px"] or 1e9) <= TARGET_MEDIAN_ERR}
+        if "pupil-d2" in results:
+            t["real_matched"] = real_matched(o["real"])
+            t["real_matched_pupil_default"] = real_matched(results["pupil-d2"]["real"])
+            t["real_recall_ok"] = t["real_matched"] >= t["real_matched_pupil_default"]
+        report["targets"] = t
+
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print_table(report)
+    return 0
+
+
+def _frac(r: dict | None, extra: bool = False) -> str:
+    if not r:
+        return "-"
+    return f"{r['matched']}/{r['reference']}" + (f"+{r['extra']}" if extra else "")
+
+
+def _ok(flag: bool) -> str:
+    return "ok" if flag else "MISSED"
+
+
+def print_table(rep: dict) -> None:
+    m = rep["machine"]
+    print(f"AprilTag detector benchmark: {rep['synthetic_frames']} synthetic {rep['image']} frames "
+          f"(seed {rep['seed']}), 1 thread, OpenCV {m['opencv']}, {m['cores']} cores")
+    hdr = (f"{'config':<16} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
+           f"{'err p95':>8} {'false':>6} | {'swarm':>9} {'visp':>6} {'visp px':>8} {'rendered':>8} "
+           f"{'pl tags':>7}")
+    print(hdr)
+    print("-" * len(hdr))
+    for name, r in rep["configs"].items():
+        s, real = r["synthetic"], r["real"]
+        vp = real.get("visp_photo")
+        vp_err = vp["corner_err_mean_px"] if vp and vp["corner_err_mean_px"] is not None else float("nan")
+        false = s["false_detections"] + s["tag_free_false_detections"]
+        print(f"{name:<16} {s['ms_median']:>7.2f} {s['ms_p95']:>7.2f} {s['fps_median']:>6.0f} "
+              f"{s['recall']:>7.1%} {s['corner_err_median_px']:>8.3f} {s['corner_err_p95_px']:>8.3f} "
+              f"{false:>6} | {_frac(real.get('swarmathon'), True):>9} {_frac(vp):>6} {vp_err:>8.3f} "
+              f"{_frac(real.get('visp_rendered')):>8} {real.get('pupil_labs_tags_reported', '-'):>7}")
+    if rep["skipped_configs"]:
+        print(f"skipped (pupil-apriltags not installed): {', '.join(rep['skipped_configs'])}")
+    print("err = corner distance to the exact synthetic corners (px); false = false detections incl. "
+          "tag-free frames;\nswarm = Swarmathon tags matched/reference+extra; visp px = mean corner "
+          "distance to ViSP's reference;\npl tags = tags reported on the pupil-labs photos (no truth)")
+    t = rep.get("targets")
+    if t:
+        line = (f"targets: {t['fps_median']:.0f} fps (>= {t['fps_target']:.0f}: {_ok(t['fps_ok'])}), "
+                f"median corner error {t['corner_err_median_px']:.3f} px "
+                f"(<= {t['corner_err_target_px']}: {_ok(t['corner_err_ok'])})")
+        if "real_recall_ok" in t:
+            line += (f", real tags matched {t['real_matched']} vs pupil default "
+                     f"{t['real_matched_pupil_default']} ({_ok(t['real_recall_ok'])})")
+        print(line)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
