@@ -226,7 +226,7 @@ class Servo:
         self.success_count = 0
         self.resume = True  # the first update after reacquiring has no dt (no wind-up over the gap)
         if self.last_seen is None:
-            if t - (self.t0 or t) > P["acquire_timeout"]:
+            if t - (self.t0 if self.t0 is not None else t) > P["acquire_timeout"]:
                 return self._finish(h, "ABORTED", f"target not found: tag {task.tag_family}:{task.tag_id} "
                                     f"not seen within {P['acquire_timeout']:g} s", False, s, e)
             return self._out(h, "ACQUIRING", False, s, e, ZERO_COMMAND)

@@ -1,0 +1,246 @@
+"""Goal validation rules and the per-frame servo state machine, in process with the kinematic
+plant (no zenoh)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from schemas import Goal, Pose, Quaternion, Vector3
+from services.controller.camera import CameraModel
+from services.controller.params import Params
+from services.controller.plant import KinematicPlant, Tag, camera_info
+from services.controller.servo import Servo
+from services.controller.validation import GoalInvalid, validate_goal
+
+CAM = CameraModel.from_info(camera_info())
+P = Params.load(profile="default", environ={})
+
+
+def goal(**kw) -> Goal:
+    pose = kw.pop("pose", Pose(position=Vector3(z=1.0)))
+    return Goal.model_construct(
+        **{
+            "tag_id": 0,
+            "tag_family": "36h11",
+            "pose": pose,
+            "tag_size": None,
+            "tolerance_translation": None,
+            "tolerance_rotation": None,
+            "timeout_s": None,
+            **kw,
+        }
+    )
+
+
+def q_about(axis, angle):
+    s = math.sin(angle / 2)
+    return Quaternion(x=axis[0] * s, y=axis[1] * s, z=axis[2] * s, w=math.cos(angle / 2))
+
+
+def test_valid_goal():
+    task = validate_goal(
+        Goal(tag_id=18, pose=Pose(position=Vector3(x=0.1, z=1.5), orientation=q_about((0, 0, 1), 2.0))),
+        P,
+        CAM,
+    )
+    assert task.desired.s_star.an == pytest.approx(1.5) and task.desired.s_star.xn == pytest.approx(0.1)
+    assert task.desired.s_star.theta == pytest.approx(2.0)
+    assert task.tag_size == P["tag_size"] and task.timeout_s == P["goal_timeout"]
+    assert task.tol_translation == P["tol/error/translation"]
+
+
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        ({"tag_family": "36h12"}, "unknown tag family"),
+        ({"tag_id": -1}, "negative"),
+        (
+            {
+                "pose": Pose.model_construct(
+                    position=Vector3.model_construct(x=float("nan"), y=0.0, z=1.0), orientation=Quaternion()
+                )
+            },
+            "finite",
+        ),
+        ({"tag_size": float("inf")}, "tag_size must be a finite"),
+        (
+            {"pose": Pose(position=Vector3(z=1.0), orientation=Quaternion(x=0, y=0, z=0, w=0))},
+            r"norm 0.*thesis' example goal",
+        ),
+        (
+            {"pose": Pose(position=Vector3(z=1.0), orientation=Quaternion(x=0, y=0, z=0, w=1.01))},
+            "not within 1e-3",
+        ),
+        (
+            {"pose": Pose(position=Vector3(z=1.0), orientation=q_about((1, 0, 0), math.radians(3)))},
+            "4-DOF aerial robot cannot hold a tilted camera",
+        ),
+        (
+            {"pose": Pose(position=Vector3(z=1.0), orientation=q_about((0, 1, 0), math.pi))},
+            "tilts the tag plane 180",
+        ),
+        ({"pose": Pose(position=Vector3(z=0.2))}, r"outside \[0.3, 10\]"),
+        ({"pose": Pose(position=Vector3(z=12.0))}, r"outside \[0.3, 10\]"),
+        ({"pose": Pose(position=Vector3(x=1.2, z=1.0))}, "leaves the image"),
+        ({"tolerance_translation": 0.0}, "tolerance_translation must be positive"),
+        ({"tolerance_rotation": -1.0}, "tolerance_rotation must be positive"),
+        ({"timeout_s": 0.0}, "timeout_s must be positive"),
+        ({"tag_size": -0.2}, "tag_size must be positive"),
+    ],
+)
+def test_every_rejection_rule_has_its_reason(kw, match):
+    with pytest.raises(GoalInvalid, match=match):
+        validate_goal(goal(**kw), P, CAM)
+
+
+def test_small_tilt_within_2_deg_is_accepted_and_no_camera_is_rejected():
+    validate_goal(
+        goal(pose=Pose(position=Vector3(z=1.0), orientation=q_about((1, 0, 0), math.radians(1.5)))), P, CAM
+    )
+    with pytest.raises(GoalInvalid, match="no camera/info"):
+        validate_goal(goal(), P, None)
+
+
+# -- the state machine ---------------------------------------------------------------------------
+
+
+def fly(servo: Servo, plant: KinematicPlant, frames: int, hide=None, dt=1 / 30):
+    """Run ``frames`` frames; ``hide(k)`` -> True hides the tag on frame k. Returns outputs."""
+    outs = []
+    for k in range(frames):
+        plant.hidden = bool(hide and hide(k))
+        out = servo.step(plant.detections(), plant.imu())
+        outs.append(out)
+        assert out.twist.header.seq == plant.seq and out.twist.header.stamp == plant.t
+        if out.outcome is not None:
+            break
+        tw = out.twist
+        plant.advance((tw.linear.x, tw.linear.y, tw.linear.z), tw.angular.z, dt)
+    return outs
+
+
+def start(profile="default", g=None, **plant_kw):
+    params = Params.load(profile=profile, environ={})
+    plant = KinematicPlant(**{"x": -0.9, "y": -0.5, "z": 2.0, "yaw": math.radians(18), **plant_kw})
+    servo = Servo(params, CameraModel.from_info(plant.info))
+    servo.start(validate_goal(g or Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0))), params, servo.camera))
+    return servo, plant
+
+
+@pytest.mark.parametrize("tilt", [False, True])
+def test_large_case_converges_and_succeeds(tilt):
+    servo, plant = start(tilt=tilt)
+    outs = fly(servo, plant, 30 * 30)
+    assert outs[-1].outcome is not None and outs[-1].outcome.status == "SUCCEEDED", outs[-1].phase
+    assert outs[-1].twist.linear.x == 0.0 and outs[-1].twist.angular.z == 0.0
+    assert abs(plant.x) < 0.003 and abs(plant.y) < 0.003 and abs(plant.z - 1.035) < 0.003
+    assert abs(plant.yaw) < math.radians(0.3)
+    speeds = [math.sqrt(o.twist.linear.x**2 + o.twist.linear.y**2 + o.twist.linear.z**2) for o in outs]
+    assert max(speeds) <= 0.2 + 1e-12 and max(abs(o.twist.angular.z) for o in outs) <= 0.2 + 1e-12
+    assert {o.phase for o in outs[:-1]} == {"SERVOING"} and outs[-1].phase == "CONVERGED"
+    # idle afterwards: zero commands
+    after = servo.step(plant.detections(), plant.imu())
+    assert after.phase == "IDLE" and after.twist.linear.x == 0.0
+
+
+def test_offset_and_yawed_goal():
+    g = Goal(
+        tag_id=0, pose=Pose(position=Vector3(x=0.1, y=-0.05, z=1.2), orientation=q_about((0, 0, 1), 2.5))
+    )
+    servo, plant = start(g=g, x=0.2, y=0.1, z=1.5, yaw=-0.5)
+    outs = fly(servo, plant, 30 * 40)
+    assert outs[-1].outcome and outs[-1].outcome.status == "SUCCEEDED"
+    # theta = robot yaw - tag yaw (a tag with yaw 0 looks upright at robot yaw 0): the robot ends
+    # at yaw 2.5 rad, whichever way round it turned
+    assert math.remainder(plant.yaw - 2.5, 2 * math.pi) == pytest.approx(0.0, abs=0.005)
+
+
+def test_thesis_profile_runs_at_the_rate_cap():
+    servo, plant = start(profile="thesis")
+    outs = fly(servo, plant, 90)
+    updated = sum(o.updated for o in outs)
+    assert updated == 60  # 20 Hz of a 30 Hz camera: two frames in three
+    for a, b in zip(outs, outs[1:], strict=False):
+        if not b.updated:
+            assert b.command == a.command  # repeated
+
+
+def test_lost_target_hold_search_abort_and_reacquire():
+    servo, plant = start()
+    outs = fly(servo, plant, 60)
+    assert outs[-1].phase == "SERVOING"
+    n = len(outs)
+    # hidden for 2 s: hold (zero) for lost_hold, then search (climb, move toward the tag)
+    outs2 = fly(servo, plant, 60, hide=lambda k: True)
+    phases = [o.phase for o in outs2]
+    hold = int(P["lost_hold"] * 30)
+    assert set(phases[:hold]) == {"HOLDING"} and all(o.twist.linear.z == 0.0 for o in outs2[:hold])
+    assert phases[-1] == "SEARCHING"
+    last = outs2[-1].twist
+    assert last.linear.z > 0.0  # climbing
+    assert last.linear.x > 0.0 and last.linear.y > 0.0  # back toward the tag (it lies ahead-left)
+    # reacquire: servoing resumes and succeeds
+    outs3 = fly(servo, plant, 30 * 40)
+    assert outs3[0].phase == "SERVOING" and outs3[-1].outcome and outs3[-1].outcome.status == "SUCCEEDED"
+    assert n > 0
+    # hidden for good: ABORTED "target lost" after lost_timeout, hovering
+    servo2, plant2 = start()
+    fly(servo2, plant2, 30)
+    outs4 = fly(servo2, plant2, int(30 * (P["lost_timeout"] + 1)), hide=lambda k: True)
+    assert outs4[-1].outcome and outs4[-1].outcome.status == "ABORTED"
+    assert "target lost" in outs4[-1].outcome.message and outs4[-1].twist.linear.z == 0.0
+    assert len(outs4) == pytest.approx(P["lost_timeout"] * 30, abs=2)
+
+
+def test_target_not_found_after_acquire_timeout():
+    servo, plant = start()
+    outs = fly(servo, plant, 30 * 10, hide=lambda k: True)
+    assert {o.phase for o in outs[:-1]} == {"ACQUIRING"}
+    assert outs[-1].outcome and outs[-1].outcome.status == "ABORTED"
+    assert "target not found" in outs[-1].outcome.message
+    assert len(outs) == pytest.approx(P["acquire_timeout"] * 30, abs=2)
+
+
+def test_goal_timeout():
+    g = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)), timeout_s=2.0)
+    servo, plant = start(g=g)
+    outs = fly(servo, plant, 300)
+    assert outs[-1].outcome and outs[-1].outcome.status == "ABORTED" and "timeout" in outs[-1].outcome.message
+    assert len(outs) == pytest.approx(61, abs=2)
+
+
+def test_other_tag_is_ignored():
+    servo, plant = start(tags=[Tag(id=5, x=0.0), Tag(id=0, x=0.3, y=0.1)])
+    outs = fly(servo, plant, 30 * 30)
+    assert outs[-1].outcome and outs[-1].outcome.status == "SUCCEEDED"
+    assert plant.x == pytest.approx(0.3, abs=0.005) and plant.y == pytest.approx(0.1, abs=0.005)
+
+
+def test_deterministic():
+    runs = []
+    for _ in range(2):
+        servo, plant = start(tilt=True, noise_px=0.3, seed=7)
+        runs.append(
+            [
+                (o.twist.linear.x, o.twist.linear.y, o.twist.linear.z, o.twist.angular.z)
+                for o in fly(servo, plant, 200)
+            ]
+        )
+    assert runs[0] == runs[1]
+
+
+def test_attitude_compensation_helps_at_high_speed():
+    """v_max 1 m/s with a tilting plant: compensation on converges cleanly; off it wobbles more."""
+    results = {}
+    for comp in (True, False):
+        params = Params.load(profile="default", environ={})
+        params.update({"v_max": 1.0, "attitude_compensation": comp, "lambda/zero": 2.0, "lambda/inf": 1.0})
+        plant = KinematicPlant(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18), tilt=True, tau=0.15)
+        servo = Servo(params, CameraModel.from_info(plant.info))
+        servo.start(validate_goal(Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0))), params, servo.camera))
+        outs = fly(servo, plant, 30 * 20)
+        results[comp] = (outs[-1].outcome.status if outs[-1].outcome else outs[-1].phase, len(outs))
+    assert results[True][0] == "SUCCEEDED"
+    assert results[False][0] != "SUCCEEDED" or results[False][1] > results[True][1]
