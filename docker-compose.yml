@@ -1,0 +1,111 @@
+# aerial-ibvs as containers (docs/docker.md):
+#   docker compose up -d                        router + sim + detector + controller
+#   ibvs task send --tag 0 --depth 1            from the host (router published on 127.0.0.1:7447)
+#   docker compose run --rm task ibvs task send --tag 0 --depth 1      from a container
+#   docker compose down                         stops and removes every container and the network
+#
+# Settings: host environment variables or a `.env` file next to this file (table in docs/docker.md):
+#   IBVS_ROBOT, IBVS_LOG_LEVEL         read by every service (environment below)
+#   IBVS_SIM_MODE, IBVS_START          sim --mode / --start
+#   IBVS_SIM_ARGS                      more `ibvs sim` options, e.g. "--noise 0.1 --wind 0.5,0"
+#   IBVS_TAG_FAMILY                    detector --family
+#   IBVS_MUJOCO_GL                     MUJOCO_GL of the sim (egl)
+#   IBVS_WORLD, IBVS_PARAMS            file names in IBVS_CONFIG_DIR (mounted read-only on /config):
+#                                      sim --world /config/$IBVS_WORLD, controller --params ...
+#   IBVS_PROFILE                       controller --profile (default | thesis)
+#   IBVS_ROUTER_PORT                   host port of the router (127.0.0.1 only)
+#   IBVS_CONFIG_DIR, IBVS_IMAGE        host folder mounted on /config (./deploy/config); image name
+# Every `environment:` key set here is one a service reads; the other settings become command-line
+# options (tests/deploy/test_compose.py checks both against the `ibvs` CLI).
+#
+# Router: `ibvs router` from our own image, NOT the official eclipse/zenoh (zenohd) image. Why:
+#  - it is the router the tests and `ibvs up` run (services/common/router.py: same zenoh 1.10.2
+#    build as the services, same scouting/adminspace settings), so what CI tests is what runs here;
+#    no zenohd can be had on the project's machines to test a zenohd config with;
+#  - one image to build and no second image to pin and keep in step with the pip package;
+#  - routing runs on zenoh's own threads, not Python's (../shared/notes/zenoh.md), so a Python
+#    host process costs nothing per message.
+# To use zenohd instead: image eclipse/zenoh:<the installed eclipse-zenoh version>, command
+# `-l tcp/0.0.0.0:7447 --no-multicast-scouting` (zenohd ignores ZENOH_CONFIG).
+#
+# `docker compose down` leaves nothing behind: no named or external volumes or networks, only
+# compose's default network (removed by `down`) and read-only bind mounts.
+
+name: aerial-ibvs
+
+x-service: &service
+  image: ${IBVS_IMAGE:-aerial-ibvs:latest}
+  init: true                 # tini as PID 1: forwards SIGTERM to ibvs, reaps children
+  restart: unless-stopped
+  stop_grace_period: 10s
+  depends_on:
+    router:
+      condition: service_healthy
+  volumes:
+    - ${IBVS_CONFIG_DIR:-./deploy/config}:/config:ro
+
+x-bus-env: &bus-env
+  # Each service connects to the router by its compose host name; the bus layer retries forever.
+  IBVS_ENDPOINT: tcp/router:7447
+  IBVS_ROBOT: ${IBVS_ROBOT:-uav}
+  IBVS_LOG_LEVEL: ${IBVS_LOG_LEVEL:-INFO}
+
+services:
+  router:
+    build: .                 # the one image; the other services use it by name
+    image: ${IBVS_IMAGE:-aerial-ibvs:latest}
+    init: true
+    restart: unless-stopped
+    stop_grace_period: 10s
+    command: router --endpoint tcp/0.0.0.0:7447
+    environment:
+      IBVS_LOG_LEVEL: ${IBVS_LOG_LEVEL:-INFO}
+    ports:
+      # Host side on loopback only: `ibvs task send` from this host, nobody else on the network.
+      - "127.0.0.1:${IBVS_ROUTER_PORT:-7447}:7447"
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 1).close()"]
+      interval: 2s
+      timeout: 2s
+      retries: 15
+      start_period: 5s
+
+  sim:
+    <<: *service
+    command: >-
+      sim --mode ${IBVS_SIM_MODE:-realtime}
+      ${IBVS_WORLD:+--world /config/${IBVS_WORLD}}
+      ${IBVS_START:+--start ${IBVS_START}}
+      ${IBVS_SIM_ARGS:-}
+    environment:
+      <<: *bus-env
+      # Read by MuJoCo (the image sets egl too). A namespaced host variable, so that a host's own
+      # MUJOCO_GL (glfw on a desktop) does not leak into the container.
+      MUJOCO_GL: ${IBVS_MUJOCO_GL:-egl}
+
+  detector:
+    <<: *service
+    command: detector --family ${IBVS_TAG_FAMILY:-36h11}
+    environment:
+      <<: *bus-env
+
+  controller:
+    <<: *service
+    command: >-
+      controller
+      ${IBVS_PARAMS:+--params /config/${IBVS_PARAMS}}
+      ${IBVS_PROFILE:+--profile ${IBVS_PROFILE}}
+    environment:
+      <<: *bus-env
+
+  # One-shot `ibvs` commands in a container (not started by `up`):
+  #   docker compose run --rm task ibvs task send --tag 0 --depth 1
+  #   docker compose run --rm task                  (default: `ibvs task status`)
+  # Pose files for `task send --pose-file` go in IBVS_CONFIG_DIR: --pose-file /config/pose.yaml
+  task:
+    <<: *service
+    profiles: [tools]
+    restart: "no"
+    command: task status
+    environment:
+      <<: *bus-env
