@@ -1,0 +1,162 @@
+"""``ibvs record``, ``ibvs export``, ``ibvs plot``: the rosbag-to-figures pipeline of thesis ch. 6.
+
+Exit codes: 0 ok, 1 recording/reading failed, 2 usage error, 7 no router.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from services.common.bus import BusError, BusSettings, Node
+from services.common.cli_options import bus_options
+
+EXIT_FAILED = 1
+EXIT_NO_ROUTER = 7
+
+
+class _ImagesParam(click.ParamType):
+    name = "every-N|all|none"
+
+    def convert(self, value, param, ctx):  # type: ignore[no-untyped-def]
+        from services.task_cli.record import ImagePolicy
+
+        try:
+            return ImagePolicy.parse(value)
+        except ValueError as exc:
+            self.fail(str(exc), param, ctx)
+
+
+def _fail(msg: str, code: int) -> None:
+    click.echo(f"error: {msg}", err=True)
+    sys.exit(code)
+
+
+@click.command("record")
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              help="Stop after this many wall-clock seconds (default: until Ctrl-C / SIGTERM).")
+@click.option("--images", type=_ImagesParam(), default="every-10", show_default=True,
+              help="Camera frames to keep: every-N (every N-th frame), all, or none.")
+@click.option("--query-timeout", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
+              help="Seconds to wait for sim/world and servo/status replies.")
+@bus_options
+def record_command(out: Path, duration: float | None, images: object, query_timeout: float,
+                   settings: BusSettings) -> None:
+    """Record every key of ibvs/<robot>/** to an MCAP file (zstd, msgpack payloads).
+
+    \b
+    Also queries sim/world (once) and servo/status (at start and per new goal) and writes the
+    replies on their keys, so the file is self-contained for `ibvs plot`. Stops on Ctrl-C,
+    SIGTERM or after --duration; prints the messages per channel.
+    """
+    from services.task_cli.record import Recorder
+
+    try:
+        node = Node("recorder", settings, wait_s=3.0).__enter__()
+    except BusError as exc:
+        _fail(str(exc), EXIT_NO_ROUTER)
+    try:
+        try:
+            rec = Recorder(node, settings.keys, out, images=images,  # type: ignore[arg-type]
+                           query_timeout=query_timeout).start()
+        except OSError as exc:
+            _fail(f"cannot write {out}: {exc}", EXIT_FAILED)
+        # Tests and scripts wait for this line: the subscriber is declared.
+        click.echo(f"recording {settings.keys.all} -> {out}"
+                   + (f" for {duration:g} s" if duration else " (Ctrl-C to stop)"), err=False)
+        sys.stdout.flush()
+        deadline = None if duration is None else time.monotonic() + duration
+        while not node.stopped:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                break
+            node.wait(0.2 if left is None else min(0.2, left))
+        stats = rec.stop()
+    finally:
+        node.close()
+    _print_summary(stats)
+
+
+def _print_summary(stats: object) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from services.task_cli.record import RecordStats
+
+    assert isinstance(stats, RecordStats)
+    console = Console(width=100)
+    console.print(f"{stats.path}: {stats.total} messages in {stats.wall_s:.1f} s")
+    table = Table()
+    table.add_column("channel")
+    table.add_column("messages", justify="right")
+    for key, n in sorted(stats.messages.items()):
+        table.add_row(key, str(n))
+    for key, n in sorted(stats.unknown.items()):
+        table.add_row(f"{key} (unknown key, skipped)", str(n))
+    for key, n in sorted(stats.malformed.items()):
+        table.add_row(f"{key} (malformed, skipped)", str(n))
+    console.print(table)
+    extras = []
+    if stats.images_skipped:
+        extras.append(f"{stats.images_skipped} camera frames thinned out")
+    if stats.dropped:
+        extras.append(f"{stats.dropped} messages dropped (writer too slow)")
+    if stats.queries_failed:
+        extras.append(f"{stats.queries_failed} sim/world or servo/status queries unanswered")
+    if extras:
+        console.print("; ".join(extras))
+
+
+def _read(path: Path, **kw: object):  # type: ignore[no-untyped-def]
+    from services.task_cli.record import read_recording
+
+    try:
+        return read_recording(path, **kw)  # type: ignore[arg-type]
+    except FileNotFoundError:
+        _fail(f"{path}: no such file", EXIT_FAILED)
+    except Exception as exc:  # a truncated or foreign file: one line, no traceback
+        _fail(f"{path}: not a readable MCAP recording ({type(exc).__name__}: {exc})", EXIT_FAILED)
+
+
+@click.command("export")
+@click.argument("run", type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@click.option("--csv", "csv_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Directory for the CSV files (created).")
+def export_command(run: Path, csv_dir: Path) -> None:
+    """Export a recording to one CSV per channel (dotted column names).
+
+    \b
+    Images: header, width and height only (no pixels). Tag detections and world tags: one row
+    per detection / tag, with the frame's fields repeated (n_detections = 0 and blank
+    detection.* cells for a frame without detections).
+    """
+    from services.task_cli.record import export_csv
+
+    rec = _read(run)
+    files = export_csv(rec, csv_dir)
+    for topic, path in files.items():
+        click.echo(f"{path}  ({len(rec.topics[topic])} messages)")
+
+
+@click.command("plot")
+@click.argument("run", type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@click.option("-o", "--output", "output", type=click.Path(dir_okay=False, path_type=Path),
+              required=True, help="PNG to write.")
+@click.option("--title", default=None, help="Figure title (default: the recording's name).")
+def plot_command(run: Path, output: Path, title: str | None) -> None:
+    """Plot the thesis' Figure 6.1/6.2 panels from a recording (headless).
+
+    \b
+    (a) feature errors, (b) error norm (log), (c) commanded velocities (body), (d) camera position
+    vs desired (world), (e) achieved velocities (ground truth, body), (f) roll/pitch/yaw; against
+    sim time, t = 0 at goal acceptance when known.
+    """
+    from services.task_cli.plot import plot_recording
+
+    rec = _read(run, decode_images=False)
+    panels = plot_recording(rec, output, title=title)
+    click.echo(f"{output}  (panels: {', '.join(panels) if panels else 'none: no data'})")

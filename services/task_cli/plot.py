@@ -1,0 +1,264 @@
+"""The thesis' Figure 6.1/6.2 from a recording (matplotlib, headless).
+
+Panels, all against sim time (the ``Header`` stamps), t = 0 at goal acceptance when known:
+
+- (a) ``feature_errors``: e = s - s* per axis, from ``servo/feedback``;
+- (b) ``error_norm``: |e_t| (translation features) and |e_theta|, log scale;
+- (c) ``commanded_velocity``: ``cmd_vel`` (body FLU), vx, vy, vz, wz;
+- (d) ``position``: ground-truth camera position in the world vs the desired one (dashed), the
+  desired pose from ``sim/world`` + the goal's cdMo in ``servo/status``;
+- (e) ``achieved_velocity``: ground truth ``state``, linear velocity rotated into the body frame so
+  that it compares with (c), and the body yaw rate;
+- (f) ``attitude``: roll, pitch, yaw of the body (deg).
+
+Which goal: the one of the last result in the recording, else of the last feedback. Its t = 0:
+``servo/accepted`` when recorded (``ibvs demo`` writes it), else the result's end minus its
+duration, else the goal's first feedback.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas.messages import FEATURE_NAMES, Feedback, Goal, Result, TagInfo
+from services.task_cli import metrics
+from services.task_cli.record import ACCEPTED_SUFFIX, Recording
+
+log = logging.getLogger(__name__)
+
+PANELS = ("feature_errors", "error_norm", "commanded_velocity", "position", "achieved_velocity",
+          "attitude")
+# One colour per axis, the same in every panel (x/vx/roll, y/vy/pitch, z/vz, yaw/wz/theta).
+COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+_FEATURE_LABELS = {"xn": r"$e_{x_n}$ [m]", "yn": r"$e_{y_n}$ [m]", "an": r"$e_{a_n}$ [m]",
+                   "theta": r"$e_\theta$ [rad]"}
+
+
+@dataclass(frozen=True)
+class GoalRun:
+    """The goal a figure is about, and what the recording says of it."""
+
+    goal_id: str | None
+    goal: Goal | None
+    result: Result | None
+    t0: float
+    t0_known: bool  # False: t = 0 is the first stamp of the recording
+    t_end: float | None
+    tag: TagInfo | None
+
+    @property
+    def desired(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.goal is None or self.tag is None:
+            return None
+        return metrics.desired_camera_pose_world(self.tag, self.goal.pose)
+
+
+def _first_stamp(rec: Recording) -> float:
+    stamps = [m.header.stamp for s in ("state", "imu", "cmd_vel", "tags") for m in rec.messages(s)]
+    stamps += [f.stamp for f in rec.messages("servo/feedback")]
+    return min(stamps) if stamps else 0.0
+
+
+def goal_run(rec: Recording) -> GoalRun:
+    """Find the goal to plot and its time origin (see the module doc)."""
+    feedback: list[Feedback] = rec.messages("servo/feedback")
+    results: list[Result] = rec.messages("servo/result")
+    gid: str | None = None
+    if results:
+        gid = results[-1].goal_id
+    elif feedback:
+        gid = feedback[-1].goal_id
+    else:
+        for st in reversed(rec.messages("servo/status")):
+            if st.goal_id:
+                gid = st.goal_id
+                break
+    result = next((r for r in reversed(results) if r.goal_id == gid), None)
+    goal = next((st.goal for st in reversed(rec.messages("servo/status"))
+                 if st.goal is not None and st.goal_id == gid), None)
+    mine = [f for f in feedback if f.goal_id == gid]
+    t_end = mine[-1].stamp if mine else None
+    t0: float | None = None
+    for acc in rec.messages(ACCEPTED_SUFFIX):
+        if acc.goal_id == gid:
+            t0 = acc.stamp
+    if t0 is None and result is not None and t_end is not None:
+        # the controller's duration runs from acceptance to its last frame
+        t0 = max(0.0, t_end - result.duration_s)
+    if t0 is None and mine:
+        t0 = mine[0].stamp
+    tag = None
+    worlds = rec.messages("sim/world")
+    if goal is not None and worlds:
+        tag = next((t for t in worlds[-1].tags if t.id == goal.tag_id and t.family == goal.tag_family),
+                   None) or next((t for t in worlds[-1].tags if t.id == goal.tag_id), None)
+    known = t0 is not None
+    return GoalRun(gid, goal, result, t0 if known else _first_stamp(rec), known, t_end, tag)
+
+
+def _title(rec: Recording, run: GoalRun, title: str | None) -> str:
+    head = title or rec.path.stem
+    parts = []
+    if run.goal is not None:
+        g = run.goal
+        _, _, yaw = metrics.rpy_deg(g.pose.orientation)
+        p = g.pose.position
+        parts.append(f"goal: tag {g.tag_id} at ({p.x:.2f}, {p.y:.2f}, {p.z:.2f}) m, yaw {yaw:.0f}°")
+    elif run.goal_id:
+        parts.append(f"goal {run.goal_id}")
+    if run.result is not None:
+        r = run.result
+        parts.append(f"result: {r.status} after {r.duration_s:.1f} s, |e_t| = {r.final_error:.2e} m, "
+                     f"|e_θ| = {math.degrees(r.final_error_rotation):.2f}°")
+    elif run.goal_id:
+        parts.append("no result recorded")
+    return head + ("\n" + "  ·  ".join(parts) if parts else "")
+
+
+def _no_data(ax: Any, what: str) -> None:
+    ax.text(0.5, 0.5, f"no {what} recorded", transform=ax.transAxes, ha="center", va="center",
+            color="0.5")
+
+
+def _decorate(ax: Any, run: GoalRun, letter: str, title: str, ylabel: str) -> None:
+    ax.set_title(f"({letter}) {title}", loc="left", fontsize=10)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if run.t0_known:
+        ax.axvline(0.0, color="0.6", lw=0.8, ls=":")
+    if run.t_end is not None and run.result is not None:
+        ax.axvline(run.t_end - run.t0, color="0.6", lw=0.8, ls=":")
+
+
+def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None) -> list[str]:
+    """Draw the six panels to ``out_png``; returns the names (:data:`PANELS`) of those that had
+    data (the others show "no ... recorded")."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless, whatever the environment says
+    import matplotlib.pyplot as plt
+
+    run = goal_run(rec)
+    t0 = run.t0
+    drawn: list[str] = []
+    fig, axes = plt.subplots(3, 2, figsize=(13, 10.5), sharex=True, constrained_layout=True)
+    ax_a, ax_b, ax_c, ax_d, ax_e, ax_f = axes.flat
+
+    # (a) + (b): feature errors, from the feedback of every goal in the file
+    fb: list[Feedback] = rec.messages("servo/feedback")
+    if fb:
+        t = np.array([f.stamp for f in fb]) - t0
+        for name, c in zip(FEATURE_NAMES, COLORS, strict=True):
+            ax_a.plot(t, [getattr(f.error, name) for f in fb], color=c, lw=1.2,
+                      label=_FEATURE_LABELS[name])
+        ax_a.axhline(0.0, color="k", lw=0.6)
+        ax_a.legend(loc="upper right", fontsize=8, ncol=2)
+        drawn.append("feature_errors")
+        en = np.array([f.error_norm for f in fb])
+        eth = np.abs([f.error.theta for f in fb])
+        # log scale: exact zeros (converged frames) would vanish, so floor them visibly
+        ax_b.semilogy(t, np.maximum(en, 1e-9), color="k", lw=1.2, label=r"$\|e_t\|$ [m]")
+        ax_b.semilogy(t, np.maximum(eth, 1e-9), color=COLORS[3], lw=1.0, label=r"$|e_\theta|$ [rad]")
+        if run.goal is not None and run.goal.tolerance_translation:
+            ax_b.axhline(run.goal.tolerance_translation, color="k", lw=0.8, ls="--",
+                         label="tolerance (t)")
+        if run.goal is not None and run.goal.tolerance_rotation:
+            ax_b.axhline(run.goal.tolerance_rotation, color=COLORS[3], lw=0.8, ls="--",
+                         label=r"tolerance ($\theta$)")
+        ax_b.legend(loc="upper right", fontsize=8)
+        drawn.append("error_norm")
+    else:
+        _no_data(ax_a, "feedback")
+        _no_data(ax_b, "feedback")
+    _decorate(ax_a, run, "a", "feature errors e = s − s*", "error")
+    _decorate(ax_b, run, "b", "error norm", "norm (log)")
+
+    # (c) commanded velocities: cmd_vel, or the feedback's copy when cmd_vel was not recorded
+    cmds = rec.messages("cmd_vel") or [f.command for f in fb]
+    if cmds:
+        t = np.array([c.header.stamp for c in cmds]) - t0
+        for lab, vals, c in (("$v_x$", [m.linear.x for m in cmds], COLORS[0]),
+                             ("$v_y$", [m.linear.y for m in cmds], COLORS[1]),
+                             ("$v_z$", [m.linear.z for m in cmds], COLORS[2])):
+            ax_c.plot(t, vals, color=c, lw=1.2, label=lab + " [m/s]")
+        ax_c.plot(t, [m.angular.z for m in cmds], color=COLORS[3], lw=1.2, label=r"$\omega_z$ [rad/s]")
+        ax_c.legend(loc="upper right", fontsize=8, ncol=2)
+        drawn.append("commanded_velocity")
+    else:
+        _no_data(ax_c, "cmd_vel")
+    _decorate(ax_c, run, "c", "commanded velocities (body FLU)", "m/s, rad/s")
+
+    # (d), (e), (f): ground truth
+    states = rec.messages("state")
+    desired = run.desired
+    if states:
+        t = np.array([s.header.stamp for s in states]) - t0
+        pos = np.array([s.camera.position.as_list() for s in states])
+        for i, (lab, c) in enumerate(zip("xyz", COLORS[:3], strict=True)):
+            ax_d.plot(t, pos[:, i], color=c, lw=1.2, label=f"${lab}$")
+            if desired is not None:
+                ax_d.axhline(float(desired[0][i]), color=c, lw=1.0, ls="--", label=f"${lab}_d$")
+        if desired is None:
+            ax_d.text(0.01, 0.02, "desired pose unknown (no sim/world or goal recorded)",
+                      transform=ax_d.transAxes, fontsize=8, color="0.4")
+        ax_d.legend(loc="upper right", fontsize=8, ncol=2)
+        drawn.append("position")
+
+        vb = np.array([metrics.quat_to_R(s.body.orientation).T @ np.array(s.linear_velocity.as_list())
+                       for s in states])
+        for i, (lab, c) in enumerate(zip(("$v_x$", "$v_y$", "$v_z$"), COLORS[:3], strict=True)):
+            ax_e.plot(t, vb[:, i], color=c, lw=1.2, label=lab + " [m/s]")
+        ax_e.plot(t, [s.angular_velocity.z for s in states], color=COLORS[3], lw=1.2,
+                  label=r"$\omega_z$ [rad/s]")
+        ax_e.legend(loc="upper right", fontsize=8, ncol=2)
+        drawn.append("achieved_velocity")
+        att = [(s.header.stamp, s.body.orientation) for s in states]
+    else:
+        _no_data(ax_d, "ground-truth state")
+        _no_data(ax_e, "ground-truth state")
+        # attitude from the IMU when there is no ground truth
+        att = [(m.header.stamp, m.orientation) for m in rec.messages("imu")]
+    _decorate(ax_d, run, "d", "camera position (world, ground truth) vs desired", "m")
+    _decorate(ax_e, run, "e", "achieved velocities (ground truth, body FLU)", "m/s, rad/s")
+
+    if att:
+        t = np.array([a[0] for a in att]) - t0
+        rpy = np.array([metrics.rpy_deg(a[1]) for a in att])
+        rpy[:, 2] = np.degrees(np.unwrap(np.radians(rpy[:, 2])))  # no ±180° jumps
+        for i, (lab, c) in enumerate(zip((r"roll $\phi$", r"pitch $\theta$", r"yaw $\psi$"),
+                                         (COLORS[0], COLORS[1], COLORS[3]), strict=True)):
+            ax_f.plot(t, rpy[:, i], color=c, lw=1.2, label=lab)
+        if desired is not None and states:
+            ax_f.axhline(_desired_yaw_deg(desired[1], states[0]), color=COLORS[3], lw=1.0, ls="--",
+                         label=r"$\psi_d$")
+        ax_f.legend(loc="upper right", fontsize=8)
+        drawn.append("attitude")
+    else:
+        _no_data(ax_f, "attitude")
+    _decorate(ax_f, run, "f", "roll / pitch / yaw (body)", "deg")
+
+    xlabel = "sim time since goal acceptance [s]" if run.t0_known else "sim time [s]"
+    for ax in axes[-1]:
+        ax.set_xlabel(xlabel)
+    fig.suptitle(_title(rec, run, title), fontsize=11)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    log.info("wrote %s (%s)", out, ", ".join(drawn))
+    return drawn
+
+
+def _desired_yaw_deg(R_world_cam_des: np.ndarray, state: Any) -> float:
+    """Desired body yaw (deg) from the desired camera orientation, through the camera mount seen
+    in the ground truth (body -> camera is fixed)."""
+    R_wb = metrics.quat_to_R(state.body.orientation)
+    R_bc = R_wb.T @ metrics.quat_to_R(state.camera.orientation)
+    R_wb_des = R_world_cam_des @ R_bc.T
+    return math.degrees(math.atan2(R_wb_des[1, 0], R_wb_des[0, 0]))
