@@ -66,11 +66,13 @@ def parse_hide(text: str):  # -> TagHide
               help="Hide tag ID from the camera between T0 and T1 s of episode time (repeatable).")
 @click.option("--lockstep-timeout", type=float, default=2.0, show_default=True,
               help="Lockstep: wall s to wait for a frame's cmd_vel before going on (a miss).")
+@click.option("--stats-period", type=float, default=5.0, show_default=True,
+              help="Wall s between stats log lines (frames, misses, drops, latency).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
 @bus_options
 def command(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
             start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...], lockstep_timeout: float,
-            seed: int, settings: BusSettings) -> None:
+            stats_period: float, seed: int, settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     from services.sim.camera import CameraConfig
     from services.sim.disturbances import Disturbances, Wind
@@ -101,7 +103,9 @@ def command(mode: str, world_file: Path | None, camera_rate: float, width: int, 
         raise click.ClickException(str(exc)) from None
     try:
         with Node("sim", settings) as node:
-            run_service(sim, node, LoopConfig(mode=mode, lockstep_timeout_s=lockstep_timeout))  # type: ignore[arg-type]
+            cfg = LoopConfig(mode=mode, lockstep_timeout_s=lockstep_timeout,  # type: ignore[arg-type]
+                             stats_period_s=max(0.1, stats_period))
+            run_service(sim, node, cfg)
     except BusError as exc:
         raise click.ClickException(str(exc)) from None
     finally:

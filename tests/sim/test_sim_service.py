@@ -1,0 +1,197 @@
+"""``ibvs sim`` as a process against a real router: queryables, reset, watchdog, bad input,
+lockstep reproducibility. Small images keep it quick; no timing assertions on speed."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import msgpack
+import pytest
+import zenoh
+
+from schemas import (
+    CameraInfo,
+    CameraInfoRequest,
+    Header,
+    Image,
+    ResetRequest,
+    ResetResponse,
+    State,
+    Twist,
+    Vector3,
+    WorldInfo,
+    WorldRequest,
+    encode,
+)
+from services.common.bus import CallError
+
+SMALL = ("--width", "160", "--height", "120")
+
+
+class Recorder:
+    """Collects every message of one key (callback: never blocks zenoh)."""
+
+    def __init__(self, node, key, model):
+        self.items: list = []
+        self._lock = threading.Lock()
+        self.sub = node.subscriber(key, model, on_message=self._add)
+
+    def _add(self, msg) -> None:
+        with self._lock:
+            self.items.append(msg)
+
+    def snapshot(self) -> list:
+        with self._lock:
+            return list(self.items)
+
+    def wait(self, pred, timeout: float = 20.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for m in reversed(self.snapshot()):
+                if pred(m):
+                    return m
+            time.sleep(0.01)
+        raise AssertionError(f"no matching message on {self.sub.key} within {timeout} s")
+
+
+def twist(seq: int, stamp: float = 0.0, vx=0.0, vy=0.0, vz=0.0, wz=0.0) -> Twist:
+    return Twist(header=Header(stamp=stamp, seq=seq), linear=Vector3(x=vx, y=vy, z=vz),
+                 angular=Vector3(z=wz))
+
+
+def test_world_camera_info_and_reset(spawn, node):
+    proc = spawn("sim", "--mode", "lockstep", "--lockstep-timeout", "30", *SMALL)
+    spawn.wait_alive(node, "sim")
+    frames = Recorder(node, node.keys.camera_image, Image)
+    states = Recorder(node, node.keys.state, State)
+    w = node.call(node.keys.sim_world, WorldRequest(), WorldInfo)
+    assert {t.id for t in w.tags} == {0, 18}
+    tag0 = next(t for t in w.tags if t.id == 0)
+    assert tag0.size == pytest.approx(0.2) and tag0.yaw == 0.0
+    info = node.call(node.keys.camera_info, CameraInfoRequest(), CameraInfo)
+    assert (info.width, info.height, info.cx, info.cy) == (160, 120, 79.5, 59.5)
+    assert info.fx == pytest.approx(80 / math.tan(math.radians(50)))
+    assert node.call(node.keys.camera_info, None, CameraInfo) == info  # empty payload works too
+
+    # the sim is waiting for the answer to its first frame: a reset must still be applied
+    r = node.call(node.keys.sim_reset, ResetRequest(x=0.5, y=-0.3, z=1.7, yaw=0.4), ResetResponse)
+    assert r.ok and r.episode == 1 and r.stamp > 0.0
+    st = states.wait(lambda s: s.header.stamp == r.stamp)
+    assert (st.body.position.x, st.body.position.y, st.body.position.z) == pytest.approx((0.5, -0.3, 1.7))
+    assert st.linear_velocity.as_list() == [0.0, 0.0, 0.0]
+    f = frames.wait(lambda m: m.header.stamp == r.stamp)
+    assert f.header.seq >= 1  # seqs never restart
+
+    bad = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=-1.0), ResetResponse)
+    assert not bad.ok and "below ground" in bad.message
+    assert node.call(node.keys.sim_reset, ResetRequest(x=1e6, y=0.0, z=1.0), ResetResponse).ok is False
+    with pytest.raises(CallError, match="z"):  # NaN cannot even be decoded
+        _raw_call(node, node.keys.sim_reset, {"x": 0.0, "y": 0.0, "z": float("nan"), "yaw": 0.0})
+    # after the rejected ones the episode is unchanged and the sim is alive
+    r2 = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.0), ResetResponse)
+    assert r2.ok and r2.episode == 2 and r2.stamp > r.stamp
+    assert proc.poll() is None
+    assert "reset refused" in spawn.log_of(proc)
+
+
+def _raw_call(node, key: str, obj: dict):
+    from services.common.bus import error_reason
+
+    for rep in node.session.get(key, payload=msgpack.packb(obj), timeout=5.0,
+                                consolidation=zenoh.ConsolidationMode.NONE):
+        if rep.err is not None:
+            raise CallError(error_reason(rep.err))
+        return rep
+    raise CallError("no reply")
+
+
+def test_watchdog_and_bad_commands_in_realtime(spawn, node):
+    proc = spawn("sim", "--mode", "realtime", "--stats-period", "0.3", *SMALL)
+    spawn.wait_alive(node, "sim")
+    states = Recorder(node, node.keys.state, State)
+    frames = Recorder(node, node.keys.camera_image, Image)
+    pub = node.publisher(node.keys.cmd_vel, Twist)
+    last = frames.wait(lambda m: True)
+    # bad input first: garbage, NaN, wrong field type, beyond the limits: none may move the robot
+    raw = node.session.declare_publisher(node.keys.cmd_vel)
+    raw.put(b"\x00garbage")
+    good = encode(twist(last.header.seq))
+    d = msgpack.unpackb(good)
+    d["linear"]["x"] = float("nan")
+    raw.put(msgpack.packb(d))
+    d["linear"]["x"] = "fast"
+    raw.put(msgpack.packb(d))
+    pub.put(twist(last.header.seq, vx=10.0))
+    pub.put(twist(last.header.seq, wz=4.0))
+    time.sleep(0.4)
+    vmax = max(abs(s.linear_velocity.x) for s in states.snapshot())
+    assert vmax < 1e-6
+    # a valid command moves it; then silence: after 0.5 s sim time the watchdog makes it hover
+    f = frames.wait(lambda m: True)
+    pub.put(twist(f.header.seq, vx=0.4))
+    states.wait(lambda s: s.linear_velocity.x > 0.2, timeout=5)
+    t_moving = states.snapshot()[-1].header.stamp
+    states.wait(lambda s: s.header.stamp > t_moving + 2.5 and abs(s.linear_velocity.x) < 0.02, timeout=10)
+    time.sleep(0.5)
+    raw.undeclare()
+    assert proc.poll() is None
+    log = spawn.log_of(proc)
+    assert log.count("watchdog: no valid cmd_vel") == 1  # once per episode
+    assert "malformed message on" in log
+    assert "rejected" in log
+    stats = [ln for ln in log.splitlines() if "stats:" in ln]
+    assert stats and "malformed=3" in stats[-1] and "rejected=2" in stats[-1]
+
+
+def fly_lockstep(spawn, node, n_frames: int) -> tuple[State, Image]:
+    """Answer every frame with a fixed command sequence; return the state and image of the last
+    frame."""
+    proc = spawn("sim", "--mode", "lockstep", "--start", "-0.2,0.2,1.4,10", "--lockstep-timeout", "30",
+                 *SMALL)
+    spawn.wait_alive(node, "sim")
+    states = Recorder(node, node.keys.state, State)
+    frames = node.subscriber(node.keys.camera_image, Image, depth=256)
+    pub = node.publisher(node.keys.cmd_vel, Twist)
+    # frame 0 may have been published before we subscribed: a reset gives a first frame we see
+    r = node.call(node.keys.sim_reset, ResetRequest(x=-0.2, y=0.2, z=1.4, yaw=math.radians(10)),
+                  ResetResponse)
+    assert r.ok
+    img = None
+    answered = 0
+    while answered < n_frames:
+        img = frames.recv(timeout=20)
+        assert img is not None, "lockstep sim stopped publishing"
+        if img.header.stamp < r.stamp:
+            continue  # from before the reset
+        k = answered
+        pub.put(twist(img.header.seq, img.header.stamp, vx=0.3 * math.sin(0.2 * k), vy=0.15,
+                      vz=0.1 * math.cos(0.1 * k), wz=0.2 * math.sin(0.05 * k)))
+        answered += 1
+    last = frames.recv(timeout=20)
+    assert last is not None
+    st = states.wait(lambda s: s.header.stamp == last.header.stamp)
+    # it waits: no further frame without an answer
+    assert frames.recv(timeout=0.5) is None
+    spawn.stop_all()
+    stats = [ln for ln in spawn.log_of(proc).splitlines() if "stats:" in ln]
+    assert stats and "misses=0" in stats[-1] and "stale=0" in stats[-1], stats
+    return st, last
+
+
+def test_lockstep_is_bit_identical(spawn, node):
+    a_state, a_img = fly_lockstep(spawn, node, 45)
+    b_state, b_img = fly_lockstep(spawn, node, 45)
+    assert a_state.body.position.x != -0.2  # it flew
+    # exact float equality (stamps too, frame seqs may differ by when the reset came)
+    assert a_state.model_dump(exclude={"header": {"seq"}}) == b_state.model_dump(exclude={"header": {"seq"}})
+    assert a_img.data == b_img.data
+
+
+def test_invalid_world_file_stops_start_up_naming_the_field(spawn, tmp_path):
+    bad = tmp_path / "w.yaml"
+    bad.write_text("tags:\n  - {id: 0, x: 0.0, y: zero}\n")
+    proc = spawn("sim", "--world", str(bad))
+    assert proc.wait(30) != 0
+    assert "tags.0.y" in spawn.log_of(proc)
