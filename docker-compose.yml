@@ -23,8 +23,8 @@
 #    build as the services, same scouting/adminspace settings), so what CI tests is what runs here;
 #    no zenohd can be had on the project's machines to test a zenohd config with;
 #  - one image to build and no second image to pin and keep in step with the pip package;
-#  - routing runs on zenoh's own threads, not Python's (../shared/notes/zenoh.md), so a Python
-#    host process costs nothing per message.
+#  - routing runs on zenoh's own threads, not Python's (../shared/notes/zenoh.md): the Python
+#    process around it adds no per-message cost.
 # To use zenohd instead: image eclipse/zenoh:<the installed eclipse-zenoh version>, command
 # `-l tcp/0.0.0.0:7447 --no-multicast-scouting` (zenohd ignores ZENOH_CONFIG).
 #

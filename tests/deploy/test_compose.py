@@ -390,6 +390,36 @@ def test_a_command_not_written_yet_is_an_xfail_naming_it(monkeypatch: pytest.Mon
         parse(["sim", "--mode", "realtime"])
 
 
+def doc_command_lines() -> list[str]:
+    """`ibvs ...` command lines of docs/docker.md's shell blocks, from the host or after
+    `docker compose run --rm [options] task`."""
+    text = DOCS.read_text()
+    lines = []
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            line = line.split("  #", 1)[0].strip()
+            m = re.search(r"docker compose run --rm(?: -\S+ \S+| --\S+ \S+)* task\b(.*)$", line)
+            if m:
+                lines.append(m.group(1).strip() or "task status")
+            elif line.startswith("ibvs "):
+                lines.append(line)
+    return lines
+
+
+def test_docs_show_up_send_from_host_and_container_and_down() -> None:
+    text = DOCS.read_text()
+    for needle in ("docker compose up", "ibvs task send --tag 0 --depth 1",
+                   "docker compose run --rm task ibvs task send --tag 0 --depth 1",
+                   "IBVS_ENDPOINT=tcp/127.0.0.1:7447", "docker compose down"):
+        assert needle in text, needle
+    assert len(doc_command_lines()) >= 8
+
+
+@pytest.mark.parametrize("line", doc_command_lines())
+def test_docs_command_lines_parse(line: str) -> None:
+    parse(entrypoint_args(shlex.split(line)))
+
+
 # -- environment ------------------------------------------------------------------------------
 
 _ENV_READ = re.compile(
@@ -573,7 +603,7 @@ def test_build_context_holds_what_the_dockerfile_copies() -> None:
             assert (REPO / src).exists(), f"COPY {src}: missing"
             assert not _ignored(src, patterns), f"COPY {src}: excluded by .dockerignore"
     for path in (".venv/bin/python", ".git/HEAD", "tests/conftest.py", "demo.png",
-                 "services/__pycache__/x.pyc", "run.mcap"):
+                 "services/__pycache__/x.pyc", "run.mcap", ".env"):
         assert _ignored(path, patterns), f"{path} would be sent to the docker daemon"
     assert not _ignored("services/task_cli/cli.py", patterns)
     assert not _ignored("services/sim/default_world.yaml", patterns)
