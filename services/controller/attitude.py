@@ -9,7 +9,9 @@ hanging from a *level* body frame {L} (the body's heading only):
     d_V = R_body_cam^T R_tilt R_body_cam d_C   for a ray d_C = (x, y, 1)
 
 The law then runs in {V}; its velocity, transformed into {L} by the mount, is turned into the
-real body frame by R_tilt^T (``cmd_frame: body``) or published as is (``cmd_frame: heading``).
+real body frame by R_tilt^T (``cmd_frame: body``) or published as is (``cmd_frame: heading``,
+the default: the sim's velocity loop, like hector's, takes the linear command in the heading
+frame).
 """
 
 from __future__ import annotations

@@ -79,8 +79,9 @@ SPECS: dict[str, Spec] = {
     "tag_sizes": Spec("sizes", {}, "per-id sizes, m: {\"18\": 0.2}; overrides tag_size"),
     "attitude_compensation": Spec("bool", True, "rotate points onto a virtual level camera by the "
                                   "IMU roll/pitch at the frame's stamp"),
-    "cmd_frame": Spec("str", "body", "with attitude compensation: 'body' rotates the level command "
-                      "into the tilted body frame; 'heading' publishes it in the heading frame",
+    "cmd_frame": Spec("str", "heading", "with attitude compensation, the frame of the linear command: "
+                      "'heading' (gravity-aligned, body yaw only: what the sim's and hector's velocity "
+                      "loops take) or 'body' (rotated into the tilted body frame by R_tilt^T)",
                       choices=("body", "heading")),
     "imu_wait_s": _f(0.02, "WALL s to wait for the IMU sample of a frame's stamp before using the "
                      "nearest one", 0.0, 1.0),

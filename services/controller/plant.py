@@ -1,7 +1,8 @@
 """A small kinematic quadrotor + camera + tag model, for tests, the bench and in-process tuning.
 
-Not the simulator: no physics, no rendering. The body tracks the commanded velocity (body FLU,
-rotated into the world by the full attitude) with a first-order lag; optionally it tilts like a
+Not the simulator: no physics, no rendering. The body tracks the commanded velocity (taken in
+the heading frame like the sim's velocity loop, or in the tilted body frame with
+``cmd_frame="body"``) with a first-order lag; optionally it tilts like a
 quadrotor (pitch = atan(a_forward / g), roll = -atan(a_left / g)) so that attitude compensation
 has something to compensate. Tag corners are projected analytically with the pinhole model.
 
@@ -91,6 +92,7 @@ class KinematicPlant:
     wz: float = 0.0
     roll: float = 0.0
     pitch: float = 0.0
+    cmd_frame: str = "heading"
 
     def __post_init__(self) -> None:
         self.rng = random.Random(self.seed)
@@ -147,7 +149,8 @@ class KinematicPlant:
         """Track the body-frame command for ``dt`` s, then move to the next frame (seq + 1)."""
         h = dt / self.substeps
         for _ in range(self.substeps):
-            vc = matvec(self.R_world_body, v_body)
+            # the linear command is taken in the heading frame (as the sim's velocity loop does)
+            vc = matvec(rot_z(self.yaw) if self.cmd_frame == "heading" else self.R_world_body, v_body)
             a = [(vc[i] - self.v_world[i]) / self.tau for i in range(3)]
             for i in range(3):
                 self.v_world[i] += a[i] * h
