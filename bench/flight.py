@@ -1,0 +1,206 @@
+"""Flights in lockstep: the thesis' cases and a seeded random set, `default` vs `thesis` profiles.
+
+    python bench/flight.py                 # large + small + 50 random, both profiles, table
+    python bench/flight.py --random 10 --json
+    python bench/flight.py --only large --extras   # + noise/gusts, + v_max 1.0 with/without compensation
+
+Every figure is in simulation seconds (lockstep), measured on ground truth (the sim's `state`):
+settling = from goal acceptance until the camera stays within 1 cm and 0.5 deg of the goal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from schemas import ParamsRequest, ParamsResponse  # noqa: E402
+from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, Scenario, fly  # noqa: E402
+from services.task_cli.session import cli_node  # noqa: E402
+from services.task_cli.stack import Stack, StackConfig  # noqa: E402
+
+# Default world: tag 0 at the origin, tag 18 about 1 m away (services/sim/default_world.yaml).
+FX = 268.5  # px, 640x480 / 100 deg horizontal fov
+HALF_W, HALF_H = 320 / FX, 240 / FX  # normalized half-extent of the image
+
+
+def tag_in_view(start: tuple[float, float, float, float], tag_xy: tuple[float, float],
+                margin: float = 0.7) -> bool:
+    """The tag centre projects inside ``margin`` of the image from the start pose (level camera,
+    image-up = body forward)."""
+    x, y, z, yaw_deg = start
+    dx, dy = tag_xy[0] - x, tag_xy[1] - y
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    fwd, left = c * dx + s * dy, -s * dx + c * dy
+    xn, yn = -left / z, -fwd / z
+    return abs(xn) < margin * HALF_W and abs(yn) < margin * HALF_H
+
+
+def random_scenarios(n: int, seed: int, tags: dict[int, tuple[float, float]]) -> list[tuple[Scenario, bool]]:
+    """(scenario, second tag in view at start) for the validation issue's random set."""
+    rng = random.Random(seed)
+    out: list[tuple[Scenario, bool]] = []
+    ids = sorted(tags)
+    while len(out) < n:
+        tag_id = rng.choice(ids)
+        tx, ty = tags[tag_id]
+        z = rng.uniform(0.8, 3.0)
+        yaw = rng.uniform(-180.0, 180.0)
+        r = rng.uniform(0.0, 0.7 * z)
+        a = rng.uniform(-math.pi, math.pi)
+        start = (tx + r * math.cos(a), ty + r * math.sin(a), z, yaw)
+        if not tag_in_view(start, (tx, ty)):
+            continue
+        depth = rng.uniform(0.6, 2.5)
+        off = rng.uniform(0.0, 0.3)
+        b = rng.uniform(-math.pi, math.pi)
+        sc = Scenario(f"rand{len(out):02d}", start, tag_id=tag_id, depth=depth, x=off * math.cos(b),
+                      y=off * math.sin(b), yaw_deg=rng.uniform(-180.0, 180.0))
+        others = [t for t in ids if t != tag_id and tag_in_view(start, tags[t], margin=1.0)]
+        out.append((sc, bool(others)))
+    return out
+
+
+@dataclass
+class Row:
+    profile: str
+    variant: str
+    second_tag: bool
+    rep: FlightReport
+
+
+def run_profile(profile: str, scenarios: list[tuple[Scenario, bool]], *, variant: str = "",
+                sim_args: tuple[str, ...] = (), params: dict | None = None, timeout_s: float = 60.0,
+                log=print) -> list[Row]:
+    rows = []
+    cfg = StackConfig(mode="lockstep", profile=profile, sim_args=sim_args, log_level="WARNING")
+    with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
+        if params:
+            r = node.call(node.keys.servo_params, ParamsRequest(set=params), ParamsResponse)
+            if not r.ok:
+                raise SystemExit(f"params rejected: {r.message}")
+        for sc, second in scenarios:
+            rep = fly(node, sc, goal=sc.goal(timeout_s=timeout_s))
+            rows.append(Row(profile, variant, second, rep))
+            log(f"  {profile:<8} {variant:<14} {sc.name:<7} {rep.status:<10} settle "
+                f"{_f(rep.settling_time_s)} s  done {rep.duration_s:6.2f} s  err "
+                f"{_f(rep.final_position_error_mm)} mm {_f(rep.final_yaw_error_deg, 3)} deg  "
+                f"({rep.wall_s:.1f} s wall)")
+    return rows
+
+
+def _f(v: float | None, nd: int = 2) -> str:
+    return "   n/a" if v is None else f"{v:6.{nd}f}"
+
+
+def summarize(rows: list[Row]) -> dict:
+    ok = [r for r in rows if r.rep.status == "SUCCEEDED"]
+    settle = [r.rep.settling_time_s for r in rows if r.rep.settling_time_s is not None]
+    return {
+        "n": len(rows),
+        "success_rate": len(ok) / len(rows) if rows else 0.0,
+        "settled": len(settle),
+        "settling_median_s": statistics.median(settle) if settle else None,
+        "settling_worst_s": max(settle) if len(settle) == len(rows) and settle else None,
+        "final_error_mm_median": statistics.median([r.rep.final_position_error_mm for r in ok
+                                                    if r.rep.final_position_error_mm is not None])
+        if ok else None,
+        "failures": [f"{r.rep.scenario}: {r.rep.status} {r.rep.message}" for r in rows
+                     if r.rep.status != "SUCCEEDED"],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--random", type=int, default=50, help="number of random scenarios (default 50)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--profiles", default="default,thesis")
+    ap.add_argument("--only", choices=["large", "small", "thesis-cases"], default=None,
+                    help="fly only this thesis case (or both) and no random set")
+    ap.add_argument("--extras", action="store_true",
+                    help="also: noise 0.1 + gusts on the random set, and v_max 1.0 with/without compensation")
+    ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    args = ap.parse_args()
+    log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
+    t0 = time.monotonic()
+    thesis = [(THESIS_SCENARIOS["large"], False), (THESIS_SCENARIOS["small"], False)]
+    if args.only == "large":
+        thesis = thesis[:1]
+    elif args.only == "small":
+        thesis = thesis[1:]
+    tags = {0: (0.0, 0.0), 18: (1.0, 0.0)}
+    try:
+        from services.sim.world import load_world
+
+        tags = {t.id: (t.x, t.y) for t in load_world(None).tags}
+    except Exception:  # the bench still runs on the documented default
+        pass
+    rand = [] if args.only else random_scenarios(args.random, args.seed, tags)
+    profiles = [p for p in args.profiles.split(",") if p]
+    rows: list[Row] = []
+    for prof in profiles:
+        log(f"profile {prof}:")
+        rows += run_profile(prof, thesis + rand, log=log)
+    out: dict = {"profiles": {}, "scenarios": []}
+    for prof in profiles:
+        mine = [r for r in rows if r.profile == prof]
+        out["profiles"][prof] = {
+            "thesis_cases": {r.rep.scenario: r.rep.summary() for r in mine
+                             if r.rep.scenario in THESIS_SCENARIOS},
+            "random": summarize([r for r in mine if r.rep.scenario.startswith("rand")]),
+        }
+    for r in rows:
+        out["scenarios"].append({"profile": r.profile, "second_tag_in_view": r.second_tag, **r.rep.summary()})
+    if len(profiles) >= 2:
+        a, b = profiles[0], profiles[1]
+        la = out["profiles"][a]["thesis_cases"].get("large", {}).get("settling_time_s")
+        lb = out["profiles"][b]["thesis_cases"].get("large", {}).get("settling_time_s")
+        out["large_settling_ratio"] = {f"{b}/{a}": (lb / la) if la and lb else None}
+    if args.extras:
+        extras: dict = {}
+        if rand:
+            log("default profile, camera noise 0.1 + wind gusts:")
+            noisy = run_profile("default", rand, variant="noise+gust",
+                                sim_args=("--noise", "0.1", "--wind", "0.3,0.0", "--gust", "0.5"), log=log)
+            extras["noise_gust_random"] = summarize(noisy)
+        log("default profile, v_max 1.0, attitude compensation on / off:")
+        for comp in (True, False):
+            fast = run_profile("default", [(THESIS_SCENARIOS["large"], False)],
+                               variant=f"vmax1 comp={'on' if comp else 'off'}",
+                               params={"v_max": 1.0, "attitude_compensation": comp}, log=log)
+            extras[f"vmax1_compensation_{'on' if comp else 'off'}"] = fast[0].rep.summary()
+        out["extras"] = extras
+    out["wall_s"] = time.monotonic() - t0
+    if args.json:
+        print(json.dumps(out))
+        return
+    print("\nsummary (sim seconds, ground truth):")
+    for prof, d in out["profiles"].items():
+        for name, s in d["thesis_cases"].items():
+            print(f"  {prof:<8} {name:<6} {s['status']:<10} settle {_f(s['settling_time_s'])} s  "
+                  f"SUCCEEDED after {s['duration_s']:.2f} s  err {_f(s['final_position_error_mm'])} mm "
+                  f"{_f(s['final_yaw_error_deg'], 3)} deg  tilt {s['max_tilt_deg']:.1f} deg  "
+                  f"speed {s['max_speed_m_s']:.3f} m/s  overshoot {100 * s['overshoot_m']:.1f} cm")
+        rs = d["random"]
+        if rs["n"]:
+            print(f"  {prof:<8} random x{rs['n']}: success {100 * rs['success_rate']:.0f} %, settling median "
+                  f"{_f(rs['settling_median_s'])} s worst {_f(rs['settling_worst_s'])} s")
+            for f in rs["failures"]:
+                print(f"      {f}")
+    if "large_settling_ratio" in out:
+        print(f"  large-case settling ratio {out['large_settling_ratio']}")
+    for k, v in out.get("extras", {}).items():
+        print(f"  {k}: {json.dumps(v)}")
+    print(f"  ({out['wall_s']:.0f} s wall)")
+
+
+if __name__ == "__main__":
+    main()
