@@ -121,6 +121,16 @@ def _title(rec: Recording, run: GoalRun, title: str | None) -> str:
     return head + ("\n" + "  ·  ".join(parts) if parts else "")
 
 
+def _gapped(t: np.ndarray, y: np.ndarray, keep: np.ndarray,
+            max_gap_s: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """The kept samples, with a NaN (a break in the line) where more than ``max_gap_s`` is missing."""
+    t, y = t[keep], y[keep]
+    if len(t) < 2:
+        return t, y
+    breaks = np.nonzero(np.diff(t) > max_gap_s)[0] + 1
+    return np.insert(t, breaks, np.nan), np.insert(y.astype(float), breaks, np.nan)
+
+
 def _no_data(ax: Any, what: str) -> None:
     ax.text(0.5, 0.5, f"no {what} recorded", transform=ax.transAxes, ha="center", va="center",
             color="0.5")
@@ -154,17 +164,20 @@ def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None
     fb: list[Feedback] = rec.messages("servo/feedback")
     if fb:
         t = np.array([f.stamp for f in fb]) - t0
+        # frames without the tag carry no error: left out (a gap when the tag is lost for long)
+        seen = np.array([f.tag_visible for f in fb])
         for name, c in zip(FEATURE_NAMES, COLORS, strict=True):
-            ax_a.plot(t, [getattr(f.error, name) for f in fb], color=c, lw=1.2,
-                      label=_FEATURE_LABELS[name])
+            e = np.array([getattr(f.error, name) for f in fb])
+            ax_a.plot(*_gapped(t, e, seen), color=c, lw=1.2, label=_FEATURE_LABELS[name])
         ax_a.axhline(0.0, color="k", lw=0.6)
         ax_a.legend(loc="upper right", fontsize=8, ncol=2)
         drawn.append("feature_errors")
         en = np.array([f.error_norm for f in fb])
         eth = np.abs([f.error.theta for f in fb])
-        # log scale: exact zeros (converged frames) would vanish, so floor them visibly
-        ax_b.semilogy(t, np.maximum(en, 1e-9), color="k", lw=1.2, label=r"$\|e_t\|$ [m]")
-        ax_b.semilogy(t, np.maximum(eth, 1e-9), color=COLORS[3], lw=1.0, label=r"$|e_\theta|$ [rad]")
+        # log scale: an exact zero has no place on it (and would stretch the axis): leave a gap
+        ax_b.semilogy(*_gapped(t, en, seen & (en > 0)), color="k", lw=1.2, label=r"$\|e_t\|$ [m]")
+        ax_b.semilogy(*_gapped(t, eth, seen & (eth > 0)), color=COLORS[3], lw=1.0,
+                      label=r"$|e_\theta|$ [rad]")
         if run.goal is not None and run.goal.tolerance_translation:
             ax_b.axhline(run.goal.tolerance_translation, color="k", lw=0.8, ls="--",
                          label="tolerance (t)")
@@ -205,8 +218,8 @@ def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None
             if desired is not None:
                 ax_d.axhline(float(desired[0][i]), color=c, lw=1.0, ls="--", label=f"${lab}_d$")
         if desired is None:
-            ax_d.text(0.01, 0.02, "desired pose unknown (no sim/world or goal recorded)",
-                      transform=ax_d.transAxes, fontsize=8, color="0.4")
+            ax_d.text(0.01, 0.97, "desired pose unknown (no sim/world or goal recorded)",
+                      transform=ax_d.transAxes, fontsize=8, color="0.4", va="top")
         ax_d.legend(loc="upper right", fontsize=8, ncol=2)
         drawn.append("position")
 

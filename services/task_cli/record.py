@@ -626,6 +626,11 @@ def export_csv(rec: Recording, out_dir: str | Path) -> dict[str, Path]:
         cols: dict[str, None] = {"log_time_ns": None}
         for r in rows:
             cols.update(dict.fromkeys(r))
+        # a None sub-message ("goal": "") next to the same field's columns ("goal.tag_id") elsewhere
+        parts = [c.split(".") for c in cols]
+        nested = {".".join(p[:i]) for p in parts for i in range(1, len(p))}
+        for c in [c for c in cols if c in nested]:
+            del cols[c]
         if len(cols) == 1:
             model = MODELS_BY_NAME.get(rec.schemas.get(topic, ""))
             if model is not None:
@@ -633,7 +638,7 @@ def export_csv(rec: Recording, out_dir: str | Path) -> dict[str, Path]:
         name = re.sub(r"[^A-Za-z0-9_.-]+", "_", rec.suffix(topic)).strip("_") or "topic"
         path = out / f"{name}.csv"
         with path.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(cols), restval="")
+            w = csv.DictWriter(f, fieldnames=list(cols), restval="", extrasaction="ignore")
             w.writeheader()
             w.writerows(rows)
         files[topic] = path
