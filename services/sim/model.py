@@ -103,9 +103,10 @@ def build_mjcf(world: World, camera: CameraConfig, quad: QuadParams, timestep: f
     {chr(10).join('    ' + a for a in assets).strip()}
   </asset>
   <worldbody>
+    <!-- the plane's third size is its render grid spacing: 0.1 m made 640x480 frames 2x slower -->
     <light name="sun" directional="true" pos="0 0 20" dir="0 0 -1" diffuse="{_f(dif)} {_f(dif)} {_f(dif)}"
            specular="0 0 0" ambient="0 0 0" castshadow="false"/>
-    <geom name="ground" type="plane" size="60 60 0.1" rgba="{_f(g[0])} {_f(g[1])} {_f(g[2])} 1"/>
+    <geom name="ground" type="plane" size="60 60 10" rgba="{_f(g[0])} {_f(g[1])} {_f(g[2])} 1"/>
     {chr(10).join('    ' + a for a in tag_geoms).strip()}
     <body name="{BODY_NAME}" pos="0 0 1">
       <freejoint name="root"/>
