@@ -46,6 +46,10 @@ class Keys:
     sim_reset = property(lambda self: self._k("sim/reset"))
     sim_world = property(lambda self: self._k("sim/world"))
 
+    def diag(self, service: str) -> str:
+        """Diagnostics queryable of a service (``Diagnostics``: counters of every channel)."""
+        return self._k(f"diag/{service}")
+
     def alive(self, service: str) -> str:
         """Liveliness token of a service."""
         return self._k(f"alive/{service}")

@@ -340,6 +340,29 @@ class WorldInfo(Msg):
     tags: list[TagInfo] = Field(default_factory=list)
 
 
+class DiagnosticsRequest(Msg):
+    pass
+
+
+class ChannelStats(Msg):
+    """Counters of one subscriber, queryable or publisher of a service."""
+
+    key: str = Field(description="key expression")
+    kind: Literal["sub", "serve", "pub"] = Field(description="what the service does on it")
+    received: int = Field(default=0, ge=0, description="valid messages / requests handled")
+    malformed: int = Field(default=0, ge=0, description="undecodable payloads, counted and dropped")
+    dropped: int = Field(default=0, ge=0, description="valid messages overwritten before being read")
+
+
+class Diagnostics(Msg):
+    """Reply of ``diag/<service>``: every channel's counters plus service-specific ones."""
+
+    service: str = Field(description="service name")
+    uptime_s: NonNeg = Field(description="wall seconds since the service connected")
+    channels: list[ChannelStats] = Field(default_factory=list, description="per-key counters")
+    counters: dict[str, float] = Field(default_factory=dict, description="service-specific counters")
+
+
 class ErrorReply(Msg):
     """Payload of an error reply from any queryable."""
 
@@ -354,5 +377,6 @@ ALL_MESSAGES: tuple[type[Msg], ...] = (
     Header, Vector3, Quaternion, Pose, Point2, Image, CameraInfo, Imu, State, TagDetection,
     TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result, GoalReply,
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
-    ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply, CameraInfoRequest,
+    ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
+    DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest,
 )

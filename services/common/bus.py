@@ -29,7 +29,16 @@ from typing import Generic, TypeVar
 import zenoh
 from pydantic import BaseModel
 
-from schemas import DecodeError, ErrorReply, Keys, decode, encode
+from schemas import (
+    ChannelStats,
+    DecodeError,
+    Diagnostics,
+    DiagnosticsRequest,
+    ErrorReply,
+    Keys,
+    decode,
+    encode,
+)
 
 log = logging.getLogger(__name__)
 
@@ -397,6 +406,9 @@ class Node:
         self._token = None
         self.session: zenoh.Session | None = None
         self._old_handlers: dict[int, object] = {}
+        self._t_open = time.monotonic()
+        # service-specific counters for diag/<service>: name -> number or zero-argument callable
+        self.counters: dict[str, float | int | Callable[[], float]] = {}
 
     # -- lifecycle -------------------------------------------------------------------------------
     def __enter__(self) -> Node:
@@ -406,9 +418,32 @@ class Node:
         self.session = open_session(self.settings, wait_s=self.wait_s, stop=self.stop_event)
         if self.liveliness:
             self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
+            self._t_open = time.monotonic()
+            self.serve(self.keys.diag(self.service), DiagnosticsRequest, lambda _r: self.diagnostics())
         self.log.info("connected to %s as %s (robot %s)", self.settings.endpoint, self.service,
                       self.settings.robot)
         return self
+
+    def diagnostics(self) -> Diagnostics:
+        """Counters of every channel of this node, plus :attr:`counters` (service-specific)."""
+        chans = []
+        for ent in self._entities:
+            if isinstance(ent, TypedSubscriber):
+                chans.append(ChannelStats(key=ent.key, kind="sub", received=ent.received,
+                                          malformed=ent.malformed, dropped=ent.dropped))
+            elif isinstance(ent, Server):
+                chans.append(ChannelStats(key=ent.key, kind="serve", received=ent.served,
+                                          malformed=ent.malformed))
+            elif isinstance(ent, TypedPublisher):
+                chans.append(ChannelStats(key=ent.key, kind="pub", received=ent.count))
+        extra = {}
+        for k, v in list(self.counters.items()):
+            try:
+                extra[k] = float(v() if callable(v) else v)
+            except Exception:  # a counter must never break the diagnostics reply
+                continue
+        return Diagnostics(service=self.service, uptime_s=time.monotonic() - self._t_open,
+                           channels=chans, counters=extra)
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         self.log.info("signal %d: stopping", signum)

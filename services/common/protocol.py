@@ -172,6 +172,7 @@ class ActionServer:
         self._goals = self.node.query_inbox(k.servo_goal)
         self.node.serve(k.servo_cancel, CancelRequest, self._on_cancel)
         self.node.serve(k.servo_status, StatusRequest, lambda _req: self.status())
+        self.node.counters["goals_malformed"] = lambda: self.malformed
         self._thread = threading.Thread(target=self._intake, name="servo-goal-intake", daemon=True)
         self._thread.start()
 

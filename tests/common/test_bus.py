@@ -110,3 +110,20 @@ def test_router_reports_busy_port(router):
 
     r = subprocess.run(ibvs_cmd("router", "--endpoint", router), capture_output=True, text=True, timeout=30)
     assert r.returncode != 0 and "Traceback" not in r.stderr
+
+
+def test_diagnostics_queryable_counts_malformed(settings, node):
+    from schemas import Diagnostics, DiagnosticsRequest
+
+    with Node("svc", settings, handle_signals=False) as svc:
+        sub = svc.subscriber(svc.keys.cmd_vel, Twist)
+        svc.counters["frames"] = 3
+        svc.counters["lazy"] = lambda: 4.5
+        time.sleep(0.2)
+        node.session.put(node.keys.cmd_vel, b"junk")
+        node.publisher(node.keys.cmd_vel, Twist).put(twist(1))
+        assert sub.recv(timeout=2) is not None
+        d = node.call(node.keys.diag("svc"), DiagnosticsRequest(), Diagnostics)
+    ch = next(c for c in d.channels if c.key == node.keys.cmd_vel)
+    assert (ch.kind, ch.received, ch.malformed) == ("sub", 1, 1)
+    assert d.counters == {"frames": 3.0, "lazy": 4.5} and d.service == "svc"
