@@ -70,10 +70,11 @@ def parse_hide(text: str):  # -> TagHide
               help="Wall s between stats log lines (frames, misses, drops, latency).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
 @bus_options
-def command(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
-            start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...], lockstep_timeout: float,
-            stats_period: float, seed: int, settings: BusSettings) -> None:
+def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
+        start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...], lockstep_timeout: float,
+        stats_period: float, seed: int, settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
     from services.sim.camera import CameraConfig
     from services.sim.disturbances import Disturbances, Wind
     from services.sim.service import LoopConfig, run_service
@@ -110,3 +111,6 @@ def command(mode: str, world_file: Path | None, camera_rate: float, width: int, 
         raise click.ClickException(str(exc)) from None
     finally:
         sim.close()
+
+
+command = sim  # what ``ibvs`` loads (services.task_cli.cli.COMMANDS)
