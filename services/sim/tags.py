@@ -15,8 +15,7 @@ import numpy as np
 from services.sim.world import TAG_CELLS_BLACK, TAG_CELLS_TOTAL
 
 OPENCV_TO_OFFICIAL_SHIFT = 2
-"""``official = np.roll(opencv_corners, -2, axis=0)``... i.e. opencv index i is official index
-(i + 2) % 4, for corners in TL, TR, BR, BL order."""
+"""OpenCV's corner i is the official corner (i + 2) % 4 (both in TL, TR, BR, BL order)."""
 
 DEFAULT_CELL_PX = 40  # texture pixels per tag cell: 400x400 px per tag, sharp at 1 m altitude
 

@@ -157,3 +157,23 @@ def test_reset_rejects_invalid_poses_and_is_deterministic(sim):
             sim.step_to_next_frame(twist(vx=0.1 * math.sin(k), wz=0.2))
         runs.append((sim.data.qpos.copy(), sim.data.qvel.copy()))
     assert (runs[0][0] == runs[1][0]).all() and (runs[0][1] == runs[1][1]).all()
+
+
+def test_wind_pushes_and_gusts_are_reproducible():
+    from services.sim.disturbances import Disturbances, Wind
+
+    dist = Disturbances(wind=Wind(velocity=(2.0, 0.0, 0.0), gust_sigma=0.5))
+    finals = []
+    for _ in range(2):
+        with Simulator(render=False, disturbances=dist, seed=7) as s:
+            s.reset(0.0, 0.0, 2.0, 0.0)
+            for _ in range(60):
+                s.step_to_next_frame(twist())
+            finals.append(s.data.qpos.copy())
+    assert finals[0][0] > 0.02  # blown downwind (the P-only loop holds velocity, not position)
+    assert (finals[0] == finals[1]).all()
+    with Simulator(render=False, disturbances=dist, seed=8) as s:
+        s.reset(0.0, 0.0, 2.0, 0.0)
+        for _ in range(60):
+            s.step_to_next_frame(twist())
+        assert (s.data.qpos != finals[0]).any()  # another seed, other gusts
