@@ -59,9 +59,13 @@ class Config:
 
 
 CONFIGS: list[Config] = [
-    Config("opencv", lambda: Detector(), "the service's default: SUBPIX, threshold windows 3, 13"),
-    Config("opencv-winall", lambda: Detector(thresh_windows=OPENCV_THRESH_WINDOWS),
-           "SUBPIX, OpenCV's default windows 3, 13, 23"),
+    Config("opencv", lambda: Detector(),
+           "the service's default: aruco quads (windows 3, 13) + our edge fit"),
+    Config("opencv-subpix", lambda: Detector(refine="subpix"), "CORNER_REFINE_SUBPIX, windows 3, 13"),
+    Config("opencv-subpix-w23", lambda: Detector(refine="subpix", thresh_windows=OPENCV_THRESH_WINDOWS),
+           "CORNER_REFINE_SUBPIX, OpenCV's default windows 3, 13, 23"),
+    Config("opencv-edges-w23", lambda: Detector(thresh_windows=OPENCV_THRESH_WINDOWS),
+           "edge fit, OpenCV's default windows 3, 13, 23"),
     Config("opencv-norefine", lambda: Detector(refine="none"), "no corner refinement"),
     Config("opencv-apriltag", lambda: Detector(refine="apriltag"), "CORNER_REFINE_APRILTAG (slow)"),
     Config("pupil-d2", lambda: Detector(backend="pupil", decimate=2.0), "pupil-apriltags defaults",
@@ -69,7 +73,7 @@ CONFIGS: list[Config] = [
     Config("pupil-d1", lambda: Detector(backend="pupil", decimate=1.0), "pupil-apriltags, decimate 1",
            needs_pupil=True),
 ]
-DEFAULT_CONFIGS = "opencv,opencv-winall,opencv-norefine,pupil-d2,pupil-d1"
+DEFAULT_CONFIGS = "opencv,opencv-subpix,opencv-subpix-w23,opencv-edges-w23,opencv-norefine,pupil-d2,pupil-d1"
 
 
 def synthetic_set(n: int, seed: int) -> tuple[list, list[np.ndarray]]:
@@ -226,7 +230,7 @@ def print_table(rep: dict) -> None:
     m = rep["machine"]
     print(f"AprilTag detector benchmark: {rep['synthetic_frames']} synthetic {rep['image']} frames "
           f"(seed {rep['seed']}), 1 thread, OpenCV {m['opencv']}, {m['cores']} cores")
-    hdr = (f"{'config':<16} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
+    hdr = (f"{'config':<18} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
            f"{'err p95':>8} {'false':>6} | {'swarm':>9} {'visp':>6} {'visp px':>8} {'rendered':>8} "
            f"{'pl tags':>7}")
     print(hdr)
@@ -236,7 +240,7 @@ def print_table(rep: dict) -> None:
         vp = real.get("visp_photo")
         vp_err = vp["corner_err_mean_px"] if vp and vp["corner_err_mean_px"] is not None else float("nan")
         false = s["false_detections"] + s["tag_free_false_detections"]
-        print(f"{name:<16} {s['ms_median']:>7.2f} {s['ms_p95']:>7.2f} {s['fps_median']:>6.0f} "
+        print(f"{name:<18} {s['ms_median']:>7.2f} {s['ms_p95']:>7.2f} {s['fps_median']:>6.0f} "
               f"{s['recall']:>7.1%} {s['corner_err_median_px']:>8.3f} {s['corner_err_p95_px']:>8.3f} "
               f"{false:>6} | {_frac(real.get('swarmathon'), True):>9} {_frac(vp):>6} {vp_err:>8.3f} "
               f"{_frac(real.get('visp_rendered')):>8} {real.get('pupil_labs_tags_reported', '-'):>7}")

@@ -47,7 +47,7 @@ from schemas import TAG_FAMILIES, Point2, TagDetection
 log = logging.getLogger(__name__)
 
 Backend = Literal["opencv", "pupil"]
-Refine = Literal["subpix", "none", "apriltag", "contour"]
+Refine = Literal["edges", "subpix", "none", "apriltag", "contour"]
 BACKENDS: tuple[str, ...] = ("opencv", "pupil")
 
 OPENCV_DICTS: dict[str, int] = {
@@ -68,6 +68,7 @@ APRILTAG_PIXEL_OFFSET = 0.5
 _PUPIL_MIN_SIDE = 160
 
 _REFINE_METHODS: dict[str, int] = {
+    "edges": cv2.aruco.CORNER_REFINE_NONE,  # our own edge fit runs after detection
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
     "none": cv2.aruco.CORNER_REFINE_NONE,
     "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
@@ -159,6 +160,100 @@ def as_gray(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
+# -- edge refinement ------------------------------------------------------------------------------
+
+_EDGE_STEP = 0.5  # px between samples along the normal
+_EDGE_T = (0.12, 0.88)  # part of each side sampled (away from the corners)
+_EDGE_K = (6, 20)  # samples per side: min, max (about one per 2 px of side)
+_NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
+
+
+def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted total-least-squares lines through the points of each row: E (4, K, 2), W (4, K).
+    Returns (centroids (4, 2), unit normals (4, 2)); closed form, no per-side loop."""
+    sw = np.maximum(W.sum(axis=1), 1e-12)
+    mu = (E * W[..., None]).sum(axis=1) / sw[:, None]
+    q = E - mu[:, None, :]
+    sxx = (W * q[..., 0] ** 2).sum(axis=1)
+    syy = (W * q[..., 1] ** 2).sum(axis=1)
+    sxy = (W * q[..., 0] * q[..., 1]).sum(axis=1)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
+    return mu, np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+
+
+def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int) -> np.ndarray | None:
+    """AprilTag-style edge fit (its ``refine_edges``, done at full resolution): along each side
+    of the black square, the edge point of each sample is the centroid of the dark-to-bright
+    gradient (weights = gradient squared) across the side; a weighted total-least-squares line
+    is fitted per side (one outlier pass) and the corners are the lines' intersections.
+
+    ``corners``: (4, 2) cyclic quad, OpenCV pixel centres; ``cells``: black-square width in cells
+    (the normal search stays within 0.6 cell so it never reaches the data bits). Returns the
+    refined (4, 2) corners, or None when the fit is unusable (the caller falls back).
+    Measured in bench/detector.py: ~0.01 px median corner error on the synthetic set (SUBPIX:
+    0.21 px), 0.1 px from AprilTag's own output on the ViSP photo (SUBPIX: 0.29 px).
+    """
+    c = np.asarray(corners, dtype=np.float64)
+    nxt = c[_NEXT]
+    side = nxt - c
+    L = np.hypot(side[:, 0], side[:, 1])
+    if L.min() < 4.0:
+        return None
+    # shoelace sign: > 0 means clockwise on screen (y down), the black square on the right-hand
+    # side of each directed edge; the outward normal is then (dy, -dx)
+    area2 = float(np.sum(c[:, 0] * nxt[:, 1] - nxt[:, 0] * c[:, 1]))
+    d = side / L[:, None]
+    n = (1.0 if area2 > 0 else -1.0) * np.stack([d[:, 1], -d[:, 0]], axis=1)  # (4, 2)
+    cell = L.min() / cells
+    r = float(np.clip(0.6 * cell, 1.0, 4.0))
+    offs = np.arange(-r, r + 1e-9, _EDGE_STEP)
+    k = int(np.clip(L.min() / 2, *_EDGE_K))
+    t = np.linspace(*_EDGE_T, k)
+    P = c[:, None, :] + t[None, :, None] * side[:, None, :]  # (4, k, 2) sample points on the sides
+    # intensities at offs + 1 and offs - 1 along the normal: a 2 px central difference
+    so = np.concatenate([offs + 1.0, offs - 1.0])
+    X = P[..., 0, None] + so * n[:, None, 0, None]  # (4, k, 2m)
+    Y = P[..., 1, None] + so * n[:, None, 1, None]
+    # crop the tag's neighbourhood before the float conversion (the whole frame costs ~0.3 ms)
+    h, w = gray.shape
+    x0, y0 = max(0, int(X.min()) - 1), max(0, int(Y.min()) - 1)
+    x1, y1 = min(w, int(X.max()) + 3), min(h, int(Y.max()) + 3)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    roi = gray[y0:y1, x0:x1].astype(np.float32)
+    vals = cv2.remap(roi, (X - x0).reshape(4 * k, -1).astype(np.float32),
+                     (Y - y0).reshape(4 * k, -1).astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1)
+    m = len(offs)
+    grad = vals[..., :m] - vals[..., m:]  # outward: dark (inside) -> bright (white border)
+    wgt = np.square(np.maximum(grad, 0.0))
+    W = wgt.sum(axis=2)  # (4, k)
+    if (np.count_nonzero(W, axis=1) < 3).any():
+        return None
+    s0 = (wgt @ offs) / np.maximum(W, 1e-12)
+    E = P + s0[..., None] * n[:, None, :]
+    mu, nrm = _weighted_lines(E, W)
+    # one outlier pass: drop edge points far from their side's line, refit
+    res = np.abs(((E - mu[:, None, :]) * nrm[:, None, :]).sum(axis=2))
+    sd = np.sqrt((W * res**2).sum(axis=1) / np.maximum(W.sum(axis=1), 1e-12))
+    W2 = np.where(res <= 2.5 * sd[:, None] + 0.05, W, 0.0)
+    if (np.count_nonzero(W2, axis=1) >= 3).all():
+        mu, nrm = _weighted_lines(E, W2)
+    # corner i = intersection of side i-1 and side i (Cramer's rule)
+    n1, n2 = nrm[_PREV], nrm
+    b1 = (n1 * mu[_PREV]).sum(axis=1)
+    b2 = (n2 * mu).sum(axis=1)
+    det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
+    if (np.abs(det) < 1e-6).any():
+        return None
+    out = np.stack([(b1 * n2[:, 1] - b2 * n1[:, 1]) / det, (n1[:, 0] * b2 - n2[:, 0] * b1) / det], axis=1)
+    # a fit that moves a corner by more than half a cell latched onto something else
+    if np.abs(out - c).max() > max(1.5, 0.5 * cell):
+        return None
+    return out
+
+
 # -- pupil-apriltags: one C detector per process, never destroyed ---------------------------------
 
 _PUPIL: dict[tuple[Any, ...], Any] = {}
@@ -188,28 +283,34 @@ class Detector:
     """AprilTag detector. ``detect(gray)`` is a pure function of the image (run OpenCV with one
     thread, ``cv2.setNumThreads(1)``, for bit-identical results).
 
-    - ``backend="opencv"`` (default): ``cv2.aruco`` with ``refine`` corner refinement
-      (``subpix`` = CORNER_REFINE_SUBPIX, the speed/accuracy choice measured in bench/detector.py)
-      and adaptive-threshold windows ``thresh_windows`` (see DEFAULT_THRESH_WINDOWS).
+    - ``backend="opencv"`` (default): ``cv2.aruco`` finds and decodes the quads, then ``refine``
+      places the corners: ``edges`` (default) = :func:`refine_quad_edges` at full resolution
+      (falls back to SUBPIX on a tag whose fit fails, counted in ``edge_fallbacks``); ``subpix``,
+      ``none``, ``apriltag``, ``contour`` = OpenCV's CORNER_REFINE_* methods. Measured in
+      bench/detector.py: edges ~0.02 px median corner error on the synthetic set for ~0.25 ms per
+      tag, SUBPIX 0.21 px, APRILTAG ~60 ms per frame. Adaptive-threshold windows
+      ``thresh_windows``: see DEFAULT_THRESH_WINDOWS.
     - ``backend="pupil"``: pupil-apriltags (optional extra), converted to our corner order and
       pixel convention; ``decimate`` is its ``quad_decimate``.
     """
 
     family: str = "36h11"
     backend: Backend = "opencv"
-    refine: Refine = "subpix"
+    refine: Refine = "edges"
     threads: int = 1
     decimate: float = 2.0
     refine_edges: bool = True
     thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
 
     def __post_init__(self) -> None:
+        self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
         if self.family not in TAG_FAMILIES:
             raise ValueError(f"family {self.family!r}: one of {', '.join(TAG_FAMILIES)}")
         if self.backend == "opencv":
             dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[self.family])
             params = opencv_params(self.refine, thresh_windows=self.thresh_windows)
             self._aruco = cv2.aruco.ArucoDetector(dic, params)
+            self._cells = dic.markerSize + 2  # black-square width in cells
         elif self.backend == "pupil":
             if self.family not in PUPIL_FAMILIES:
                 raise ValueError(f"family {self.family!r} is not in pupil-apriltags "
@@ -233,8 +334,25 @@ class Detector:
         if ids is None or len(ids) == 0:
             return []
         ids = np.asarray(ids).reshape(-1)
-        return [make_detection(int(i), np.asarray(c).reshape(4, 2)[OPENCV_TO_OURS], self.family)
-                for i, c in zip(ids, corners, strict=True)]
+        out = []
+        for i, c in zip(ids, corners, strict=True):
+            quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
+            if self.refine == "edges":
+                quad = self._refine_edges(gray, quad)
+            out.append(make_detection(int(i), quad, self.family))
+        return out
+
+    def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
+        fitted = refine_quad_edges(gray, quad, self._cells)
+        if fitted is not None:
+            return fitted
+        self.edge_fallbacks += 1
+        # OpenCV's SUBPIX on this tag only, with its window rule (0.3 x the smallest side)
+        side = float(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1).min())
+        win = max(2, min(5, round(0.3 * side / 2)))
+        pts = quad.astype(np.float32).reshape(-1, 1, 2)
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.1)
+        return cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), crit).reshape(4, 2).astype(np.float64)
 
     def _detect_pupil(self, gray: np.ndarray) -> list[TagDetection]:
         h, w = gray.shape

@@ -35,9 +35,12 @@ def test_visp_photo_all_12_tags_within_1px_of_the_reference() -> None:
     assert sorted(ref) == list(range(8, 20))
     found = Detector().detect(img)
     assert sorted(d.id for d in found) == list(range(8, 20))
+    errs = []
     for d in found:
         err = np.linalg.norm(corners_array(d) - apriltag_to_ours(ref[d.id]), axis=1)
         assert err.max() < 1.0, (d.id, err)
+        errs.append(err)
+    assert float(np.mean(errs)) < 0.2  # edge fit: 0.1 px measured (SUBPIX: 0.29)
 
 
 def test_swarmathon_small_tags_recall() -> None:

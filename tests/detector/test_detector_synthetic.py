@@ -30,7 +30,9 @@ def detector() -> Detector:
     return Detector()
 
 
-def test_random_scenes_all_found_with_subpixel_corners(detector: Detector) -> None:
+@pytest.mark.parametrize(("refine", "median_px"), [("edges", 0.1), ("subpix", 0.5)])
+def test_random_scenes_all_found_with_subpixel_corners(refine: str, median_px: float) -> None:
+    detector = Detector(refine=refine)  # type: ignore[arg-type]
     rng = np.random.default_rng(1234)
     n_truth = n_found = n_false = 0
     errs: list[float] = []
@@ -44,8 +46,27 @@ def test_random_scenes_all_found_with_subpixel_corners(detector: Detector) -> No
         errs += e
     assert n_found == n_truth
     assert n_false == 0
-    assert float(np.median(errs)) < 0.5
+    assert float(np.median(errs)) < median_px
     assert float(np.percentile(errs, 95)) < 1.5
+
+
+def test_tag_at_the_image_border_is_found(detector: Detector) -> None:
+    """OpenCV 4.12+/5 drop tags near the border unless minDistanceToBorder = 0."""
+    rng = np.random.default_rng(2)
+    scene = render(rng, [dict(id=9, center=(62.0, 240.0), size_px=100.0)], noise=1.0)
+    assert scene.tags[0].corners[:, 0].min() < 15
+    (d,) = detector.detect(scene.image)
+    assert d.id == 9
+    assert np.abs(corners_array(d) - scene.tags[0].corners).max() < 0.5
+
+
+def test_edge_fit_refuses_what_it_cannot_fit() -> None:
+    from services.detector.detect import refine_quad_edges
+
+    flat = np.full((100, 100), 128, np.uint8)
+    quad = np.array([[20.0, 20.0], [80.0, 20.0], [80.0, 80.0], [20.0, 80.0]])
+    assert refine_quad_edges(flat, quad, 8) is None  # no edges at all
+    assert refine_quad_edges(flat, quad / 30.0, 8) is None  # too small
 
 
 def test_tag_free_frames_give_nothing(detector: Detector) -> None:
@@ -80,8 +101,8 @@ def test_upright_official_image_corners_exactly() -> None:
     canvas[100:300, 100:300] = official_tag_image(0, cell_px=20)
     (d,) = Detector().detect(canvas)
     want = np.array([[119.5, 119.5], [279.5, 119.5], [279.5, 279.5], [119.5, 279.5]])
-    assert np.abs(corners_array(d) - want).max() < 0.25
-    assert abs(tag_yaw(d)) < 1e-2
+    assert np.abs(corners_array(d) - want).max() < 0.05
+    assert abs(tag_yaw(d)) < 1e-3
 
 
 @pytest.mark.parametrize("tag_id", [0, 1, 17, 586])
@@ -94,7 +115,7 @@ def test_opencv_generated_marker_is_the_official_image_turned_180(tag_id: int) -
     (d,) = Detector().detect(canvas)
     want = np.array([[279.5, 279.5], [119.5, 279.5], [119.5, 119.5], [279.5, 119.5]])  # BR, BL, TL, TR
     assert d.id == tag_id
-    assert np.abs(corners_array(d) - want).max() < 0.25
+    assert np.abs(corners_array(d) - want).max() < 0.05
     assert abs(abs(tag_yaw(d)) - math.pi) < 1e-2
 
 
