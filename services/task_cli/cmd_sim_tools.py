@@ -45,7 +45,7 @@ def world_json(w: WorldInfo) -> dict:
                       "yaw": t.yaw} for t in w.tags]}
 
 
-@click.command("reset")
+@click.command("reset", context_settings={"ignore_unknown_options": True})
 @click.argument("pose", metavar="X,Y,Z,YAW_DEG")
 @bus_options
 def reset_command(pose: str, settings: BusSettings) -> None:
