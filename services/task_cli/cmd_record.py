@@ -70,15 +70,34 @@ def record_command(out: Path, duration: float | None, images: object, query_time
                    + (f" for {duration:g} s" if duration else " (Ctrl-C to stop)"), err=False)
         sys.stdout.flush()
         deadline = None if duration is None else time.monotonic() + duration
+        _wait(node, rec, deadline)
+        stats = rec.stop()
+    finally:
+        node.close()
+    _print_summary(stats)
+
+
+def _wait(node: Node, rec: object, deadline: float | None) -> None:
+    """Until SIGINT/SIGTERM or the deadline; a live message count on a terminal."""
+    from contextlib import nullcontext
+
+    from rich.console import Console
+
+    from services.task_cli.record import Recorder
+
+    assert isinstance(rec, Recorder)
+    console = Console(stderr=True)
+    live = console.status("recording ...") if console.is_terminal else nullcontext()
+    with live as status:
         while not node.stopped:
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 break
             node.wait(0.2 if left is None else min(0.2, left))
-        stats = rec.stop()
-    finally:
-        node.close()
-    _print_summary(stats)
+            if status is not None:
+                s = rec.stats
+                status.update(f"recording: {s.total} messages, {s.wall_s:.0f} s"
+                              + (f", {left:.0f} s left" if left is not None else ""))
 
 
 def _print_summary(stats: object) -> None:

@@ -102,6 +102,36 @@ def goal_run(rec: Recording) -> GoalRun:
     return GoalRun(gid, goal, result, t0 if known else _first_stamp(rec), known, t_end, tag)
 
 
+# Not time series: kept whole when a recording is cut to one episode.
+_CONTEXT = ("sim/world", "servo/status", "camera/info", ACCEPTED_SUFFIX)
+
+
+def episode(rec: Recording) -> Recording:
+    """The part of ``rec`` between two sim clock jumps back (sim resets) that holds the goal to
+    plot (the last one when there is no goal): several flights in one file would otherwise be
+    drawn over each other. Returns ``rec`` itself when the clock never jumps back."""
+    clock = rec.get("state") or rec.get("imu") or rec.get("tags")
+    jumps = [clock[i].log_time_ns for i in range(1, len(clock))
+             if clock[i].msg.header.stamp < clock[i - 1].msg.header.stamp - 1e-6]
+    if not jumps:
+        return rec
+    results, fb = rec.get("servo/result"), rec.get("servo/feedback")
+    gid = results[-1].msg.goal_id if results else fb[-1].msg.goal_id if fb else None
+    ref = next((e.log_time_ns for e in fb if e.msg.goal_id == gid), None)
+    if ref is None:
+        ref = next((e.log_time_ns for e in results if e.msg.goal_id == gid), jumps[-1])
+    lo = max((j for j in jumps if j <= ref), default=-1)
+    hi = min((j for j in jumps if j > ref), default=2**63)
+    out = Recording(rec.path, rec.namespace, schemas=rec.schemas, metadata=rec.metadata,
+                    undecodable=rec.undecodable, truncated=rec.truncated)
+    for topic, entries in rec.topics.items():
+        keep_all = rec.suffix(topic) in _CONTEXT
+        out.topics[topic] = entries if keep_all else [e for e in entries if lo <= e.log_time_ns < hi]
+    log.info("%s: sim clock jumps back %d times; plotting the episode of goal %s", rec.path,
+             len(jumps), gid)
+    return out
+
+
 def _title(rec: Recording, run: GoalRun, title: str | None) -> str:
     head = title or rec.path.stem
     parts = []
@@ -154,6 +184,7 @@ def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None
     matplotlib.use("Agg")  # headless, whatever the environment says
     import matplotlib.pyplot as plt
 
+    rec = episode(rec)
     run = goal_run(rec)
     t0 = run.t0
     drawn: list[str] = []
