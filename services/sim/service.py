@@ -152,10 +152,34 @@ class SimService:
         self._last_answered = -1  # highest frame seq that got its command
         self._miss_log = RateLimitedLog(log, 5.0)
         self._reject_log = RateLimitedLog(log, 2.0)
+        self._register_counters()
         self._next_info = 0.0
         self._next_stats = time.monotonic() + cfg.stats_period_s
         self._stats_t = time.monotonic()
         self._stats_frames = 0
+
+    def _register_counters(self) -> None:
+        """Expose the loop counters on ``diag/sim`` (when the Node offers service counters)."""
+        counters = getattr(self.node, "counters", None)
+        if not isinstance(counters, dict):
+            return
+        s = self.stats
+        for name in ("frames_published", "frames_dropped", "misses", "commands", "rejected", "stale",
+                     "resets"):
+            counters[name] = (lambda n=name: getattr(s, n))
+        counters["sim_time_s"] = lambda: self.sim.time
+        counters["episode"] = lambda: self.sim.episode
+        counters["watchdog_trips"] = lambda: self.sim.stats.watchdog_trips
+
+        def lat(i: int) -> float:
+            v = s.latency_summary_ms()
+            if v is None:
+                raise ValueError("no latency yet")  # skipped by Node.diagnostics (no NaN on the wire)
+            return v[i]
+
+        counters["latency_ms_p50"] = lambda: lat(0)
+        counters["latency_ms_p95"] = lambda: lat(1)
+        counters["latency_ms_max"] = lambda: lat(2)
 
     # -- queryables (worker threads) --------------------------------------------------------------
     def _serve_world(self, _req: WorldRequest) -> WorldInfo:

@@ -14,6 +14,8 @@ import zenoh
 from schemas import (
     CameraInfo,
     CameraInfoRequest,
+    Diagnostics,
+    DiagnosticsRequest,
     Header,
     Image,
     ResetRequest,
@@ -94,6 +96,9 @@ def test_world_camera_info_and_reset(spawn, node):
     assert r2.ok and r2.episode == 2 and r2.stamp > r.stamp
     assert proc.poll() is None
     assert "reset refused" in spawn.log_of(proc)
+    diag = node.call(node.keys.diag("sim"), DiagnosticsRequest(), Diagnostics)
+    assert diag.counters["resets"] == 2 and diag.counters["frames_published"] >= 3
+    assert diag.counters["episode"] == 2
 
 
 def _raw_call(node, key: str, obj: dict):
