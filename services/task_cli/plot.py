@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 
 PANELS = ("feature_errors", "error_norm", "commanded_velocity", "position", "achieved_velocity",
           "attitude")
+LOG_FLOOR = 1e-8  # lowest value shown on the error-norm axis
 # One colour per axis, the same in every panel (x/vx/roll, y/vy/pitch, z/vz, yaw/wz/theta).
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
 _FEATURE_LABELS = {"xn": r"$e_{x_n}$ [m]", "yn": r"$e_{y_n}$ [m]", "an": r"$e_{a_n}$ [m]",
@@ -215,6 +216,10 @@ def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None
         if run.goal is not None and run.goal.tolerance_rotation:
             ax_b.axhline(run.goal.tolerance_rotation, color=COLORS[3], lw=0.8, ls="--",
                          label=r"tolerance ($\theta$)")
+        pos = np.concatenate([en[en > 0], eth[eth > 0]])
+        if pos.size:
+            # a converged yaw error sits at ~1e-14 (float noise): do not let it squash the axis
+            ax_b.set_ylim(bottom=max(float(pos.min()) / 2, LOG_FLOOR))
         ax_b.legend(loc="upper right", fontsize=8)
         drawn.append("error_norm")
     else:
