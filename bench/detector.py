@@ -84,23 +84,34 @@ def synthetic_set(n: int, seed: int) -> tuple[list, list[np.ndarray]]:
     return scenes, free
 
 
-def bench_synthetic(det: Detector, scenes: list, free: list[np.ndarray]) -> dict:
-    for s in scenes[:5]:  # warm-up
-        det.detect(s.image)
-    times: list[float] = []
+def time_interleaved(dets: dict[str, Detector], images: list[np.ndarray],
+                     repeat: int) -> dict[str, np.ndarray]:
+    """Per-frame detection time (ms) of every detector, interleaved frame by frame so that load
+    from other processes hits all configurations alike; each frame's time is the best of
+    ``repeat`` runs (what the code costs, not how often the core was taken away)."""
+    for det in dets.values():  # warm-up
+        for img in images[:5]:
+            det.detect(img)
+    best = {name: np.full(len(images), np.inf) for name in dets}
+    for _ in range(repeat):
+        for j, img in enumerate(images):
+            for name, det in dets.items():
+                t0 = time.perf_counter()
+                det.detect(img)
+                best[name][j] = min(best[name][j], time.perf_counter() - t0)
+    return {name: t * 1e3 for name, t in best.items()}
+
+
+def bench_synthetic(det: Detector, scenes: list, free: list[np.ndarray], ms: np.ndarray) -> dict:
     matched = total = false = 0
     errs: list[float] = []
     for s in scenes:
-        t0 = time.perf_counter()
-        found = det.detect(s.image)
-        times.append(time.perf_counter() - t0)
-        m, e, f = match(s.tags, found)
+        m, e, f = match(s.tags, det.detect(s.image))
         matched += m
         total += len(s.tags)
         false += f
         errs += e
     free_false = sum(len(det.detect(img)) for img in free)
-    ms = np.array(times) * 1e3
     return {
         "ms_median": round(float(np.median(ms)), 3), "ms_p95": round(float(np.percentile(ms, 95)), 3),
         "fps_median": round(1000.0 / float(np.median(ms)), 1),
@@ -164,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--n", type=int, default=300, help="synthetic frames (default 300)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=3, help="timing runs per frame, best kept (default 3)")
     ap.add_argument("--configs", default=DEFAULT_CONFIGS,
                     help=f"comma list of {', '.join(c.name for c in CONFIGS)} or 'all' "
                          f"(default: {DEFAULT_CONFIGS})")
@@ -179,21 +191,27 @@ def main(argv: list[str] | None = None) -> int:
     scenes, free = synthetic_set(args.n, args.seed)
     results: dict[str, dict] = {}
     skipped: list[str] = []
+    dets: dict[str, Detector] = {}
     for cfg in CONFIGS:
         if cfg.name not in wanted:
             continue
         if cfg.needs_pupil and not have_pupil:
             skipped.append(cfg.name)
             continue
-        det = cfg.make()
-        results[cfg.name] = {"note": cfg.note, "synthetic": bench_synthetic(det, scenes, free),
-                             "real": bench_real(det)}
+        dets[cfg.name] = cfg.make()
+    times = time_interleaved(dets, [sc.image for sc in scenes], args.repeat)
+    for cfg in CONFIGS:
+        if cfg.name in dets:
+            det = dets[cfg.name]
+            syn = bench_synthetic(det, scenes, free, times[cfg.name])
+            results[cfg.name] = {"note": cfg.note, "synthetic": syn, "real": bench_real(det)}
 
     report: dict = {
         "machine": {"python": platform.python_version(), "opencv": cv2.__version__,
                     "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "threads": 1},
-        "synthetic_frames": args.n, "seed": args.seed, "image": "640x480",
+        "synthetic_frames": args.n, "seed": args.seed, "image": "640x480", "timing_repeat": args.repeat,
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "pupil_apriltags": have_pupil, "skipped_configs": skipped, "configs": results,
     }
     if "opencv" in results:
@@ -229,7 +247,8 @@ def _ok(flag: bool) -> str:
 def print_table(rep: dict) -> None:
     m = rep["machine"]
     print(f"AprilTag detector benchmark: {rep['synthetic_frames']} synthetic {rep['image']} frames "
-          f"(seed {rep['seed']}), 1 thread, OpenCV {m['opencv']}, {m['cores']} cores")
+          f"(seed {rep['seed']}), 1 thread, OpenCV {m['opencv']}, {m['cores']} cores, "
+          f"load {rep['load_average_1min']}; time = best of {rep['timing_repeat']} per frame, interleaved")
     hdr = (f"{'config':<18} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
            f"{'err p95':>8} {'false':>6} | {'swarm':>9} {'visp':>6} {'visp px':>8} {'rendered':>8} "
            f"{'pl tags':>7}")
