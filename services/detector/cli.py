@@ -23,7 +23,7 @@ from services.common.cli_options import bus_options
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Detection threads; 1 keeps the output a pure function of the image (lockstep).")
 @bus_options
-def command(settings: BusSettings, family: str, backend: str, threads: int) -> None:
+def detector(settings: BusSettings, family: str, backend: str, threads: int) -> None:
     """Detect AprilTags on every camera/image frame (latest only) and publish tags for each."""
     from services.detector.main import run
 
@@ -60,7 +60,7 @@ def tag_summary(msg: TagDetections) -> dict:
 @click.option("--timeout", type=click.FloatRange(min=0.1), default=5.0, show_default=True,
               help="Seconds to wait for the detector's output.")
 @bus_options
-def tags_command(settings: BusSettings, as_json: bool, snapshot: Path | None, timeout: float) -> None:
+def tags(settings: BusSettings, as_json: bool, snapshot: Path | None, timeout: float) -> None:
     """Print the tags the detector sees now (id, centre, size in px); read the id to send a goal.
 
     Exit code 1 when no tags message arrives within --timeout (is the detector running?).
@@ -119,6 +119,12 @@ def tags_command(settings: BusSettings, as_json: bool, snapshot: Path | None, ti
                        f"{t['yaw_deg']:>8.1f}")
     if snapshot is not None:
         click.echo(f"snapshot: {snapshot}")
+
+
+# The names the ``ibvs`` group loads (services/task_cli/cli.py); the functions are named after
+# the commands because the log lines carry the function's name.
+command = detector
+tags_command = tags
 
 
 def _write_snapshot(path: Path, frame: Image, msg: TagDetections) -> None:
