@@ -291,7 +291,10 @@ class Detector:
       tag, SUBPIX 0.21 px, APRILTAG ~60 ms per frame. Adaptive-threshold windows
       ``thresh_windows``: see DEFAULT_THRESH_WINDOWS.
     - ``backend="pupil"``: pupil-apriltags (optional extra), converted to our corner order and
-      pixel convention; ``decimate`` is its ``quad_decimate``.
+      pixel convention; ``decimate`` is its ``quad_decimate``, ``refine_edges`` its own.
+
+    ``decision_margin`` and ``hamming`` come from pupil only; OpenCV does not report them (0).
+    Detections are sorted by id, then by centre row and column.
     """
 
     family: str = "36h11"
