@@ -92,8 +92,8 @@ def pupil_available() -> bool:
 # times (3, 13, 23); the work is mostly per window. (3, 13, 10) keeps windows 3 (small tags) and 13:
 # measured (bench/detector.py) ~1.8x faster with the same synthetic recall and corner error
 # (also on 250-420 px tags, blur, low contrast, lighting gradients) and 35 vs 36 of the 47 small
-# real tags of the Swarmathon photos (pupil-apriltags default: 29). Window 3 alone is not enough:
-# a single 7 or 9 px window drops to 23 of 47.
+# real tags of the Swarmathon photos (pupil-apriltags default: 29; measured with 4 px per cell). A
+# single 7 or 9 px window is not enough: 23 of 47.
 DEFAULT_THRESH_WINDOWS = (3, 13, 10)
 OPENCV_THRESH_WINDOWS = (3, 23, 10)
 
@@ -106,6 +106,9 @@ def opencv_params(refine: Refine = "subpix", *, thresh_windows: tuple[int, int, 
     p.cornerRefinementMethod = _REFINE_METHODS[refine]
     p.minDistanceToBorder = 0
     p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax, p.adaptiveThreshWinSizeStep = thresh_windows
+    # Bits are read from an 8 px-per-cell warp instead of 4: small real tags decode more often
+    # (Swarmathon photos: 38 vs 35 of 47 matched) for ~0.05 ms per frame, no false detections.
+    p.perspectiveRemovePixelPerCell = 8
     return p
 
 
