@@ -307,6 +307,7 @@ class Detector:
     decimate: float = 2.0
     refine_edges: bool = True
     thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
+    opencv_decimate: int = 1  # >1: find quads on a box-filtered 1/n image, refine at full size
 
     def __post_init__(self) -> None:
         self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
@@ -335,7 +336,14 @@ class Detector:
         return dets
 
     def _detect_opencv(self, gray: np.ndarray) -> list[TagDetection]:
-        corners, ids, _rejected = self._aruco.detectMarkers(gray)
+        n = self.opencv_decimate
+        if n > 1 and min(gray.shape) >= 8 * n:
+            small = cv2.resize(gray, (gray.shape[1] // n, gray.shape[0] // n), interpolation=cv2.INTER_AREA)
+            corners, ids, _rejected = self._aruco.detectMarkers(small)
+            # pixel centre i of the 1/n image covers full-size pixels n*i .. n*i + n - 1
+            corners = [np.asarray(c, dtype=np.float64) * n + (n - 1) / 2.0 for c in corners]
+        else:
+            corners, ids, _rejected = self._aruco.detectMarkers(gray)
         # OpenCV 5: no tags -> ids is an EMPTY array (not None), shape (N,) (4.x: (N, 1)).
         if ids is None or len(ids) == 0:
             return []
@@ -345,6 +353,8 @@ class Detector:
             quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
             if self.refine == "edges":
                 quad = self._refine_edges(gray, quad)
+            elif n > 1:
+                quad = self._subpix(gray, quad)
             out.append(make_detection(int(i), quad, self.family))
         return out
 
@@ -353,7 +363,11 @@ class Detector:
         if fitted is not None:
             return fitted
         self.edge_fallbacks += 1
-        # OpenCV's SUBPIX on this tag only, with its window rule (0.3 x the smallest side)
+        return self._subpix(gray, quad)
+
+    @staticmethod
+    def _subpix(gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
+        # OpenCV's SUBPIX on one tag, with its window rule (0.3 x the smallest side)
         side = float(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1).min())
         win = max(2, min(5, round(0.3 * side / 2)))
         pts = quad.astype(np.float32).reshape(-1, 1, 2)

@@ -204,3 +204,15 @@ def test_frame_guards() -> None:
     rgb = Image.model_construct(header=good.header, width=6, height=4, encoding="rgb8", data=b"\0" * 72)
     with pytest.raises(BadFrame, match="encoding"):
         frame_to_array(rgb)
+
+
+def test_decimated_quads_refined_at_full_size() -> None:
+    rng = np.random.default_rng(8)
+    scene = render(rng, [dict(id=21, center=(200.0, 200.0), size_px=120.0, yaw=2.0),
+                         dict(id=22, center=(460.0, 260.0), size_px=90.0, yaw=-0.7, tilt=(0.2, 0.3))],
+                   noise=1.5)
+    for refine, tol in (("edges", 0.2), ("subpix", 0.8)):
+        found = Detector(opencv_decimate=2, refine=refine).detect(scene.image)  # type: ignore[arg-type]
+        m, errs, false = match(scene.tags, found)
+        assert (m, false) == (2, 0)
+        assert max(errs) < tol, refine
