@@ -15,7 +15,8 @@ image ``apriltag_to_image()`` renders), i.e. clockwise on screen when the tag is
 "Top" is the top of that official image. Measured facts this relies on (tests check each):
 
 - ``cv2.aruco.generateImageMarker`` with an AprilTag dictionary draws the official image rotated
-  by 180 degrees (for every id: ``official == np.rot90(generated, 2)``).
+  by 180 degrees: ``official == np.rot90(generated, 2)`` for every id of 16h5, 25h9 and 36h11,
+  checked against AprilTag's own family tables (36h10 is not in pupil-apriltags to check).
 - OpenCV's ``detectMarkers`` returns corners as TL, TR, BR, BL of ITS OWN generated image, so in
   terms of the official image it returns BR, BL, TL, TR: ``ours = opencv[[2, 3, 0, 1]]``.
 - AprilTag (pupil-apriltags, ViSP's ground truth) returns BL, BR, TR, TL of the official image

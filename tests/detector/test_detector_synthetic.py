@@ -120,20 +120,23 @@ def test_opencv_generated_marker_is_the_official_image_turned_180(tag_id: int) -
 
 
 @pytest.mark.skipif(not pupil_available(), reason="pupil-apriltags not installed")
-def test_official_image_matches_the_apriltag_c_library() -> None:
-    """Our official image equals what AprilTag's own family tables draw (apriltag_to_image)."""
-    from services.detector.detect import _pupil_detector
+@pytest.mark.parametrize("family", ["16h5", "25h9", "36h11"])
+def test_official_image_matches_the_apriltag_c_library(family: str) -> None:
+    """Our official image (OpenCV's marker turned 180 deg) equals what AprilTag's own family
+    tables draw (its apriltag_to_image), for every id."""
+    from services.detector.detect import PUPIL_FAMILIES, _pupil_detector
 
-    fam = _pupil_detector("36h11", 1, 2.0, True).tag_families["tag36h11"].contents
-    for idx in (0, 5, 300):
-        tw = fam.total_width
+    det = _pupil_detector(family, 1, 2.0, True)
+    fam = det.tag_families[PUPIL_FAMILIES[family]].contents
+    tw = fam.total_width
+    bs = (tw - fam.width_at_border) // 2
+    for idx in range(fam.ncodes):
         im = np.zeros((tw, tw), np.uint8)
         im[0, :] = im[-1, :] = im[:, 0] = im[:, -1] = 255
-        bs = (tw - fam.width_at_border) // 2
         for i in range(fam.nbits):
             if fam.codes[idx] & (1 << (fam.nbits - i - 1)):
                 im[fam.bit_y[i] + bs, fam.bit_x[i] + bs] = 255
-        assert (official_tag_image(idx) == im).all()
+        assert (official_tag_image(idx, family) == im).all(), idx
 
 
 @pytest.mark.parametrize("family", sorted(OPENCV_DICTS))
