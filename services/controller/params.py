@@ -87,7 +87,13 @@ SPECS: dict[str, Spec] = {
                      "nearest one", 0.0, 1.0),
     "imu_max_age": _f(0.05, "SIM s: an IMU sample further than this from the frame is not used",
                       0.0, 10.0),
-    "success_frames": Spec("int", 5, "tolerances must hold this many consecutive frames", 1, 10000),
+    "success_frames": Spec("int", 1, "success: the tolerances hold for the MEAN error over this many "
+                           "consecutive frames with the tag in view (1 = the thesis' instantaneous test)",
+                           1, 10000),
+    "success/depth_exponent": _f(0.0, "success: the translation tolerance is multiplied by "
+                                 "max(1, Z*/1 m)^this (an's resolution falls as Z^2)", 0.0, 3.0),
+    "success/max_factor": _f(4.0, "success with success_frames > 1: every frame of the window within "
+                             "this many times the tolerances (0 = no bound)", 0.0, 1e6),
     "goal_timeout": _f(120.0, "SIM s, used when the goal gives no timeout_s", 0.0, 1e6, True),
     "acquire_timeout": _f(5.0, "SIM s without ever seeing the tag after acceptance -> ABORTED",
                           0.0, 1e6, True),

@@ -17,6 +17,7 @@ command (mean 20 Hz) and the others repeat the last command; every frame is stil
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 from collections.abc import Sequence
@@ -116,7 +117,7 @@ class Servo:
         self.last_update: float | None = None
         self.next_due: float | None = None
         self.last_cmd: Command = ZERO_COMMAND
-        self.success_count = 0
+        self.window: collections.deque = collections.deque()
         self.iterations = 0
         self.resume = True
         self.search_travel = (0.0, 0.0)
@@ -201,13 +202,11 @@ class Servo:
         self.last_s, self.last_e, self.last_seen = s, e, t
         self.search_travel, self.search_climbed = (0.0, 0.0), 0.0
         e_lin = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        if e_lin <= task.tol_translation and abs(e[3]) <= task.tol_rotation:
-            self.success_count += 1
-            if self.success_count >= P["success_frames"]:
-                return self._finish(h, "SUCCEEDED", f"converged: |e| = {e_lin:.3g} m, "
-                                    f"|e_theta| = {abs(e[3]):.3g} rad", True, s, e)
-        else:
-            self.success_count = 0
+        ok, e_mean = self._converged(e, task)
+        if ok:
+            return self._finish(h, "SUCCEEDED", f"converged: |e| = {e_lin:.3g} m, |e_theta| = "
+                                f"{abs(e[3]):.3g} rad (mean over {len(self.window)} frames: "
+                                f"{e_mean[0]:.3g} m, {e_mean[1]:.3g} rad)", True, s, e)
         period = 1.0 / P["rate"]
         updated = False
         if self.resume or self.next_due is None or t >= self.next_due - 1e-9:
@@ -220,10 +219,42 @@ class Servo:
             updated = True
         return self._out(h, "SERVOING", True, s, e, self.last_cmd, updated=updated)
 
+    def tolerance_translation(self, task: ServoTask) -> float:
+        """tol/error/translation, scaled by (Z* / 1 m)^success/depth_exponent when Z* > 1 m: the
+        detector's resolution of an (and xn, yn) degrades with the depth."""
+        k = self.params["success/depth_exponent"]
+        return task.tol_translation * max(1.0, task.desired.z_star) ** k
+
+    def _converged(self, e, task: ServoTask) -> tuple[bool, tuple[float, float]]:
+        """F5: the tolerances hold for the mean error over the last ``success_frames`` frames
+        (consecutive, tag visible), and every frame of the window within ``success/max_factor``
+        times them (so that a window sweeping through the goal does not count): with 1 frame the
+        thesis' instantaneous test; more frames average the detector's sub-pixel jumps, which at
+        2 m are ~1 cm in an."""
+        w = self.window
+        w.append(e)
+        n = self.params["success_frames"]
+        while len(w) > n:
+            w.popleft()
+        if len(w) < n:
+            return False, (math.inf, math.inf)
+        mx = sum(v[0] for v in w) / n
+        my = sum(v[1] for v in w) / n
+        mz = sum(v[2] for v in w) / n
+        mth = sum(v[3] for v in w) / n
+        m_lin = math.sqrt(mx * mx + my * my + mz * mz)
+        tol_t, tol_r = self.tolerance_translation(task), task.tol_rotation
+        ok = m_lin <= tol_t and abs(mth) <= tol_r
+        k = self.params["success/max_factor"]
+        if ok and k > 0.0 and n > 1:  # no frame far out: not while sweeping through the goal
+            ok = all(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) <= k * tol_t
+                     and abs(v[3]) <= k * tol_r for v in w)
+        return ok, (m_lin, abs(mth))
+
     def _not_seen(self, h: Header, t: float, dt: float, s: FeatureVector, e, R_tilt) -> StepOutput:
         task, P = self.task, self.params
         assert task is not None
-        self.success_count = 0
+        self.window.clear()
         self.resume = True  # the first update after reacquiring has no dt (no wind-up over the gap)
         if self.last_seen is None:
             if t - (self.t0 if self.t0 is not None else t) > P["acquire_timeout"]:

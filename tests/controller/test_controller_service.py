@@ -126,9 +126,13 @@ def controller(spawn, node, loop):
     spawn.wait_alive(node, "controller")
     # the controller learns the intrinsics by querying camera/info: wait until it answers frames
     # and accepts goals (a goal before that is rejected 'no camera/info')
+    # (its liveliness token appears before its subscribers are matched: retry the first frame)
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
-        loop.frame()
+        try:
+            loop.frame(timeout=0.5)
+        except AssertionError:
+            continue
         try:
             node.call(node.keys.servo_params, ParamsRequest(), ParamsResponse, timeout=2)
             break

@@ -244,3 +244,44 @@ def test_attitude_compensation_helps_at_high_speed():
         results[comp] = (outs[-1].outcome.status if outs[-1].outcome else outs[-1].phase, len(outs))
     assert results[True][0] == "SUCCEEDED"
     assert results[False][0] != "SUCCEEDED" or results[False][1] > results[True][1]
+
+
+def _servo_with(**changes):
+    params = Params.load(profile="default", environ={})
+    params.update(changes)
+    servo = Servo(params, CAM)
+    return servo, params
+
+
+def test_windowed_success_averages_jumps_but_not_a_sweep():
+    servo, params = _servo_with(
+        **{
+            "success_frames": 10,
+            "success/max_factor": 4.0,
+            "tol/error/translation": 1e-3,
+            "success/depth_exponent": 0.0,
+        }
+    )
+    task = validate_goal(goal(), params, CAM)
+    servo.start(task)
+    # a detector jump of 3 mm in one frame among 0.2 mm ones: the mean (0.5 mm) passes
+    errs = [(0.0, 0.0, 2e-4, 0.0)] * 9 + [(0.0, 0.0, 3e-3, 0.0)]
+    oks = [servo._converged(e, task)[0] for e in errs]
+    assert oks == [False] * 9 + [True]
+    # sweeping through the goal from +5 mm to -5 mm: the mean is 0 but frames are far out
+    servo.start(task)
+    sweep = [(0.0, 0.0, 5e-3 - i * 1e-3 * 10 / 9, 0.0) for i in range(10)]
+    assert not any(servo._converged(e, task)[0] for e in sweep)
+    # the tolerance scales with depth: at Z* = 2 m and exponent 2, four times looser
+    servo2, params2 = _servo_with(**{"success/depth_exponent": 2.0, "tol/error/translation": 1e-3})
+    task2 = validate_goal(goal(pose=Pose(position=Vector3(z=2.0))), params2, CAM)
+    assert servo2.tolerance_translation(task2) == pytest.approx(4e-3)
+
+
+def test_thesis_success_is_instantaneous():
+    servo, params = _servo_with(**{"success_frames": 1})
+    task = validate_goal(goal(), params, CAM)
+    servo.start(task)
+    tol = params["tol/error/translation"]
+    assert servo._converged((0.0, 0.0, tol / 2, 0.0), task)[0]
+    assert Params.load(profile="thesis", environ={})["success_frames"] == 1

@@ -24,4 +24,5 @@ k/d: 0.0
 v_max: 0.2
 w_max: 0.2
 attitude_compensation: true
-success_frames: 5
+success_frames: 10
+success/depth_exponent: 2.0
