@@ -82,6 +82,8 @@ def measure(det: TagDetection, camera: CameraModel, leveling: LevelingRotation,
     if leveling is not NO_TILT:
         pts = level_points(pts, leveling.R_v_c)
     s, m = current_features(pts, a_star, z_star)
+    if not all(math.isfinite(v) for v in (s.xn, s.yn, s.an, s.theta)):
+        raise ValueError("non-finite features (corners far outside the image)")
     return s, m, pts
 
 
@@ -182,7 +184,9 @@ class Servo:
         leveling = NO_TILT
         if P["attitude_compensation"] and imu is not None:
             q = imu.orientation
-            leveling = leveling_rotation((q.x, q.y, q.z, q.w), cam.R_body_cam)
+            n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+            if abs(n - 1.0) < 0.01:  # else not an attitude: no compensation on this frame
+                leveling = leveling_rotation((q.x / n, q.y / n, q.z / n, q.w / n), cam.R_body_cam)
         R_tilt = leveling.R_tilt if (leveling is not NO_TILT and P["cmd_frame"] == "body") else None
 
         if det is not None:

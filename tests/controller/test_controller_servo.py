@@ -285,3 +285,31 @@ def test_thesis_success_is_instantaneous():
     tol = params["tol/error/translation"]
     assert servo._converged((0.0, 0.0, tol / 2, 0.0), task)[0]
     assert Params.load(profile="thesis", environ={})["success_frames"] == 1
+
+
+def test_bad_inputs_are_survived():
+    from schemas import Header, Imu, Point2, Quaternion, TagDetection, TagDetections
+
+    servo, plant = start()
+
+    def tags(corners):
+        return TagDetections(
+            header=Header(stamp=plant.t, seq=plant.seq),
+            detections=[
+                TagDetection(id=0, corners=[Point2(u=u, v=v) for u, v in corners], center=Point2(u=0, v=0))
+            ],
+        )
+
+    imu = plant.imu()
+    bad_imu = Imu(
+        header=imu.header, orientation=Quaternion(x=0, y=0, z=0, w=0), angular_velocity=imu.angular_velocity
+    )
+    for corners in (
+        [(1.0, 1.0)] * 4,
+        [(1e300, 1e300), (-1e300, 1e300), (1e300, -1e300), (0, 0)],
+        [(0, 0), (1, 0), (2, 0), (3, 0)],
+    ):
+        out = servo.step(tags(corners), bad_imu)
+        assert out.phase in ("ACQUIRING", "HOLDING") and out.twist.linear.x == 0.0
+    out = servo.step(plant.detections(), bad_imu)  # an IMU that is no rotation: no compensation
+    assert out.phase == "SERVOING" and math.isfinite(out.twist.linear.x)
