@@ -33,9 +33,29 @@ class CameraModel:
     def from_info(cls, info: CameraInfo) -> CameraModel:
         q = info.mount.orientation
         p = info.mount.position
+        n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w) ** 0.5
         return cls(width=info.width, height=info.height, fx=info.fx, fy=info.fy, cx=info.cx,
-                   cy=info.cy, R_body_cam=quat_to_matrix(q.x, q.y, q.z, q.w),
+                   cy=info.cy, R_body_cam=quat_to_matrix(q.x / n, q.y / n, q.z / n, q.w / n),
                    t_body_cam=(p.x, p.y, p.z))
+
+    @staticmethod
+    def check(info: CameraInfo) -> str | None:
+        """Why ``info`` is not a usable camera (None when it is): guards against a stray or
+        corrupted ``camera/info`` wrecking a running goal."""
+        q = info.mount.orientation
+        n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w) ** 0.5
+        if not (8 <= info.width <= 16384 and 8 <= info.height <= 16384):
+            return f"image size {info.width}x{info.height} out of range"
+        if not (1.0 <= info.fx <= 1e5 and 1.0 <= info.fy <= 1e5):
+            return f"focal lengths fx={info.fx:g}, fy={info.fy:g} out of range"
+        if not (0.0 <= info.cx < info.width and 0.0 <= info.cy < info.height):
+            return f"principal point ({info.cx:g}, {info.cy:g}) outside the image"
+        if abs(n - 1.0) > 1e-3:
+            return f"mount orientation has norm {n:.6g}, not a rotation"
+        p = info.mount.position
+        if max(abs(p.x), abs(p.y), abs(p.z)) > 10.0:
+            return "mount position more than 10 m from the body"
+        return None
 
     def normalize(self, u: float, v: float) -> Point:
         """Pixel -> normalized image coordinates x = (u - cx)/fx, y = (v - cy)/fy (thesis eq. 2.6)."""

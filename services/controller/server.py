@@ -33,7 +33,7 @@ from schemas import (
     TagDetections,
     Twist,
 )
-from services.common.bus import CallError, Node, ServeError
+from services.common.bus import CallError, Node, RateLimitedLog, ServeError
 from services.common.protocol import ActionServer, GoalHandle
 
 from .camera import CameraModel
@@ -69,6 +69,8 @@ class ControllerService:
         self.last_cmd_nonzero = False
         self.goal_wall = 0.0
         self.errors = 0
+        self.bad_camera_info = 0
+        self._warn = RateLimitedLog(log)
         k = node.keys
         self.cmd_pub = node.publisher(k.cmd_vel, Twist)
         self.tags_sub = node.subscriber(k.tags, TagDetections, depth=256)
@@ -123,6 +125,10 @@ class ControllerService:
         with self._lock:
             info, self._pending_camera = self._pending_camera, None
             params, self._pending_params = self._pending_params, None
+        if info is not None and (why := CameraModel.check(info)) is not None:
+            self.bad_camera_info += 1
+            self._warn.warning("ignoring camera/info (#%d): %s", self.bad_camera_info, why)
+            info = None
         if info is not None:
             cam = CameraModel.from_info(info)
             if cam != self.servo.camera:
@@ -170,7 +176,11 @@ class ControllerService:
                       iterations=self.servo.iterations)
 
     def _publish(self, tw: Twist) -> None:
-        self.cmd_pub.put(tw)
+        try:
+            self.cmd_pub.put(tw)
+        except Exception:
+            self.errors += 1
+            log.exception("could not publish cmd_vel")
         lin, ang = tw.linear, tw.angular
         self.last_cmd_nonzero = bool(lin.x or lin.y or lin.z or ang.z)
 
@@ -195,6 +205,17 @@ class ControllerService:
         self.last_out = out
         if h is None or h.done:
             return
+        try:
+            self._report(h, msg, out)
+        except Exception:  # the goal stream may be gone (router restart): keep controlling
+            self.errors += 1
+            log.exception("could not report on goal %s", h.goal_id)
+        if out.outcome is not None:
+            self.handle = None
+            self.servo.stop()
+
+    def _report(self, h: GoalHandle, msg: TagDetections, out: StepOutput) -> None:
+        """F5: Feedback for this frame; the Result when the servo finished the goal."""
         h.feedback(Feedback(goal_id=h.goal_id, stamp=msg.header.stamp, seq=msg.header.seq,
                             phase=out.phase, tag_visible=out.tag_visible,  # type: ignore[arg-type]
                             error=Features(xn=out.e[0], yn=out.e[1], an=out.e[2], theta=out.e[3]),
@@ -204,8 +225,6 @@ class ControllerService:
             res = self._result(h, out.outcome.status, out.outcome.message, out, msg.header.stamp)
             log.info("goal %s %s: %s", h.goal_id, res.status, res.message)
             h.finish(res)
-            self.handle = None
-            self.servo.stop()
 
     def _watchdog(self) -> None:
         now = time.monotonic()
@@ -226,20 +245,28 @@ class ControllerService:
             self.handle = None
             self.servo.stop()
 
+    def _iterate(self) -> None:
+        self._apply_pending()
+        self._poll_goals()
+        msg = self.tags_sub.recv(timeout=0.05)
+        if msg is not None:
+            self._apply_pending()
+            self._poll_goals()
+            self.handle_tags(msg)
+        else:
+            self._watchdog()
+
     def run(self) -> None:
         log.info("controller ready (rate cap %g Hz, v_max %g m/s, w_max %g rad/s, attitude compensation %s)",
                  self.params["rate"], self.params["v_max"], self.params["w_max"],
                  self.params["attitude_compensation"])
         while not self.node.stopped:
-            self._apply_pending()
-            self._poll_goals()
-            msg = self.tags_sub.recv(timeout=0.05)
-            if msg is not None:
-                self._apply_pending()
-                self._poll_goals()
-                self.handle_tags(msg)
-            else:
-                self._watchdog()
+            try:
+                self._iterate()
+            except Exception:  # never die: log, count, go on (the next frame is answered)
+                self.errors += 1
+                log.exception("controller loop error")
+                self.node.wait(0.01)
         h = self.handle
         if h is not None:
             h.finish(self._result(h, "ABORTED", "controller shutting down", self.last_out,

@@ -174,6 +174,8 @@ class Servo:
             return self._out(h, "IDLE", False, ZERO_S, (0.0, 0.0, 0.0, 0.0), ZERO_COMMAND)
         if self.t0 is None:
             self.t0 = t
+        if self.last_update is not None and t < self.last_update:  # the clock went back
+            self.resume, self.next_due, self.last_update = True, None, None
         dt_frame = 0.0 if self.last_stamp is None else max(0.0, t - self.last_stamp)
         self.last_stamp = t
         self.iterations += 1

@@ -268,3 +268,19 @@ def test_target_not_found(loop, controller):
     loop.send(goal(1.0))
     ev = loop.run_until(0, frames=200)
     assert ev.kind == "result" and ev.result.status == "ABORTED" and "target not found" in ev.result.message
+
+
+def test_garbage_and_bogus_camera_info_are_survived(node, loop, controller):
+    k = node.keys
+    assert node.session is not None
+    for payload in (b"", b"\x00\xff garbage", b"\x93\x01\x02\x03"):
+        node.session.put(k.tags, payload)
+        node.session.put(k.imu, payload)
+        node.session.put(k.camera_info, payload)
+    bogus = loop.info.model_copy(update={"fx": 0.5, "cx": -100.0})
+    node.publisher(k.camera_info, CameraInfo).put(bogus)
+    time.sleep(0.2)
+    loop.send(goal(1.0))
+    loop.wait_event(0, "accepted", step=True)
+    ev = loop.run_until(0)
+    assert ev.kind == "result" and ev.result.status == "SUCCEEDED", ev
