@@ -18,7 +18,8 @@ log = logging.getLogger("ibvs.controller")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False, exists=True), default=None,
               help="Parameter YAML (flat keys as in the thesis' params.yaml); overrides --profile.")
 @click.option("--profile", default="default", show_default=True,
-              help="Built-in parameter profile: default (tuned) or thesis (the thesis' values).")
+              help="Built-in parameter profile: default (tuned, thesis caps), thesis (the thesis' "
+                   "values) or fast (1 m/s).")
 @bus_options
 def command(params_file: str | None, profile: str, settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
