@@ -308,7 +308,9 @@ class Detector:
     decimate: float = 2.0
     refine_edges: bool = True
     thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
-    opencv_decimate: int = 1  # >1: find quads on a box-filtered 1/n image, refine at full size
+    # >1: find quads on a box-filtered 1/n image, refine at full size. Meant with refine='edges'
+    # (with 'subpix' some corners stay 2-4 px off on the ViSP photo); loses small tags.
+    opencv_decimate: int = 1
 
     def __post_init__(self) -> None:
         self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
@@ -316,7 +318,11 @@ class Detector:
             raise ValueError(f"family {self.family!r}: one of {', '.join(TAG_FAMILIES)}")
         if self.backend == "opencv":
             dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[self.family])
-            params = opencv_params(self.refine, thresh_windows=self.thresh_windows)
+            # Decimated search: SUBPIX on the small image (cheap) gets the corners within a pixel
+            # or so of full size; the edge fit cannot start from polygon-approximation corners
+            # that are 2-4 px off (measured on the ViSP photo).
+            aruco_refine: Refine = "subpix" if self.opencv_decimate > 1 else self.refine
+            params = opencv_params(aruco_refine, thresh_windows=self.thresh_windows)
             self._aruco = cv2.aruco.ArucoDetector(dic, params)
             self._cells = dic.markerSize + 2  # black-square width in cells
         elif self.backend == "pupil":
@@ -354,7 +360,7 @@ class Detector:
             quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
             if self.refine == "edges":
                 quad = self._refine_edges(gray, quad)
-            elif n > 1:
+            elif n > 1 and self.refine == "subpix":
                 quad = self._subpix(gray, quad)
             out.append(make_detection(int(i), quad, self.family))
         return out
@@ -366,11 +372,11 @@ class Detector:
         self.edge_fallbacks += 1
         return self._subpix(gray, quad)
 
-    @staticmethod
-    def _subpix(gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
-        # OpenCV's SUBPIX on one tag, with its window rule (0.3 x the smallest side)
-        side = float(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1).min())
-        win = max(2, min(5, round(0.3 * side / 2)))
+    def _subpix(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
+        # OpenCV's SUBPIX on one tag with its own window rule: half-window = 0.3 cell, 1..5 px
+        # (a larger one reaches the data bits' corners and converges there)
+        side = float(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1).mean())
+        win = max(1, min(5, round(0.3 * side / self._cells)))
         pts = quad.astype(np.float32).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.1)
         return cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), crit).reshape(4, 2).astype(np.float64)
