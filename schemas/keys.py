@@ -45,6 +45,7 @@ class Keys:
     # simulator services
     sim_reset = property(lambda self: self._k("sim/reset"))
     sim_world = property(lambda self: self._k("sim/world"))
+    sim_resume = property(lambda self: self._k("sim/resume"))
 
     def diag(self, service: str) -> str:
         """Diagnostics queryable of a service (``Diagnostics``: counters of every channel)."""

@@ -311,6 +311,13 @@ class ResetRequest(Msg):
     y: Finite = Field(description="m, world")
     z: Finite = Field(description="m, world (above ground)")
     yaw: Finite = Field(default=0.0, description="rad, about world z")
+    paused: bool = Field(default=False, description=(
+        "lockstep only: hold the clock after the reset (no frame published) until sim/resume, so "
+        "that a client can send its goal first and the flight is reproducible bit for bit"))
+
+
+class ResumeRequest(Msg):
+    """Request of ``sim/resume``: publish the held frame of a paused reset and go on."""
 
 
 class ResetResponse(Msg):
@@ -377,6 +384,6 @@ ALL_MESSAGES: tuple[type[Msg], ...] = (
     Header, Vector3, Quaternion, Pose, Point2, Image, CameraInfo, Imu, State, TagDetection,
     TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result, GoalReply,
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
-    ResetRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
+    ResetRequest, ResumeRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
     DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest,
 )

@@ -33,6 +33,7 @@ from schemas import (
     Imu,
     ResetRequest,
     ResetResponse,
+    ResumeRequest,
     State,
     Twist,
     WorldInfo,
@@ -92,6 +93,7 @@ class Inbox:
         self._cv = threading.Condition()
         self.commands: collections.deque[tuple[float, Twist]] = collections.deque(maxlen=256)
         self.resets: collections.deque[_PendingReset] = collections.deque()
+        self.resumes: collections.deque[threading.Event] = collections.deque()
         self.overflow = 0
 
     def on_command(self, msg: Twist) -> None:  # zenoh's thread: append only
@@ -107,6 +109,17 @@ class Inbox:
             self.resets.append(p)
             self._cv.notify_all()
         return p
+
+    def post_resume(self) -> threading.Event:
+        done = threading.Event()
+        with self._cv:
+            self.resumes.append(done)
+            self._cv.notify_all()
+        return done
+
+    def take_resume(self) -> threading.Event | None:
+        with self._cv:
+            return self.resumes.popleft() if self.resumes else None
 
     def wake(self) -> None:
         with self._cv:
@@ -125,7 +138,7 @@ class Inbox:
     def wait(self, timeout: float) -> None:
         """Until a command or reset is queued, or ``timeout`` s."""
         with self._cv:
-            if not self.commands and not self.resets:
+            if not self.commands and not self.resets and not self.resumes:
                 self._cv.wait(timeout)
 
 
@@ -137,7 +150,9 @@ class SimService:
         self.stats = LoopStats()
         self.inbox = Inbox()
         k = node.keys
-        self.pub_image = node.publisher(k.camera_image, Image, reliable=False)
+        # Realtime: frames are DROP (the newest frame matters). Lockstep: BLOCK, since a frame lost
+        # under load would stall the loop for the lockstep timeout and break bit-reproducibility.
+        self.pub_image = node.publisher(k.camera_image, Image, reliable=cfg.mode == "lockstep")
         self.pub_info = node.publisher(k.camera_info, CameraInfo)
         self.pub_imu = node.publisher(k.imu, Imu)
         self.pub_state = node.publisher(k.state, State)
@@ -147,6 +162,8 @@ class SimService:
         node.serve(k.sim_world, WorldRequest, self._serve_world)
         node.serve(k.camera_info, CameraInfoRequest, self._serve_info)
         node.serve(k.sim_reset, ResetRequest, self._serve_reset)
+        node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
+        self._held: Frame | None = None  # the first frame of a paused episode, until sim/resume
         self._published_wall: dict[int, float] = {}  # frame seq -> wall time published
         self._episode_first_seq = 0
         self._last_answered = -1  # highest frame seq that got its command
@@ -193,10 +210,21 @@ class SimService:
         if why is not None:
             log.warning("reset refused: %s", why)
             return ResetResponse(ok=False, message=why, stamp=self.sim.time, episode=self.sim.episode)
+        if req.paused and self.cfg.mode != "lockstep":
+            return ResetResponse(ok=False, message="a paused reset needs --mode lockstep",
+                                 stamp=self.sim.time, episode=self.sim.episode)
         pending = self.inbox.post_reset(req)
         if not pending.done.wait(10.0) or pending.response is None:
             raise ServeError("simulator did not apply the reset within 10 s")
         return pending.response
+
+    def _serve_resume(self, _req: ResumeRequest) -> ResetResponse:
+        if self._held is None:
+            return ResetResponse(ok=False, message="not paused", stamp=self.sim.time,
+                                 episode=self.sim.episode)
+        if not self.inbox.post_resume().wait(10.0):
+            raise ServeError("simulator did not resume within 10 s")
+        return ResetResponse(ok=True, stamp=self.sim.time, episode=self.sim.episode)
 
     # -- publishing -------------------------------------------------------------------------------
     def _emit(self, msg: Imu | State) -> None:
@@ -265,7 +293,11 @@ class SimService:
         self.inbox.take_commands()  # whatever is queued answers the previous episode
         fr = self.sim.frame()
         self._episode_first_seq = fr.seq
-        self._publish_frame(fr)
+        if r.paused:
+            self._held = fr  # published by sim/resume
+        else:
+            self._held = None
+            self._publish_frame(fr)
         pending.response = ResetResponse(ok=True, message="", stamp=t, episode=self.sim.episode)
         pending.done.set()
 
@@ -304,20 +336,37 @@ class SimService:
             k = sim.frame_seq
             deadline = time.monotonic() + self.cfg.lockstep_timeout_s
             answer: Twist | None = None
+            newest: Twist | None = None  # e.g. the controller's zeros when its input went stale
             reset_done = False
             while answer is None and not self.node.stopped:
                 pending = self.inbox.take_reset()
                 if pending is not None:
+                    if pending.request.paused and self._held is None:
+                        self._drain(k, deadline)
                     self._apply_reset(pending)
                     if pending.response is not None and pending.response.ok:
                         reset_done = True
                         break
+                if self._held is not None:  # paused: the clock stands still, nothing is a miss
+                    done = self.inbox.take_resume()
+                    if done is None:
+                        self.inbox.take_commands()
+                        self._periodic()
+                        self.inbox.wait(0.25)
+                        continue
+                    fr, self._held = self._held, None
+                    self._publish_frame(fr)
+                    done.set()
+                    reset_done = True
+                    break
                 for wall, cmd in self.inbox.take_commands():
                     seq = cmd.header.seq
                     if seq == k:
                         self._note_latency(wall, seq)
                         answer = cmd  # the first answer to frame k counts
                         break
+                    if seq >= self._episode_first_seq:
+                        newest = cmd
                     self.stats.stale += 1
                 if answer is not None:
                     break
@@ -333,8 +382,10 @@ class SimService:
             if answer is None:
                 self.stats.misses += 1
                 self._miss_log.warning("lockstep: no cmd_vel for frame %d within %.1f s: going on with "
-                                       "the last command (%d misses)", k, self.cfg.lockstep_timeout_s,
-                                       self.stats.misses)
+                                       "the newest command received (%d misses)", k,
+                                       self.cfg.lockstep_timeout_s, self.stats.misses)
+                if newest is not None and self._accept(newest):
+                    self.stats.commands += 1
             else:
                 self._last_answered = k
                 if self._accept(answer):
@@ -342,6 +393,15 @@ class SimService:
             sim.advance(sim.next_frame_step(), self._emit)
             self._publish_frame(sim.frame())
             self._periodic()
+
+    def _drain(self, k: int, deadline: float) -> None:
+        """Before a paused reset: let the answer to frame k come back (or the lockstep timeout
+        pass), so that no frame of the old episode is still in the detector or controller when
+        the client sends its goal (the goal must meet the new episode's first frame)."""
+        while not self.node.stopped and time.monotonic() < deadline:
+            if any(cmd.header.seq == k for _, cmd in self.inbox.take_commands()):
+                return
+            self.inbox.wait(min(0.05, max(0.0, deadline - time.monotonic())))
 
     def _run_realtime(self) -> None:
         sim = self.sim

@@ -20,6 +20,7 @@ from schemas import (
     Quaternion,
     ResetRequest,
     ResetResponse,
+    ResumeRequest,
     State,
     WorldInfo,
     WorldRequest,
@@ -71,11 +72,14 @@ class FlightReport:
     overshoot_m: float = 0.0
     wall_s: float = 0.0
     feedback_count: int = 0
+    reset_stamp: float = 0.0  # sim time of the episode's start
     errors: list[metrics.PoseError] = field(default_factory=list, repr=False)
+    states: list[State] = field(default_factory=list, repr=False)  # ground truth since the reset
 
     def summary(self) -> dict:
         d = asdict(self)
         d.pop("errors")
+        d.pop("states")
         return d
 
 
@@ -98,8 +102,14 @@ def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: flo
     world = node.call(keys.sim_world, WorldRequest(), WorldInfo, timeout=10)
     tag = next((t for t in world.tags if t.id == goal.tag_id), None)
     x, y, z, yaw_deg = scenario.start
-    r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
-                  timeout=30)
+    # Lockstep: hold the clock after the reset until the goal is accepted, so that the flight is
+    # the same bit for bit (the goal meets the same frame). Realtime sims refuse a paused reset.
+    r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg), paused=True),
+                  ResetResponse, timeout=30)
+    paused = r.ok
+    if not r.ok and "lockstep" in r.message:
+        r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
+                      timeout=30)
     if not r.ok:
         raise RuntimeError(f"reset refused: {r.message}")
     states: list[State] = []
@@ -115,16 +125,24 @@ def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: flo
     sub = node.subscriber(keys.state, State, on_message=on_state)
     client = ActionClient(node.session, keys)
     t_accept: float | None = None
+    accept_stamp = 0.0
     result = None
     last_event: GoalEvent | None = None
     feedbacks: list[Feedback] = []
     try:
-        for ev in client.send(goal, server_timeout=server_timeout, wall_timeout=wall_timeout):
+        stream = client.send(goal, server_timeout=server_timeout, wall_timeout=wall_timeout)
+        for ev in stream:
             last_event = ev
             if on_event is not None:
                 on_event(ev)
             if ev.kind == "accepted" and ev.accepted is not None:
-                t_accept = ev.accepted.stamp
+                accept_stamp = ev.accepted.stamp  # the controller's clock for duration_s
+                t_accept = max(accept_stamp, r.stamp)  # the flight starts at the reset at the earliest
+                if paused:
+                    paused = False
+                    rr = node.call(keys.sim_resume, ResumeRequest(), ResetResponse, timeout=30)
+                    if not rr.ok:
+                        raise RuntimeError(f"resume refused: {rr.message}")
             elif ev.kind == "feedback" and ev.feedback is not None:
                 feedbacks.append(ev.feedback)
                 if during is not None and t_accept is not None:
@@ -132,17 +150,22 @@ def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: flo
             elif ev.kind == "result":
                 result = ev.result
         if result is not None and t_accept is not None:
-            t_end = t_accept + result.duration_s
+            t_end = accept_stamp + result.duration_s
             deadline = time.monotonic() + max(10.0, 10 * hold_s)
             with got_state:
                 got_state.wait_for(lambda: bool(states) and states[-1].header.stamp >= t_end + hold_s,
                                    timeout=max(0.0, deadline - time.monotonic()))
     finally:
         sub.undeclare()
+        if paused:  # rejected or lost before acceptance: do not leave the sim frozen
+            node.call(keys.sim_resume, ResumeRequest(), ResetResponse, timeout=30)
     rep = FlightReport(scenario=scenario.name, status=result.status if result else
                        (last_event.kind.upper() if last_event else "NO_REPLY"),
                        message=result.message if result else (last_event.text if last_event else ""),
-                       wall_s=time.monotonic() - t_wall0, feedback_count=len(feedbacks))
+                       wall_s=time.monotonic() - t_wall0, feedback_count=len(feedbacks),
+                       reset_stamp=r.stamp)
+    with lock:
+        rep.states = list(states)
     if result is not None:
         rep.duration_s, rep.iterations = result.duration_s, result.iterations
     if tag is None or t_accept is None:
@@ -155,7 +178,7 @@ def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: flo
     if not errors:
         return rep
     rep.settling_time_s = metrics.settling_time(errors, t_accept)
-    t_end = t_accept + rep.duration_s
+    t_end = accept_stamp + rep.duration_s
     at_end = min(errors, key=lambda e: abs(e.stamp - t_end))
     rep.final_position_error_mm = at_end.position_m * 1000.0
     rep.final_yaw_error_deg = abs(at_end.yaw_deg)

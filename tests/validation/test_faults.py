@@ -237,3 +237,29 @@ def test_goal_spam_older_preempted_last_succeeds():
         statuses = [e.result.status if e.kind == "result" else e.kind for e in ends]
         assert statuses[:-1] == ["PREEMPTED"] * 19, statuses
         assert statuses[-1] == "SUCCEEDED", statuses
+
+
+def _trajectory(rep) -> list[tuple]:
+    """Ground truth since the reset, on the episode's own clock (sim stamps keep counting)."""
+    return [(round(s.header.stamp - rep.reset_stamp, 9), *s.body.position.as_list(),
+             *s.body.orientation.as_list(), *s.linear_velocity.as_list(), *s.angular_velocity.as_list())
+            for s in rep.states]
+
+
+def test_lockstep_flight_bit_for_bit_through_the_whole_stack():
+    """Same start, same controller: the same flight, float for float, in a second episode of the
+    same stack and in a fresh stack (sim, detector and controller are all in the loop)."""
+    from services.task_cli.flight import Scenario
+
+    sc = Scenario("repro", (-0.3, 0.2, 1.5, 12.0))
+    reps = []
+    with Stack(StackConfig(mode="lockstep")) as stack, cli_node(stack.settings, "repro") as node:
+        reps += [fly(node, sc, goal=GOAL, hold_s=0.5) for _ in range(2)]
+    with Stack(StackConfig(mode="lockstep")) as stack, cli_node(stack.settings, "repro") as node:
+        reps.append(fly(node, sc, goal=GOAL, hold_s=0.5))
+    assert all(r.status == "SUCCEEDED" for r in reps), reps
+    trajs = [_trajectory(r) for r in reps]
+    n = min(len(t) for t in trajs)
+    assert n > 100
+    assert trajs[0][:n] == trajs[1][:n] == trajs[2][:n]
+    assert reps[0].iterations == reps[1].iterations == reps[2].iterations
