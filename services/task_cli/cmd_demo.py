@@ -10,6 +10,7 @@ import click
 
 from services.common.bus import ENV_ROBOT
 from services.common.logs import setup_logging
+from services.common.protocol import GoalEvent
 from services.task_cli.errors import EXIT_NO_SERVER, STATUS_EXIT, CliError
 from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, fly
 from services.task_cli.stack import Stack, StackConfig, StackError
@@ -74,7 +75,12 @@ def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool
                     if not as_json:
                         click.echo(f"flying scenario {scenario}: start ({x}, {y}, {z}) m yaw {yaw} deg, "
                                    f"goal: camera 1 m above tag {sc.tag_id}", err=True)
-                    rep = fly(node, sc, goal=sc.goal(timeout_s=timeout))
+                    def on_event(ev: GoalEvent) -> None:
+                        # the plot's t = 0 is the acceptance, recorded exactly
+                        if recorder is not None and ev.kind == "accepted" and ev.accepted is not None:
+                            recorder.write("servo/accepted", ev.accepted)
+
+                    rep = fly(node, sc, goal=sc.goal(timeout_s=timeout), on_event=on_event)
                 finally:
                     if recorder is not None:
                         recorder.stop()
