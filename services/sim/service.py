@@ -62,13 +62,14 @@ class LoopStats:
 
     frames_published: int = 0
     frames_dropped: int = 0  # realtime: not rendered because the loop was late
-    misses: int = 0  # frames whose cmd_vel never came (lockstep: timeout)
+    misses: int = 0  # frames whose cmd_vel never came (lockstep: timeout; realtime: not within a period)
+    answered: int = 0  # distinct frames that got their cmd_vel (late ones included)
     commands: int = 0  # valid commands applied
     rejected: int = 0  # decoded but beyond the limits
     stale: int = 0  # answered an older frame (or a previous episode)
     malformed: int = 0  # undecodable cmd_vel (counted by the bus layer)
     resets: int = 0
-    latency_s: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=2000))
+    latency_s: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=4000))
 
     def latency_summary_ms(self) -> tuple[float, float, float] | None:
         """(median, p95, max) camera-to-command latency, ms, over the recent window."""
@@ -181,8 +182,8 @@ class SimService:
         if not isinstance(counters, dict):
             return
         s = self.stats
-        for name in ("frames_published", "frames_dropped", "misses", "commands", "rejected", "stale",
-                     "resets"):
+        for name in ("frames_published", "frames_dropped", "misses", "answered", "commands", "rejected",
+                     "stale", "resets"):
             counters[name] = (lambda n=name: getattr(s, n))
         counters["sim_time_s"] = lambda: self.sim.time
         counters["episode"] = lambda: self.sim.episode
@@ -197,6 +198,15 @@ class SimService:
         counters["latency_ms_p50"] = lambda: lat(0)
         counters["latency_ms_p95"] = lambda: lat(1)
         counters["latency_ms_max"] = lambda: lat(2)
+
+        def p99() -> float:
+            xs = sorted(s.latency_s)
+            if not xs:
+                raise ValueError("no latency yet")
+            return xs[min(len(xs) - 1, int(0.99 * len(xs)))] * 1e3
+
+        counters["latency_ms_p99"] = p99
+        counters["latency_samples"] = lambda: len(s.latency_s)
 
     # -- queryables (worker threads) --------------------------------------------------------------
     def _serve_world(self, _req: WorldRequest) -> WorldInfo:
@@ -276,6 +286,7 @@ class SimService:
         t_pub = self._published_wall.get(seq)
         if t_pub is not None and seq > self._last_answered:
             self.stats.latency_s.append(wall - t_pub)
+            self.stats.answered += 1
 
     def _apply_reset(self, pending: _PendingReset) -> None:
         r = pending.request
@@ -403,6 +414,20 @@ class SimService:
                 return
             self.inbox.wait(min(0.05, max(0.0, deadline - time.monotonic())))
 
+    def _take_realtime_commands(self, answered: set[int]) -> None:
+        """Apply every queued command as it came (realtime), noting which frames got answered."""
+        for wall, cmd in self.inbox.take_commands():
+            seq = cmd.header.seq
+            if seq < self._episode_first_seq:
+                self.stats.stale += 1
+                continue
+            if seq not in answered:
+                self._note_latency(wall, seq)
+                answered.add(seq)
+                self._last_answered = max(self._last_answered, seq)
+            if self._accept(cmd):
+                self.stats.commands += 1
+
     def _run_realtime(self) -> None:
         sim = self.sim
         wall0, sim0 = time.monotonic(), sim.time
@@ -413,17 +438,7 @@ class SimService:
                 self._apply_reset(pending)
                 wall0, sim0 = time.monotonic(), sim.time  # re-base the pacing on the new episode
                 continue
-            for wall, cmd in self.inbox.take_commands():
-                seq = cmd.header.seq
-                if seq < self._episode_first_seq:
-                    self.stats.stale += 1
-                    continue
-                if seq not in answered:
-                    self._note_latency(wall, seq)
-                    answered.add(seq)
-                    self._last_answered = max(self._last_answered, seq)
-                if self._accept(cmd):
-                    self.stats.commands += 1
+            self._take_realtime_commands(answered)
             # advance to the next imu sample or frame, whichever comes first
             n = sim.step_index
             target = min(sim.next_frame_step(), (n // sim.imu_every + 1) * sim.imu_every)
@@ -439,6 +454,7 @@ class SimService:
                     self._emit(sim.imu())  # the imu stream keeps its rate
                     self._emit(sim.state())
                 else:
+                    self._take_realtime_commands(answered)  # answers that came in while we slept
                     self._publish_frame(sim.frame())
                     if prev >= self._episode_first_seq and prev not in answered and prev >= 0:
                         self.stats.misses += 1
