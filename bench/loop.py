@@ -111,6 +111,16 @@ def run_rate(rate: float, seconds: float, log) -> dict:
     return row
 
 
+def target_met_60hz(rows: list[dict]) -> bool | None:
+    """60 Hz sustained: every frame answered (the last may be in flight), none dropped or skipped,
+    p99 latency <= 20 ms. None when 60 Hz was not run."""
+    for row in rows:
+        if row["rate_hz"] == 60:
+            return (row["frames_answered"] >= row["frames_published"] - 1 and row["frames_dropped_sim"] == 0
+                    and row["frames_skipped_detector"] == 0 and (row["latency_ms_p99"] or 1e9) <= 20.0)
+    return None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rates", default="30,60,100")
@@ -121,12 +131,9 @@ def main() -> None:
     log(f"realtime loop, 640x480, {args.seconds:g} s per rate (wall clock):")
     rows = [run_rate(float(r), args.seconds, log) for r in args.rates.split(",")]
     out = {"rows": rows, "target": "60 Hz sustained, no drops, p99 <= 20 ms"}
-    for row in rows:
-        if row["rate_hz"] == 60:
-            out["target_met_60hz"] = (row["frames_answered"] >= row["frames_published"] - 1
-                                      and row["frames_dropped_sim"] == 0
-                                      and row["frames_skipped_detector"] == 0
-                                      and (row["latency_ms_p99"] or 1e9) <= 20.0)
+    met = target_met_60hz(rows)
+    if met is not None:
+        out["target_met_60hz"] = met
     if args.json:
         print(json.dumps(out))
     elif "target_met_60hz" in out:
