@@ -93,7 +93,7 @@ def run_profile(profile: str, scenarios: list[tuple[Scenario, bool]], *, variant
             log(f"  {profile:<8} {variant:<14} {sc.name:<7} {rep.status:<10} settle "
                 f"{_f(rep.settling_time_s)} s  done {rep.duration_s:6.2f} s  err "
                 f"{_f(rep.final_position_error_mm)} mm {_f(rep.final_yaw_error_deg, 3)} deg  "
-                f"({rep.wall_s:.1f} s wall)")
+                f"({rep.wall_s:.1f} s wall, {rep.realtime_factor or 0:.1f}x real time)")
     return rows
 
 
@@ -110,6 +110,8 @@ def summarize(rows: list[Row]) -> dict:
         "settled": len(settle),
         "settling_median_s": statistics.median(settle) if settle else None,
         "settling_worst_s": max(settle) if len(settle) == len(rows) and settle else None,
+        "realtime_factor_median": statistics.median([r.rep.realtime_factor for r in rows
+                                                     if r.rep.realtime_factor]) if rows else None,
         "final_error_mm_median": statistics.median([r.rep.final_position_error_mm for r in ok
                                                     if r.rep.final_position_error_mm is not None])
         if ok else None,

@@ -73,6 +73,7 @@ class FlightReport:
     wall_s: float = 0.0
     feedback_count: int = 0
     reset_stamp: float = 0.0  # sim time of the episode's start
+    realtime_factor: float | None = None  # sim seconds flown per wall second (lockstep: pipeline speed)
     errors: list[metrics.PoseError] = field(default_factory=list, repr=False)
     states: list[State] = field(default_factory=list, repr=False)  # ground truth since the reset
 
@@ -166,6 +167,8 @@ def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: flo
                        reset_stamp=r.stamp)
     with lock:
         rep.states = list(states)
+    if len(rep.states) > 1 and rep.wall_s > 0:
+        rep.realtime_factor = (rep.states[-1].header.stamp - rep.states[0].header.stamp) / rep.wall_s
     if result is not None:
         rep.duration_s, rep.iterations = result.duration_s, result.iterations
     if tag is None or t_accept is None:
