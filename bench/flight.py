@@ -128,7 +128,8 @@ def main() -> None:
     ap.add_argument("--only", choices=["large", "small", "thesis-cases"], default=None,
                     help="fly only this thesis case (or both) and no random set")
     ap.add_argument("--extras", action="store_true",
-                    help="also: noise 0.1 + gusts on the random set, and v_max 1.0 with/without compensation")
+                    help="also: noise 0.1 + wind gusts on the random set, and the `fast` profile (v_max 1.0) "
+                         "on the large case with and without attitude compensation")
     ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
     args = ap.parse_args()
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
@@ -173,9 +174,9 @@ def main() -> None:
             noisy = run_profile("default", rand, variant="noise+gust",
                                 sim_args=("--noise", "0.1", "--wind", "0.3,0.0", "--gust", "0.5"), log=log)
             extras["noise_gust_random"] = summarize(noisy)
-        log("default profile, v_max 1.0, attitude compensation on / off:")
+        log("fast profile (v_max 1.0 m/s), attitude compensation on / off:")
         for comp in (True, False):
-            fast = run_profile("default", [(THESIS_SCENARIOS["large"], False)],
+            fast = run_profile("fast", [(THESIS_SCENARIOS["large"], False)],
                                variant=f"vmax1 comp={'on' if comp else 'off'}",
                                params={"v_max": 1.0, "attitude_compensation": comp}, log=log)
             extras[f"vmax1_compensation_{'on' if comp else 'off'}"] = fast[0].rep.summary()

@@ -184,6 +184,11 @@ def defaults() -> dict[str, Any]:
     return {k: (dict(s.default) if isinstance(s.default, dict) else s.default) for k, s in SPECS.items()}
 
 
+def profile_names() -> list[str]:
+    """The built-in profiles (``profiles/*.yaml``)."""
+    return sorted(q.stem for q in PROFILES_DIR.glob("*.yaml"))
+
+
 def profile_path(name: str) -> Path:
     p = PROFILES_DIR / f"{name}.yaml"
     if not p.is_file():

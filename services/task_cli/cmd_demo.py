@@ -11,6 +11,7 @@ import click
 from services.common.bus import ENV_ROBOT
 from services.common.logs import setup_logging
 from services.common.protocol import GoalEvent
+from services.controller.params import profile_names
 from services.task_cli.errors import EXIT_NO_SERVER, STATUS_EXIT, CliError
 from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, fly
 from services.task_cli.stack import Stack, StackConfig, StackError
@@ -37,7 +38,7 @@ def _print_report(rep: FlightReport, plot: Path | None) -> None:
               help="The thesis' large or small initial displacement (chapter 6.1).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the thesis-style figure here (and the recording next to it, .mcap).")
-@click.option("--profile", type=click.Choice(["default", "thesis"]), default=None,
+@click.option("--profile", type=click.Choice(profile_names()), default=None,
               help="Controller parameter profile (default: the controller's default).")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 @click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True)

@@ -11,6 +11,7 @@ import click
 
 from services.common.bus import DEFAULT_ENDPOINT, ENV_ENDPOINT, ENV_ROBOT
 from services.common.logs import setup_logging
+from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
 
 
@@ -21,7 +22,7 @@ from services.task_cli.stack import Stack, StackConfig, StackError
               help="World YAML (default: the packaged world).")
 @click.option("--params", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Controller parameters YAML.")
-@click.option("--profile", type=click.Choice(["default", "thesis"]), default=None,
+@click.option("--profile", type=click.Choice(profile_names()), default=None,
               help="Controller parameter profile.")
 @click.option("--start", "start", metavar="X,Y,Z,YAW_DEG", help="Robot start pose in the world.")
 @click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True)
