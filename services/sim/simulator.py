@@ -23,7 +23,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import cv2
 import mujoco
 import numpy as np
 
@@ -39,6 +38,7 @@ from services.sim.model import (
     build_model,
     physics_timestep,
 )
+from services.sim.render import GrayRenderer
 from services.sim.world import World, load_world
 
 log = logging.getLogger("ibvs.sim")
@@ -145,13 +145,11 @@ class Simulator:
                                                   f"{TAG_GEOM_PREFIX}{t.id}") for t in self.world.tags}
         self._t_body_cam = np.array(self.cam.t_body_cam)
         self._r_body_opt = self.cam.R_body_opt
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: GrayRenderer | None = None
         self._scene_opt = mujoco.MjvOption()
         self._scene_opt.geomgroup[ROBOT_GEOM_GROUP] = 0  # the camera does not see the airframe
         if render:
-            self._renderer = mujoco.Renderer(self.model, self.camera.height, self.camera.width)
-        self._rgb = np.zeros((self.camera.height, self.camera.width, 3), np.uint8)
-        self._gray = np.zeros((self.camera.height, self.camera.width), np.uint8)
+            self._renderer = GrayRenderer(self.model, self.camera.height, self.camera.width)
         self._wind_on = self.disturbances.wind.enabled
         # episode state
         self.episode = -1
@@ -353,12 +351,11 @@ class Simulator:
         """The camera image at the current step: (H, W) uint8, row 0 = top. Camera noise is
         applied when configured. No side effect on the physics."""
         if self._renderer is None:
-            self._gray[:] = 0
-            return self._gray.copy()
+            return np.zeros((self.camera.height, self.camera.width), np.uint8)
         m, d = self.model, self.data
         mujoco.mj_forward(m, d)  # kinematics of the CURRENT state (mj_step leaves them one step old)
         r = self._renderer
-        r.update_scene(d, camera=self._cam_id, scene_option=self._scene_opt)
+        r.update(d, self._cam_id, self._scene_opt)
         hidden = self.hidden_tags()
         if hidden:
             gids = {self._tag_geom[i] for i in hidden}
@@ -367,12 +364,11 @@ class Simulator:
                 g = scn.geoms[i]
                 if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
                     g.rgba[3] = 0.0
-        r.render(out=self._rgb)
-        cv2.cvtColor(self._rgb, cv2.COLOR_RGB2GRAY, dst=self._gray)
+        gray = r.render()
         sigma = self.disturbances.camera_noise_sigma
         if sigma > 0.0:
-            return add_noise(self._gray, sigma, self._noise_rng)
-        return self._gray.copy()
+            return add_noise(gray, sigma, self._noise_rng)
+        return gray
 
     def frame(self) -> Frame:
         """Render a camera frame at the current step, with the imu and state at its exact stamp.
