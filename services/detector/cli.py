@@ -22,13 +22,16 @@ from services.common.cli_options import bus_options
               help="Detection library (pupil needs the 'pupil' extra: pip install 'aerial-ibvs[pupil]').")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Detection threads; 1 keeps the output a pure function of the image (lockstep).")
+@click.option("--track/--no-track", default=True, show_default=True,
+              help="Search a window around the previous frame's tags (same corners; see "
+                   "services/detector/tracking.py), the whole frame when one was lost.")
 @bus_options
-def detector(settings: BusSettings, family: str, backend: str, threads: int) -> None:
+def detector(settings: BusSettings, family: str, backend: str, threads: int, track: bool) -> None:
     """Detect AprilTags on every camera/image frame (latest only) and publish tags for each."""
     from services.detector.main import run
 
     try:
-        run(settings, family=family, backend=backend, threads=threads)  # type: ignore[arg-type]
+        run(settings, family=family, backend=backend, threads=threads, track=track)  # type: ignore[arg-type]
     except ValueError as exc:  # bad family/backend combination, pupil missing
         raise click.UsageError(str(exc)) from None
     except BusError as exc:

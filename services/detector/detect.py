@@ -77,6 +77,16 @@ _REFINE_METHODS: dict[str, int] = {
 }
 
 
+Roi = tuple[int, int, int, int]  # (x0, y0, x1, y1) pixels, end exclusive
+
+
+def clip_roi(roi: Roi, width: int, height: int) -> Roi:
+    """``roi`` inside a width x height image, at least one pixel wide and high."""
+    x0 = min(max(0, int(roi[0])), width - 1)
+    y0 = min(max(0, int(roi[1])), height - 1)
+    return x0, y0, max(x0 + 1, min(width, int(roi[2]))), max(y0 + 1, min(height, int(roi[3])))
+
+
 class BadImage(ValueError):
     """The frame cannot be detected on (not 2-D, not uint8, empty)."""
 
@@ -321,9 +331,11 @@ class Detector:
             # Decimated search: SUBPIX on the small image (cheap) gets the corners within a pixel
             # or so of full size; the edge fit cannot start from polygon-approximation corners
             # that are 2-4 px off (measured on the ViSP photo).
-            aruco_refine: Refine = "subpix" if self.opencv_decimate > 1 else self.refine
-            params = opencv_params(aruco_refine, thresh_windows=self.thresh_windows)
-            self._aruco = cv2.aruco.ArucoDetector(dic, params)
+            self._aruco_refine: Refine = "subpix" if self.opencv_decimate > 1 else self.refine
+            self._params = opencv_params(self._aruco_refine, thresh_windows=self.thresh_windows)
+            self._aruco = cv2.aruco.ArucoDetector(dic, self._params)
+            self._aruco_roi = cv2.aruco.ArucoDetector(dic, self._params)  # window searches
+            self._roi_side = 0  # larger side of the window its parameters are scaled for
             self._cells = dic.markerSize + 2  # black-square width in cells
         elif self.backend == "pupil":
             if self.family not in PUPIL_FAMILIES:
@@ -335,16 +347,40 @@ class Detector:
         else:
             raise ValueError(f"backend {self.backend!r}: one of {', '.join(BACKENDS)}")
 
-    def detect(self, image: np.ndarray) -> list[TagDetection]:
+    def detect(self, image: np.ndarray, roi: Roi | None = None) -> list[TagDetection]:
+        """Tags in ``image``; with ``roi`` = (x0, y0, x1, y1) (pixels, end exclusive) quads are
+        searched in that window only (opencv backend without decimation; the others search the
+        whole frame). Corners are always refined and reported on the full image."""
         gray = as_gray(image)
-        dets = self._detect_opencv(gray) if self.backend == "opencv" else self._detect_pupil(gray)
+        dets = self._detect_opencv(gray, roi) if self.backend == "opencv" else self._detect_pupil(gray)
         # Deterministic order regardless of the backend's internal order.
         dets.sort(key=lambda d: (d.id, d.center.v, d.center.u))
         return dets
 
-    def _detect_opencv(self, gray: np.ndarray) -> list[TagDetection]:
+    def _find_quads(self, gray: np.ndarray, roi: Roi) -> tuple[list[np.ndarray], np.ndarray | None]:
+        """detectMarkers on the window, corners moved back to full-image pixels. The perimeter
+        limits are rates of the searched image's larger side: they are rescaled so that the
+        window keeps the full frame's limits in pixels (same candidates, same quads)."""
+        x0, y0, x1, y1 = roi
+        side = max(x1 - x0, y1 - y0)
+        if side != self._roi_side:
+            full = max(gray.shape)
+            p = self._params
+            q = opencv_params(self._aruco_refine, thresh_windows=self.thresh_windows)
+            q.minMarkerPerimeterRate = p.minMarkerPerimeterRate * full / side
+            q.maxMarkerPerimeterRate = p.maxMarkerPerimeterRate * full / side
+            self._aruco_roi.setDetectorParameters(q)
+            self._roi_side = side
+        corners, ids, _rejected = self._aruco_roi.detectMarkers(gray[y0:y1, x0:x1])
+        offset = np.array([x0, y0], dtype=np.float64)
+        return [np.asarray(c, dtype=np.float64).reshape(4, 2) + offset for c in corners], ids
+
+    def _detect_opencv(self, gray: np.ndarray, roi: Roi | None = None) -> list[TagDetection]:
         n = self.opencv_decimate
-        if n > 1 and min(gray.shape) >= 8 * n:
+        h, w = gray.shape
+        if roi is not None and n == 1 and (roi[0], roi[1], roi[2], roi[3]) != (0, 0, w, h):
+            corners, ids = self._find_quads(gray, clip_roi(roi, w, h))
+        elif n > 1 and min(gray.shape) >= 8 * n:
             small = cv2.resize(gray, (gray.shape[1] // n, gray.shape[0] // n), interpolation=cv2.INTER_AREA)
             corners, ids, _rejected = self._aruco.detectMarkers(small)
             # pixel centre i of the 1/n image covers full-size pixels n*i .. n*i + n - 1

@@ -1,8 +1,10 @@
 """The detector service: ``camera/image`` (latest frame only) -> ``tags`` for EVERY processed frame.
 
 Thin wiring around pure functions (:func:`frame_to_array`, :func:`process_frame`) that the tests
-call without zenoh. A frame that arrives while one is being detected replaces the waiting one
-(never a queue behind a slow detection); the frames replaced so far go out as ``skipped_frames``.
+call without zenoh. Frames are searched through a :class:`~services.detector.tracking.TagTracker`
+(a window around the previous frame's tags) unless ``track=False``. A frame that arrives while
+one is being detected replaces the waiting one (never a queue behind a slow detection); the
+frames replaced so far go out as ``skipped_frames``.
 Bad frames are dropped, counted and logged; the service never dies of one.
 """
 
@@ -18,6 +20,7 @@ import numpy as np
 from schemas import Image, TagDetections
 from services.common.bus import BusSettings, Node, RateLimitedLog
 from services.detector.detect import Backend, BadImage, Detector
+from services.detector.tracking import TagTracker
 
 log = logging.getLogger("ibvs.detector")
 
@@ -37,12 +40,16 @@ def frame_to_array(msg: Image) -> np.ndarray:
     return np.frombuffer(msg.data, dtype=np.uint8).reshape(msg.height, msg.width)
 
 
-def process_frame(detector: Detector, msg: Image, *, skipped_frames: int = 0) -> TagDetections:
-    """Detect on one frame; the result carries the frame's header. Raises :class:`BadFrame`."""
+def process_frame(detector: Detector | TagTracker, msg: Image, *, skipped_frames: int = 0) -> TagDetections:
+    """Detect on one frame (a tracker also gets its header); the result carries the frame's
+    header. Raises :class:`BadFrame`."""
     img = frame_to_array(msg)
     t0 = time.perf_counter()
     try:
-        dets = detector.detect(img)
+        if isinstance(detector, TagTracker):
+            dets = detector.detect(msg.header, img)
+        else:
+            dets = detector.detect(img)
     except BadImage as exc:
         raise BadFrame(str(exc)) from None
     ms = (time.perf_counter() - t0) * 1e3
@@ -58,11 +65,12 @@ class Stats:
 
 
 def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "opencv", threads: int = 1,
-        stats_period_s: float = 30.0) -> Stats:
+        track: bool = True, stats_period_s: float = 30.0) -> Stats:
     """Run until SIGINT/SIGTERM. ``threads``: OpenCV's (and pupil's) worker threads; 1 makes the
-    output a pure function of the image (lockstep determinism)."""
+    output a pure function of the frames (lockstep determinism)."""
     cv2.setNumThreads(threads)
     detector = Detector(family=family, backend=backend, threads=threads)
+    tracker = TagTracker(detector) if track else None
     stats = Stats()
     warn = RateLimitedLog(log)
     with Node("detector", settings) as node:
@@ -75,7 +83,7 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
             msg = frames.recv(timeout=0.2)
             if msg is not None:
                 try:
-                    out = process_frame(detector, msg, skipped_frames=frames.dropped)
+                    out = process_frame(tracker or detector, msg, skipped_frames=frames.dropped)
                 except BadFrame as exc:
                     stats.bad += 1
                     warn.warning("dropped bad frame seq %s (#%d): %s", msg.header.seq, stats.bad, exc)
@@ -90,6 +98,7 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                 last_stats = time.monotonic()
                 log.info("processed %d frames, skipped %d, malformed %d, bad %d, failed %d",
                          stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed)
-        log.info("stopping: processed %d frames, skipped %d, malformed %d, bad %d, failed %d",
-                 stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed)
+        log.info("stopping: processed %d frames, skipped %d, malformed %d, bad %d, failed %d%s",
+                 stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed,
+                 "" if tracker is None else f", tracking {tracker.stats}")
     return stats

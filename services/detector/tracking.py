@@ -1,0 +1,111 @@
+"""Search where the tags were: detection on a window around the previous frame's tags.
+
+In a stream of consecutive frames a tag moves a few pixels from one frame to the next, so the
+detector's service searches for quads only in a window around the previous frame's tags (their
+bounding box, grown by a margin) instead of the whole frame. The corners are refined on the full
+frame as always, so a tag found in the window has exactly the corners a full-frame search gives
+(tests/detector/test_detector_tracking.py checks this on a simulated flight).
+
+The whole frame is searched:
+
+- when the stream is not continuous: the first frame, a frame whose seq does not follow the
+  previous one, or whose stamp step differs from the previous step (a reset jumps the sim clock;
+  a skipped or dropped frame changes the step);
+- when the window lost a tag of the previous frame (the same frame is searched again, whole);
+- every ``refresh`` frames (tags coming into view);
+- when the window would cover most of the frame anyway.
+
+Deterministic: the output is a function of the frames since the last discontinuity, and every
+episode of a lockstep flight starts with one (its first frame's stamp jumps a camera period).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import Header, TagDetection
+from services.detector.detect import Detector, Roi, corners_array
+
+STAMP_TOL_S = 1e-6  # two stamp steps within this are the same step (sim stamps are exact multiples)
+
+
+@dataclass
+class TrackerStats:
+    full: int = 0  # frames searched whole (first, discontinuity, refresh, wide window)
+    window: int = 0  # frames searched in a window only
+    lost: int = 0  # window searches that lost a tag and searched the whole frame again
+
+
+class TagTracker:
+    """``detect(header, image)``: :meth:`Detector.detect` for a stream of frames, searching a
+    window around the previous frame's tags when it can (see the module docstring).
+
+    ``margin_px`` / ``margin_rate``: the window is the tags' bounding box grown by the larger of
+    ``margin_px`` and ``margin_rate`` times the largest tag side; ``max_area``: above this part
+    of the frame the window is not worth it.
+    """
+
+    def __init__(self, detector: Detector, *, refresh: int = 15, margin_px: int = 32,
+                 margin_rate: float = 0.5, max_area: float = 0.5) -> None:
+        if refresh < 1:
+            raise ValueError(f"refresh {refresh}: must be >= 1")
+        self.detector = detector
+        self.refresh, self.margin_px = refresh, margin_px
+        self.margin_rate, self.max_area = margin_rate, max_area
+        self.stats = TrackerStats()
+        self._seq: int | None = None
+        self._stamp = 0.0
+        self._step: float | None = None  # stamp step between the last two frames
+        self._prev: list[TagDetection] = []
+        self._since_full = 0
+
+    def reset(self) -> None:
+        """Forget the previous frames: the next one is searched whole."""
+        self._seq, self._step, self._prev, self._since_full = None, None, [], 0
+
+    def _continuous(self, header: Header) -> bool:
+        step = header.stamp - self._stamp
+        ok = (self._seq is not None and header.seq == self._seq + 1 and self._step is not None
+              and abs(step - self._step) <= STAMP_TOL_S)
+        self._step = step if self._seq is not None and header.seq == self._seq + 1 else None
+        self._seq, self._stamp = header.seq, header.stamp
+        return ok
+
+    def window(self, width: int, height: int) -> Roi | None:
+        """The search window around the previous frame's tags, or None (search the whole frame)."""
+        if not self._prev:
+            return None
+        pts = np.concatenate([corners_array(d) for d in self._prev])
+        sides = [float(np.max(np.ptp(corners_array(d), axis=0))) for d in self._prev]
+        m = max(self.margin_px, self.margin_rate * max(sides))
+        x0, y0 = np.floor(pts.min(axis=0) - m)
+        x1, y1 = np.ceil(pts.max(axis=0) + m) + 1
+        roi = (max(0, int(x0)), max(0, int(y0)), min(width, int(x1)), min(height, int(y1)))
+        if roi[2] <= roi[0] or roi[3] <= roi[1]:
+            return None
+        if (roi[2] - roi[0]) * (roi[3] - roi[1]) > self.max_area * width * height:
+            return None
+        return roi
+
+    def detect(self, header: Header, image: np.ndarray) -> list[TagDetection]:
+        h, w = image.shape[:2]
+        roi = None
+        if self._continuous(header) and self._since_full < self.refresh:
+            roi = self.window(w, h)
+        dets: list[TagDetection] | None = None
+        if roi is not None:
+            dets = self.detector.detect(image, roi)
+            if {d.id for d in self._prev} - {d.id for d in dets}:
+                self.stats.lost += 1
+                dets = None
+            else:
+                self.stats.window += 1
+                self._since_full += 1
+        if dets is None:
+            dets = self.detector.detect(image)
+            self.stats.full += 1
+            self._since_full = 1
+        self._prev = dets
+        return dets

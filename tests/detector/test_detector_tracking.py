@@ -1,0 +1,96 @@
+"""The detector service's window search (services/detector/tracking.py) on a simulated flight:
+every tag it reports has exactly the full-frame search's corners, and the window is used."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from schemas import Header, Twist, Vector3
+from services.detector.detect import Detector, corners_array
+from services.detector.tracking import TagTracker
+
+cv2.setNumThreads(1)
+
+
+@pytest.fixture(scope="module")
+def flight():
+    """Frames of two scripted episodes (translation, climb/descent, yaw): tags move, turn, grow,
+    tag 18 comes into and out of view."""
+    try:
+        from services.sim.simulator import Simulator
+
+        sim = Simulator()
+        sim.render()
+    except Exception as exc:  # no EGL/OSMesa here
+        pytest.skip(f"simulator unavailable: {exc!r}")
+    frames = []
+    try:
+        for start, (vx, vy, vz, wz) in [((-0.9, -0.5, 2.0, math.radians(18)), (0.25, 0.15, -0.2, 0.4)),
+                                        ((0.3, 0.1, 1.2, 0.5), (0.3, 0.2, 0.0, -0.8))]:
+            sim.reset(*start)
+            fr = sim.frame()
+            frames.append((fr.image.header, fr.pixels))
+            for k in range(90):
+                cmd = Twist(header=Header(stamp=sim.time, seq=k), linear=Vector3(x=vx, y=vy, z=vz),
+                            angular=Vector3(z=wz))
+                fr = sim.step_to_next_frame(cmd)
+                frames.append((fr.image.header, fr.pixels))
+    finally:
+        sim.close()
+    return frames
+
+
+def test_tracked_tags_have_the_full_frame_corners(flight) -> None:
+    full, tracker = Detector(), TagTracker(Detector())
+    missed = 0
+    for header, img in flight:
+        want = {d.id: corners_array(d) for d in full.detect(img)}
+        got = {d.id: corners_array(d) for d in tracker.detect(header, img)}
+        assert set(got) <= set(want), header.seq
+        for i, c in got.items():
+            assert np.array_equal(c, want[i]), (header.seq, i)
+        missed += len(set(want) - set(got))
+    assert tracker.stats.window > 0.7 * len(flight)
+    assert tracker.stats.full >= 2 * 2  # each episode: the first frame and the next (new stamp step)
+    assert missed <= 2 * tracker.refresh  # a tag coming into view waits at most one refresh
+
+
+def test_same_frames_same_output(flight) -> None:
+    """A pure function of the frames since the last discontinuity: the second episode gives the
+    same detections after the first one as in a fresh tracker."""
+    second = flight[91:]
+    a = TagTracker(Detector())
+    for header, img in flight[:91]:
+        a.detect(header, img)
+    outs_a = [a.detect(h, img) for h, img in second]
+    b = TagTracker(Detector())
+    outs_b = [b.detect(h, img) for h, img in second]
+    assert outs_a == outs_b
+
+
+def test_discontinuity_searches_the_whole_frame(flight) -> None:
+    tracker = TagTracker(Detector())
+    for header, img in flight[:5]:
+        tracker.detect(header, img)
+    full = tracker.stats.full
+    h, img = flight[5]
+    tracker.detect(h.model_copy(update={"seq": h.seq + 7}), img)  # frames skipped
+    assert tracker.stats.full == full + 1
+
+
+def test_roi_search_finds_the_same_quads(flight) -> None:
+    det = Detector()
+    _, img = flight[0]
+    dets = det.detect(img)
+    assert dets
+    c = corners_array(dets[0])
+    x0, y0 = np.floor(c.min(axis=0)).astype(int) - 20
+    x1, y1 = np.ceil(c.max(axis=0)).astype(int) + 20
+    inside = det.detect(img, (int(x0), int(y0), int(x1), int(y1)))
+    assert [d.id for d in inside] == [dets[0].id]
+    assert np.array_equal(corners_array(inside[0]), c)
+    assert det.detect(img, (0, 0, 8, 8)) == []
