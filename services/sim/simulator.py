@@ -148,6 +148,7 @@ class Simulator:
         self._renderer: GrayRenderer | None = None
         self._scene_opt = mujoco.MjvOption()
         self._scene_opt.geomgroup[ROBOT_GEOM_GROUP] = 0  # the camera does not see the airframe
+        self._scene_opt.sitegroup[:] = 0  # nor the sites (markers; ~0.1 ms per frame to draw)
         if render:
             self._renderer = GrayRenderer(self.model, self.camera.height, self.camera.width)
         self._wind_on = self.disturbances.wind.enabled
