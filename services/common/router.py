@@ -23,8 +23,11 @@ def listening_locators(session: zenoh.Session) -> list[str]:
 
 
 def open_router(endpoint: str) -> tuple[zenoh.Session, list[str]]:
-    """Open a router session listening on ``endpoint`` and return it with its locators."""
-    cfg = make_config(BusSettings(endpoint=endpoint), mode="router", listen=[endpoint])
+    """Open a router session listening on ``endpoint`` and return it with its locators. Shared
+    memory follows ``IBVS_SHM`` as in the clients (a frame only travels by shared memory when
+    every hop, the router included, has it on)."""
+    shm = BusSettings.from_env().shm
+    cfg = make_config(BusSettings(endpoint=endpoint, shm=shm), mode="router", listen=[endpoint])
     session = zenoh.open(cfg)
     locators = listening_locators(session) or [endpoint]
     return session, locators
