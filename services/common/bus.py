@@ -218,6 +218,7 @@ class TypedSubscriber(Generic[M]):
         self.last_error: str | None = None
         self._q: collections.deque[M] = collections.deque(maxlen=1 if latest_only else depth)
         self._cv = threading.Condition()
+        self._woken = False
         self._on_message = on_message
         self._warn = RateLimitedLog(logger or log)
         self._sub = session.declare_subscriber(key, self._callback)
@@ -249,11 +250,20 @@ class TypedSubscriber(Generic[M]):
             self._cv.notify()
 
     def recv(self, timeout: float | None = None) -> M | None:
-        """Oldest queued message (the newest when latest-only), or None after ``timeout`` s."""
+        """Oldest queued message (the newest when latest-only), or None after ``timeout`` s
+        or at a :meth:`wake`."""
         with self._cv:
-            if not self._q and not self._cv.wait_for(lambda: bool(self._q), timeout):
-                return None
-            return self._q.popleft()
+            if not self._q:
+                self._cv.wait_for(lambda: bool(self._q) or self._woken, timeout)
+            self._woken = False
+            return self._q.popleft() if self._q else None
+
+    def wake(self) -> None:
+        """Make a waiting (or the next) :meth:`recv` return now, with None when nothing is queued
+        (the waiting loop has something else to do)."""
+        with self._cv:
+            self._woken = True
+            self._cv.notify_all()
 
     def try_recv(self) -> M | None:
         with self._cv:

@@ -26,7 +26,7 @@ import queue
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -157,6 +157,7 @@ class ActionServer:
 
     node: Node
     stream_feedback_period_s: float = 0.05
+    on_goal: Callable[[], None] | None = None  # called (intake thread) when a goal waits for poll()
     malformed: int = 0
     _pending: queue.Queue = field(default_factory=queue.Queue)
     _lock: threading.RLock = field(default_factory=threading.RLock)
@@ -193,6 +194,8 @@ class ActionServer:
                     q.drop()
                 continue
             self._pending.put(GoalHandle(self, new_goal_id(), goal, q))
+            if self.on_goal is not None:
+                self.on_goal()
 
     def poll(self, timeout: float = 0.0) -> GoalHandle | None:
         """The next goal waiting for accept/reject, or None."""

@@ -76,7 +76,9 @@ class ControllerService:
         self.tags_sub = node.subscriber(k.tags, TagDetections, depth=256)
         self.imu_sub = node.subscriber(k.imu, Imu, on_message=self.imu.add)
         self.info_sub = node.subscriber(k.camera_info, CameraInfo, on_message=self._on_camera_info)
-        self.action = ActionServer(node, stream_feedback_period_s=self._feedback_period(params))
+        # a goal wakes the loop at once (a paused lockstep sim waits for its acceptance)
+        self.action = ActionServer(node, stream_feedback_period_s=self._feedback_period(params),
+                                   on_goal=self.tags_sub.wake)
         node.serve(k.servo_params, ParamsRequest, self._on_params)
         self._info_thread = threading.Thread(target=self._fetch_camera_info, name="camera-info", daemon=True)
         self._info_thread.start()
