@@ -50,6 +50,27 @@ def test_latest_only_keeps_newest_and_counts_drops(node):
     assert sub.dropped == 9 and sub.try_recv() is None
 
 
+def test_wake_ends_a_waiting_recv(node):
+    import threading
+
+    sub = node.subscriber(node.keys.cmd_vel, Twist)
+    out: list = []
+    t = threading.Thread(target=lambda: out.append(sub.recv(timeout=30)))
+    t.start()
+    time.sleep(0.1)
+    sub.wake()
+    t.join(10)
+    assert not t.is_alive() and out == [None]
+    pub = node.publisher(node.keys.cmd_vel, Twist)
+    time.sleep(0.2)
+    sub.wake()
+    pub.put(twist(3))
+    m = sub.recv(timeout=2)
+    # a wake with nothing queued may end this recv early: the message is then the next one
+    m = m if m is not None else sub.recv(timeout=2)
+    assert m is not None and m.header.seq == 3
+
+
 def test_publisher_refuses_wrong_type(node):
     pub = node.publisher(node.keys.cmd_vel, Twist)
     with pytest.raises(TypeError):
