@@ -24,6 +24,7 @@ class Gains:
     kd: float = 0.001
     i_max: float = 0.1
     i_zone: float = 0.05
+    i_delay: float = 0.0
     use_adapt_lambda: bool = True
     lambda_: float = 1.0
     lambda_zero: float = 1.2
@@ -84,7 +85,8 @@ class ControlLaw:
         g = gains
         self.gain = (AdaptiveGain(g.lambda_zero, g.lambda_inf, g.lambda_slope) if g.use_adapt_lambda
                      else ConstantGain(g.lambda_))
-        self.pids = [PID(g.kp, g.ki, g.kd, i_max=g.i_max, i_zone=g.i_zone) for _ in range(3)]
+        self.pids = [PID(g.kp, g.ki, g.kd, i_max=g.i_max, i_zone=g.i_zone, i_delay=g.i_delay)
+                     for _ in range(3)]
         self.pid_w = PID(g.lambda_w, g.ki_w, g.kd_w, i_max=g.i_max)
 
     def reset(self) -> None:

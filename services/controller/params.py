@@ -71,6 +71,8 @@ SPECS: dict[str, Spec] = {
     # -- ours -------------------------------------------------------------------------------------
     "k/i_max": _f(0.05, "anti-windup: bound on |k/i * integral|, m", 0.0, 10.0),
     "k/i_zone": _f(0.02, "anti-windup: integrate only while |e| <= this, m", 0.0, 100.0),
+    "k/i_delay": _f(0.0, "anti-windup: integrate only after |e| stayed within k/i_zone this long, s",
+                    0.0, 1e3),
     "lambda/w_i": _f(0.0, "yaw integral gain, 1/s^2", 0.0, 100.0),
     "lambda/w_d": _f(0.0, "yaw derivative gain", 0.0, 100.0),
     "v_max": _f(0.2, "linear speed cap, m/s (vector scaled)", 0.0, 10.0, True),
@@ -270,6 +272,7 @@ class Params:
     def gains(self) -> Gains:
         v = self.values
         return Gains(kp=v["k/p"], ki=v["k/i"], kd=v["k/d"], i_max=v["k/i_max"], i_zone=v["k/i_zone"],
+                     i_delay=v["k/i_delay"],
                      use_adapt_lambda=v["use_adapt_lambda"], lambda_=v["lambda/lambda"],
                      lambda_zero=v["lambda/zero"], lambda_inf=v["lambda/inf"],
                      lambda_slope=v["lambda/slope"], lambda_w=v["lambda/w"], ki_w=v["lambda/w_i"],

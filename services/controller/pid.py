@@ -7,9 +7,10 @@ Anti-windup is by clamping (conditional integration): :meth:`PID.update` propose
 including this step's error; the caller, after saturating the whole command, calls
 :meth:`PID.commit` telling whether this axis was saturated. A saturated axis whose error pushes
 further into saturation keeps its old integral. The integral term is also clamped to ``i_max``,
-and with ``i_zone`` the error is integrated only near the goal (integral separation): with the
+and with ``i_zone`` the error is integrated only near the goal (integral separation; with the
 thesis' tiny k/i, an integral of the whole approach leaves a bias that decays with a time
-constant of k/p / k/i ~ 160 s.
+constant of k/p / k/i ~ 160 s), after it has stayed there ``i_delay`` s (so the tail of an
+approach is not integrated, a steady offset from wind is).
 """
 
 from __future__ import annotations
@@ -58,14 +59,19 @@ class PID:
     """bound on |Ki int(e)|, in the output's unit"""
     i_zone: float = math.inf
     """integral separation: integrate only while |e| <= i_zone (no wind-up over the transient)"""
+    i_delay: float = 0.0
+    """integrate only once |e| has stayed within i_zone this long (s): the tail of an approach
+    passes through the zone quickly and is not integrated; a steady offset (wind) is"""
     integral: float = 0.0
     _e_prev: float | None = field(default=None, repr=False)
     _pending: float = field(default=0.0, repr=False)
+    _in_zone: float = field(default=0.0, repr=False)
 
     def reset(self) -> None:
         self.integral = 0.0
         self._e_prev = None
         self._pending = 0.0
+        self._in_zone = 0.0
 
     def update(self, e: float, dt: float) -> float:
         """The output for error ``e`` after ``dt`` s (sim time); call :meth:`commit` afterwards.
@@ -74,7 +80,8 @@ class PID:
         integral = self.integral
         de = 0.0
         if dt > 0.0:
-            if abs(e) <= self.i_zone:
+            self._in_zone = self._in_zone + dt if abs(e) <= self.i_zone else 0.0
+            if self._in_zone > self.i_delay:
                 integral += e * dt
             if self._e_prev is not None:
                 de = (e - self._e_prev) / dt

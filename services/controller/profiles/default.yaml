@@ -18,8 +18,11 @@ tol/error/rotation: 0.003
 rate: 100
 
 k/p: 1.0
-k/i: 0.0
+k/i: 1.0
 k/d: 0.0
+# integral only on a steady offset (wind): |e| within 5 cm for 1 s; approach tails are not integrated
+k/i_zone: 0.05
+k/i_delay: 1.0
 
 v_max: 0.2
 w_max: 0.2
