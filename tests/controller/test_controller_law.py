@@ -232,3 +232,21 @@ def test_runtime_set_applies_and_sizes():
 
 def test_quat_helper_for_mount():
     assert matrix_to_quat(IDENTITY) == (0.0, 0.0, 0.0, 1.0)
+
+
+def test_pid_integral_delay_skips_a_passing_tail_but_integrates_a_steady_offset():
+    p = PID(kp=0.0, ki=1.0, i_zone=0.05, i_delay=1.0)
+    for e in [0.04 * math.exp(-k / 10) for k in range(25)]:  # an approach tail: 0.83 s in the zone
+        p.update(e, 1 / 30)
+        p.commit()
+    assert p.integral == 0.0
+    for _ in range(60):  # a steady 2 cm offset (wind) for 2 s: integrated after 1 s
+        p.update(0.02, 1 / 30)
+        p.commit()
+    assert p.integral == pytest.approx(0.02 * (60 - 5) / 30, rel=0.05)
+    p.update(0.2, 1 / 30)  # leaving the zone restarts the delay
+    p.commit()
+    before = p.integral
+    p.update(0.02, 1 / 30)
+    p.commit()
+    assert p.integral == before
