@@ -178,11 +178,13 @@ class RateLimitedLog:
 class TypedPublisher(Generic[M]):
     """Publishes one model type on one key."""
 
-    def __init__(self, session: zenoh.Session, key: str, model: type[M], *, reliable: bool) -> None:
+    def __init__(self, session: zenoh.Session, key: str, model: type[M], *, reliable: bool,
+                 express: bool | None = None) -> None:
         self.key = key
         self.model = model
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
-        self._pub = session.declare_publisher(key, congestion_control=cc, express=reliable)
+        self._pub = session.declare_publisher(key, congestion_control=cc,
+                                              express=reliable if express is None else express)
         self.count = 0
 
     def put(self, msg: M) -> None:
@@ -497,10 +499,13 @@ class Node:
             raise BusError("node is not open")
         return self.session
 
-    def publisher(self, key: str, model: type[M], *, reliable: bool = True) -> TypedPublisher[M]:
+    def publisher(self, key: str, model: type[M], *, reliable: bool = True,
+                  express: bool | None = None) -> TypedPublisher[M]:
         """``reliable=True``: congestion control BLOCK (commands, goals, results); ``False``:
-        DROP (camera frames)."""
-        pub = TypedPublisher(self._s(), key, model, reliable=reliable)
+        DROP (camera frames). ``express`` (default: ``reliable``): written to the socket by the
+        caller at once, never batched; not express: queued for zenoh's sender thread (batched
+        with what follows; same order within the session)."""
+        pub = TypedPublisher(self._s(), key, model, reliable=reliable, express=express)
         self._entities.append(pub)
         return pub
 

@@ -155,8 +155,10 @@ class SimService:
         # under load would stall the loop for the lockstep timeout and break bit-reproducibility.
         self.pub_image = node.publisher(k.camera_image, Image, reliable=cfg.mode == "lockstep")
         self.pub_info = node.publisher(k.camera_info, CameraInfo)
-        self.pub_imu = node.publisher(k.imu, Imu)
-        self.pub_state = node.publisher(k.state, State)
+        # imu and state are queued for zenoh's sender thread (not express): the loop does not wait
+        # for a socket write per sample; they still leave before the frame that follows them
+        self.pub_imu = node.publisher(k.imu, Imu, express=False)
+        self.pub_state = node.publisher(k.state, State, express=False)
         self.sub_cmd = node.subscriber(k.cmd_vel, Twist, on_message=self.inbox.on_command)
         self._world = sim.world_info()
         self._info = sim.camera_info()
