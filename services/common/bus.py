@@ -396,12 +396,14 @@ class Node:
         with Node("detector", settings) as node:
             frames = node.subscriber(node.keys.camera_image, Image, latest_only=True)
             tags = node.publisher(node.keys.tags, TagDetections)
+            node.ready()
             while not node.stopped:
                 ...
 
-    On enter: opens the session (waiting for the router), declares ``alive/<service>`` and makes
-    SIGINT/SIGTERM set :attr:`stop_event` (when entered on the main thread). On exit: undeclares
-    everything and closes the session.
+    On enter: opens the session (waiting for the router) and makes SIGINT/SIGTERM set
+    :attr:`stop_event` (when entered on the main thread). :meth:`ready` declares ``alive/<service>``
+    once the service has declared its entities. On exit: undeclares everything and closes the
+    session.
     """
 
     service: str
@@ -429,12 +431,19 @@ class Node:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         self.session = open_session(self.settings, wait_s=self.wait_s, stop=self.stop_event)
         if self.liveliness:
-            self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
             self._t_open = time.monotonic()
             self.serve(self.keys.diag(self.service), DiagnosticsRequest, lambda _r: self.diagnostics())
         self.log.info("connected to %s as %s (robot %s)", self.settings.endpoint, self.service,
                       self.settings.robot)
         return self
+
+    def ready(self) -> None:
+        """Declare the liveliness token ``alive/<service>``: call it once every subscriber and
+        queryable is declared, so that whoever waits for the token (``ibvs up``, clients) never
+        talks to a half-built service. Idempotent."""
+        if self.liveliness and self._token is None and self.session is not None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
+            self.log.info("ready: %s", self.keys.alive(self.service))
 
     def diagnostics(self) -> Diagnostics:
         """Counters of every channel of this node, plus :attr:`counters` (service-specific)."""

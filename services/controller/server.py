@@ -262,6 +262,7 @@ class ControllerService:
         log.info("controller ready (rate cap %g Hz, v_max %g m/s, w_max %g rad/s, attitude compensation %s)",
                  self.params["rate"], self.params["v_max"], self.params["w_max"],
                  self.params["attitude_compensation"])
+        self.node.ready()
         while not self.node.stopped:
             try:
                 self._iterate()

@@ -78,6 +78,7 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
         tags = node.publisher(node.keys.tags, TagDetections, reliable=True)
         log.info("detecting %s tags (%s backend, %d thread(s)) on %s -> %s", family, backend, threads,
                  frames.key, tags.key)
+        node.ready()
         last_stats = time.monotonic()
         while not node.stopped:
             msg = frames.recv(timeout=0.2)

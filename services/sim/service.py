@@ -322,6 +322,7 @@ class SimService:
                  [t.id for t in self.sim.world.tags])
         self.pub_info.put(self.sim.camera_info())
         self._next_info = time.monotonic() + self.cfg.info_period_s
+        self.node.ready()
         fr = self.sim.frame()
         self._episode_first_seq = fr.seq
         self._publish_frame(fr)

@@ -65,6 +65,7 @@ def record_command(out: Path, duration: float | None, images: object, query_time
                            query_timeout=query_timeout).start()
         except OSError as exc:
             _fail(f"cannot write {out}: {exc}", EXIT_FAILED)
+        node.ready()  # alive/recorder, once the subscriber is declared
         # Tests and scripts wait for this line: the subscriber is declared.
         click.echo(f"recording {settings.keys.all} -> {out}"
                    + (f" for {duration:g} s" if duration else " (Ctrl-C to stop)"), err=False)

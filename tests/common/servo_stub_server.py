@@ -20,6 +20,7 @@ def main() -> None:
     setup_logging("INFO", "stub")
     with Node("controller", BusSettings.from_env()) as node:
         server = ActionServer(node, stream_feedback_period_s=0.0)
+        node.ready()
         active: GoalHandle | None = None
         n = 0
         while not node.stopped:

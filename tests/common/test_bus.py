@@ -111,7 +111,9 @@ def test_liveliness_token(settings):
 
     with Node("watcher", settings, liveliness=False, handle_signals=False) as w:
         assert not wait_for_liveliness(w.session, w.keys.alive("svc"), 0.3)
-        with Node("svc", settings, handle_signals=False):
+        with Node("svc", settings, handle_signals=False) as svc:
+            assert not wait_for_liveliness(w.session, w.keys.alive("svc"), 0.3)  # not ready yet
+            svc.ready()
             assert wait_for_liveliness(w.session, w.keys.alive("svc"), 5)
 
 
