@@ -433,8 +433,9 @@ class Node:
         if self.liveliness:
             self._t_open = time.monotonic()
             self.serve(self.keys.diag(self.service), DiagnosticsRequest, lambda _r: self.diagnostics())
-        self.log.info("connected to %s as %s (robot %s)", self.settings.endpoint, self.service,
-                      self.settings.robot)
+        # services say where they are; a command's own session stays quiet (one-line CLI output)
+        self.log.log(logging.INFO if self.liveliness else logging.DEBUG, "connected to %s as %s (robot %s)",
+                     self.settings.endpoint, self.service, self.settings.robot)
         return self
 
     def ready(self) -> None:
