@@ -133,6 +133,13 @@ class _Progress:
             self._last = time.monotonic()
             click.echo(f"t={fb.stamp:7.2f}s {_fmt_fb(fb)}", err=True)
 
+    def note(self, text: str) -> None:
+        """A line above the live bar (or plain on stderr)."""
+        if self._live is not None:
+            self._live.console.print(text, highlight=False)
+        else:
+            click.echo(text, err=True)
+
     def close(self) -> None:
         if self._live is not None:
             self._live.stop()
@@ -153,7 +160,7 @@ def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout:
                     out(json.dumps({"type": "accepted", "goal_id": ev.accepted.goal_id,
                                     "stamp": ev.accepted.stamp}))
                 else:
-                    click.echo(f"goal {ev.accepted.goal_id} accepted (tag {goal.tag_id})", err=True)
+                    progress.note(f"goal {ev.accepted.goal_id} accepted (tag {goal.tag_id})")
             elif ev.kind == "feedback":
                 assert ev.feedback is not None
                 if as_json:
