@@ -39,7 +39,7 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
     official bottom-right; roll by 2 to get TL, TR, BR, BL of the print.
 ``services.sim.control``
     Pure cascade: ``velocity_loop`` -> ``attitude_loop`` -> ``Mixer``; ``Controller`` bundles them;
-    ``ControllerGains`` (P-only velocity loop by default, tilt limit 0.785 rad).
+    ``ControllerGains`` (P velocity loop plus a disturbance observer for wind, tilt limit 0.785 rad).
 ``services.sim.disturbances``
     ``Disturbances(wind=Wind(velocity, gust_sigma), camera_noise_sigma, hide=(TagHide(id, t0, t1),))``.
 ``services.sim.service``

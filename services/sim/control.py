@@ -12,6 +12,14 @@ The linear command is taken in the gravity-aligned HEADING frame (body yaw only,
 ``base_stabilized``): at zero tilt that is the body FLU frame, and a tilt never turns a horizontal
 command into a vertical one. A P-only velocity loop is the default: hector's PI (P 2, I 1)
 overshoots a step by ~21 %, which hurts visual servoing (see shared/notes/mujoco.md).
+
+Wind is rejected by a disturbance observer instead of an integrator (``dob_tau``): the external
+acceleration is what the measured velocity change has beyond what the applied thrust at the
+measured attitude explains, low-passed with ``dob_tau`` and subtracted from the acceleration
+command. It is zero without a disturbance, so a step response stays the P loop's (no integrator
+wind-up, no overshoot), while constant wind no longer leaves the P loop's drift (~0.02 m/s at
+0.3 m/s wind) and gusts slower than ``dob_tau`` are mostly cancelled. A real drone's velocity
+controller does the same from its accelerometer (PX4's integrator or an observer).
 """
 
 from __future__ import annotations
@@ -38,18 +46,42 @@ class ControllerGains:
     a_z_max: float = 1.0 * GRAVITY
     i_limit: float = 2.0  # m/s^2: anti-windup clamp of the integral terms
     yaw_rate_max: float = 3.14  # rad/s
+    dob_tau: float = 0.05  # s, low-pass of the disturbance observer; 0 = off (P-only, drifts in wind)
+    dob_limit: float = 3.0  # m/s^2: bound of the estimated external acceleration per axis
 
 
 @dataclass
 class ControllerState:
-    """The integrators (only used with ki > 0)."""
+    """The integrators (only used with ki > 0) and the disturbance observer's state."""
 
     i_x: float = 0.0
     i_y: float = 0.0
     i_z: float = 0.0
+    # estimated external acceleration, world (m/s^2)
+    d_x: float = 0.0
+    d_y: float = 0.0
+    d_z: float = 0.0
+    # previous step: measured velocity and the acceleration its applied thrust gave (world)
+    prev: tuple[float, float, float, float, float, float] | None = None
 
     def reset(self) -> None:
         self.i_x = self.i_y = self.i_z = 0.0
+        self.d_x = self.d_y = self.d_z = 0.0
+        self.prev = None
+
+
+def observe_disturbance(st: ControllerState, v_world: tuple[float, float, float], dt: float,
+                        gains: ControllerGains) -> None:
+    """Update the external-acceleration estimate from the velocity change since the previous
+    step and the thrust applied then (``st.prev``)."""
+    if gains.dob_tau <= 0.0 or st.prev is None or dt <= 0.0:
+        return
+    vx0, vy0, vz0, ax0, ay0, az0 = st.prev
+    a = dt / (gains.dob_tau + dt)
+    lim = gains.dob_limit
+    st.d_x = clamp(st.d_x + a * ((v_world[0] - vx0) / dt - ax0 - st.d_x), -lim, lim)
+    st.d_y = clamp(st.d_y + a * ((v_world[1] - vy0) / dt - ay0 - st.d_y), -lim, lim)
+    st.d_z = clamp(st.d_z + a * ((v_world[2] - vz0) / dt - az0 - st.d_z), -lim, lim)
 
 
 @dataclass(frozen=True)
@@ -91,9 +123,12 @@ def velocity_loop(cmd_v_heading: tuple[float, float, float], cmd_wz: float,
         st.i_y = clamp(st.i_y + ey * dt, -lim, lim)
     if gains.ki_z > 0.0:
         st.i_z = clamp(st.i_z + ez * dt, -gains.i_limit / gains.ki_z, gains.i_limit / gains.ki_z)
-    ax = gains.kp_xy * ex + gains.ki_xy * st.i_x
-    ay = gains.kp_xy * ey + gains.ki_xy * st.i_y
-    az = clamp(gains.kp_z * ez + gains.ki_z * st.i_z, gains.a_z_min, gains.a_z_max)
+    # disturbance feed-forward (zero with the observer off), heading frame
+    dhx = c * st.d_x + s * st.d_y
+    dhy = -s * st.d_x + c * st.d_y
+    ax = gains.kp_xy * ex + gains.ki_xy * st.i_x - dhx
+    ay = gains.kp_xy * ey + gains.ki_xy * st.i_y - dhy
+    az = clamp(gains.kp_z * ez + gains.ki_z * st.i_z - st.d_z, gains.a_z_min, gains.a_z_max)
     gz = GRAVITY + az
     # tilt limit: scale the horizontal acceleration so that atan(|a_h| / (g + a_z)) <= tilt_max
     a_h = math.hypot(ax, ay)
@@ -168,7 +203,15 @@ class Controller:
         qw, qx, qy, qz = q_world_body_wxyz
         roll, pitch, yaw = euler_zyx(qw, qx, qy, qz)
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        target = velocity_loop(cmd_v_heading, cmd_wz, v_world, yaw, r33, self.gains, self.state, dt,
+        st = self.state
+        observe_disturbance(st, v_world, dt, self.gains)
+        target = velocity_loop(cmd_v_heading, cmd_wz, v_world, yaw, r33, self.gains, st, dt,
                                self.quad.mass)
         torques = attitude_loop(target, roll, pitch, w_body, self.gains, self.quad.inertia)
-        return self.mixer(target.thrust, torques)
+        f = self.mixer(target.thrust, torques)
+        if self.gains.dob_tau > 0.0:
+            # the acceleration the applied (clamped) thrust gives at this attitude, world
+            k = (f[0] + f[1] + f[2] + f[3]) / self.quad.mass
+            st.prev = (v_world[0], v_world[1], v_world[2], k * 2.0 * (qx * qz + qw * qy),
+                       k * 2.0 * (qy * qz - qw * qx), k * r33 - GRAVITY)
+        return f

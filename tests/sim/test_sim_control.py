@@ -170,10 +170,42 @@ def test_wind_pushes_and_gusts_are_reproducible():
             for _ in range(60):
                 s.step_to_next_frame(twist())
             finals.append(s.data.qpos.copy())
-    assert finals[0][0] > 0.02  # blown downwind (the P-only loop holds velocity, not position)
+    assert finals[0][0] > 0.02  # blown downwind (the loop holds velocity, not position; the observer lags)
     assert (finals[0] == finals[1]).all()
     with Simulator(render=False, disturbances=dist, seed=8) as s:
         s.reset(0.0, 0.0, 2.0, 0.0)
         for _ in range(60):
             s.step_to_next_frame(twist())
         assert (s.data.qpos != finals[0]).any()  # another seed, other gusts
+
+
+@pytest.mark.parametrize("dob_tau", [0.0, ControllerGains().dob_tau])
+def test_disturbance_observer_cancels_constant_wind(dob_tau):
+    """A P-only velocity loop drifts downwind at ~c w / (kp m + c) ~ 0.022 m/s in a 0.3 m/s wind;
+    the observer estimates the wind's acceleration and cancels it (zero drift)."""
+    from services.sim.disturbances import Disturbances, Wind
+
+    dist = Disturbances(wind=Wind(velocity=(0.3, -0.1, 0.0)))
+    with Simulator(render=False, disturbances=dist, gains=ControllerGains(dob_tau=dob_tau)) as s:
+        s.reset(0.0, 0.0, 2.0, 0.7)
+        for _ in range(150):  # 5 s
+            s.step_to_next_frame(twist())
+        v = float(np.hypot(s.data.qvel[0], s.data.qvel[1]))
+        st = s.controller.state
+        if dob_tau == 0.0:
+            assert v > 0.015
+        else:
+            assert v < 1e-3
+            m = s.quad.mass
+            assert st.d_x == pytest.approx(dist.wind.drag_coef * 0.3 / m, rel=0.05)
+            assert st.d_y == pytest.approx(dist.wind.drag_coef * -0.1 / m, rel=0.05)
+
+
+def test_disturbance_observer_is_zero_without_disturbance(sim):
+    sim.reset(0.0, 0.0, 2.0, 0.3)
+    peak = 0.0
+    for k in range(60):
+        sim.step_to_next_frame(twist(vx=0.2 * math.sin(0.3 * k), vz=0.1, wz=0.2))
+        st = sim.controller.state
+        peak = max(peak, abs(st.d_x), abs(st.d_y), abs(st.d_z))
+    assert peak < 1e-6
