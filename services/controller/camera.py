@@ -28,6 +28,7 @@ class CameraModel:
     cy: float
     R_body_cam: Mat3
     t_body_cam: Vec3
+    rate_hz: float | None = None  # nominal frame rate: frame stamps are whole ticks of 1/rate_hz
 
     @classmethod
     def from_info(cls, info: CameraInfo) -> CameraModel:
@@ -36,7 +37,7 @@ class CameraModel:
         n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w) ** 0.5
         return cls(width=info.width, height=info.height, fx=info.fx, fy=info.fy, cx=info.cx,
                    cy=info.cy, R_body_cam=quat_to_matrix(q.x / n, q.y / n, q.z / n, q.w / n),
-                   t_body_cam=(p.x, p.y, p.z))
+                   t_body_cam=(p.x, p.y, p.z), rate_hz=info.rate_hz)
 
     @staticmethod
     def check(info: CameraInfo) -> str | None:

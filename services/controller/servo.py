@@ -144,8 +144,21 @@ class Servo:
     def active(self) -> bool:
         return self.task is not None
 
+    def span(self, t_late: float, t_early: float) -> float:
+        """``t_late - t_early`` (sim s), snapped to whole camera periods when it is one to within
+        1e-6 s: frame stamps are t0 + k / rate, and the raw difference of two large stamps rounds
+        differently in every episode (the sim clock never goes back), which would make the PID's
+        dt, and so a lockstep flight, differ in the last bits from one episode to the next."""
+        d = t_late - t_early
+        hz = self.camera.rate_hz if self.camera is not None else None
+        if hz:
+            n = round(d * hz)
+            if abs(d - n / hz) < 1e-6:
+                return n / hz
+        return d
+
     def elapsed(self, stamp: float) -> float:
-        return 0.0 if self.t0 is None else max(0.0, stamp - self.t0)
+        return 0.0 if self.t0 is None else max(0.0, self.span(stamp, self.t0))
 
     # -- the frame -----------------------------------------------------------------------------
     def _out(self, header: Header, phase: str, visible: bool, s: FeatureVector, e, cmd: Command,
@@ -176,10 +189,10 @@ class Servo:
             self.t0 = t
         if self.last_update is not None and t < self.last_update:  # the clock went back
             self.resume, self.next_due, self.last_update = True, None, None
-        dt_frame = 0.0 if self.last_stamp is None else max(0.0, t - self.last_stamp)
+        dt_frame = 0.0 if self.last_stamp is None else max(0.0, self.span(t, self.last_stamp))
         self.last_stamp = t
         self.iterations += 1
-        elapsed = t - self.t0
+        elapsed = self.span(t, self.t0)
         s, e = self.last_s or ZERO_S, self.last_e
 
         det = select_detection(tags.detections, task.tag_id, task.tag_family)
@@ -216,7 +229,7 @@ class Servo:
         period = 1.0 / P["rate"]
         updated = False
         if self.resume or self.next_due is None or t >= self.next_due - 1e-9:
-            dt = 0.0 if (self.resume or self.last_update is None) else t - self.last_update
+            dt = 0.0 if (self.resume or self.last_update is None) else self.span(t, self.last_update)
             self.last_cmd = self.law.compute(e, dt, cam.R_body_cam, cam.t_body_cam, R_tilt)
             self.last_update = t
             due = (self.next_due if self.next_due is not None else t) + period
@@ -263,11 +276,11 @@ class Servo:
         self.window.clear()
         self.resume = True  # the first update after reacquiring has no dt (no wind-up over the gap)
         if self.last_seen is None:
-            if t - (self.t0 if self.t0 is not None else t) > P["acquire_timeout"]:
+            if self.elapsed(t) > P["acquire_timeout"]:
                 return self._finish(h, "ABORTED", f"target not found: tag {task.tag_family}:{task.tag_id} "
                                     f"not seen within {P['acquire_timeout']:g} s", False, s, e)
             return self._out(h, "ACQUIRING", False, s, e, ZERO_COMMAND)
-        lost_for = t - self.last_seen
+        lost_for = self.span(t, self.last_seen)
         if lost_for > P["lost_timeout"]:
             return self._finish(h, "ABORTED", f"target lost: tag {task.tag_family}:{task.tag_id} not seen "
                                 f"for {lost_for:.1f} s (lost_timeout {P['lost_timeout']:g} s)", False, s, e)
