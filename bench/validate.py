@@ -126,13 +126,14 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
         w("\n## Disturbances and aggressive flight\n")
         if "noise_gust_random" in ex:
             r = ex["noise_gust_random"]
-            w(f"- Camera noise sigma 0.1 and wind gusts, random set, `default`: success "
-              f"{100 * r['success_rate']:.0f} % of {r['n']} (target >= 95 %), settling median "
-              f"{f(r['settling_median_s'])} s.")
+            goal = ", ".join(f"{k} {v:g} m" for k, v in (r.get("goal") or {}).items()) or "the profile's tolerances"
+            w(f"- Camera noise and wind gusts (`ibvs sim {r.get('sim_args', '')}`), the random set, `default`, "
+              f"goals with {goal}: success {100 * r['success_rate']:.0f} % of "
+              f"{r['n']} (target >= 95 %), final ground-truth error median {f(r['final_error_mm_median'])} mm.")
         for comp in ("on", "off"):
             s = ex.get(f"vmax1_compensation_{comp}")
             if s:
-                w(f"- `v_max` 1.0 m/s, attitude compensation {comp}, large case: {s['status']}, settling "
+                w(f"- `fast` profile (`v_max` 1.0 m/s), attitude compensation {comp}, large case: {s['status']}, settling "
                   f"{f(s['settling_time_s'])} s, overshoot {f(100 * s['overshoot_m'], 1)} cm, max tilt "
                   f"{f(s['max_tilt_deg'], 1)} deg (target with compensation: <= 3 s, <= 5 cm).")
     w("\n## The real-time loop (wall clock)\n")
