@@ -42,7 +42,7 @@ bench: setup
 	for b in bench/*.py; do $(BIN)/python $$b; done
 
 validate: setup
-	$(BIN)/python bench/validate.py
+	$(BIN)/python bench/validate.py --random 20
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
