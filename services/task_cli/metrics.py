@@ -15,40 +15,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import Pose, Quaternion, State, TagInfo
+from services.controller.geometry import quat_to_matrix, rot_z
 
 
 def quat_to_R(q: Quaternion | Sequence[float]) -> np.ndarray:
-    """Rotation matrix of a unit quaternion (x, y, z, w)."""
+    """Rotation matrix of a quaternion (x, y, z, w), normalized first (the controller's formula)."""
     x, y, z, w = q.as_list() if isinstance(q, Quaternion) else q
     n = math.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def R_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    t = float(np.trace(R))
-    if t > 0:
-        s = math.sqrt(t + 1.0) * 2
-        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s)
-    i = int(np.argmax(np.diag(R)))
-    if i == 0:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        return (0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s)
-    if i == 1:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        return ((R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s)
-    s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-    return ((R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s)
+    return np.array(quat_to_matrix(x / n, y / n, z / n, w / n))
 
 
 def Rz(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return np.array(rot_z(yaw))
 
 
 # x_O = -y_w, y_O = -x_w, z_O = -z_w for a yaw-0 tag

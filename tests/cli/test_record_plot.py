@@ -45,6 +45,7 @@ from schemas import (
 )
 from schemas.keys import topic_models
 from services.common.bus import Node
+from services.controller.geometry import matrix_to_quat
 from services.task_cli import metrics
 from services.task_cli.cli import main as ibvs_main
 from services.task_cli.plot import PANELS, plot_recording
@@ -62,7 +63,7 @@ WORLD = WorldInfo(tags=[TagInfo(id=0, size=0.2, position=Vector3(), yaw=0.0)])
 
 
 def _quat(R: np.ndarray) -> Quaternion:
-    x, y, z, w = metrics.R_to_quat(R)
+    x, y, z, w = matrix_to_quat(R)
     return Quaternion(x=x, y=y, z=z, w=w)
 
 
