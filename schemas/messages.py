@@ -233,6 +233,9 @@ class Feedback(Msg):
     s: Features = Field(description="current features")
     s_star: Features = Field(description="desired features")
     command: Twist = Field(description="the cmd_vel sent for this frame (body FLU)")
+    s_star_corners: list[Point2] = Field(default_factory=list, max_length=4, description=(
+        "where the tag's corners will be at the goal (TL, TR, BR, BL, pixels): the projection "
+        "of the goal pose that defines s_star, for overlays"))
 
 
 class Result(Msg):

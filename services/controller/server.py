@@ -29,6 +29,7 @@ from schemas import (
     Imu,
     ParamsRequest,
     ParamsResponse,
+    Point2,
     Result,
     TagDetections,
     Twist,
@@ -196,6 +197,7 @@ class ControllerService:
             imu = self.imu.at(msg.header.stamp, P["imu_max_age"],
                               P["imu_wait_s"] if len(self.imu) else 0.0)
         h = self.handle
+        desired = self._desired_corners()  # before the step: a finishing step ends the task
         try:
             out = self.servo.step(msg, imu)
         except Exception:  # never fly on a failed computation
@@ -208,7 +210,7 @@ class ControllerService:
         if h is None or h.done:
             return
         try:
-            self._report(h, msg, out)
+            self._report(h, msg, out, desired)
         except Exception:  # the goal stream may be gone (router restart): keep controlling
             self.errors += 1
             log.exception("could not report on goal %s", h.goal_id)
@@ -216,17 +218,24 @@ class ControllerService:
             self.handle = None
             self.servo.stop()
 
-    def _report(self, h: GoalHandle, msg: TagDetections, out: StepOutput) -> None:
+    def _report(self, h: GoalHandle, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> None:
         """F5: Feedback for this frame; the Result when the servo finished the goal."""
         h.feedback(Feedback(goal_id=h.goal_id, stamp=msg.header.stamp, seq=msg.header.seq,
                             phase=out.phase, tag_visible=out.tag_visible,  # type: ignore[arg-type]
                             error=Features(xn=out.e[0], yn=out.e[1], an=out.e[2], theta=out.e[3]),
                             error_norm=out.error_norm, s=_features(out.s), s_star=_features(out.s_star),
-                            command=out.twist))
+                            command=out.twist, s_star_corners=desired))
         if out.outcome is not None:
             res = self._result(h, out.outcome.status, out.outcome.message, out, msg.header.stamp)
             log.info("goal %s %s: %s", h.goal_id, res.status, res.message)
             h.finish(res)
+
+    def _desired_corners(self) -> list[Point2]:
+        """The goal's projected corners (pixels), for the clients' desired-outline overlays."""
+        task = self.servo.task
+        if task is None:
+            return []
+        return [Point2(u=u, v=v) for u, v in task.desired.corners_px]
 
     def _watchdog(self) -> None:
         now = time.monotonic()

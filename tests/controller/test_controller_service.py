@@ -152,6 +152,11 @@ def test_converges_and_succeeds_answering_every_frame(loop, controller):
     assert ev.result.final_error < 1e-3 and ev.result.iterations > 30 and ev.result.duration_s > 1.0
     phases = {f.phase for f in loop.feedback}
     assert "SERVOING" in phases
+    # the desired outline in the feedback is where the tag ends up at the goal
+    final = p.detections().detections[0].corners
+    desired = loop.feedback[-1].s_star_corners
+    assert len(desired) == 4
+    assert max(math.hypot(a.u - b.u, a.v - b.v) for a, b in zip(final, desired, strict=True)) < 1.0
     # idle afterwards: every frame still answered, with zeros
     for _ in range(5):
         tw = loop.frame()
