@@ -181,6 +181,7 @@ class Twist(Msg):
 GoalStatus = Literal["SUCCEEDED", "ABORTED", "PREEMPTED", "CANCELED", "REJECTED"]
 Phase = Literal["IDLE", "ACQUIRING", "SERVOING", "HOLDING", "SEARCHING", "CONVERGED"]
 FEATURE_NAMES = ("xn", "yn", "an", "theta")
+FEATURE_UNITS = ("m", "m", "m", "rad")
 
 
 class Features(Msg):
@@ -236,6 +237,15 @@ class Feedback(Msg):
     s_star_corners: list[Point2] = Field(default_factory=list, max_length=4, description=(
         "where the tag's corners will be at the goal (TL, TR, BR, BL, pixels): the projection "
         "of the goal pose that defines s_star, for overlays"))
+
+    def feature_rows(self) -> list[tuple[str, str, float, float, float]]:
+        """(name, unit, s, s_star, e) per visual feature, in the feature set's order.
+
+        Clients (CLI, view, Foxglove, plots) read features through this, never by position, so a
+        new feature set changes no client."""
+        return [(n, u, s, ss, e) for n, u, s, ss, e in zip(
+            FEATURE_NAMES, FEATURE_UNITS, self.s.as_list(), self.s_star.as_list(), self.error.as_list(),
+            strict=True)]
 
 
 class Result(Msg):
