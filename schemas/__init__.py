@@ -9,7 +9,16 @@ True
 from schemas.codec import DecodeError, decode, encode
 from schemas.keys import DEFAULT_ROBOT, SERVICES, Keys
 from schemas.messages import *  # noqa: F403
-from schemas.messages import ALL_MESSAGES, TAG_FAMILIES, quat_norm
+from schemas.messages import (
+    ALL_MESSAGES,
+    TAG_FAMILIES,
+    TAG_FAMILY_IDS,
+    TEXT_MAX,
+    clip,
+    quat_norm,
+    tag_id_range,
+)
 
 __all__ = ["DecodeError", "decode", "encode", "Keys", "DEFAULT_ROBOT", "SERVICES", "ALL_MESSAGES",
-           "TAG_FAMILIES", "quat_norm"] + [m.__name__ for m in ALL_MESSAGES]
+           "TAG_FAMILIES", "TAG_FAMILY_IDS", "TEXT_MAX", "clip", "quat_norm", "tag_id_range"] + [
+               m.__name__ for m in ALL_MESSAGES]

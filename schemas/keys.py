@@ -35,6 +35,7 @@ class Keys:
     state = property(lambda self: self._k("state"))
     tags = property(lambda self: self._k("tags"))
     cmd_vel = property(lambda self: self._k("cmd_vel"))
+    robot_info = property(lambda self: self._k("robot/info"))  # RobotInfo: the platform's limits
     # action
     servo_goal = property(lambda self: self._k("servo/goal"))
     servo_cancel = property(lambda self: self._k("servo/cancel"))
@@ -54,6 +55,11 @@ class Keys:
     def alive(self, service: str) -> str:
         """Liveliness token of a service."""
         return self._k(f"alive/{service}")
+
+    def commander(self, commander_id: str = "*") -> str:
+        """Liveliness token of the robot's commander (``commander/<zenoh session id>``): the
+        robot takes ``cmd_vel`` only from the Twist whose ``commander`` field names it."""
+        return self._k(f"commander/{commander_id}")
 
     @property
     def all(self) -> str:

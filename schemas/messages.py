@@ -32,12 +32,36 @@ Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 
 TAG_FAMILIES = ("16h5", "25h9", "36h10", "36h11")
 TagFamily = Literal["16h5", "25h9", "36h10", "36h11"]
+# Number of codes per family (AprilTag 3's tag16h5 .. tag36h11): valid ids are 0 .. n - 1.
+TAG_FAMILY_IDS = {"16h5": 30, "25h9": 35, "36h10": 2320, "36h11": 587}
+
+# String bounds: every string on the wire has a maximum length, so that no field can carry
+# megabytes that a receiver then echoes into logs, replies and results.
+NAME_MAX = 64  # ids, frame names, service names
+KEY_MAX = 256  # key expressions, parameter names
+TEXT_MAX = 1024  # reasons, messages
+Name = Annotated[str, Field(max_length=NAME_MAX)]
+Text = Annotated[str, Field(max_length=TEXT_MAX)]
+
+
+def clip(text: str, limit: int = TEXT_MAX) -> str:
+    """``text`` cut to at most ``limit`` characters, saying how much was cut: for every reason
+    or message that echoes input (a reply, a result, a log line)."""
+    if len(text) <= limit:
+        return text
+    tail = f"... (+{len(text) - limit} chars cut)"
+    return text[: max(0, limit - len(tail))] + tail
+
+
+def tag_id_range(family: str) -> tuple[int, int]:
+    """(lowest, highest) valid id of a tag family."""
+    return 0, TAG_FAMILY_IDS[family] - 1
 
 
 class Header(Msg):
     stamp: NonNeg = Field(description="simulation time of the data, seconds")
     seq: int = Field(ge=0, description="sequence number; for camera-derived messages the camera frame's seq")
-    frame_id: str = Field(default="", description="frame of the data ('camera_optical', 'body', 'world')")
+    frame_id: Name = Field(default="", description="frame of the data ('camera_optical', 'body', 'world')")
 
 
 class Vector3(Msg):
@@ -157,7 +181,8 @@ class TagDetections(Msg):
     """Published for EVERY processed camera frame, with an empty list when no tag is seen."""
 
     header: Header = Field(description="the camera frame's header (stamp and seq)")
-    detections: list[TagDetection] = Field(default_factory=list, description="every tag found in the frame")
+    detections: list[TagDetection] = Field(default_factory=list, max_length=1024,
+                                           description="every tag found in the frame")
     processing_time_ms: NonNeg = Field(default=0.0, description="wall time of the detection, ms")
     image_width: int = Field(default=0, ge=0, description="pixels")
     image_height: int = Field(default=0, ge=0, description="pixels")
@@ -174,6 +199,9 @@ class Twist(Msg):
     header: Header
     linear: Vector3 = Field(default_factory=Vector3, description="m/s, body FLU")
     angular: Vector3 = Field(default_factory=Vector3, description="rad/s, body FLU (only z is used)")
+    commander: Name = Field(default="", description=(
+        "id of the sender: the zenoh session id of the controller that holds the liveliness token "
+        "commander/<id>; the robot takes commands from that one commander only"))
 
 
 # -- action: goal / feedback / result -------------------------------------------------------------
@@ -203,8 +231,8 @@ class Goal(Msg):
     camera optical frame {C}. Position (0, 0, 1) with identity orientation = hover 1 m above the
     tag, image-up along the tag's top."""
 
-    tag_id: int = Field(description="AprilTag id (validated >= 0 by the server, with a reason)")
-    tag_family: str = Field(default="36h11", description="AprilTag family name")
+    tag_id: int = Field(description="AprilTag id (the server checks the family's range, with a reason)")
+    tag_family: TagFamily = Field(default="36h11", description="AprilTag family name")
     pose: Pose = Field(description="desired pose of the tag frame in the camera optical frame (cdMo)")
     tag_size: float | None = Field(default=None, description="black-square edge, m; default from params")
     tolerance_translation: float | None = Field(default=None, description="feature error norm, m")
@@ -213,18 +241,21 @@ class Goal(Msg):
 
 
 class GoalAccepted(Msg):
-    goal_id: str = Field(description="server-assigned id of the accepted goal")
+    goal_id: Name = Field(description="server-assigned id of the accepted goal")
     stamp: NonNeg = Field(default=0.0, description="sim time of acceptance, s")
+    stale_timeout_s: NonNeg = Field(default=0.0, description=(
+        "WALL s the goal survives without input (the server's stale_timeout): a client rides out "
+        "a bus outage this long before it reports the server lost (0 = unknown)"))
 
 
 class GoalRejected(Msg):
     """Payload of the error reply that rejects a goal."""
 
-    reason: str
+    reason: Text
 
 
 class Feedback(Msg):
-    goal_id: str = Field(description="the goal this feedback belongs to")
+    goal_id: Name = Field(description="the goal this feedback belongs to")
     stamp: NonNeg = Field(description="sim time of the camera frame, s")
     seq: int = Field(default=0, ge=0, description="camera frame seq")
     phase: Phase = Field(description="what the servo is doing now")
@@ -249,11 +280,11 @@ class Feedback(Msg):
 
 
 class Result(Msg):
-    goal_id: str = Field(description="the goal this result ends")
+    goal_id: Name = Field(description="the goal this result ends")
     status: GoalStatus = Field(description="how the goal ended")
     final_error: NonNeg = Field(default=0.0, description="translation error norm at the end, m")
     final_error_rotation: NonNeg = Field(default=0.0, description="|yaw error| at the end, rad")
-    message: str = Field(default="", description="human-readable reason or summary")
+    message: Text = Field(default="", description="human-readable reason or summary")
     duration_s: NonNeg = Field(default=0.0, description="sim seconds from acceptance to the end")
     iterations: int = Field(default=0, ge=0, description="control iterations (frames) served")
 
@@ -277,41 +308,51 @@ class GoalReply(Msg):
 
 
 class CancelRequest(Msg):
-    goal_id: str | None = Field(default=None, description="goal to cancel; None = the active one")
+    goal_id: Name | None = Field(default=None, description="goal to cancel; None = the active one")
 
 
 class CancelResponse(Msg):
     ok: bool = Field(description="a goal was canceled")
-    goal_id: str | None = Field(default=None, description="the canceled (or active) goal")
-    message: str = Field(default="", description="why not, when ok is false")
+    goal_id: Name | None = Field(default=None, description="the canceled (or active) goal")
+    message: Text = Field(default="", description="why not, when ok is false")
 
 
 class StatusRequest(Msg):
-    pass
+    goal_id: Name | None = Field(default=None, description=(
+        "also report this goal's result in ServoStatus.goal_result when it has ended"))
 
 
 class ServoStatus(Msg):
     active: bool = Field(description="a goal is running")
-    goal_id: str | None = Field(default=None, description="the active goal")
+    goal_id: Name | None = Field(default=None, description="the active goal")
     goal: Goal | None = Field(default=None, description="the active goal's request")
     phase: Phase = Field(default="IDLE", description="phase of the active goal")
     last_feedback: Feedback | None = Field(default=None, description="latest feedback")
     last_result: Result | None = Field(default=None, description="result of the latest finished goal")
+    goal_result: Result | None = Field(default=None, description=(
+        "result of the goal named in the request, when it has ended (the server keeps the recent ones)"))
 
 
-ParamValue = bool | int | float | str | list[float] | dict[str, float]
+ParamKey = Annotated[str, Field(max_length=KEY_MAX)]
+ParamValue = (bool | int | float | Annotated[str, Field(max_length=KEY_MAX)]
+              | Annotated[list[Finite], Field(max_length=64)]
+              | Annotated[dict[Name, float], Field(max_length=1024)])
 
 
 class ParamsRequest(Msg):
     """``set`` empty = read. Otherwise the keys are validated and applied between frames."""
 
-    set: dict[str, ParamValue] = Field(default_factory=dict, description="parameter name -> new value")
+    set: dict[ParamKey, ParamValue] = Field(default_factory=dict, max_length=256,
+                                            description="parameter name -> new value")
+    requester: Name = Field(default="", description=(
+        "who asks (e.g. 'ibvs params set@host:pid'): logged by the server with every change"))
 
 
 class ParamsResponse(Msg):
     ok: bool = Field(description="the request was applied (all keys valid)")
-    params: dict[str, ParamValue] = Field(default_factory=dict, description="all parameters now")
-    message: str = Field(default="", description="rejection reason when ok is false")
+    params: dict[ParamKey, ParamValue] = Field(default_factory=dict, max_length=256,
+                                               description="all parameters now")
+    message: Text = Field(default="", description="rejection reason when ok is false")
 
 
 # -- simulator services ---------------------------------------------------------------------------
@@ -335,7 +376,7 @@ class ResumeRequest(Msg):
 
 class ResetResponse(Msg):
     ok: bool = Field(description="the robot was reset")
-    message: str = Field(default="", description="rejection reason when ok is false")
+    message: Text = Field(default="", description="rejection reason when ok is false")
     stamp: NonNeg = Field(default=0.0, description="sim time after the reset, s")
     episode: int = Field(default=0, ge=0, description="episode counter, +1 per reset")
 
@@ -357,7 +398,21 @@ class TagInfo(Msg):
 
 
 class WorldInfo(Msg):
-    tags: list[TagInfo] = Field(default_factory=list)
+    tags: list[TagInfo] = Field(default_factory=list, max_length=4096)
+
+
+class RobotInfoRequest(Msg):
+    """Empty request of the ``robot/info`` queryable."""
+
+
+class RobotInfo(Msg):
+    """What the platform can do safely: served by whatever drives the robot (the sim, or a real
+    robot's driver) on ``robot/info``. The controller caps its speed parameters by it: no
+    ``servo/params`` set can pass these limits."""
+
+    name: Name = Field(default="", description="platform name")
+    max_speed: Positive = Field(description="norm of the linear velocity command, m/s (body FLU)")
+    max_yaw_rate: Positive = Field(description="|yaw rate command|, rad/s")
 
 
 class DiagnosticsRequest(Msg):
@@ -367,26 +422,29 @@ class DiagnosticsRequest(Msg):
 class ChannelStats(Msg):
     """Counters of one subscriber, queryable or publisher of a service."""
 
-    key: str = Field(description="key expression")
+    key: Annotated[str, Field(max_length=KEY_MAX)] = Field(description="key expression")
     kind: Literal["sub", "serve", "pub"] = Field(description="what the service does on it")
     received: int = Field(default=0, ge=0, description="valid messages / requests handled")
     malformed: int = Field(default=0, ge=0, description="undecodable payloads, counted and dropped")
     dropped: int = Field(default=0, ge=0, description="valid messages overwritten before being read")
+    busy: int = Field(default=0, ge=0, description=(
+        "queries answered at once with a 'busy' error reply because the service's inbox was full"))
 
 
 class Diagnostics(Msg):
     """Reply of ``diag/<service>``: every channel's counters plus service-specific ones."""
 
-    service: str = Field(description="service name")
+    service: Name = Field(description="service name")
     uptime_s: NonNeg = Field(description="wall seconds since the service connected")
-    channels: list[ChannelStats] = Field(default_factory=list, description="per-key counters")
-    counters: dict[str, float] = Field(default_factory=dict, description="service-specific counters")
+    channels: list[ChannelStats] = Field(default_factory=list, max_length=256, description="per-key counters")
+    counters: dict[Name, float] = Field(default_factory=dict, max_length=256,
+                                        description="service-specific counters")
 
 
 class ErrorReply(Msg):
     """Payload of an error reply from any queryable."""
 
-    reason: str
+    reason: Text
 
 
 def quat_norm(q: Quaternion) -> float:
@@ -398,5 +456,5 @@ ALL_MESSAGES: tuple[type[Msg], ...] = (
     TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result, GoalReply,
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
     ResetRequest, ResumeRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
-    DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest,
+    DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest, RobotInfoRequest, RobotInfo,
 )

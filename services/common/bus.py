@@ -36,6 +36,7 @@ from schemas import (
     DiagnosticsRequest,
     ErrorReply,
     Keys,
+    clip,
     decode,
     encode,
 )
@@ -288,19 +289,51 @@ class ServeError(Exception):
     """Raised by a queryable handler: the query gets an error reply carrying the reason."""
 
 
-class QueryInbox:
-    """Queues incoming queries for a worker thread (zenoh's callback only appends)."""
+INBOX_DEPTH = 256
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
+
+class QueryInbox:
+    """Queues incoming queries for a worker thread (zenoh's callback only appends).
+
+    Every query gets an answer: when ``depth`` queries already wait, a new one is answered at
+    once, on zenoh's thread, with an error reply ``busy: ...`` (a few bytes, no decoding) and
+    counted in :attr:`busy`, never dropped in silence (a dropped query ends the client's stream
+    without a reply: the client would report a healthy server lost)."""
+
+    def __init__(self, session: zenoh.Session, key: str, depth: int = INBOX_DEPTH,
+                 logger: logging.Logger | None = None) -> None:
         self.key = key
-        self._q: collections.deque[zenoh.Query] = collections.deque(maxlen=256)
+        self.depth = depth
+        self.received = 0
+        self.busy = 0
+        self._q: collections.deque[zenoh.Query] = collections.deque()
         self._cv = threading.Condition()
+        self._warn = RateLimitedLog(logger or log)
+        self._busy_reply = encode(ErrorReply(reason=clip(
+            f"busy: {depth} requests already wait on {key}; retry later")))
         self._qbl = session.declare_queryable(key, self._callback)
 
     def _callback(self, query: zenoh.Query) -> None:
         with self._cv:
-            self._q.append(query)
-            self._cv.notify()
+            full = len(self._q) >= self.depth
+            if not full:
+                self.received += 1
+                self._q.append(query)
+                self._cv.notify()
+                return
+            self.busy += 1
+            n = self.busy
+        try:
+            query.reply_err(self._busy_reply)
+        except Exception:  # never raise into zenoh
+            pass
+        finally:
+            query.drop()
+        self._warn.warning("%s: inbox full (%d waiting): answered 'busy' (#%d)", self.key, self.depth, n)
+
+    def __len__(self) -> int:
+        with self._cv:
+            return len(self._q)
 
     def recv(self, timeout: float | None = None) -> zenoh.Query | None:
         with self._cv:
@@ -325,7 +358,8 @@ def reply(query: zenoh.Query, msg: BaseModel) -> None:
 
 
 def reply_err(query: zenoh.Query, reason: str) -> None:
-    query.reply_err(encode(ErrorReply(reason=reason)))
+    """An error reply; the reason is cut to the wire's bound (it may echo the request)."""
+    query.reply_err(encode(ErrorReply(reason=clip(reason))))
 
 
 class Server(Generic[M]):
@@ -347,9 +381,14 @@ class Server(Generic[M]):
         self._log = logger or log
         self._warn = RateLimitedLog(self._log)
         self._stop = stop
-        self._inbox = QueryInbox(session, key)
+        self._inbox = QueryInbox(session, key, logger=self._log)
         self._thread = threading.Thread(target=self._run, name=f"serve:{key}", daemon=True)
         self._thread.start()
+
+    @property
+    def busy(self) -> int:
+        """Queries answered 'busy' because the inbox was full."""
+        return self._inbox.busy
 
     def _decode(self, data: bytes) -> M:
         if not data:
@@ -369,7 +408,7 @@ class Server(Generic[M]):
                     req = self._decode(query_payload(query))
                 except DecodeError as exc:
                     self.malformed += 1
-                    self._warn.warning("malformed request on %s: %s", self.key, exc)
+                    self._warn.warning("malformed request on %s: %s", self.key, clip(str(exc), 300))
                     reply_err(query, f"malformed request: {exc}")
                     continue
                 try:
@@ -455,7 +494,9 @@ class Node:
                                           malformed=ent.malformed, dropped=ent.dropped))
             elif isinstance(ent, Server):
                 chans.append(ChannelStats(key=ent.key, kind="serve", received=ent.served,
-                                          malformed=ent.malformed))
+                                          malformed=ent.malformed, busy=ent.busy))
+            elif isinstance(ent, QueryInbox):
+                chans.append(ChannelStats(key=ent.key, kind="serve", received=ent.received, busy=ent.busy))
             elif isinstance(ent, TypedPublisher):
                 chans.append(ChannelStats(key=ent.key, kind="pub", received=ent.count))
         extra = {}
@@ -532,15 +573,66 @@ class Node:
         self._entities.append(srv)
         return srv
 
-    def query_inbox(self, key: str) -> QueryInbox:
-        inbox = QueryInbox(self._s(), key)
+    def query_inbox(self, key: str, depth: int = INBOX_DEPTH) -> QueryInbox:
+        inbox = QueryInbox(self._s(), key, depth, logger=self.log)
         self._entities.append(inbox)
         return inbox
+
+    def liveliness_subscriber(self, key: str, on_change: Callable[[str, bool], None]) -> LivelinessWatch:
+        """``on_change(key, alive)`` for every token on ``key`` (wildcards allowed), including the
+        ones already up (history). Runs on zenoh's thread: quick, no zenoh calls."""
+        watch = LivelinessWatch(self._s(), key, on_change)
+        self._entities.append(watch)
+        return watch
 
     def call(self, key: str, request: BaseModel, reply_model: type[M], *,
              timeout: float = 5.0) -> M:
         """One request, one reply (see :func:`call`)."""
         return call(self._s(), key, request, reply_model, timeout=timeout)
+
+
+class LivelinessWatch:
+    """Liveliness tokens on a key: ``on_change(token_key, alive)`` (:meth:`Node.liveliness_subscriber`)."""
+
+    def __init__(self, session: zenoh.Session, key: str, on_change: Callable[[str, bool], None]) -> None:
+        self.key = key
+        self._on_change = on_change
+
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                self._on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            except Exception:  # never raise into zenoh
+                log.exception("liveliness handler for %s failed", key)
+
+        self._sub = session.liveliness().declare_subscriber(key, cb, history=True)
+
+    def undeclare(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
+class Commander:
+    """This session as the robot's commander: declares the liveliness token
+    ``commander/<session id>`` and stamps every Twist it sends with that id
+    (:attr:`Twist.commander`). The robot (sim or a real driver) obeys the oldest live commander
+    token only and rejects every other source (see docs/protocol.md, "Who commands the robot")."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys) -> None:
+        self.id = str(session.zid())
+        self.key = keys.commander(self.id)
+        self._token = session.liveliness().declare_token(self.key)  # kept: undeclared when collected
+
+    def stamp(self, twist: M) -> M:
+        """``twist`` carrying this commander's id."""
+        return twist.model_copy(update={"commander": self.id})
+
+    def undeclare(self) -> None:
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
 
 
 class CallError(RuntimeError):

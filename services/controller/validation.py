@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from schemas import TAG_FAMILIES, Goal
+from schemas import TAG_FAMILIES, Goal, clip, tag_id_range
 
 from .camera import CameraModel
 from .features import DesiredFeatures, desired_features
@@ -41,10 +41,17 @@ def _finite(name: str, v: float | None) -> None:
 
 def validate_goal(goal: Goal, params: Params, camera: CameraModel | None) -> ServoTask:
     """The task for ``goal``, or :class:`GoalInvalid` with the reason."""
-    if goal.tag_family not in TAG_FAMILIES:
-        raise GoalInvalid(f"unknown tag family {goal.tag_family!r} (known: {', '.join(TAG_FAMILIES)})")
+    if goal.tag_family not in TAG_FAMILIES:  # the schema allows only these; a Goal built in-process may not
+        raise GoalInvalid(clip(f"unknown tag family {goal.tag_family!r} (known: {', '.join(TAG_FAMILIES)})"))
+    id_lo, id_hi = tag_id_range(goal.tag_family)
     if goal.tag_id < 0:
-        raise GoalInvalid(f"tag id {goal.tag_id} is negative: AprilTag ids are >= 0")
+        raise GoalInvalid(f"tag id {goal.tag_id} is negative: AprilTag ids are >= 0 "
+                          f"({goal.tag_family} has ids {id_lo}-{id_hi})")
+    if goal.tag_id > id_hi:
+        # rejected before acceptance: the goal that is flying is not preempted for a goal that
+        # could never run (it would wait acquire_timeout for 'target not found')
+        raise GoalInvalid(clip(f"tag id {goal.tag_id} is outside the {goal.tag_family} family "
+                               f"(ids {id_lo}-{id_hi})"))
     p, q = goal.pose.position, goal.pose.orientation
     for name, v in (("pose.position.x", p.x), ("pose.position.y", p.y), ("pose.position.z", p.z),
                     ("pose.orientation.x", q.x), ("pose.orientation.y", q.y),
