@@ -12,10 +12,16 @@ import click
 import yaml
 from pydantic import ValidationError
 
-from schemas import TAG_FAMILIES, Feedback, Goal, Pose, Quaternion, Result, Vector3
+from schemas import TAG_FAMILIES, Feedback, Goal, Pose, Quaternion, Result, Vector3, tag_id_range
 from services.common.bus import BusSettings, CallError
 from services.common.cli_options import bus_options
-from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
+from services.common.protocol import (
+    MAX_WALL_TIMEOUT_S,
+    ActionClient,
+    GoalEvent,
+    ServerUnavailable,
+    check_wall_timeout,
+)
 from services.task_cli.errors import (
     EXIT_CODES_HELP,
     EXIT_NO_SERVER,
@@ -25,6 +31,28 @@ from services.task_cli.errors import (
     NoServer,
 )
 from services.task_cli.session import cli_node
+
+
+class Bounded(click.ParamType):
+    """A finite float in ``(lo, hi]`` (``lo_open``) or ``[lo, hi]``: every flag is checked before
+    anything is sent (a usage error, exit 2; NaN, inf and values no clock can wait are refused)."""
+
+    name = "float"
+
+    def __init__(self, lo: float, hi: float, lo_open: bool = False, unit: str = "") -> None:
+        self.lo, self.hi, self.lo_open, self.unit = lo, hi, lo_open, unit
+
+    def convert(self, value: object, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        try:
+            v = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        low_ok = v > self.lo if self.lo_open else v >= self.lo
+        if not math.isfinite(v) or not low_ok or v > self.hi:
+            u = f" {self.unit}" if self.unit else ""
+            self.fail(f"{value!r} is not within {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]{u}",
+                      param, ctx)
+        return v
 
 
 def yaw_quaternion(yaw_rad: float) -> Quaternion:
@@ -80,6 +108,9 @@ def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg:
                tol_t: float | None, tol_r: float | None) -> Goal:
     if family not in TAG_FAMILIES:
         raise CliError(f"unknown tag family {family!r} (known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
+    lo, hi = tag_id_range(family)
+    if not lo <= tag <= hi:
+        raise CliError(f"--tag {tag}: the {family} family has ids {lo}-{hi}", EXIT_USAGE)
     pose = load_pose_file(pose_file) if pose_file else Pose(
         position=Vector3(x=x, y=y, z=depth), orientation=yaw_quaternion(math.radians(yaw_deg)))
     try:
@@ -166,6 +197,11 @@ def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout:
                 if as_json:
                     out(json.dumps({"type": "feedback", **ev.feedback.model_dump(mode="json")}))
                 progress.update(ev.feedback)
+            elif ev.kind in ("outage", "reattached"):  # a bus outage ridden out
+                if as_json:
+                    out(json.dumps({"type": ev.kind, "message": ev.text}))
+                else:
+                    progress.note(ev.text)
     except ServerUnavailable as exc:
         progress.close()
         raise NoServer(str(exc)) from None
@@ -210,26 +246,31 @@ def command() -> None:
 
 
 @command.command("send", epilog=EXIT_CODES_HELP)
-@click.option("--tag", "tag", type=int, required=True, help="AprilTag id to servo on.")
-@click.option("--family", default="36h11", show_default=True, help="AprilTag family.")
-@click.option("--depth", type=float, default=1.0, show_default=True,
+@click.option("--tag", "tag", type=click.IntRange(0, None), required=True, help="AprilTag id to servo on.")
+@click.option("--family", type=click.Choice(TAG_FAMILIES), default="36h11", show_default=True,
+              help="AprilTag family.")
+@click.option("--depth", type=Bounded(0.0, 100.0, True, "m"), default=1.0, show_default=True,
               help="Desired tag position along the optical axis (m): the height above the tag.")
-@click.option("--x", "x", type=float, default=0.0, show_default=True,
+@click.option("--x", "x", type=Bounded(-100.0, 100.0, unit="m"), default=0.0, show_default=True,
               help="Desired tag position along the image x axis (m, camera frame).")
-@click.option("--y", "y", type=float, default=0.0, show_default=True,
+@click.option("--y", "y", type=Bounded(-100.0, 100.0, unit="m"), default=0.0, show_default=True,
               help="Desired tag position along the image y axis (m, camera frame).")
-@click.option("--yaw", "yaw_deg", type=float, default=0.0, show_default=True,
+@click.option("--yaw", "yaw_deg", type=Bounded(-360.0, 360.0, unit="deg"), default=0.0, show_default=True,
               help="Desired tag rotation about the optical axis (deg).")
 @click.option("--pose-file", type=click.Path(path_type=Path),
               help="YAML with the full desired pose of the tag in the camera frame "
                    "(position x,y,z; orientation quaternion x,y,z,w); overrides the flags above.")
-@click.option("--tag-size", type=float, default=None, help="Black-square size (m); default: server's.")
-@click.option("--timeout", "timeout", type=float, default=None, help="Goal timeout (sim s).")
-@click.option("--tol-translation", type=float, default=None, help="Translation tolerance (m).")
-@click.option("--tol-rotation", type=float, default=None, help="Rotation tolerance (rad).")
-@click.option("--server-timeout", type=float, default=10.0, show_default=True,
+@click.option("--tag-size", type=Bounded(0.0, 10.0, True, "m"), default=None,
+              help="Black-square size (m); default: server's.")
+@click.option("--timeout", "timeout", type=Bounded(0.0, 1e6, True, "s"), default=None,
+              help="Goal timeout (sim s).")
+@click.option("--tol-translation", type=Bounded(0.0, 1.0, True, "m"), default=None,
+              help="Translation tolerance (m).")
+@click.option("--tol-rotation", type=Bounded(0.0, math.pi, True, "rad"), default=None,
+              help="Rotation tolerance (rad).")
+@click.option("--server-timeout", type=Bounded(0.0, 3600.0, True, "s"), default=10.0, show_default=True,
               help="How long to wait for the servo server (wall s).")
-@click.option("--wall-timeout", type=float, default=None,
+@click.option("--wall-timeout", type=Bounded(0.0, MAX_WALL_TIMEOUT_S, True, "s"), default=None,
               help="Give up after this many wall seconds (default from --timeout).")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per line on stdout.")
 @bus_options
@@ -238,8 +279,13 @@ def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float
          tol_rotation: float | None, server_timeout: float, wall_timeout: float | None, as_json: bool,
          settings: BusSettings) -> None:
     """Send a goal, show its progress, print the result."""
+    # every flag is checked before anything is sent (usage error, exit 2)
     goal = build_goal(tag, family, depth, x, y, yaw_deg, pose_file, tag_size, timeout, tol_translation,
                       tol_rotation)
+    try:
+        wall_timeout = check_wall_timeout(wall_timeout, goal)
+    except ValueError as exc:
+        raise CliError(f"--wall-timeout: {exc}", EXIT_USAGE) from None
     with cli_node(settings) as node:
         assert node.session is not None
         code = run_goal(ActionClient(node.session, node.keys), goal, as_json=as_json,
@@ -265,13 +311,16 @@ def cancel(goal_id: str | None, settings: BusSettings) -> None:
 
 @command.command("status")
 @click.option("--json", "as_json", is_flag=True)
+@click.option("--goal-id", default=None, help="Also show this goal's final result, after the fact.")
 @bus_options
-def status(as_json: bool, settings: BusSettings) -> None:
-    """The servo's current goal, phase and error."""
+def status(as_json: bool, goal_id: str | None, settings: BusSettings) -> None:
+    """The servo's current goal, phase and error; with --goal-id, that goal's result."""
+    if goal_id is not None and not 0 < len(goal_id) <= 64:
+        raise CliError("--goal-id: expected a goal id (1-64 characters)", EXIT_USAGE)
     with cli_node(settings) as node:
         assert node.session is not None
         try:
-            st = ActionClient(node.session, node.keys).status()
+            st = ActionClient(node.session, node.keys).status(goal_id=goal_id)
         except CallError as exc:
             raise NoServer(str(exc)) from None
     if as_json:
@@ -286,3 +335,11 @@ def status(as_json: bool, settings: BusSettings) -> None:
     if st.last_result:
         r = st.last_result
         click.echo(f"last result: {r.status} ({r.message}) goal {r.goal_id}, error {r.final_error:.6f} m")
+    if goal_id is not None:
+        r = st.goal_result
+        if r is None:
+            active = st.active and st.goal_id == goal_id
+            click.echo(f"goal {goal_id}: {'running' if active else 'no result known (not a recent goal)'}")
+        else:
+            click.echo(f"goal {goal_id}: {r.status} ({r.message}), error {r.final_error:.6f} m, "
+                       f"{r.duration_s:.2f} s sim, {r.iterations} iterations")
