@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from schemas import Header, Image, Twist, Vector3  # noqa: E402
-from services.common.bus import BusSettings, Node, wait_for_liveliness  # noqa: E402
+from services.common.bus import BusSettings, Commander, Node, wait_for_liveliness  # noqa: E402
 from services.sim.camera import CameraConfig  # noqa: E402
 from services.sim.simulator import Simulator  # noqa: E402
 
@@ -103,15 +103,16 @@ def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480) -> dict
                 raise RuntimeError("sim did not come up")
             sub = node.subscriber(node.keys.camera_image, Image, depth=8)
             pub = node.publisher(node.keys.cmd_vel, Twist)
+            cmdr = Commander(node.session, node.keys)  # the sim obeys its commander only
             # the first frame may predate our subscription: nudge with a zero command for seq 0..2
             for s in range(3):
-                pub.put(Twist(header=Header(stamp=0.0, seq=s)))
+                pub.put(cmdr.stamp(Twist(header=Header(stamp=0.0, seq=s))))
             n, t0, stamp0, warm = 0, 0.0, 0.0, 10
             while n < frames + warm:
                 img = sub.recv(timeout=10)
                 if img is None:
                     raise RuntimeError("lockstep stalled")
-                pub.put(Twist(header=Header(stamp=img.header.stamp, seq=img.header.seq)))
+                pub.put(cmdr.stamp(Twist(header=Header(stamp=img.header.stamp, seq=img.header.seq))))
                 n += 1
                 if n == warm:
                     t0, stamp0 = time.perf_counter(), img.header.stamp

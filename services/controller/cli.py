@@ -30,8 +30,13 @@ def command(params_file: str | None, profile: str, settings: BusSettings) -> Non
         params = Params.load(params_file, profile=profile)
     except ParamError as exc:
         raise click.BadParameter(str(exc)) from None
-    from .server import ControllerService
+    from .server import ControllerService, another_controller
 
     with Node("controller", settings) as node:
+        if another_controller(node):
+            # not answering goals beside the first one, nor commanding the robot
+            raise click.ClickException(
+                f"a controller is already running for robot {settings.robot!r} (its liveliness token "
+                f"{node.keys.alive('controller')} is up): not starting a second one")
         ControllerService(node, params).run()
     log.info("controller stopped")

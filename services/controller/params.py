@@ -117,6 +117,12 @@ SPECS: dict[str, Spec] = {
                             0.0, 90.0),
 }
 
+# Ceilings from the robot's description (RobotInfo on robot/info): parameter -> RobotInfo field.
+# No parameter file, environment variable or servo/params set can pass them; values above are
+# clamped when the description arrives (the platform's limit wins).
+CEILINGS = {"v_max": "max_speed", "search/speed": "max_speed", "search/climb": "max_speed",
+            "w_max": "max_yaw_rate"}
+
 THESIS_KEYS = ("depth", "use_adapt_lambda", "lambda/lambda", "lambda/zero", "lambda/inf", "lambda/slope",
                "lambda/w", "tol/error/translation", "tol/error/rotation", "rate", "k/p", "k/i", "k/d")
 
@@ -241,8 +247,10 @@ def from_env(environ: Mapping[str, str] | None = None) -> dict[str, Any]:
 class Params:
     """The current parameters; :meth:`update` validates all keys first, then applies them all."""
 
-    def __init__(self, values: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, values: Mapping[str, Any] | None = None,
+                 ceilings: Mapping[str, float] | None = None) -> None:
         self.values: dict[str, Any] = defaults()
+        self.ceilings: dict[str, float] = dict(ceilings or {})  # key -> max, from the robot
         if values:
             self.update(values)
 
@@ -258,10 +266,27 @@ class Params:
 
     def update(self, changes: Mapping[str, Any]) -> dict[str, Any]:
         checked = {str(k): _check(str(k), v) for k, v in changes.items()}
+        for k, v in checked.items():
+            top = self.ceilings.get(k)
+            if top is not None and v > top:
+                raise ParamError(f"{k}: {v!r} exceeds the robot's limit {top:g} "
+                                 f"({CEILINGS[k]} in robot/info)")
         merged = {**self.values, **checked}
         _cross_check(merged)
         self.values = merged
         return checked
+
+    def apply_ceilings(self, limits: Mapping[str, float]) -> dict[str, tuple[float, float]]:
+        """Cap by the robot's limits (RobotInfo field -> value): every parameter of
+        :data:`CEILINGS` gets its ceiling, and values above it are clamped. Returns what was
+        clamped: key -> (old, new)."""
+        self.ceilings = {k: float(limits[f]) for k, f in CEILINGS.items() if f in limits}
+        clamped = {}
+        for k, top in self.ceilings.items():
+            if self.values[k] > top:
+                clamped[k] = (self.values[k], top)
+                self.values[k] = top
+        return clamped
 
     def __getitem__(self, key: str) -> Any:
         return self.values[key]

@@ -12,7 +12,12 @@ Clocks: control, PID dt and the goal/acquire/lost timeouts run on the frames' SI
 :mod:`servo`); only the stale-input watchdog is WALL time: no ``tags`` for ``stale_zero_s``
 (0.3 s) -> zero ``cmd_vel`` every 0.1 s while a goal runs or the last command was not zero
 (stamped with the last frame's stamp and seq); no ``tags`` for ``stale_timeout`` while a goal
-runs -> ABORTED.
+runs -> ABORTED, naming the input that went stale and the service that feeds it.
+
+One commander: the controller declares ``commander/<session id>`` and stamps its ``cmd_vel`` with
+that id; the sim obeys it alone. A second controller refuses to start while ``alive/controller``
+is up (:func:`another_controller`). Speed parameters are capped by the robot's description
+(``robot/info``, :class:`RobotInfo`), and a parameter change during a goal is logged with who asked.
 """
 
 from __future__ import annotations
@@ -31,10 +36,12 @@ from schemas import (
     ParamsResponse,
     Point2,
     Result,
+    RobotInfo,
+    RobotInfoRequest,
     TagDetections,
     Twist,
 )
-from services.common.bus import CallError, Node, RateLimitedLog, ServeError
+from services.common.bus import CallError, Commander, Node, RateLimitedLog, ServeError
 from services.common.protocol import ActionServer, GoalHandle
 
 from .camera import CameraModel
@@ -42,11 +49,22 @@ from .features import FeatureVector
 from .imu_buffer import ImuBuffer
 from .params import ParamError, Params
 from .servo import Servo, StepOutput
+from .stale import stale_reason
 from .validation import GoalInvalid, validate_goal
 
 log = logging.getLogger("ibvs.controller")
 
 STALE_REPEAT_S = 0.1
+
+
+def another_controller(node: Node, timeout: float = 1.0) -> bool:
+    """True when a controller's liveliness token for this robot is already up: a second one must
+    not answer goals beside it (nor command the robot)."""
+    assert node.session is not None
+    for r in node.session.liveliness().get(node.keys.alive("controller"), timeout=timeout):
+        if r.ok is not None:
+            return True
+    return False
 
 
 def _features(f: FeatureVector) -> Features:
@@ -62,6 +80,10 @@ class ControllerService:
         self._lock = threading.Lock()
         self._pending_camera: CameraInfo | None = None
         self._pending_params: Params | None = None
+        self._pending_robot: RobotInfo | None = None
+        self.robot: RobotInfo | None = None
+        self.last_imu_wall: float | None = None
+        self.commander: Commander | None = None  # declared by run(), once this is THE controller
         self.handle: GoalHandle | None = None
         self.last_header: Header | None = None
         self.last_tags_wall = time.monotonic()
@@ -75,11 +97,13 @@ class ControllerService:
         k = node.keys
         self.cmd_pub = node.publisher(k.cmd_vel, Twist)
         self.tags_sub = node.subscriber(k.tags, TagDetections, depth=256)
-        self.imu_sub = node.subscriber(k.imu, Imu, on_message=self.imu.add)
+        self.imu_sub = node.subscriber(k.imu, Imu, on_message=self._on_imu)
         self.info_sub = node.subscriber(k.camera_info, CameraInfo, on_message=self._on_camera_info)
+        self.robot_sub = node.subscriber(k.robot_info, RobotInfo, on_message=self._on_robot_info)
         # a goal wakes the loop at once (a paused lockstep sim waits for its acceptance)
         self.action = ActionServer(node, stream_feedback_period_s=self._feedback_period(params),
-                                   on_goal=self.tags_sub.wake)
+                                   on_goal=self.tags_sub.wake,
+                                   stale_timeout_s=params["stale_timeout"])
         node.serve(k.servo_params, ParamsRequest, self._on_params)
         self._info_thread = threading.Thread(target=self._fetch_camera_info, name="camera-info", daemon=True)
         self._info_thread.start()
@@ -93,33 +117,55 @@ class ControllerService:
         with self._lock:
             self._pending_camera = info
 
+    def _on_imu(self, msg: Imu) -> None:
+        self.last_imu_wall = time.monotonic()
+        self.imu.add(msg)
+
+    def _on_robot_info(self, info: RobotInfo) -> None:
+        with self._lock:
+            if info != self.robot:
+                self._pending_robot = info
+
     def _fetch_camera_info(self) -> None:
-        """Late joining: ask the ``camera/info`` queryable until intrinsics are known."""
-        while not self.node.stopped and self.servo.camera is None and self._pending_camera is None:
+        """Late joining: ask the ``camera/info`` and ``robot/info`` queryables until both are known."""
+        k = self.node.keys
+        while not self.node.stopped:
+            need_cam = self.servo.camera is None and self._pending_camera is None
+            need_robot = self.robot is None and self._pending_robot is None
+            if not need_cam and not need_robot:
+                return
             try:
-                info = self.node.call(self.node.keys.camera_info, None, CameraInfo, timeout=1.0)
+                if need_cam:
+                    self._on_camera_info(self.node.call(k.camera_info, None, CameraInfo, timeout=1.0))
+                if need_robot:
+                    self._on_robot_info(self.node.call(k.robot_info, RobotInfoRequest(), RobotInfo,
+                                                       timeout=1.0))
             except CallError:
                 self.node.wait(0.5)
-                continue
             except Exception:
-                log.exception("camera/info query failed")
+                log.exception("camera/info or robot/info query failed")
                 self.node.wait(1.0)
-                continue
-            self._on_camera_info(info)
 
     def _on_params(self, req: ParamsRequest) -> ParamsResponse:
         with self._lock:
             base = self._pending_params or self.params
         if not req.set:
             return ParamsResponse(ok=True, params=base.as_wire(), message="current parameters")
-        new = Params(base.values)
+        new = Params(base.values, ceilings=base.ceilings)
+        who = req.requester or "an unnamed client"
         try:
             changed = new.update(req.set)
         except ParamError as exc:
+            log.warning("parameters from %s rejected: %s", who, exc)
             raise ServeError(f"rejected: {exc}") from None
         with self._lock:
             self._pending_params = new
-        log.info("parameters set: %s", changed)
+        diff = {k: f"{base.values.get(k)!r} -> {v!r}" for k, v in changed.items()}
+        h = self.handle
+        if h is not None and not h.done:
+            log.warning("parameters changed DURING goal %s by %s: %s", h.goal_id, who, diff)
+        else:
+            log.info("parameters set by %s: %s", who, diff)
         return ParamsResponse(ok=True, params=new.as_wire(),
                               message=f"set {', '.join(sorted(changed))}; applied from the next frame")
 
@@ -128,6 +174,9 @@ class ControllerService:
         with self._lock:
             info, self._pending_camera = self._pending_camera, None
             params, self._pending_params = self._pending_params, None
+            robot, self._pending_robot = self._pending_robot, None
+        if robot is not None:
+            self._apply_robot(robot, params)
         if info is not None and (why := CameraModel.check(info)) is not None:
             self.bad_camera_info += 1
             self._warn.warning("ignoring camera/info (#%d): %s", self.bad_camera_info, why)
@@ -139,9 +188,26 @@ class ControllerService:
                          cam.fx, cam.fy, cam.cx, cam.cy, cam.t_body_cam)
                 self.servo.set_camera(cam)
         if params is not None:
+            if self.robot is not None:  # a set made before the description came: capped too
+                params.apply_ceilings(self.robot.model_dump())
             self.params = params
             self.servo.apply_params(params)
             self.action.stream_feedback_period_s = self._feedback_period(params)
+            self.action.stale_timeout_s = params["stale_timeout"]
+
+    def _apply_robot(self, robot: RobotInfo, pending: Params | None) -> None:
+        """The robot's description: cap the speed parameters by its limits (clamp what is above)."""
+        self.robot = robot
+        limits = robot.model_dump()
+        clamped = self.params.apply_ceilings(limits)
+        if pending is not None:
+            pending.apply_ceilings(limits)
+        log.info("robot %r: max speed %g m/s, max yaw rate %g rad/s: ceilings of %s", robot.name,
+                 robot.max_speed, robot.max_yaw_rate, ", ".join(sorted(self.params.ceilings)))
+        if clamped:
+            log.warning("parameters above the robot's limits clamped: %s",
+                        {k: f"{a:g} -> {b:g}" for k, (a, b) in clamped.items()})
+            self.servo.apply_params(self.params)
 
     def _poll_goals(self) -> None:
         h = self.handle
@@ -179,6 +245,8 @@ class ControllerService:
                       iterations=self.servo.iterations)
 
     def _publish(self, tw: Twist) -> None:
+        if self.commander is not None:
+            tw = self.commander.stamp(tw)
         try:
             self.cmd_pub.put(tw)
         except Exception:
@@ -248,13 +316,25 @@ class ControllerService:
             self.last_stale_pub = now
         h = self.handle
         if h is not None and since > self.params["stale_timeout"]:
-            msg = (f"stale input: no tags message for {since:.1f} s wall (stale_timeout "
-                   f"{self.params['stale_timeout']:g} s): is the detector running?")
+            msg = self._stale_message(now, since)
             log.warning("goal %s ABORTED: %s", h.goal_id, msg)
             stamp = self.last_header.stamp if self.last_header else 0.0
             h.finish(self._result(h, "ABORTED", msg, self.last_out, stamp))
             self.handle = None
             self.servo.stop()
+
+    def _stale_message(self, now: float, since: float) -> str:
+        """Which input went stale and which service feeds it (tokens asked once, at the abort)."""
+        imu_age = None if self.last_imu_wall is None else now - self.last_imu_wall
+        alive = {}
+        for svc in ("sim", "detector"):
+            try:
+                alive[svc] = any(r.ok is not None for r in self.node.session.liveliness().get(
+                    self.node.keys.alive(svc), timeout=0.3))
+            except Exception:  # no answer: unknown
+                alive[svc] = None
+        return stale_reason(since, imu_age, self.params["stale_timeout"], sim_alive=alive["sim"],
+                            detector_alive=alive["detector"])
 
     def _iterate(self) -> None:
         self._apply_pending()
@@ -271,6 +351,9 @@ class ControllerService:
         log.info("controller ready (rate cap %g Hz, v_max %g m/s, w_max %g rad/s, attitude compensation %s)",
                  self.params["rate"], self.params["v_max"], self.params["w_max"],
                  self.params["attitude_compensation"])
+        assert self.node.session is not None
+        self.commander = Commander(self.node.session, self.node.keys)
+        log.info("commander id %s (the robot obeys this controller's cmd_vel only)", self.commander.id)
         self.node.ready()
         while not self.node.stopped:
             try:

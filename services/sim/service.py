@@ -1,9 +1,11 @@
 """The bus around :class:`~services.sim.simulator.Simulator`: realtime and lockstep loops.
 
-Publishes ``camera/image`` (DROP), ``camera/info`` (at start and every second, also served),
-``imu`` (>= 100 Hz plus one at every frame's exact stamp), ``state`` (>= 50 Hz); subscribes
-``cmd_vel``; serves ``sim/world`` and ``sim/reset``. For each frame the imu and state at its stamp
-are published BEFORE the image, so a consumer of the image already has the attitude.
+Publishes ``camera/image`` (DROP), ``camera/info`` and ``robot/info`` (at start and every second,
+also served), ``imu`` (>= 100 Hz plus one at every frame's exact stamp), ``state`` (>= 50 Hz);
+subscribes ``cmd_vel`` from ONE commander (:mod:`services.sim.commander`: every other source is
+counted as ``foreign`` and logged, never applied); serves ``sim/world`` and ``sim/reset``. For
+each frame the imu and state at its stamp are published BEFORE the image, so a consumer of the
+image already has the attitude.
 
 - realtime: paced to the wall clock. A frame that would be more than one period late is dropped
   (not rendered). Commands apply as they arrive; camera-to-command latency (wall time from
@@ -34,13 +36,16 @@ from schemas import (
     ResetRequest,
     ResetResponse,
     ResumeRequest,
+    RobotInfo,
+    RobotInfoRequest,
     State,
     Twist,
     WorldInfo,
     WorldRequest,
 )
 from services.common.bus import Node, RateLimitedLog, ServeError
-from services.sim.simulator import Frame, Simulator, check_command, check_pose
+from services.sim.commander import CommanderLock
+from services.sim.simulator import ROBOT_INFO, Frame, Simulator, check_command, check_pose
 
 log = logging.getLogger("ibvs.sim")
 
@@ -68,6 +73,7 @@ class LoopStats:
     rejected: int = 0  # decoded but beyond the limits
     stale: int = 0  # answered an older frame (or a previous episode)
     malformed: int = 0  # undecodable cmd_vel (counted by the bus layer)
+    foreign: int = 0  # from a source that is not the commander: never applied
     resets: int = 0
     latency_s: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=4000))
 
@@ -143,6 +149,15 @@ class Inbox:
                 self._cv.wait(timeout)
 
 
+@dataclass
+class _Wait:
+    """What the lockstep loop got while waiting for the answer to frame k."""
+
+    answer: Twist | None = None  # the commander's command for frame k
+    newest: Twist | None = None  # its newest command for another frame of this episode
+    restarted: bool = False  # a reset or a resume published a new first frame: wait again
+
+
 class SimService:
     """Wires a Simulator to a Node. ``run()`` blocks until the node stops (or ``max_frames``)."""
 
@@ -159,11 +174,15 @@ class SimService:
         # for a socket write per sample; they still leave before the frame that follows them
         self.pub_imu = node.publisher(k.imu, Imu, express=False)
         self.pub_state = node.publisher(k.state, State, express=False)
+        self.pub_robot = node.publisher(k.robot_info, RobotInfo)
         self.sub_cmd = node.subscriber(k.cmd_vel, Twist, on_message=self.inbox.on_command)
+        self.commander = CommanderLock()
+        node.liveliness_subscriber(k.commander(), self.commander.on_token)
         self._world = sim.world_info()
         self._info = sim.camera_info()
         node.serve(k.sim_world, WorldRequest, self._serve_world)
         node.serve(k.camera_info, CameraInfoRequest, self._serve_info)
+        node.serve(k.robot_info, RobotInfoRequest, lambda _r: ROBOT_INFO)
         node.serve(k.sim_reset, ResetRequest, self._serve_reset)
         node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
         self._held: Frame | None = None  # the first frame of a paused episode, until sim/resume
@@ -172,6 +191,7 @@ class SimService:
         self._last_answered = -1  # highest frame seq that got its command
         self._miss_log = RateLimitedLog(log, 5.0)
         self._reject_log = RateLimitedLog(log, 2.0)
+        self._foreign_log = RateLimitedLog(log, 2.0)
         self._register_counters()
         self._next_info = 0.0
         self._next_stats = time.monotonic() + cfg.stats_period_s
@@ -185,7 +205,7 @@ class SimService:
             return
         s = self.stats
         for name in ("frames_published", "frames_dropped", "misses", "answered", "commands", "rejected",
-                     "stale", "resets"):
+                     "stale", "resets", "foreign"):
             counters[name] = (lambda n=name: getattr(s, n))
         counters["sim_time_s"] = lambda: self.sim.time
         counters["episode"] = lambda: self.sim.episode
@@ -257,6 +277,7 @@ class SimService:
         if now >= self._next_info:
             self._next_info = now + self.cfg.info_period_s
             self.pub_info.put(self.sim.camera_info())
+            self.pub_robot.put(ROBOT_INFO)
         if now >= self._next_stats:
             self._next_stats = now + self.cfg.stats_period_s
             self.log_stats(now)
@@ -270,12 +291,27 @@ class SimService:
         lat = s.latency_summary_ms()
         lat_txt = "n/a" if lat is None else f"{lat[0]:.1f}/{lat[1]:.1f}/{lat[2]:.1f} ms"
         log.info("stats: t=%.2f s frames=%d (%.1f/s wall) dropped=%d misses=%d cmds=%d rejected=%d "
-                 "stale=%d malformed=%d resets=%d latency p50/p95/max=%s watchdog=%s",
+                 "stale=%d malformed=%d foreign=%d resets=%d latency p50/p95/max=%s watchdog=%s",
                  self.sim.time, s.frames_published, fps, s.frames_dropped, s.misses, s.commands,
-                 s.rejected, s.stale, s.malformed, s.resets, lat_txt,
+                 s.rejected, s.stale, s.malformed, s.foreign, s.resets, lat_txt,
                  "HOVER" if self.sim.watchdog_active else "ok")
 
     # -- commands and resets (main thread) --------------------------------------------------------
+    def _take_commands(self) -> list[tuple[float, Twist]]:
+        """The queued commands of the commander; every other source's are counted and dropped."""
+        out = []
+        for wall, cmd in self.inbox.take_commands():
+            if self.commander.allows(cmd):
+                out.append((wall, cmd))
+                continue
+            self.stats.foreign += 1
+            self._foreign_log.warning(
+                "cmd_vel seq %d from %r rejected: the robot obeys commander %s only (%d rejected)",
+                cmd.header.seq, cmd.commander or "an unidentified sender",
+                self.commander.current or "(none: no controller holds a commander token)",
+                self.stats.foreign)
+        return out
+
     def _accept(self, cmd: Twist) -> bool:
         why = check_command(cmd)
         if why is not None:
@@ -345,81 +381,106 @@ class SimService:
         return self.node.stopped or (mf is not None and self.stats.frames_published >= mf)
 
     def _run_lockstep(self) -> None:
-        sim = self.sim
+        """Frame k is out: wait for its answer, apply it (or the newest, a miss), step to k+1."""
         while not self._done():
-            k = sim.frame_seq
-            deadline = time.monotonic() + self.cfg.lockstep_timeout_s
-            answer: Twist | None = None
-            newest: Twist | None = None  # e.g. the controller's zeros when its input went stale
-            reset_done = False
-            while answer is None and not self.node.stopped:
-                pending = self.inbox.take_reset()
-                if pending is not None:
-                    if pending.request.paused and self._held is None:
-                        self._drain(k, deadline)
-                    self._apply_reset(pending)
-                    if pending.response is not None and pending.response.ok:
-                        reset_done = True
-                        break
-                if self._held is not None:  # paused: the clock stands still, nothing is a miss
-                    done = self.inbox.take_resume()
-                    if done is None:
-                        self.inbox.take_commands()
-                        self._periodic()
-                        self.inbox.wait(0.25)
-                        continue
-                    fr, self._held = self._held, None
-                    self._publish_frame(fr)
-                    done.set()
-                    reset_done = True
-                    break
-                for wall, cmd in self.inbox.take_commands():
-                    seq = cmd.header.seq
-                    if seq == k:
-                        self._note_latency(wall, seq)
-                        answer = cmd  # the first answer to frame k counts
-                        break
-                    if seq >= self._episode_first_seq:
-                        newest = cmd
-                    self.stats.stale += 1
-                if answer is not None:
-                    break
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self._periodic()
-                self.inbox.wait(min(left, 0.25))
+            got = self._await_answer(self.sim.frame_seq)
             if self.node.stopped:
                 break
-            if reset_done:
+            if got.restarted:
                 continue  # the reset published the episode's first frame: wait for its answer
-            if answer is None:
-                self.stats.misses += 1
-                self._miss_log.warning("lockstep: no cmd_vel for frame %d within %.1f s: going on with "
-                                       "the newest command received (%d misses)", k,
-                                       self.cfg.lockstep_timeout_s, self.stats.misses)
-                if newest is not None and self._accept(newest):
-                    self.stats.commands += 1
-            else:
-                self._last_answered = k
-                if self._accept(answer):
-                    self.stats.commands += 1
-            sim.advance(sim.next_frame_step(), self._emit)
-            self._publish_frame(sim.frame())
+            self._apply_answer(self.sim.frame_seq, got)
+            self._step_and_publish()
+
+    def _await_answer(self, k: int) -> _Wait:
+        """Until the commander's cmd_vel for frame k, a reset/resume, or the lockstep timeout."""
+        deadline = time.monotonic() + self.cfg.lockstep_timeout_s
+        got = _Wait()
+        while not self.node.stopped:
+            if self._lockstep_reset(k, deadline):
+                got.restarted = True
+                return got
+            if self._held is not None:  # paused: the clock stands still, nothing is a miss
+                if self._lockstep_resume():
+                    got.restarted = True
+                    return got
+                continue
+            if self._scan_commands(k, got):
+                return got
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return got
             self._periodic()
+            self.inbox.wait(min(left, 0.25))
+        return got
+
+    def _lockstep_reset(self, k: int, deadline: float) -> bool:
+        """Apply a queued reset; True when it started a new episode."""
+        pending = self.inbox.take_reset()
+        if pending is None:
+            return False
+        if pending.request.paused and self._held is None:
+            self._drain(k, deadline)
+        self._apply_reset(pending)
+        return pending.response is not None and pending.response.ok
+
+    def _lockstep_resume(self) -> bool:
+        """Paused: publish the held frame on sim/resume (True), else idle a little (False)."""
+        done = self.inbox.take_resume()
+        if done is None:
+            self.inbox.take_commands()
+            self._periodic()
+            self.inbox.wait(0.25)
+            return False
+        fr, self._held = self._held, None
+        self._publish_frame(fr)
+        done.set()
+        return True
+
+    def _scan_commands(self, k: int, got: _Wait) -> bool:
+        """Look through the queued commands for frame k's answer (the first one counts); True
+        when found. Others of this episode are kept as the newest (a miss goes on with it)."""
+        for wall, cmd in self._take_commands():
+            seq = cmd.header.seq
+            if seq == k:
+                self._note_latency(wall, seq)
+                got.answer = cmd
+                return True
+            if seq >= self._episode_first_seq:
+                got.newest = cmd  # e.g. the controller's zeros when its input went stale
+            self.stats.stale += 1
+        return False
+
+    def _apply_answer(self, k: int, got: _Wait) -> None:
+        if got.answer is None:
+            self.stats.misses += 1
+            self._miss_log.warning("lockstep: no cmd_vel for frame %d within %.1f s: going on with "
+                                   "the newest command received (%d misses)", k,
+                                   self.cfg.lockstep_timeout_s, self.stats.misses)
+            if got.newest is not None and self._accept(got.newest):
+                self.stats.commands += 1
+            return
+        self._last_answered = k
+        if self._accept(got.answer):
+            self.stats.commands += 1
+
+    def _step_and_publish(self) -> None:
+        sim = self.sim
+        sim.advance(sim.next_frame_step(), self._emit)
+        self._publish_frame(sim.frame())
+        self._periodic()
 
     def _drain(self, k: int, deadline: float) -> None:
         """Before a paused reset: let the answer to frame k come back (or the lockstep timeout
         pass), so that no frame of the old episode is still in the detector or controller when
         the client sends its goal (the goal must meet the new episode's first frame)."""
         while not self.node.stopped and time.monotonic() < deadline:
-            if any(cmd.header.seq == k for _, cmd in self.inbox.take_commands()):
+            if any(cmd.header.seq == k for _, cmd in self._take_commands()):
                 return
             self.inbox.wait(min(0.05, max(0.0, deadline - time.monotonic())))
 
     def _take_realtime_commands(self, answered: set[int]) -> None:
         """Apply every queued command as it came (realtime), noting which frames got answered."""
-        for wall, cmd in self.inbox.take_commands():
+        for wall, cmd in self._take_commands():
             seq = cmd.header.seq
             if seq < self._episode_first_seq:
                 self.stats.stale += 1

@@ -26,7 +26,19 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from schemas import CameraInfo, Header, Image, Imu, Pose, Quaternion, State, Twist, Vector3, WorldInfo
+from schemas import (
+    CameraInfo,
+    Header,
+    Image,
+    Imu,
+    Pose,
+    Quaternion,
+    RobotInfo,
+    State,
+    Twist,
+    Vector3,
+    WorldInfo,
+)
 from services.sim.camera import CameraConfig, CameraModel, mat_to_quat_xyzw
 from services.sim.control import GRAVITY, Controller, ControllerGains
 from services.sim.disturbances import Disturbances, Gusts, add_noise
@@ -43,9 +55,12 @@ from services.sim.world import World, load_world
 
 log = logging.getLogger("ibvs.sim")
 
-# Command limits: anything beyond is rejected (hector's yaw-rate limit is 3.14 rad/s).
-MAX_SPEED = 5.0  # m/s, norm of the linear command
-MAX_YAW_RATE = 3.14  # rad/s
+# The robot's description: what the platform can do safely, stated once. Served on robot/info
+# (RobotInfo) for the controller, which caps its speed parameters by it; commands beyond it are
+# rejected here. 2 m/s is twice the fastest profile (1 m/s); 3.14 rad/s is hector's yaw-rate limit.
+ROBOT_INFO = RobotInfo(name="sim-quadrotor (hector-like, 1.5 kg)", max_speed=2.0, max_yaw_rate=3.14)
+MAX_SPEED = ROBOT_INFO.max_speed  # m/s, norm of the linear command
+MAX_YAW_RATE = ROBOT_INFO.max_yaw_rate  # rad/s
 WATCHDOG_S = 0.5  # sim seconds without a valid command -> hover
 # Reset bounds: the body must be above ground and over the 120 m ground plane.
 RESET_Z_MIN = 0.05

@@ -27,7 +27,7 @@ from schemas import (
     WorldRequest,
     encode,
 )
-from services.common.bus import CallError
+from services.common.bus import CallError, Commander
 
 SMALL = ("--width", "160", "--height", "120")
 
@@ -118,24 +118,25 @@ def test_watchdog_and_bad_commands_in_realtime(spawn, node):
     states = Recorder(node, node.keys.state, State)
     frames = Recorder(node, node.keys.camera_image, Image)
     pub = node.publisher(node.keys.cmd_vel, Twist)
+    cmdr = Commander(node.session, node.keys)  # the sim obeys one commander: this test
     last = frames.wait(lambda m: True)
     # bad input first: garbage, NaN, wrong field type, beyond the limits: none may move the robot
     raw = node.session.declare_publisher(node.keys.cmd_vel)
     raw.put(b"\x00garbage")
-    good = encode(twist(last.header.seq))
+    good = encode(cmdr.stamp(twist(last.header.seq)))
     d = msgpack.unpackb(good)
     d["linear"]["x"] = float("nan")
     raw.put(msgpack.packb(d))
     d["linear"]["x"] = "fast"
     raw.put(msgpack.packb(d))
-    pub.put(twist(last.header.seq, vx=10.0))
-    pub.put(twist(last.header.seq, wz=4.0))
+    pub.put(cmdr.stamp(twist(last.header.seq, vx=10.0)))
+    pub.put(cmdr.stamp(twist(last.header.seq, wz=4.0)))
     time.sleep(0.4)
     vmax = max(abs(s.linear_velocity.x) for s in states.snapshot())
     assert vmax < 1e-6
     # a valid command moves it; then silence: after 0.5 s sim time the watchdog makes it hover
     f = frames.wait(lambda m: True)
-    pub.put(twist(f.header.seq, vx=0.4))
+    pub.put(cmdr.stamp(twist(f.header.seq, vx=0.4)))
     states.wait(lambda s: s.linear_velocity.x > 0.2, timeout=5)
     t_moving = states.snapshot()[-1].header.stamp
     states.wait(lambda s: s.header.stamp > t_moving + 2.5 and abs(s.linear_velocity.x) < 0.02, timeout=10)
@@ -159,6 +160,7 @@ def fly_lockstep(spawn, node, n_frames: int) -> tuple[State, Image]:
     states = Recorder(node, node.keys.state, State)
     frames = node.subscriber(node.keys.camera_image, Image, depth=256)
     pub = node.publisher(node.keys.cmd_vel, Twist)
+    cmdr = Commander(node.session, node.keys)
     # frame 0 may have been published before we subscribed: a reset gives a first frame we see
     r = node.call(node.keys.sim_reset, ResetRequest(x=-0.2, y=0.2, z=1.4, yaw=math.radians(10)),
                   ResetResponse)
@@ -171,8 +173,8 @@ def fly_lockstep(spawn, node, n_frames: int) -> tuple[State, Image]:
         if img.header.stamp < r.stamp:
             continue  # from before the reset
         k = answered
-        pub.put(twist(img.header.seq, img.header.stamp, vx=0.3 * math.sin(0.2 * k), vy=0.15,
-                      vz=0.1 * math.cos(0.1 * k), wz=0.2 * math.sin(0.05 * k)))
+        pub.put(cmdr.stamp(twist(img.header.seq, img.header.stamp, vx=0.3 * math.sin(0.2 * k), vy=0.15,
+                                 vz=0.1 * math.cos(0.1 * k), wz=0.2 * math.sin(0.05 * k))))
         answered += 1
     last = frames.recv(timeout=20)
     assert last is not None

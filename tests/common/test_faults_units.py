@@ -1,0 +1,148 @@
+"""Issue 18 faults, the parts that need no bus: string bounds, tag id ranges, parameter ceilings,
+stale-input naming, the commander lock, wall-timeout checks."""
+
+from __future__ import annotations
+
+import math
+import types
+import typing
+
+import msgpack
+import pytest
+from annotated_types import MaxLen
+from pydantic import BaseModel
+
+from schemas import (
+    ALL_MESSAGES,
+    TEXT_MAX,
+    DecodeError,
+    ErrorReply,
+    Goal,
+    Header,
+    Pose,
+    Result,
+    Twist,
+    Vector3,
+    clip,
+    decode,
+)
+from services.common.protocol import MAX_WALL_TIMEOUT_S, check_wall_timeout
+from services.controller.camera import CameraModel
+from services.controller.params import ParamError, Params
+from services.controller.plant import camera_info
+from services.controller.stale import stale_reason
+from services.controller.validation import GoalInvalid, validate_goal
+from services.sim.commander import CommanderLock
+from services.sim.simulator import ROBOT_INFO
+
+CAM = CameraModel.from_info(camera_info())
+P = Params.load(profile="default", environ={})
+ROBOT = ROBOT_INFO.model_dump()
+
+
+def _unbounded_strings(model: type[BaseModel], path: str = "") -> list[str]:
+    """Dotted paths of str fields (also inside lists, dicts, unions) without a max_length."""
+    out: list[str] = []
+
+    def walk(tp: object, meta: list, where: str) -> None:
+        origin = typing.get_origin(tp)
+        if origin is typing.Annotated:
+            base, *extra = typing.get_args(tp)
+            walk(base, meta + [m for x in extra for m in getattr(x, "metadata", [x])], where)
+        elif tp is str:
+            if not any(isinstance(m, MaxLen) for m in meta):
+                out.append(where)
+        elif isinstance(tp, type) and issubclass(tp, BaseModel):
+            if tp not in seen:
+                seen.add(tp)
+                out.extend(_unbounded_strings(tp, where + "."))
+        elif origin in (list, tuple, dict, typing.Union, types.UnionType) or origin is not None:
+            for a in typing.get_args(tp):
+                walk(a, [], where + "[]")
+
+    seen: set = set()
+    for name, f in model.model_fields.items():
+        walk(f.annotation, list(f.metadata), path + name)
+    return out
+
+
+def test_every_string_on_the_wire_is_bounded():
+    bad = {m.__name__: _unbounded_strings(m) for m in ALL_MESSAGES}
+    assert {k: v for k, v in bad.items() if v} == {}
+
+
+def test_a_5mb_family_is_refused_with_a_short_reason():
+    payload = msgpack.packb({"tag_id": 0, "tag_family": "x" * 5_000_000,
+                             "pose": {"position": {"z": 1.0}}})
+    with pytest.raises(DecodeError) as exc:
+        decode(payload, Goal)
+    assert "tag_family" in str(exc.value) and len(str(exc.value)) < 1000
+
+
+def test_clip_cuts_and_says_so():
+    assert clip("abc") == "abc"
+    c = clip("y" * 5_000_000)
+    assert len(c) == TEXT_MAX and c.endswith("chars cut)")
+    ErrorReply(reason=c)
+    Result(goal_id="g", status="REJECTED", message=c)  # a clipped reason fits every message
+
+
+@pytest.mark.parametrize("tag_id,family,rng", [(2**40, "36h11", "0-586"), (2**63, "36h11", "0-586"),
+                                               (587, "36h11", "0-586"), (30, "16h5", "0-29"),
+                                               (-1, "36h11", "0-586")])
+def test_tag_ids_outside_the_family_are_rejected_with_the_range(tag_id, family, rng):
+    g = Goal(tag_id=tag_id, tag_family=family, pose=Pose(position=Vector3(z=1.0)))
+    with pytest.raises(GoalInvalid, match=rng):
+        validate_goal(g, P, CAM)
+    validate_goal(Goal(tag_id=586, pose=Pose(position=Vector3(z=1.0))), P, CAM)
+
+
+def test_speed_parameters_have_the_robots_ceiling():
+    p = Params.load(profile="default", environ={})
+    p.update({"v_max": 10.0})  # the spec alone lets this through
+    clamped = p.apply_ceilings(ROBOT)
+    assert clamped == {"v_max": (10.0, ROBOT["max_speed"])} and p["v_max"] == ROBOT["max_speed"]
+    for key, value in (("v_max", 10.0), ("search/speed", 2.5), ("w_max", 4.0)):
+        with pytest.raises(ParamError, match="exceeds the robot's limit"):
+            p.update({key: value})
+    assert p.update({"v_max": 1.0}) == {"v_max": 1.0}
+    # a copy made for a runtime set keeps the ceilings
+    with pytest.raises(ParamError, match="robot/info"):
+        Params(p.values, ceilings=p.ceilings).update({"v_max": 2.5})
+    # the fast profile (1 m/s) fits the sim's robot
+    assert Params.load(profile="fast", environ={}).apply_ceilings(ROBOT) == {}
+
+
+def test_stale_input_names_the_input_and_its_service():
+    sim_dead = stale_reason(5.0, 5.1, 5.0)
+    assert "imu" in sim_dead and "camera/image" in sim_dead and "is the sim running" in sim_dead
+    assert "is the sim running" in stale_reason(5.0, None, 5.0)
+    assert "alive/sim" in stale_reason(5.0, 0.1, 5.0, sim_alive=False)
+    det_dead = stale_reason(5.0, 0.05, 5.0)
+    assert "tags" in det_dead and "is the detector running" in det_dead and "sim running" not in det_dead
+
+
+def twist(commander: str) -> Twist:
+    return Twist(header=Header(stamp=0.0, seq=1), linear=Vector3(x=0.9), commander=commander)
+
+
+def test_commander_lock_obeys_the_oldest_live_token_only():
+    lock = CommanderLock()
+    assert not lock.allows(twist("")) and not lock.allows(twist("a"))  # nobody commands yet
+    lock.on_token("ibvs/uav/commander/a", True)
+    lock.on_token("ibvs/uav/commander/b", True)
+    assert lock.current == "a"
+    assert lock.allows(twist("a")) and not lock.allows(twist("b")) and not lock.allows(twist(""))
+    lock.on_token("ibvs/uav/commander/a", False)
+    assert lock.current == "b" and lock.allows(twist("b")) and not lock.allows(twist("a"))
+    lock.on_token("ibvs/uav/commander/b", False)
+    assert lock.current is None and not lock.allows(twist("b"))
+
+
+def test_wall_timeouts_no_clock_can_wait_are_refused():
+    g = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)), timeout_s=1e10)
+    assert check_wall_timeout(None, g) == MAX_WALL_TIMEOUT_S  # capped, never an OverflowError
+    for bad in (1e10, math.inf, math.nan, 0.0, -1.0):
+        with pytest.raises(ValueError):
+            check_wall_timeout(bad, g)
+    assert check_wall_timeout(30.0, g) == 30.0
