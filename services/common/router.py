@@ -1,10 +1,19 @@
-"""An in-process zenoh router (no zenohd binary exists on these machines)."""
+"""An in-process zenoh router (no zenohd binary exists on these machines).
+
+Plain (``ibvs router``): one loopback listener, no authentication, the single-host default.
+With a role (``ibvs router --role onboard|ground --secrets DIR``, see
+:mod:`services.common.security` and docs/deploy.md) the router also carries the host-to-host link
+over TLS: the onboard one listens on it, the ground one connects to it (retrying forever, so that
+a cut link or a restarted onboard router heals by itself), both checking user/password and
+applying the access-control list.
+"""
 
 from __future__ import annotations
 
 import json
 import logging
 import threading
+from pathlib import Path
 
 import zenoh
 
@@ -22,25 +31,59 @@ def listening_locators(session: zenoh.Session) -> list[str]:
     return []
 
 
-def open_router(endpoint: str) -> tuple[zenoh.Session, list[str]]:
-    """Open a router session listening on ``endpoint`` and return it with its locators. Shared
-    memory follows ``IBVS_SHM`` as in the clients (a frame only travels by shared memory when
-    every hop, the router included, has it on)."""
+def router_config(endpoint: str, *, role: str | None = None, secrets: str | Path | None = None,
+                  link: str | None = None) -> zenoh.Config:
+    """The router's config: ``endpoint`` (the local listener) and, with ``role``, the link
+    (``onboard``: a TLS listen endpoint; ``ground``: the onboard TLS endpoint to connect to).
+    Shared memory follows ``IBVS_SHM`` as in the clients (a frame only travels by shared memory
+    when every hop, the router included, has it on)."""
     shm = BusSettings.from_env().shm
-    cfg = make_config(BusSettings(endpoint=endpoint, shm=shm), mode="router", listen=[endpoint])
-    session = zenoh.open(cfg)
+    listen: list[str] = [endpoint]
+    if role is None:
+        return make_config(BusSettings(endpoint=endpoint, shm=shm), mode="router", listen=listen)
+    from services.common.security import HostSecrets, SecurityError
+
+    if secrets is None:
+        raise SecurityError(f"--role {role} needs --secrets DIR/{role} (made by `ibvs certs`)")
+    host = HostSecrets.load(role, secrets)
+    if link is None or not link.startswith("tls/"):
+        raise SecurityError(f"--role {role} needs --link tls/HOST:PORT (the host-to-host link is TLS)")
+    if role == "onboard":
+        listen.append(link)
+    cfg = make_config(BusSettings(endpoint=endpoint, shm=shm), mode="router", listen=listen)
+    for key, value in host.router_overrides().items():
+        cfg.insert_json5(key, json.dumps(value))
+    if role == "ground":
+        from services.common.security import LINK_RETRY
+
+        cfg.insert_json5("connect/endpoints", json.dumps([link]))
+        cfg.insert_json5("connect/timeout_ms", "-1")  # start even when the link is down
+        cfg.insert_json5("connect/exit_on_failure", "false")
+        cfg.insert_json5("connect/retry", json.dumps(LINK_RETRY))
+    return cfg
+
+
+def open_router(endpoint: str, *, role: str | None = None, secrets: str | Path | None = None,
+                link: str | None = None) -> tuple[zenoh.Session, list[str]]:
+    """Open a router session listening on ``endpoint`` (plus the link, see :func:`router_config`)
+    and return it with its locators, the local listener's first."""
+    session = zenoh.open(router_config(endpoint, role=role, secrets=secrets, link=link))
     locators = listening_locators(session) or [endpoint]
+    proto = endpoint.split("/", 1)[0] + "/"
+    locators.sort(key=lambda loc: not loc.startswith(proto))  # stable: the local kind first
     return session, locators
 
 
-def run_router(endpoint: str, stop: threading.Event) -> None:
+def run_router(endpoint: str, stop: threading.Event, *, role: str | None = None,
+               secrets: str | Path | None = None, link: str | None = None) -> None:
     """Serve until ``stop`` is set. Prints ``listening on <locator>`` once ready (stdout, one
-    line per locator, flushed) so that a parent process can read the real port."""
-    session, locators = open_router(endpoint)
+    line per locator, the local listener first, flushed) so that a parent can read the real port."""
+    session, locators = open_router(endpoint, role=role, secrets=secrets, link=link)
     try:
         for loc in locators:
             print(f"listening on {loc}", flush=True)  # noqa: T201 - the contract with callers
-        log.info("zenoh router up on %s", ", ".join(locators))
+        where = f" ({role}, link {link})" if role else ""
+        log.info("zenoh router up on %s%s", ", ".join(locators), where)
         while not stop.wait(0.5):
             pass
     finally:

@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "state": "services.task_cli.cmd_sim_tools:state_command",
     "world": "services.task_cli.cmd_sim_tools:world_command",
     "up": "services.task_cli.cmd_up:command",
+    "certs": "services.task_cli.cmd_certs:command",
     "demo": "services.task_cli.cmd_demo:command",
     "record": "services.task_cli.cmd_record:record_command",
     "export": "services.task_cli.cmd_record:export_command",

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import threading
+from pathlib import Path
 
 import click
 
@@ -14,16 +15,26 @@ from services.common.logs import setup_logging
 @click.command("router")
 @click.option("--endpoint", envvar=ENV_ENDPOINT, default=DEFAULT_ENDPOINT, show_default=True,
               help="Listen endpoint; port 0 picks a free port (the real one is printed).")
+@click.option("--role", type=click.Choice(["onboard", "ground"]), default=None,
+              help="Split deployment (docs/deploy.md): onboard listens for the ground on --link, "
+                   "ground connects to it; both authenticate and apply the access-control list.")
+@click.option("--secrets", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="This host's folder made by `ibvs certs` (DIR/onboard or DIR/ground).")
+@click.option("--link", default=None, metavar="tls/HOST:PORT",
+              help="The host-to-host TLS endpoint (onboard: listen on it; ground: connect to it).")
 @click.option("--log-level", envvar="IBVS_LOG_LEVEL", default="INFO", show_default=True)
-def command(endpoint: str, log_level: str) -> None:
+def command(endpoint: str, role: str | None, secrets: Path | None, link: str | None, log_level: str) -> None:
     """Run a zenoh router; prints 'listening on <locator>' once ready."""
     setup_logging(log_level, "router")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     from services.common.router import run_router
+    from services.common.security import SecurityError
 
     try:
-        run_router(endpoint, stop)
+        run_router(endpoint, stop, role=role, secrets=secrets, link=link)
+    except SecurityError as exc:
+        raise click.UsageError(str(exc)) from None
     except Exception as exc:
         raise click.ClickException(f"router on {endpoint}: {exc}") from None

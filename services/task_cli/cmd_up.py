@@ -31,10 +31,33 @@ from services.task_cli.stack import Stack, StackConfig, StackError
 @click.option("--log-dir", type=click.Path(file_okay=False, path_type=Path),
               help="Keep each service's log here (default: a temporary folder).")
 @click.option("--log-level", default="INFO", show_default=True)
+@click.option("--role", type=click.Choice(["onboard", "ground"]), default=None,
+              help="Split deployment (docs/deploy.md). onboard: router + services, the router also "
+                   "listening for the ground on --link (TLS); ground: a router only, connected to the "
+                   "onboard --link, for the operator's tools. Both authenticate and apply the ACL.")
+@click.option("--secrets", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="This host's folder made by `ibvs certs` (OUT/onboard or OUT/ground).")
+@click.option("--link", metavar="tls/HOST:PORT", default=None,
+              help="The host-to-host TLS endpoint [default: tls/127.0.0.1:7448].")
+@click.option("--join", "join", metavar="ENDPOINT", default=None,
+              help="Start no router: the services join the router at ENDPOINT.")
+@click.option("--robots", type=click.IntRange(1, 64), default=1, show_default=True,
+              help="A fleet on one router: robots <robot>0..<robot>N-1, each its own services, "
+                   "namespace ibvs/<robot>N and tag (id N).")
+@click.option("--zenoh-config", "zenoh_config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="Client config of the services (credentials), e.g. with --join.")
 def command(mode: str, world: Path | None, params: Path | None, profile: str | None, start: str | None,
-            robot: str, endpoint: str, log_dir: Path | None, log_level: str) -> None:
+            robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
+            secrets: Path | None, link: str | None, join: str | None, robots: int,
+            zenoh_config: Path | None) -> None:
     """Start router + sim + detector + controller; Ctrl-C or SIGTERM stops them all."""
     setup_logging(log_level, "up")
+    if role is not None and secrets is None:
+        raise click.UsageError(f"--role {role} needs --secrets DIR/{role} (make them with `ibvs certs`)")
+    if role == "ground" and join is not None:
+        raise click.UsageError("--role ground runs a router only: --join makes no sense with it")
+    if role is not None and join is None:
+        link = link or "tls/127.0.0.1:7448"
     if start is not None:
         from services.task_cli.cmd_sim_tools import parse_pose4
 
@@ -42,14 +65,15 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    stack = Stack(StackConfig(endpoint=endpoint, robot=robot, mode=mode, world=world, params=params,
-                              profile=profile, start=start, log_dir=log_dir, log_level=log_level))
+    stack = Stack(StackConfig(endpoint=join or endpoint, robot=robot, mode=mode, world=world, params=params,
+                              profile=profile, start=start, log_dir=log_dir, log_level=log_level,
+                              role=role, secrets=secrets, link=link, start_router=join is None,
+                              robots=robots, zenoh_config=zenoh_config))
     code = 0
     try:
         stack.start()
         stack.wait_ready()
-        click.echo(f"ready: router on {stack.endpoint}; sim ({mode}), detector, controller alive "
-                   f"(robot {robot}); logs in {stack.log_dir}. Ctrl-C stops all.")
+        click.echo(ready_line(stack, mode))
         sys.stdout.flush()
         while not stop.wait(0.2):
             dead = stack.dead()
@@ -66,3 +90,15 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
         if log_dir is None and code == 0:
             stack.close()
     sys.exit(code)
+
+
+def ready_line(stack: Stack, mode: str) -> str:
+    c = stack.config
+    router = f"router on {stack.endpoint}" if c.start_router else f"joined {stack.endpoint}"
+    if c.role is not None and c.start_router:
+        router += f" ({c.role}, link {c.link}: " + ("listening" if c.role == "onboard" else "dialing") + ")"
+    if not stack.service_names:
+        return f"ready: {router}; tools attach here. logs in {stack.log_dir}. Ctrl-C stops it."
+    robots = ", ".join(stack.robot_names)
+    return (f"ready: {router}; sim ({mode}), detector, controller alive (robot{'s' if c.robots > 1 else ''} "
+            f"{robots}); logs in {stack.log_dir}. Ctrl-C stops all.")

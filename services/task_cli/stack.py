@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from schemas import Keys
 from services.common.bus import DEFAULT_ENDPOINT, BusSettings, Node, wait_for_liveliness
 
 log = logging.getLogger("ibvs.stack")
@@ -57,6 +58,12 @@ class StackConfig:
     log_dir: Path | None = None
     log_level: str = "INFO"
     env: dict[str, str] = field(default_factory=dict)
+    # -- split deployment and fleets (docs/deploy.md) --
+    role: str | None = None  # "onboard" | "ground": the router also carries the TLS link
+    secrets: Path | None = None  # this host's folder made by `ibvs certs` (DIR/onboard, DIR/ground)
+    link: str | None = None  # onboard: TLS endpoint to listen on; ground: the onboard one to dial
+    robots: int = 1  # N > 1: robots <robot>0..<robot>N-1, each its own services, tag and namespace
+    zenoh_config: Path | None = None  # client config (credentials) of the services and the stack
 
 
 @dataclass
@@ -94,13 +101,46 @@ class Stack:
 
     @property
     def settings(self) -> BusSettings:
-        return BusSettings(robot=self.config.robot, endpoint=self.endpoint)
+        return self.settings_for(self.robot_names[0])
+
+    def settings_for(self, robot: str) -> BusSettings:
+        return BusSettings(robot=robot, endpoint=self.endpoint, config_file=self.client_config)
+
+    @property
+    def robot_names(self) -> list[str]:
+        """``[robot]``, or ``robot0 .. robotN-1`` for a fleet."""
+        n, r = self.config.robots, self.config.robot
+        if n < 1:
+            raise StackError(f"robots: expected at least 1, got {n}")
+        return [r] if n == 1 else [f"{r}{i}" for i in range(n)]
+
+    @property
+    def client_config(self) -> Path | None:
+        """The services' zenoh client config: the onboard credentials for role onboard."""
+        c = self.config
+        if c.zenoh_config is not None:
+            return Path(c.zenoh_config)
+        if c.role == "onboard" and c.secrets is not None:
+            from services.common.security import HostSecrets
+
+            return HostSecrets(c.role, Path(c.secrets).resolve()).client_file("onboard")
+        return None
+
+    @property
+    def service_names(self) -> list[str]:
+        """Services to run (none on the ground: its tools attach to the router)."""
+        return [] if self.config.role == "ground" else list(self.config.services)
+
+    def child_name(self, service: str, robot: str) -> str:
+        return service if self.config.robots == 1 else f"{service}.{robot}"
 
     # -- start -----------------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str]) -> Child:
+    def _spawn(self, name: str, args: list[str], robot: str | None = None) -> Child:
         log_path = self.log_dir / f"{name}.log"
-        env = {**os.environ, "IBVS_ENDPOINT": self.endpoint, "IBVS_ROBOT": self.config.robot,
+        env = {**os.environ, "IBVS_ENDPOINT": self.endpoint, "IBVS_ROBOT": robot or self.robot_names[0],
                "IBVS_LOG_LEVEL": self.config.log_level, **self.config.env}
+        if self.client_config is not None:
+            env["ZENOH_CONFIG"] = str(self.client_config)
         env.setdefault("MUJOCO_GL", "egl")
         with log_path.open("w") as f:
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
@@ -111,7 +151,14 @@ class Stack:
         return child
 
     def _start_router(self, timeout: float = 20.0) -> None:
-        child = self._spawn("router", ["router", "--endpoint", self.config.endpoint])
+        args = ["router", "--endpoint", self.config.endpoint]
+        if self.config.role is not None:
+            args += ["--role", self.config.role]
+            if self.config.secrets is not None:
+                args += ["--secrets", str(Path(self.config.secrets).resolve())]
+            if self.config.link is not None:
+                args += ["--link", self.config.link]
+        child = self._spawn("router", args)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for line in child.log_path.read_text(errors="replace").splitlines():
@@ -123,12 +170,24 @@ class Stack:
             time.sleep(0.05)
         raise StackError(f"router not listening after {timeout:g} s:\n{child.tail()}")
 
-    def service_args(self, name: str) -> list[str]:
+    def fleet_world(self, robot: str) -> Path | None:
+        """A fleet robot's own world: one tag, id = the robot's index, at the origin (robot 0
+        keeps the thesis' tag 0). None for a single robot or a given world."""
+        if self.config.robots == 1 or self.config.world is not None:
+            return None
+        i = self.robot_names.index(robot)
+        path = self.log_dir / f"world-{robot}.yaml"
+        path.write_text(f"# fleet robot {robot}: its own tag\n"
+                        f"tags:\n  - {{id: {i}, family: 36h11, size: 0.20, x: 0.0, y: 0.0, yaw_deg: 0.0}}\n")
+        return path
+
+    def service_args(self, name: str, robot: str | None = None) -> list[str]:
         c = self.config
         if name == "sim":
             args = ["sim", "--mode", c.mode]
-            if c.world:
-                args += ["--world", str(c.world)]
+            world = c.world or (self.fleet_world(robot) if robot is not None else None)
+            if world:
+                args += ["--world", str(world)]
             if c.start:
                 args += ["--start", c.start]
             return args + list(c.sim_args)
@@ -146,25 +205,30 @@ class Stack:
     def start(self) -> Stack:
         if self.config.start_router:
             self._start_router()
-        for name in self.config.services:
-            self._spawn(name, self.service_args(name))
+        for robot in self.robot_names:
+            for name in self.service_names:
+                self._spawn(self.child_name(name, robot), self.service_args(name, robot), robot)
         return self
 
     def wait_ready(self, timeout: float = 60.0) -> None:
         """Block until every service's liveliness token is up; StackError if one dies."""
+        pending = [(r, s) for r in self.robot_names for s in self.service_names]
+        if not pending:
+            return
         with Node("stack", self.settings, liveliness=False, handle_signals=False, wait_s=timeout) as node:
             assert node.session is not None
             deadline = time.monotonic() + timeout
-            pending = list(self.config.services)
             while pending:
                 dead = self.dead()
                 if dead is not None:
                     raise StackError(self.death_report(dead))
-                if wait_for_liveliness(node.session, node.keys.alive(pending[0]), 0.2):
+                robot, service = pending[0]
+                if wait_for_liveliness(node.session, Keys(robot).alive(service), 0.2):
                     pending.pop(0)
                 elif time.monotonic() > deadline:
                     logs = "\n".join(f"--- {c.name}\n{c.tail(10)}" for c in self.children)
-                    raise StackError(f"not ready after {timeout:g} s: {', '.join(pending)}\n{logs}")
+                    names = ", ".join(self.child_name(s, r) for r, s in pending)
+                    raise StackError(f"not ready after {timeout:g} s: {names}\n{logs}")
 
     # -- supervise -------------------------------------------------------------------------------
     def dead(self) -> Child | None:
@@ -185,7 +249,9 @@ class Stack:
     def restart(self, name: str) -> Child:
         """Start a service again (fault tests: detector killed, then back)."""
         self.children = [c for c in self.children if c.name != name or c.proc.poll() is None]
-        return self._spawn(name, self.service_args(name))
+        service, _, robot = name.partition(".")
+        robot = robot or self.robot_names[0]
+        return self._spawn(name, self.service_args(service, robot), robot)
 
     def stop(self, timeout: float = 5.0) -> dict[str, int | None]:
         """SIGTERM services (reverse start order), then the router; SIGKILL stragglers."""
