@@ -46,3 +46,12 @@ validate: setup
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# --- two-host deployment tests (issue 17): network namespaces need iproute2's `ip` (root only) ---
+.PHONY: netdeps
+test: netdeps
+netdeps:
+	@if ! command -v ip >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  echo "installing iproute2 (netns tests)"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends iproute2) >/dev/null || exit 1; \
+	fi

@@ -183,8 +183,8 @@ def start_ground(pair: NetPair, secrets: Path, tmp: Path) -> subprocess.Popen:
 
 
 def ground_status(pair: NetPair, secrets: Path, user: str = "operator") -> subprocess.CompletedProcess:
-    return pair.run("ground", "task", "status", "--json", "--zenoh-config", str(secrets / "ground" / f"{user}.json5"),
-                    timeout=30)
+    cfg = str(secrets / "ground" / f"{user}.json5")
+    return pair.run("ground", "task", "status", "--json", "--zenoh-config", cfg, timeout=30)
 
 
 def wait_link(pair: NetPair, secrets: Path, timeout: float = 60) -> dict:
