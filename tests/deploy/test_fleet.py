@@ -65,7 +65,8 @@ def test_goal_to_one_robot_moves_no_other(fleet: Stack) -> None:
     a, b = fleet.robot_names
     with Node("test", fleet.settings, liveliness=False, handle_signals=False, wait_s=10) as node:
         for robot in (a, b):
-            r = node.call(Keys(robot).sim_reset, ResetRequest(x=-0.4, y=0.3, z=1.6), ResetResponse, timeout=10)
+            r = node.call(Keys(robot).sim_reset, ResetRequest(x=-0.4, y=0.3, z=1.6), ResetResponse,
+                          timeout=10)
             assert r.ok, r.message
         wa, wb = Watch(node, a), Watch(node, b)
         time.sleep(0.5)
