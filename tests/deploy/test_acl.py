@@ -300,3 +300,16 @@ def test_operator_goal_succeeds_from_the_ground(split: Split, witness: Witness) 
     assert events[-1].result.status == "SUCCEEDED", events[-1].result
     p = witness.position()
     assert abs(p.x) < 0.05 and abs(p.y) < 0.05, p
+
+
+@pytest.mark.parametrize("case", ["another CA", "a name the certificate lacks"])
+def test_link_certificate_is_verified(split: Split, tmp_path: Path, case: str) -> None:
+    """The ground only talks to the onboard router its CA signed, under the name it dials."""
+    user, pw = split.creds("ground")
+    if case == "another CA":
+        other = make_secrets(tmp_path / "other", ("127.0.0.1",))
+        endpoint, ca = split.link, other / "ground" / "ca.pem"
+    else:  # the certificate names 127.0.0.1 only
+        endpoint, ca = split.link.replace("127.0.0.1", "localhost"), split.gr.ca
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(session_config(endpoint, user, pw, ca))
