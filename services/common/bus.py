@@ -136,6 +136,11 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
             raise
         except Exception as exc:  # zenoh.ZError and friends
             if deadline is not None and time.monotonic() >= deadline:
+                if _port_open(s.endpoint):  # something listens: a router that refused our credentials
+                    raise BusError(f"the zenoh router at {s.endpoint} refused this session "
+                                   f"({_zenoh_reason(exc)}): it may require a user and password; give "
+                                   f"the right ones in a config file (--zenoh-config / {ENV_ZENOH_CONFIG}, "
+                                   f"docs/deploy.md)") from None
                 raise BusError(f"no zenoh router at {s.endpoint} ({_zenoh_reason(exc)})") from None
             if not warned:
                 # services wait forever and say so; commands fail after wait_s with one line
@@ -146,6 +151,21 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
                 raise BusError("stopped while waiting for the router") from None
             if stop is None:
                 time.sleep(0.2)
+
+
+def _port_open(endpoint: str) -> bool:
+    """True when a TCP/TLS endpoint's port accepts a connection (to tell 'no router' from 'router
+    refused us')."""
+    import socket
+
+    m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:/]+):(\d+)", endpoint)
+    if not m:
+        return False
+    try:
+        with socket.create_connection((m.group(1).strip("[]"), int(m.group(2))), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 def _zenoh_reason(exc: BaseException) -> str:

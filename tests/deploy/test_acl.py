@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -313,3 +316,16 @@ def test_link_certificate_is_verified(split: Split, tmp_path: Path, case: str) -
         endpoint, ca = split.link.replace("127.0.0.1", "localhost"), split.gr.ca
     with pytest.raises(zenoh.ZError):
         zenoh.open(session_config(endpoint, user, pw, ca))
+
+
+def test_cli_says_the_router_refused_it(split: Split) -> None:
+    """`ibvs` without credentials against a router that wants them: one line saying so, exit 7."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"}
+    r = subprocess.run([sys.executable, "-m", "services.task_cli.cli", "task", "status", "--endpoint",
+                        split.ground.endpoint], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 7, r.stderr
+    assert "refused this session" in r.stderr and "--zenoh-config" in r.stderr, r.stderr
+    ok = subprocess.run([sys.executable, "-m", "services.task_cli.cli", "task", "status", "--endpoint",
+                         split.ground.endpoint, "--zenoh-config", str(split.gr.client_file("observer"))],
+                        capture_output=True, text=True, timeout=60, env=env)
+    assert ok.returncode == 0, ok.stderr
