@@ -12,6 +12,10 @@ loop over the flight window, and the camera-to-command loop latency p99 (the sim
 Host: CPU busy % of the whole machine (/proc/stat) and the fleet's own processes' CPU (cores) over
 the window. A fleet "holds" when every goal SUCCEEDED with no miss, no drop and p99 <= 20 ms.
 The machine is shared: other load shows in the host CPU figure; rerun before concluding.
+
+`--secure` also runs each N as `ibvs up --role onboard` (router with the TLS link, user/password
+on every session, the access-control list on every message; docs/deploy.md), side by side with
+the plain stack, so that the cost of the security layer shows as a ratio in one run.
 """
 
 from __future__ import annotations
@@ -20,7 +24,9 @@ import argparse
 import json
 import math
 import os
+import socket
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -74,9 +80,25 @@ def fly_one(node, robot: str, tag: int, timeout_s: float, out: dict) -> None:
     out["settling_s"] = last.result.duration_s if last and last.result else None
 
 
-def run_fleet(n: int, rate: float, timeout_s: float, log) -> dict:
+def secure_settings(tmp: Path) -> dict:
+    from services.common.certs import make_secrets
+
+    root = make_secrets(tmp / "secrets", ("127.0.0.1",))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return {"role": "onboard", "secrets": root / "onboard", "link": f"tls/127.0.0.1:{port}"}
+
+
+def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False) -> dict:
+    with tempfile.TemporaryDirectory(prefix="ibvs-fleet-") as tmp:
+        extra = secure_settings(Path(tmp)) if secure else {}
+        return _run_fleet(n, rate, timeout_s, log, extra)
+
+
+def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
     cfg = StackConfig(robots=n, robot="fleet", mode="realtime", sim_args=("--camera-rate", str(rate)),
-                      log_level="WARNING")
+                      log_level="WARNING", **extra)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench", wait_s=10) as node:
         robots = stack.robot_names
         for robot in robots:
@@ -112,7 +134,7 @@ def run_fleet(n: int, rate: float, timeout_s: float, log) -> dict:
                           "loop_p50_ms": d1[r].counters.get("latency_ms_p50")})
     p99s = [x["loop_p99_ms"] for x in per_robot if x["loop_p99_ms"] is not None]
     row = {
-        "robots": n, "rate_hz": rate, "wall_s": wall,
+        "robots": n, "secure": bool(extra), "rate_hz": rate, "wall_s": wall,
         "succeeded": sum(x["status"] == "SUCCEEDED" for x in per_robot),
         "misses": sum(x["misses"] for x in per_robot), "dropped": sum(x["dropped"] for x in per_robot),
         "loop_p99_ms_max": max(p99s) if p99s else None,
@@ -125,7 +147,8 @@ def run_fleet(n: int, rate: float, timeout_s: float, log) -> dict:
     row["fleet_cpu_cores_per_robot"] = row["fleet_cpu_cores"] / n
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
-    log(f"  N={n}: {row['succeeded']}/{n} SUCCEEDED, settling median {row['settling_s_median'] or 0:.2f} s, "
+    log(f"  N={n}{' secure' if extra else ''}: {row['succeeded']}/{n} SUCCEEDED, "
+        f"settling median {row['settling_s_median'] or 0:.2f} s, "
         f"misses {row['misses']}, dropped {row['dropped']}, "
         f"loop p99 max {row['loop_p99_ms_max'] or 0:.1f} ms, "
         f"fleet CPU {row['fleet_cpu_cores']:.2f} cores ({row['fleet_cpu_cores_per_robot']:.2f}/robot), "
@@ -147,24 +170,30 @@ def main() -> None:
     ap.add_argument("--robots", default="1,2,4", help="fleet sizes, comma-separated")
     ap.add_argument("--rate", type=float, default=30.0, help="camera rate, Hz")
     ap.add_argument("--timeout", type=float, default=30.0, help="goal timeout, sim s")
+    ap.add_argument("--secure", action="store_true", help="also each N as a secured onboard stack")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     sizes = [int(x) for x in args.robots.split(",")]
     log(f"fleet in realtime, camera {args.rate:g} Hz 640x480, all goals at once (large case):")
-    rows = [run_fleet(n, args.rate, args.timeout, log) for n in sizes]
-    held = [r["robots"] for r in rows if r["holds"]]
+    rows = []
+    for n in sizes:
+        rows.append(run_fleet(n, args.rate, args.timeout, log))
+        if args.secure:
+            rows.append(run_fleet(n, args.rate, args.timeout, log, secure=True))
+    held = [r["robots"] for r in rows if r["holds"] and not r["secure"]]
     out = {"rows": rows, "largest_n_holding": max(held) if held else None,
            "target": f"{args.rate:g} Hz, every goal SUCCEEDED, no misses or drops, "
                      f"loop p99 <= {P99_LIMIT_MS:g} ms"}
     if args.json:
         print(json.dumps(out))
     else:
-        print("\n| N | succeeded | settling median s | misses | dropped | loop p99 max ms | fleet CPU cores "
-              "| per robot | host busy % | holds |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("\n| N | secure | succeeded | settling median s | misses | dropped | loop p99 max ms "
+              "| fleet CPU cores | per robot | host busy % | holds |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['robots']} | {r['succeeded']}/{r['robots']} | {r['settling_s_median'] or 0:.2f} | "
+            print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {r['succeeded']}/{r['robots']} | "
+                  f"{r['settling_s_median'] or 0:.2f} | "
                   f"{r['misses']} | {r['dropped']} | {r['loop_p99_ms_max'] or 0:.1f} | "
                   f"{r['fleet_cpu_cores']:.2f} | "
                   f"{r['fleet_cpu_cores_per_robot']:.2f} | {r['host_cpu_busy_pct']:.0f} | {r['holds']} |")

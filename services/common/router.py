@@ -31,6 +31,15 @@ def listening_locators(session: zenoh.Session) -> list[str]:
     return []
 
 
+def peer_routers(session: zenoh.Session) -> list[str]:
+    """Zids of the routers this one has a session with (the host-to-host link), from its admin space."""
+    for r in session.get(f"@/{session.zid()}/router", timeout=2.0):
+        if r.ok is not None:
+            info = json.loads(r.ok.payload.to_bytes())
+            return [str(x.get("peer")) for x in info.get("sessions", []) if x.get("whatami") == "router"]
+    return []
+
+
 def router_config(endpoint: str, *, role: str | None = None, secrets: str | Path | None = None,
                   link: str | None = None) -> zenoh.Config:
     """The router's config: ``endpoint`` (the local listener) and, with ``role``, the link
@@ -84,8 +93,18 @@ def run_router(endpoint: str, stop: threading.Event, *, role: str | None = None,
             print(f"listening on {loc}", flush=True)  # noqa: T201 - the contract with callers
         where = f" ({role}, link {link})" if role else ""
         log.info("zenoh router up on %s%s", ", ".join(locators), where)
+        linked: bool | None = None
         while not stop.wait(0.5):
-            pass
+            if role is None:
+                continue
+            now = bool(peer_routers(session))  # the link's state, logged on change
+            if now != linked:
+                if now:
+                    log.info("link up (%s)", link)
+                elif linked is not None or role == "ground":
+                    log.warning("link down (%s): %s", link,
+                                "redialing" if role == "ground" else "waiting for the ground")
+                linked = now
     finally:
         session.close()
         log.info("router stopped")
