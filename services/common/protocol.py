@@ -86,6 +86,8 @@ class GoalHandle:
         self.result: Result | None = None
         self.accepted_stamp = 0.0
         self._last_stream_feedback = -1e9
+        self.last_feedback: Feedback | None = None  # this goal's latest, for a CANCELED/PREEMPTED result
+        self.frames = 0  # feedbacks sent: one per served frame
 
     @property
     def done(self) -> bool:
@@ -128,6 +130,7 @@ class GoalHandle:
         with self._lock:
             if self.state != "active":
                 return
+            self.last_feedback, self.frames = fb, self.frames + 1
             now = time.monotonic()
             if now - self._last_stream_feedback >= self.server.stream_feedback_period_s:
                 self._last_stream_feedback = now
@@ -158,6 +161,8 @@ class ActionServer:
     node: Node
     stream_feedback_period_s: float = 0.05
     on_goal: Callable[[], None] | None = None  # called (intake thread) when a goal waits for poll()
+    # builds the Result of a goal the protocol ends (CANCELED, PREEMPTED): (handle, status, message)
+    end_result: Callable[[GoalHandle, str, str], Result] | None = None
     malformed: int = 0
     _pending: queue.Queue = field(default_factory=queue.Queue)
     _lock: threading.RLock = field(default_factory=threading.RLock)
@@ -213,8 +218,7 @@ class ActionServer:
         with self._lock:
             old = self.active
             if old is not None and old is not handle:
-                old.finish(Result(goal_id=old.goal_id, status="PREEMPTED",
-                                  message=f"preempted by goal {handle.goal_id}"))
+                old.finish(self._end(old, "PREEMPTED", f"preempted by goal {handle.goal_id}"))
             with handle._lock:
                 if handle.state != "pending":
                     return
@@ -223,6 +227,22 @@ class ActionServer:
                 handle._reply(GoalReply(type="accepted",
                                         accepted=GoalAccepted(goal_id=handle.goal_id, stamp=stamp)))
             self.active_handle = handle
+
+    def _end(self, h: GoalHandle, status: str, message: str) -> Result:
+        """The Result of a goal ended by the protocol, with its real figures: the server's own
+        (``end_result``), else those of the goal's last feedback (duration, frames, errors)."""
+        if self.end_result is not None:
+            try:
+                return self.end_result(h, status, message)
+            except Exception:
+                log.exception("end_result failed for goal %s: figures from its last feedback", h.goal_id)
+        fb = h.last_feedback
+        if fb is None:
+            return Result(goal_id=h.goal_id, status=status, message=message)  # type: ignore[arg-type]
+        rot = next((abs(e) for _n, unit, _s, _ss, e in fb.feature_rows() if unit == "rad"), 0.0)
+        return Result(goal_id=h.goal_id, status=status, message=message,  # type: ignore[arg-type]
+                      final_error=fb.error_norm, final_error_rotation=rot,
+                      duration_s=max(0.0, fb.stamp - h.accepted_stamp), iterations=h.frames)
 
     def _finished(self, handle: GoalHandle, result: Result) -> None:
         with self._lock:
@@ -252,9 +272,7 @@ class ActionServer:
             if req.goal_id is not None and req.goal_id != h.goal_id:
                 return CancelResponse(ok=False, goal_id=h.goal_id,
                                       message=f"goal {req.goal_id} is not the active goal")
-            h.finish(Result(goal_id=h.goal_id, status="CANCELED", message="canceled by request",
-                            final_error=self.last_feedback.error_norm
-                            if self.last_feedback and self.last_feedback.goal_id == h.goal_id else 0.0))
+            h.finish(self._end(h, "CANCELED", "canceled by request"))
             return CancelResponse(ok=True, goal_id=h.goal_id, message="canceled")
 
     def status(self) -> ServoStatus:

@@ -77,9 +77,11 @@ class ControllerService:
         self.tags_sub = node.subscriber(k.tags, TagDetections, depth=256)
         self.imu_sub = node.subscriber(k.imu, Imu, on_message=self.imu.add)
         self.info_sub = node.subscriber(k.camera_info, CameraInfo, on_message=self._on_camera_info)
+        # (goal id, last served frame, its stamp, iterations): figures of a canceled/preempted goal
+        self._reported: tuple[str, StepOutput, float, int] | None = None
         # a goal wakes the loop at once (a paused lockstep sim waits for its acceptance)
         self.action = ActionServer(node, stream_feedback_period_s=self._feedback_period(params),
-                                   on_goal=self.tags_sub.wake)
+                                   on_goal=self.tags_sub.wake, end_result=self._end_result)
         node.serve(k.servo_params, ParamsRequest, self._on_params)
         self._info_thread = threading.Thread(target=self._fetch_camera_info, name="camera-info", daemon=True)
         self._info_thread.start()
@@ -178,6 +180,16 @@ class ControllerService:
                       duration_s=max(0.0, stamp - h.accepted_stamp) if out is not None else 0.0,
                       iterations=self.servo.iterations)
 
+    def _end_result(self, h: GoalHandle, status: str, message: str) -> Result:
+        """CANCELED / PREEMPTED (ended by the protocol between frames, on another thread): the
+        figures of the goal's last served frame, as a SUCCEEDED result would carry them."""
+        rep = self._reported  # one tuple, swapped whole by the loop: a consistent snapshot
+        if rep is None or rep[0] != h.goal_id:
+            res = self._result(h, status, message, None, h.accepted_stamp)
+            return res.model_copy(update={"iterations": 0})
+        _gid, out, stamp, iterations = rep
+        return self._result(h, status, message, out, stamp).model_copy(update={"iterations": iterations})
+
     def _publish(self, tw: Twist) -> None:
         try:
             self.cmd_pub.put(tw)
@@ -220,6 +232,7 @@ class ControllerService:
 
     def _report(self, h: GoalHandle, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> None:
         """F5: Feedback for this frame; the Result when the servo finished the goal."""
+        self._reported = (h.goal_id, out, msg.header.stamp, self.servo.iterations)
         h.feedback(Feedback(goal_id=h.goal_id, stamp=msg.header.stamp, seq=msg.header.seq,
                             phase=out.phase, tag_visible=out.tag_visible,  # type: ignore[arg-type]
                             error=Features(xn=out.e[0], yn=out.e[1], an=out.e[2], theta=out.e[3]),

@@ -30,6 +30,12 @@ COMMANDS: dict[str, str] = {
     "record": "services.task_cli.cmd_record:record_command",
     "export": "services.task_cli.cmd_record:export_command",
     "plot": "services.task_cli.cmd_record:plot_command",
+    # introspection, like ros2 topic/param (issue 13)
+    "keys": "services.task_cli.cmd_keys:command",
+    "echo": "services.task_cli.cmd_echo:command",
+    "hz": "services.task_cli.cmd_hz:command",
+    "params": "services.task_cli.cmd_params:command",
+    "diag": "services.task_cli.cmd_diag:command",
 }
 
 

@@ -8,16 +8,22 @@ from pathlib import Path
 import click
 
 from schemas import ALL_MESSAGES
+from schemas.tools import TOOL_REPORTS
 
 
 def write_schemas(out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for model in ALL_MESSAGES:
+    # the wire messages, plus the two `ibvs` reports that are not one (keys, hz)
+    for model in (*ALL_MESSAGES, *TOOL_REPORTS):
         p = out / f"{model.__name__}.schema.json"
         schema = model.model_json_schema()
-        schema["description"] = (schema.get("description") or "").strip() + (
-            "\n\nEncoding on the wire: msgpack map of these fields (bytes as msgpack bin).")
+        if model in TOOL_REPORTS:
+            schema["description"] = (schema.get("description") or "").strip() + (
+                "\n\nNot on the bus: printed by the ibvs command with --json.")
+        else:
+            schema["description"] = (schema.get("description") or "").strip() + (
+                "\n\nEncoding on the wire: msgpack map of these fields (bytes as msgpack bin).")
         p.write_text(json.dumps(schema, indent=2) + "\n")
         paths.append(p)
     return paths

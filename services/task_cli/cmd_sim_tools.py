@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import click
@@ -28,23 +27,6 @@ def parse_pose4(text: str) -> tuple[float, float, float, float]:
     return x, y, z, math.radians(yaw_deg)
 
 
-def state_json(st: State) -> dict:
-    """The documented script shape of ``ibvs state --json``."""
-    return {
-        "stamp": st.header.stamp,
-        "body": {"position": st.body.position.as_list(), "orientation": st.body.orientation.as_list()},
-        "camera": {"position": st.camera.position.as_list(),
-                   "orientation": st.camera.orientation.as_list()},
-        "linear_velocity": st.linear_velocity.as_list(),
-        "angular_velocity": st.angular_velocity.as_list(),
-    }
-
-
-def world_json(w: WorldInfo) -> dict:
-    return {"tags": [{"id": t.id, "family": t.family, "size": t.size, "position": t.position.as_list(),
-                      "yaw": t.yaw} for t in w.tags]}
-
-
 @click.command("reset", context_settings={"ignore_unknown_options": True})
 @click.argument("pose", metavar="X,Y,Z,YAW_DEG")
 @bus_options
@@ -57,7 +39,7 @@ def reset_command(pose: str, settings: BusSettings) -> None:
             r = node.call(node.keys.sim_reset, req, ResetResponse, timeout=10)
         except CallError as exc:
             if exc.no_server:
-                raise NoServer(f"no simulator answered on {node.keys.sim_reset}") from None
+                raise NoServer(f"no reply on {node.keys.sim_reset}: is `ibvs sim` running?") from None
             raise CliError(str(exc)) from None
     if not r.ok:
         raise CliError(f"reset refused: {r.message}", 1)
@@ -66,7 +48,7 @@ def reset_command(pose: str, settings: BusSettings) -> None:
 
 
 @click.command("state")
-@click.option("--json", "as_json", is_flag=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the State message (see `ibvs schemas`).")
 @click.option("--timeout", type=float, default=3.0, show_default=True, help="Wall s to wait.")
 @bus_options
 def state_command(as_json: bool, timeout: float, settings: BusSettings) -> None:
@@ -75,20 +57,22 @@ def state_command(as_json: bool, timeout: float, settings: BusSettings) -> None:
         sub = node.subscriber(node.keys.state, State, latest_only=True)
         st = sub.recv(timeout=timeout)
     if st is None:
-        raise NoServer(f"no state on {node.keys.state} within {timeout:g} s (is the simulator running?)")
+        raise NoServer(f"no state on {node.keys.state} within {timeout:g} s: is `ibvs sim` running?")
     if as_json:
-        click.echo(json.dumps(state_json(st)))
+        click.echo(st.model_dump_json())
         return
     p, c = st.body.position, st.camera.position
     from services.task_cli.metrics import rpy_deg
 
     r, pi, y = rpy_deg(st.body.orientation)
+    v = st.linear_velocity
     click.echo(f"t={st.header.stamp:.3f} s  body ({p.x:+.3f}, {p.y:+.3f}, {p.z:+.3f}) m  "
-               f"rpy ({r:+.1f}, {pi:+.1f}, {y:+.1f}) deg  camera ({c.x:+.3f}, {c.y:+.3f}, {c.z:+.3f}) m")
+               f"rpy ({r:+.1f}, {pi:+.1f}, {y:+.1f}) deg  v ({v.x:+.3f}, {v.y:+.3f}, {v.z:+.3f}) m/s  "
+               f"camera ({c.x:+.3f}, {c.y:+.3f}, {c.z:+.3f}) m")
 
 
 @click.command("world")
-@click.option("--json", "as_json", is_flag=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the WorldInfo message (see `ibvs schemas`).")
 @bus_options
 def world_command(as_json: bool, settings: BusSettings) -> None:
     """The tags in the simulated world."""
@@ -96,10 +80,12 @@ def world_command(as_json: bool, settings: BusSettings) -> None:
         try:
             w = node.call(node.keys.sim_world, WorldRequest(), WorldInfo)
         except CallError as exc:
-            raise NoServer(f"no simulator answered on {node.keys.sim_world}: {exc}") from None
+            if exc.no_server:
+                raise NoServer(f"no reply on {node.keys.sim_world}: is `ibvs sim` running?") from None
+            raise CliError(f"{node.keys.sim_world}: {exc}") from None
     if as_json:
-        click.echo(json.dumps(world_json(w)))
+        click.echo(w.model_dump_json())
         return
     for t in w.tags:
         click.echo(f"tag {t.family} id {t.id}: size {t.size:g} m at ({t.position.x:+.3f}, "
-                   f"{t.position.y:+.3f}) m, yaw {math.degrees(t.yaw):+.1f} deg")
+                   f"{t.position.y:+.3f}, {t.position.z:+.3f}) m, yaw {math.degrees(t.yaw):+.1f} deg")

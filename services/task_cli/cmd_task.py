@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -12,7 +11,7 @@ import click
 import yaml
 from pydantic import ValidationError
 
-from schemas import TAG_FAMILIES, Feedback, Goal, Pose, Quaternion, Result, Vector3
+from schemas import TAG_FAMILIES, Feedback, Goal, GoalReply, Pose, Quaternion, Result, Vector3
 from services.common.bus import BusSettings, CallError
 from services.common.cli_options import bus_options
 from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
@@ -90,17 +89,18 @@ def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg:
         raise CliError(f"goal: {'.'.join(map(str, e['loc']))}: {e['msg']}", EXIT_USAGE) from None
 
 
-def result_json(res: Result) -> dict:
-    return {"type": "result", "goal_id": res.goal_id, "status": res.status,
-            "final_error": res.final_error, "final_error_rotation": res.final_error_rotation,
-            "duration_s": res.duration_s, "iterations": res.iterations, "message": res.message}
-
-
 def _fmt_fb(fb: Feedback) -> str:
-    e = fb.error
+    """One line: phase, |e| and each feature's error with its unit (angles in degrees)."""
+    parts = []
+    for name, unit, _s, _s_star, e in fb.feature_rows():
+        parts.append(f"{name} {math.degrees(e):+6.1f} deg" if unit == "rad" else f"{name} {e:+.3f} {unit}")
     vis = "" if fb.tag_visible else " (tag not seen)"
-    return (f"{fb.phase:<10} |e| {fb.error_norm:.4f} m  xn {e.xn:+.3f} yn {e.yn:+.3f} an {e.an:+.3f} "
-            f"theta {math.degrees(e.theta):+6.1f} deg{vis}")
+    return f"{fb.phase:<10} |e| {fb.error_norm:.4f} m  " + " ".join(parts) + vis
+
+
+def _json_line(reply: GoalReply) -> str:
+    """``task send --json``: every line is one GoalReply, the wire model of the goal stream."""
+    return reply.model_dump_json()
 
 
 class _Progress:
@@ -157,14 +157,13 @@ def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout:
             if ev.kind == "accepted":
                 assert ev.accepted is not None
                 if as_json:
-                    out(json.dumps({"type": "accepted", "goal_id": ev.accepted.goal_id,
-                                    "stamp": ev.accepted.stamp}))
+                    out(_json_line(GoalReply(type="accepted", accepted=ev.accepted)))
                 else:
                     progress.note(f"goal {ev.accepted.goal_id} accepted (tag {goal.tag_id})")
             elif ev.kind == "feedback":
                 assert ev.feedback is not None
                 if as_json:
-                    out(json.dumps({"type": "feedback", **ev.feedback.model_dump(mode="json")}))
+                    out(_json_line(GoalReply(type="feedback", feedback=ev.feedback)))
                 progress.update(ev.feedback)
     except ServerUnavailable as exc:
         progress.close()
@@ -182,21 +181,20 @@ def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout:
     if ev is None:
         raise NoServer("no reply from the servo server")
     if ev.kind == "rejected":
-        if as_json:
-            out(json.dumps({"type": "result", "status": "REJECTED", "message": ev.text,
-                            "final_error": None, "duration_s": 0.0}))
+        if as_json:  # the rejection as the REJECTED result the server publishes on servo/result
+            out(_json_line(GoalReply(type="result", result=Result(goal_id="", status="REJECTED",
+                                                                  message=ev.text))))
         else:
             click.echo(f"REJECTED: {ev.text}", err=True)
         return STATUS_EXIT["REJECTED"]
     if ev.kind in ("lost", "timeout"):
-        if as_json:
-            out(json.dumps({"type": "error", "kind": ev.kind, "message": ev.text}))
+        # no result to print (stdout ends without a result line): the reason on stderr, exit 7
         click.echo(f"ibvs: error: {ev.text}", err=True)
         return EXIT_NO_SERVER
     res = ev.result
     assert res is not None
     if as_json:
-        out(json.dumps(result_json(res)))
+        out(_json_line(GoalReply(type="result", result=res)))
     else:
         out(f"{res.status}: {res.message}" if res.message else res.status)
         out(f"  final error {res.final_error:.6f} m, {math.degrees(res.final_error_rotation):.3f} deg; "
@@ -231,7 +229,8 @@ def command() -> None:
               help="How long to wait for the servo server (wall s).")
 @click.option("--wall-timeout", type=float, default=None,
               help="Give up after this many wall seconds (default from --timeout).")
-@click.option("--json", "as_json", is_flag=True, help="One JSON object per line on stdout.")
+@click.option("--json", "as_json", is_flag=True,
+              help="One GoalReply per line on stdout (accepted, feedback..., result; see `ibvs schemas`).")
 @bus_options
 def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float, pose_file: Path | None,
          tag_size: float | None, timeout: float | None, tol_translation: float | None,
@@ -249,22 +248,29 @@ def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float
 
 @command.command("cancel")
 @click.option("--goal-id", default=None, help="Cancel only this goal (default: the active one).")
+@click.option("--json", "as_json", is_flag=True, help="Print the CancelResponse (see `ibvs schemas`).")
 @bus_options
-def cancel(goal_id: str | None, settings: BusSettings) -> None:
+def cancel(goal_id: str | None, as_json: bool, settings: BusSettings) -> None:
     """Cancel the active goal (it ends CANCELED, the robot stops)."""
     with cli_node(settings) as node:
         assert node.session is not None
         try:
             resp = ActionClient(node.session, node.keys).cancel(goal_id)
         except CallError as exc:
-            raise NoServer(str(exc)) from None
+            if exc.no_server:
+                raise NoServer(f"no reply on {node.keys.servo_cancel}: "
+                               "is `ibvs controller` running?") from None
+            raise CliError(f"{node.keys.servo_cancel}: {exc}") from None
+    if as_json:
+        click.echo(resp.model_dump_json())
     if not resp.ok:
         raise CliError(resp.message or "nothing canceled", 1)
-    click.echo(f"canceled goal {resp.goal_id}")
+    if not as_json:
+        click.echo(f"canceled goal {resp.goal_id}")
 
 
 @command.command("status")
-@click.option("--json", "as_json", is_flag=True)
+@click.option("--json", "as_json", is_flag=True, help="Print the ServoStatus (see `ibvs schemas`).")
 @bus_options
 def status(as_json: bool, settings: BusSettings) -> None:
     """The servo's current goal, phase and error."""
@@ -273,7 +279,10 @@ def status(as_json: bool, settings: BusSettings) -> None:
         try:
             st = ActionClient(node.session, node.keys).status()
         except CallError as exc:
-            raise NoServer(str(exc)) from None
+            if exc.no_server:
+                raise NoServer(f"no reply on {node.keys.servo_status}: "
+                               "is `ibvs controller` running?") from None
+            raise CliError(f"{node.keys.servo_status}: {exc}") from None
     if as_json:
         click.echo(st.model_dump_json())
         return
@@ -285,4 +294,6 @@ def status(as_json: bool, settings: BusSettings) -> None:
             click.echo("  " + _fmt_fb(st.last_feedback))
     if st.last_result:
         r = st.last_result
-        click.echo(f"last result: {r.status} ({r.message}) goal {r.goal_id}, error {r.final_error:.6f} m")
+        click.echo(f"last result: {r.status} ({r.message}) goal {r.goal_id}: error {r.final_error:.6f} m, "
+                   f"{math.degrees(r.final_error_rotation):.3f} deg; {r.duration_s:.2f} s sim, "
+                   f"{r.iterations} iterations")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import signal
 import sys
+import tempfile
 import threading
+import time
 from pathlib import Path
 
 import click
@@ -29,7 +31,8 @@ from services.task_cli.stack import Stack, StackConfig, StackError
 @click.option("--endpoint", envvar=ENV_ENDPOINT, default=DEFAULT_ENDPOINT, show_default=True,
               help="Where the router listens (port 0: any free port).")
 @click.option("--log-dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Keep each service's log here (default: a temporary folder).")
+              help="Write each service's log here (<service>.log; default: a new folder "
+                   "ibvs-up-<date>-<time>-* in the temporary directory). Kept after the stop.")
 @click.option("--log-level", default="INFO", show_default=True)
 def command(mode: str, world: Path | None, params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str) -> None:
@@ -39,6 +42,8 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
         from services.task_cli.cmd_sim_tools import parse_pose4
 
         parse_pose4(start)  # fail early, with one line
+    if log_dir is None:
+        log_dir = default_log_dir()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -62,7 +67,12 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
         code = 1
     finally:
         codes = stack.stop()
-        click.echo("stopped: " + ", ".join(f"{k} ({v})" for k, v in codes.items()), err=True)
-        if log_dir is None and code == 0:
-            stack.close()
+        click.echo("stopped: " + ", ".join(f"{k} ({v})" for k, v in codes.items())
+                   + f"; logs kept in {stack.log_dir}", err=True)
     sys.exit(code)
+
+
+def default_log_dir() -> Path:
+    """A new folder per run that outlives the run: the logs are there to read after a stop or a crash."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path(tempfile.mkdtemp(prefix=f"ibvs-up-{stamp}-"))

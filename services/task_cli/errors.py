@@ -37,6 +37,16 @@ class CliError(click.ClickException):
         click.echo(f"ibvs: error: {self.format_message()}", err=True)
 
 
+# What every command that cannot reach the stack adds to its one line (exit 7).
+NO_SERVER_HINT = ("start the stack with `ibvs up`, or point --endpoint / --robot "
+                  "(IBVS_ENDPOINT, IBVS_ROBOT) at it")
+
+
 class NoServer(CliError):
+    """The stack (router, or the service a command needs) is not there: exit 7, the same hint
+    from every command."""
+
     def __init__(self, message: str) -> None:
+        if NO_SERVER_HINT not in message:
+            message = f"{message} ({NO_SERVER_HINT})"
         super().__init__(message, EXIT_NO_SERVER)

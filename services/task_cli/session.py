@@ -15,7 +15,7 @@ def cli_node(settings: BusSettings, name: str = "cli", wait_s: float = 3.0) -> I
         node = Node(name, settings, liveliness=False, handle_signals=False, wait_s=wait_s)
         node.__enter__()
     except BusError as exc:
-        raise NoServer(f"{exc} (start the stack with `ibvs up`, or set --endpoint / IBVS_ENDPOINT)") from None
+        raise NoServer(str(exc)) from None
     try:
         yield node
     finally:

@@ -74,7 +74,10 @@ class Child:
 
 
 def ibvs_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "services.task_cli.cli", *args]
+    """The command line of one ``ibvs`` child. ``-P`` (Python >= 3.11): the current folder is not
+    put first on ``sys.path``, so a user's own ``schemas/`` or ``services/`` package (or the
+    output of ``ibvs schemas --out schemas``) cannot shadow ours: ``ibvs up`` works from any folder."""
+    return [sys.executable, "-P", "-m", "services.task_cli.cli", *args]
 
 
 class Stack:
