@@ -48,8 +48,8 @@ def test_thesis_scenarios_succeed_through_task_send(stack, scenario, start):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     lines = [json.loads(line) for line in r.stdout.splitlines()]
     assert lines[0]["type"] == "accepted"
-    assert lines[-1]["type"] == "result" and lines[-1]["status"] == "SUCCEEDED"
-    assert {"final_error", "duration_s", "message"} <= set(lines[-1])
+    assert lines[-1]["type"] == "result" and lines[-1]["result"]["status"] == "SUCCEEDED"
+    assert {"final_error", "duration_s", "message"} <= set(lines[-1]["result"])
     assert any(line["type"] == "feedback" for line in lines)
     err = camera_error(stack, 0, Pose(position=Vector3(z=1.0), orientation=Quaternion()))
     assert err.position_m < 0.01, err
@@ -61,7 +61,7 @@ def test_json_lines_and_exit_3_for_zero_quaternion(stack, tmp_path):
     pose.write_text("position: {x: 0.0, y: 0.0, z: 1.0}\norientation: {x: 0.0, y: 0.0, z: 0.0, w: 0.0}\n")
     r = ibvs(stack, "task", "send", "--tag", "18", "--pose-file", str(pose), "--json")
     assert r.returncode == 3, r.stdout + r.stderr
-    last = json.loads(r.stdout.splitlines()[-1])
+    last = json.loads(r.stdout.splitlines()[-1])["result"]
     assert last["status"] == "REJECTED" and "quaternion" in last["message"].lower()
     assert "Traceback" not in r.stderr
 
@@ -86,7 +86,7 @@ def test_cancel_exits_6(stack):
     assert c.returncode == 0, c.stderr
     out, err = send.communicate(timeout=30)
     assert send.returncode == 6, out[-1000:] + err
-    assert json.loads(out.splitlines()[-1])["status"] == "CANCELED"
+    assert json.loads(out.splitlines()[-1])["result"]["status"] == "CANCELED"
 
 
 def test_bad_input_one_line_and_exit_codes(stack, tmp_path):
@@ -110,12 +110,14 @@ def test_world_and_state_json_shapes(stack):
     w = json.loads(ibvs(stack, "world", "--json").stdout)
     ids = {t["id"] for t in w["tags"]}
     assert {0, 18} <= ids
-    t0 = next(t for t in w["tags"] if t["id"] == 0)
+    t0 = next(t for t in w["tags"] if t["id"] == 0)  # the WorldInfo wire model
     assert set(t0) == {"id", "family", "size", "position", "yaw"} and t0["size"] == pytest.approx(0.2)
-    s = json.loads(ibvs(stack, "state", "--json").stdout)
-    assert len(s["body"]["position"]) == 3 and len(s["camera"]["orientation"]) == 4
-    assert isinstance(s["stamp"], float)
-    q = np.array(s["camera"]["orientation"])
+    assert set(t0["position"]) == {"x", "y", "z"}
+    s = json.loads(ibvs(stack, "state", "--json").stdout)  # the State wire model
+    assert set(s["body"]["position"]) == {"x", "y", "z"}
+    assert set(s["camera"]["orientation"]) == {"x", "y", "z", "w"}
+    assert isinstance(s["header"]["stamp"], float)
+    q = np.array([s["camera"]["orientation"][c] for c in "xyzw"])
     assert abs(np.linalg.norm(q) - 1) < 1e-6
 
 

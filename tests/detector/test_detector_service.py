@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 import threading
 import time
@@ -16,6 +15,7 @@ from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import Header, Image, TagDetections
 from services.common.bus import BusSettings, Node
+from services.detector.detect import tag_size_px, tag_yaw
 from services.detector.synthetic import render
 
 RNG_SEED = 21
@@ -142,13 +142,13 @@ def test_ibvs_tags_json_table_and_snapshot(spawn, node: Node, settings: BusSetti
         snap = tmp_path / "snap.png"
         res = _run_tags(settings, "--json", "--snapshot", str(snap), "--timeout", "15")
         assert res.returncode == 0, res.stderr
-        out = json.loads(res.stdout)
-        assert [t["id"] for t in out["tags"]] == [8, 13]
-        t8 = out["tags"][0]
-        assert t8["center"] == pytest.approx([200.0, 220.0], abs=1.0)
-        assert t8["size_px"] == pytest.approx(110.0, rel=0.05)
-        assert t8["yaw_deg"] == pytest.approx(np.degrees(0.3), abs=1.0)
-        assert len(t8["corners"]) == 4
+        out = TagDetections.model_validate_json(res.stdout)  # --json prints the wire model
+        assert [d.id for d in out.detections] == [8, 13]
+        t8 = out.detections[0]
+        assert (t8.center.u, t8.center.v) == pytest.approx((200.0, 220.0), abs=1.0)
+        assert tag_size_px(t8) == pytest.approx(110.0, rel=0.05)
+        assert np.degrees(tag_yaw(t8)) == pytest.approx(np.degrees(0.3), abs=1.0)
+        assert len(t8.corners) == 4
         img = cv2.imread(str(snap), cv2.IMREAD_COLOR)
         assert img is not None and img.shape == (480, 640, 3)
         b, g, r = (img[..., i].astype(int) for i in range(3))
@@ -167,5 +167,5 @@ def test_ibvs_tags_json_table_and_snapshot(spawn, node: Node, settings: BusSetti
 
 def test_ibvs_tags_without_a_detector_fails_cleanly(settings: BusSettings) -> None:
     res = _run_tags(settings, "--timeout", "1")
-    assert res.returncode == 1
-    assert "no tags message" in res.stderr
+    assert res.returncode == 7  # like every command that cannot reach the stack
+    assert "no tags message" in res.stderr and "ibvs up" in res.stderr
