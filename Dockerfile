@@ -1,9 +1,14 @@
-# syntax=docker/dockerfile:1
 # One image for every aerial-ibvs service (router, sim, detector, controller) and for the `ibvs`
 # tools: `docker compose up` builds and runs it (see docker-compose.yml and docs/docker.md).
 #   docker build -t aerial-ibvs .
 #   docker run --rm aerial-ibvs --help
-FROM python:3.11-slim-bookworm
+# No `# syntax=` line: BuildKit would pull a frontend image from a registry before anything else.
+
+# The base: the official Python image. `make compose-test` passes a stand-in made from Debian's
+# own packages where no container registry can be reached (deploy/standin_base.sh, docs/docker.md);
+# everything below works on both (python, pip, apt-get, useradd).
+ARG BASE_IMAGE=python:3.11-slim-bookworm
+FROM ${BASE_IMAGE}
 
 # MUJOCO_GL: MuJoCo's offscreen rendering through EGL on the CPU (Mesa llvmpipe, no GPU, no
 # display); it must be set before `import mujoco`. docker-compose.yml passes it on to the sim.

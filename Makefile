@@ -46,3 +46,12 @@ validate: setup
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# -- compose-test (issue 14): the docker compose stack for real -------------------------------
+# Installs and starts what is missing (docker.io, the Compose v2 plugin, dockerd, a stand-in base
+# image where no registry answers), then build, up --wait, flights, faults, down: see
+# deploy/compose_test.sh and docs/docker.md ("Tests"). Skips with one line where no engine can
+# be had (not root, no apt-get); fails instead under CI=true.
+.PHONY: compose-test
+compose-test: setup
+	deploy/compose_test.sh

@@ -12,9 +12,10 @@
 #   IBVS_MUJOCO_GL                     MUJOCO_GL of the sim (egl)
 #   IBVS_WORLD, IBVS_PARAMS            file names in IBVS_CONFIG_DIR (mounted read-only on /config):
 #                                      sim --world /config/$IBVS_WORLD, controller --params ...
-#   IBVS_PROFILE                       controller --profile (default | thesis)
+#   IBVS_PROFILE                       controller --profile (default | fast | thesis)
 #   IBVS_ROUTER_PORT                   host port of the router (127.0.0.1 only)
 #   IBVS_CONFIG_DIR, IBVS_IMAGE        host folder mounted on /config (./deploy/config); image name
+#   IBVS_BASE_IMAGE                    base image of the build (python:3.11-slim-bookworm)
 # Every `environment:` key set here is one a service reads; the other settings become command-line
 # options (tests/deploy/test_compose.py checks both against the `ibvs` CLI).
 #
@@ -23,13 +24,20 @@
 #    build as the services, same scouting/adminspace settings), so what CI tests is what runs here;
 #    no zenohd can be had on the project's machines to test a zenohd config with;
 #  - one image to build and no second image to pin and keep in step with the pip package;
-#  - routing runs on zenoh's own threads, not Python's (../shared/notes/zenoh.md): the Python
-#    process around it adds no per-message cost.
+#  - routing runs on zenoh's own (Rust) threads, not Python's: the Python process around it only
+#    waits for SIGTERM and adds no per-message cost.
 # To use zenohd instead: image eclipse/zenoh:<the installed eclipse-zenoh version>, command
 # `-l tcp/0.0.0.0:7447 --no-multicast-scouting` (zenohd ignores ZENOH_CONFIG).
 #
 # `docker compose down` leaves nothing behind: no named or external volumes or networks, only
 # compose's default network (removed by `down`) and read-only bind mounts.
+#
+# Health: every service's check is `ibvs health <service>` (services/task_cli/cmd_health.py): its
+# liveliness token alive/<service> and its diag/<service> reply; the router's, its zenoh admin
+# space. `docker compose up -d --wait` returns once all four are healthy.
+#
+# Optional options are spelled `${VAR:+--opt=}${VAR:-}`, never `${VAR:+--opt ${VAR}}`: compose
+# interpolates a nested ${VAR} even where the outer one is unset, and warns for each.
 
 name: aerial-ibvs
 
@@ -44,6 +52,16 @@ x-service: &service
   volumes:
     - ${IBVS_CONFIG_DIR:-./deploy/config}:/config:ro
 
+# Timing of every health check (the `test:` is per service, `ibvs health SERVICE --timeout 10`).
+# One check is a Python start (~0.2 CPU s; every 5 s keeps four of them under a tenth of a core),
+# which takes seconds on a loaded machine: a generous timeout, so that only a service that does
+# not answer turns unhealthy, never a slow check.
+x-health: &health
+  interval: 5s
+  timeout: 30s
+  retries: 3
+  start_period: 60s
+
 x-bus-env: &bus-env
   # Each service connects to the router by its compose host name; the bus layer retries forever.
   IBVS_ENDPOINT: tcp/router:7447
@@ -52,7 +70,10 @@ x-bus-env: &bus-env
 
 services:
   router:
-    build: .                 # the one image; the other services use it by name
+    build:                   # the one image; the other services use it by name
+      context: .
+      args:
+        BASE_IMAGE: ${IBVS_BASE_IMAGE:-python:3.11-slim-bookworm}
     image: ${IBVS_IMAGE:-aerial-ibvs:latest}
     init: true
     restart: unless-stopped
@@ -64,39 +85,45 @@ services:
       # Host side on loopback only: `ibvs task send` from this host, nobody else on the network.
       - "127.0.0.1:${IBVS_ROUTER_PORT:-7447}:7447"
     healthcheck:
-      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 1).close()"]
-      interval: 2s
-      timeout: 2s
-      retries: 15
-      start_period: 5s
+      <<: *health
+      test: ["CMD", "ibvs", "health", "router", "--endpoint", "tcp/127.0.0.1:7447", "--timeout", "10"]
 
   sim:
     <<: *service
     command: >-
       sim --mode ${IBVS_SIM_MODE:-realtime}
-      ${IBVS_WORLD:+--world /config/${IBVS_WORLD}}
-      ${IBVS_START:+--start ${IBVS_START}}
+      ${IBVS_WORLD:+--world=/config/}${IBVS_WORLD:-}
+      ${IBVS_START:+--start=}${IBVS_START:-}
       ${IBVS_SIM_ARGS:-}
     environment:
       <<: *bus-env
       # Read by MuJoCo (the image sets egl too). A namespaced host variable, so that a host's own
       # MUJOCO_GL (glfw on a desktop) does not leak into the container.
       MUJOCO_GL: ${IBVS_MUJOCO_GL:-egl}
+    healthcheck:
+      <<: *health
+      test: ["CMD", "ibvs", "health", "sim", "--timeout", "10"]
 
   detector:
     <<: *service
     command: detector --family ${IBVS_TAG_FAMILY:-36h11}
     environment:
       <<: *bus-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "ibvs", "health", "detector", "--timeout", "10"]
 
   controller:
     <<: *service
     command: >-
       controller
-      ${IBVS_PARAMS:+--params /config/${IBVS_PARAMS}}
-      ${IBVS_PROFILE:+--profile ${IBVS_PROFILE}}
+      ${IBVS_PARAMS:+--params=/config/}${IBVS_PARAMS:-}
+      ${IBVS_PROFILE:+--profile=}${IBVS_PROFILE:-}
     environment:
       <<: *bus-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "ibvs", "health", "controller", "--timeout", "10"]
 
   # One-shot `ibvs` commands in a container (not started by `up`):
   #   docker compose run --rm task ibvs task send --tag 0 --depth 1

@@ -61,6 +61,7 @@ FULL_SETTINGS = {
     "IBVS_SIM_ARGS": "--noise 0.1 --wind 0.5,0 --hide-tag 0:5:6",
     "IBVS_MUJOCO_GL": "egl",
     "IBVS_IMAGE": "registry.example.org/aerial-ibvs:0.1.0",
+    "IBVS_BASE_IMAGE": "aerial-ibvs-base:bookworm-standin",
 }
 
 
@@ -191,13 +192,15 @@ def bind_mounts(service: dict[str, Any], base: Path) -> dict[str, Path]:
 
 
 def to_host(args: list[str], mounts: dict[str, Path]) -> list[str]:
-    """Container paths under a bind mount -> the host file (so exists=True options can check it)."""
+    """Container paths under a bind mount -> the host file (so exists=True options can check it),
+    also as the value of `--opt=PATH`."""
     out = []
     for a in args:
+        opt, eq, val = a.partition("=") if a.startswith("--") else ("", "", a)
         for dst, src in mounts.items():
-            if a == dst or a.startswith(dst + "/"):
-                a = str(src) + a[len(dst):]
-        out.append(a)
+            if val == dst or val.startswith(dst + "/"):
+                val = str(src) + val[len(dst):]
+        out.append(f"{opt}{eq}{val}")
     return out
 
 
@@ -258,6 +261,15 @@ def test_every_variable_has_a_default_and_is_documented() -> None:
     assert not missing, f"settings not in docs/docker.md's table: {missing}"
 
 
+def test_no_nested_interpolation() -> None:
+    """`${VAR:+... ${VAR}}`: compose interpolates the inner ${VAR} even where VAR is unset and warns
+    (`The "VAR" variable is not set`), so `docker compose up` printed four warnings by default."""
+    for i, line in enumerate(COMPOSE.read_text().splitlines(), 1):
+        if line.lstrip().startswith("#"):
+            continue
+        assert not re.search(r"\$\{[^}]*\$\{", line), f"docker-compose.yml:{i}: nested interpolation: {line}"
+
+
 def test_services_and_policies() -> None:
     doc, _ = compose()
     services = doc["services"]
@@ -270,7 +282,10 @@ def test_services_and_policies() -> None:
         assert s.get("init") is True, f"{name}: init (tini) forwards SIGTERM and reaps children"
         if name != "router":
             assert s["depends_on"]["router"]["condition"] == "service_healthy", name
-    assert "healthcheck" in services["router"]
+    for name in STACK:  # each from its own liveliness token / diag reply (the router: its admin space)
+        test = services[name]["healthcheck"]["test"]
+        assert test[:4] == ["CMD", "ibvs", "health", name], (name, test)
+        assert parse(test[2:])[1] == "health"
     # the one image, built once, used by every service
     images = {s["image"] for s in services.values()}
     assert len(images) == 1, images
@@ -543,7 +558,13 @@ def dockerfile_instructions() -> list[tuple[str, str]]:
 def test_dockerfile_base_user_gl_entrypoint() -> None:
     ins = dockerfile_instructions()
     froms = [a for i, a in ins if i == "FROM"]
-    assert froms and re.match(r"python:3\.11-slim", froms[-1]), froms
+    assert froms == ["${BASE_IMAGE}"], froms
+    args = dict(a.split("=", 1) for i, a in ins if i == "ARG")
+    assert re.fullmatch(r"python:3\.11-slim-bookworm", args["BASE_IMAGE"]), args
+    # compose passes the same default (IBVS_BASE_IMAGE): a plain `docker compose build` = `docker build`
+    doc, _ = compose()
+    assert doc["services"]["router"]["build"]["args"]["BASE_IMAGE"] == args["BASE_IMAGE"]
+    assert not DOCKERFILE.read_text().startswith("# syntax="), "BuildKit would pull a frontend image"
     users = [a for i, a in ins if i == "USER"]
     assert users and users[-1] not in ("root", "0"), "runs as a non-root user"
     env = " ".join(a for i, a in ins if i == "ENV")
@@ -660,5 +681,370 @@ def test_docker_compose_config_when_available() -> None:
                                     timeout=20).returncode != 0:
         pytest.skip("no `docker compose` plugin here: validated against the schema instead")
     r = subprocess.run([docker, "compose", "-f", str(COMPOSE), "--profile", "tools", "config", "-q"],
-                       capture_output=True, text=True, timeout=60, cwd=REPO)
+                       capture_output=True, text=True, timeout=60, cwd=REPO, env=defaults_env())
     assert r.returncode == 0, r.stderr
+    assert r.stderr.strip() == "", f"`docker compose config` warns with the defaults: {r.stderr}"
+
+
+def defaults_env() -> dict[str, str]:
+    """This process's environment without any setting of the compose file (IBVS_*, COMPOSE_*):
+    compose sees its defaults."""
+    return {k: v for k, v in os.environ.items() if not k.startswith(("IBVS_", "COMPOSE_"))}
+
+
+# -- `ibvs health`, the services' health check ------------------------------------------------
+
+def health(settings, *args: str, timeout: float = 2.0) -> subprocess.CompletedProcess:
+    from ibvs_testing import ibvs_cmd
+
+    env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
+    return subprocess.run(ibvs_cmd("health", *args, "--timeout", str(timeout)), capture_output=True,
+                          text=True, timeout=60, cwd=REPO, env=env)
+
+
+def test_health_of_a_running_service_and_of_one_gone(settings, spawn, node) -> None:
+    r = health(settings, "detector", timeout=1.0)
+    assert r.returncode == 1 and "unhealthy: no liveliness token" in r.stderr, r
+    proc = spawn("detector")
+    spawn.wait_alive(node, "detector")
+    r = health(settings, "detector")
+    assert r.returncode == 0 and r.stdout.startswith("healthy: detector: alive"), r
+    r = health(settings, "sim", timeout=1.0)  # another service's token does not count
+    assert r.returncode == 1, r
+    proc.terminate()
+    proc.wait(10)
+    r = health(settings, "detector", timeout=1.0)
+    assert r.returncode == 1 and "unhealthy" in r.stderr, r
+
+
+def test_health_of_the_router(settings) -> None:
+    r = health(settings, "router")
+    assert r.returncode == 0 and r.stdout.startswith("healthy: router: "), r
+    assert settings.endpoint.rsplit(":", 1)[1] in r.stdout  # its locator, from its admin space
+    import dataclasses
+    import socket
+
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        dead = dataclasses.replace(settings, endpoint=f"tcp/127.0.0.1:{sock.getsockname()[1]}")
+    r = health(dead, "router", timeout=1.0)
+    assert r.returncode == 1 and "unhealthy: no zenoh router" in r.stderr, r
+
+
+# -- the stack for real: `make compose-test` (deploy/compose_test.sh) ---------------------------
+#
+# Build, `up -d --wait`, flights from the host and from `compose run`, a killed detector, a
+# restarted router, `down`; on a fresh project name and a free router port. Run by
+# `make compose-test` (IBVS_COMPOSE_TEST=1, after it made sure an engine, the compose plugin and a
+# base image are there); `make test` skips it. The steps depend on each other: the class runs them
+# in order on one stack. Figures (times, sizes, flight results) are printed at the end and written
+# to IBVS_COMPOSE_JSON when set: measured, never asserted.
+
+LARGE = "-0.9,-0.5,2.0,18"  # the thesis' large case, `ibvs reset X,Y,Z,YAW_DEG` (flight.THESIS_SCENARIOS)
+GOAL_ARGS = ("task", "send", "--tag", "0", "--depth", "1", "--json")
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def docker(*args: str, timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess:
+    r = subprocess.run(["docker", *args], capture_output=True, text=True, timeout=timeout)
+    if check:
+        assert r.returncode == 0, (f"docker {' '.join(args)}: rc {r.returncode}\n"
+                                  f"{r.stdout[-2000:]}\n{r.stderr[-3000:]}")
+    return r
+
+
+def json_lines(text: str) -> list[Any]:
+    """`docker ... --format json`: one object per line (compose v2.2x+) or one array (older)."""
+    text = text.strip()
+    if not text:
+        return []
+    if text.startswith("["):
+        return json.loads(text)
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+class Stack:
+    """One compose project of docker-compose.yml: every command with the same environment (a
+    `compose run` with another one would recreate the router, as compose does for changed config)."""
+
+    def __init__(self) -> None:
+        import uuid
+
+        self.project = f"ibvsct{uuid.uuid4().hex[:8]}"
+        self.port = free_port()
+        self.env = {**defaults_env(), "IBVS_ROUTER_PORT": str(self.port), "DOCKER_BUILDKIT": "0"}
+        if os.environ.get("IBVS_BASE_IMAGE"):
+            self.env["IBVS_BASE_IMAGE"] = os.environ["IBVS_BASE_IMAGE"]
+        self.image = "aerial-ibvs:latest"
+        base = self.env.get("IBVS_BASE_IMAGE", "python:3.11-slim-bookworm")
+        self.figures: dict[str, Any] = {"project": self.project, "router_port": self.port, "base_image": base,
+                                        "flights": []}
+
+    def compose(self, *args: str, timeout: float = 300, check: bool = True) -> subprocess.CompletedProcess:
+        cmd = ["docker", "compose", "-f", str(COMPOSE), "--project-directory", str(REPO), "-p", self.project,
+               *args]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=self.env, cwd=REPO)
+        if check:
+            assert r.returncode == 0, (f"{' '.join(cmd[2:])}: rc {r.returncode}\n"
+                                      f"{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
+        return r
+
+    def ps(self) -> dict[str, dict[str, Any]]:
+        """service -> `docker compose ps -a` entry (the stack's long-running services)."""
+        return {c["Service"]: c for c in json_lines(self.compose("ps", "-a", "--format", "json").stdout)}
+
+    def inspect(self, service: str) -> dict[str, Any]:
+        return json_lines(docker("inspect", self.ps()[service]["ID"]).stdout)[0]
+
+    def wait_healthy(self, timeout: float = 300) -> float:
+        """Wall s until every stack service is running and healthy."""
+        import time
+
+        t0 = time.monotonic()
+        while True:
+            ps = self.ps()
+            states = {s: (c.get("State"), c.get("Health")) for s, c in ps.items()}
+            if all(states.get(s) == ("running", "healthy") for s in STACK):
+                return time.monotonic() - t0
+            assert time.monotonic() - t0 < timeout, states
+            time.sleep(0.5)
+
+    # -- the host's `ibvs` ----------------------------------------------------------------------
+    def host_env(self) -> dict[str, str]:
+        return {**defaults_env(), "IBVS_ENDPOINT": f"tcp/127.0.0.1:{self.port}", "IBVS_ROBOT": "uav"}
+
+    def ibvs(self, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+        from ibvs_testing import ibvs_cmd
+
+        return subprocess.run(ibvs_cmd(*args), capture_output=True, text=True, timeout=timeout, cwd=REPO,
+                              env=self.host_env())
+
+    def reset_large(self) -> None:
+        r = self.ibvs("reset", LARGE, timeout=60)
+        assert r.returncode == 0, r.stderr
+
+    def record_flight(self, how: str, r: subprocess.CompletedProcess, wall_s: float) -> dict[str, Any]:
+        lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
+        result = next((x for x in reversed(lines) if x.get("type") in ("result", "error")), {})
+        flight = {"from": how, "rc": r.returncode, "status": result.get("status", result.get("kind")),
+                  "final_error_m": result.get("final_error"), "duration_sim_s": result.get("duration_s"),
+                  "iterations": result.get("iterations"), "wall_s": round(wall_s, 1),
+                  "message": result.get("message")}
+        self.figures["flights"].append(flight)
+        return flight
+
+    def fly_from_host(self, how: str = "host `ibvs task send`") -> dict[str, Any]:
+        import time
+
+        self.reset_large()
+        t0 = time.monotonic()
+        r = self.ibvs(*GOAL_ARGS, timeout=240)
+        flight = self.record_flight(how, r, time.monotonic() - t0)
+        assert r.returncode == 0 and flight["status"] == "SUCCEEDED", (flight, r.stderr[-2000:])
+        return flight
+
+    def save_logs(self) -> None:
+        """Every container's log, to IBVS_COMPOSE_LOGS (deploy/compose_test.sh: next to dockerd's)."""
+        out = os.environ.get("IBVS_COMPOSE_LOGS")
+        if out:
+            r = self.compose("logs", "--timestamps", "--no-color", check=False, timeout=120)
+            Path(out).write_text(r.stdout + r.stderr)
+
+    def down(self) -> None:
+        self.save_logs()
+        self.compose("--profile", "tools", "down", "--remove-orphans", "--timeout", "10", timeout=180)
+
+    def leftovers(self) -> dict[str, list[str]]:
+        label = f"label=com.docker.compose.project={self.project}"
+        return {kind: docker(*cmd, "--filter", label).stdout.split()
+                for kind, cmd in (("containers", ("ps", "-aq")), ("networks", ("network", "ls", "-q")),
+                                  ("volumes", ("volume", "ls", "-q")))}
+
+
+@pytest.fixture(scope="class")
+def stack() -> Any:
+    import time
+
+    if os.environ.get("IBVS_COMPOSE_TEST") != "1":
+        pytest.skip("the live compose stack is `make compose-test`'s (deploy/compose_test.sh sets it up)")
+    st = Stack()
+    others = set(docker("ps", "-aq", "--no-trunc").stdout.split())
+    t0 = time.monotonic()
+    st.compose("build", timeout=1800)
+    st.figures["build_s"] = round(time.monotonic() - t0, 1)
+    image = json_lines(docker("image", "inspect", st.image).stdout)[0]
+    st.figures["image_size_mb"] = round(image["Size"] / 1e6)
+    t0 = time.monotonic()
+    try:
+        st.up = st.compose("up", "-d", "--wait", "--wait-timeout", "300", timeout=400)
+        st.figures["up_to_healthy_s"] = round(time.monotonic() - t0, 1)
+        yield st
+    finally:
+        if st.leftovers()["containers"]:
+            st.down()
+        after = set(docker("ps", "-aq", "--no-trunc").stdout.split())
+        assert others <= after, f"containers of others are gone: {others - after}"
+        print_figures(st.figures)
+
+
+def print_figures(fig: dict[str, Any]) -> None:
+    out = os.environ.get("IBVS_COMPOSE_JSON")
+    if out:
+        Path(out).write_text(json.dumps(fig, indent=2) + "\n")
+    lines = [f"compose-test figures (project {fig['project']}, base {fig['base_image']}):"]
+    for k in ("build_s", "image_size_mb", "up_to_healthy_s", "robot_stopped_after_kill_s",
+              "detector_back_healthy_s", "crash_restart_healthy_s", "router_restart_healthy_s", "down_s"):
+        if k in fig:
+            lines.append(f"  {k}: {fig[k]}")
+    for f in fig["flights"]:
+        err = f"{f['final_error_m'] * 1000:.1f} mm" if isinstance(f["final_error_m"], float) else "-"
+        lines.append(f"  flight from {f['from']}: {f['status']} (rc {f['rc']}), final error {err}, "
+                     f"{f['duration_sim_s']} s sim, {f['wall_s']} s wall")
+    sys.stderr.write("\n" + "\n".join(lines) + "\n")
+
+
+@pytest.mark.usefixtures("stack")
+class TestLiveStack:
+    def test_config_and_up_print_no_warnings(self, stack: Stack) -> None:
+        r = stack.compose("config", "-q")
+        assert r.stderr.strip() == "", r.stderr
+        warn = [ln for ln in (stack.up.stdout + stack.up.stderr).splitlines() if re.search(r"warn", ln, re.I)]
+        assert not warn, warn
+
+    def test_every_service_healthy_by_its_own_check(self, stack: Stack) -> None:
+        ps = stack.ps()
+        for s in STACK:
+            assert ps[s]["State"] == "running" and ps[s]["Health"] == "healthy", ps[s]
+            health = stack.inspect(s)["State"]["Health"]
+            assert health["Log"] and health["Log"][-1]["ExitCode"] == 0, health
+            assert health["Log"][-1]["Output"].startswith(f"healthy: {s}: "), health["Log"][-1]
+
+    def test_runs_as_non_root(self, stack: Stack) -> None:
+        user = json_lines(docker("image", "inspect", stack.image).stdout)[0]["Config"]["User"]
+        assert user not in ("", "root", "0"), f"image USER {user!r}"
+        # every process of every service container (tini, ibvs): uid of /proc/N/status
+        script = ("import pathlib; print(sorted({int(l.split()[1])"
+                  " for p in pathlib.Path('/proc').glob('[0-9]*')"
+                  " for l in (p / 'status').read_text().splitlines() if l.startswith('Uid:')}))")
+        for s in STACK:
+            uids = json.loads(stack.compose("exec", "-T", s, "python", "-c", script).stdout)
+            assert uids and 0 not in uids, f"{s}: processes of uids {uids}"
+
+    def test_goal_from_the_host(self, stack: Stack) -> None:
+        stack.fly_from_host()
+
+    def test_goal_from_a_task_container(self, stack: Stack) -> None:
+        import time
+
+        router_id = stack.ps()["router"]["ID"]
+        stack.reset_large()
+        t0 = time.monotonic()
+        r = stack.compose("run", "--rm", "-T", "task", "ibvs", *GOAL_ARGS, check=False, timeout=300)
+        how = "`docker compose run --rm task ibvs task send`"
+        flight = stack.record_flight(how, r, time.monotonic() - t0)
+        assert r.returncode == 0 and flight["status"] == "SUCCEEDED", (flight, r.stderr[-3000:])
+        assert stack.ps()["router"]["ID"] == router_id, "`compose run` recreated the router"
+        task = docker("ps", "-aq", "--filter", f"label=com.docker.compose.project={stack.project}",
+                      "--filter", "label=com.docker.compose.service=task").stdout.split()
+        assert not task, "`run --rm` left its container"
+
+    def test_detector_killed_mid_flight(self, stack: Stack) -> None:
+        import math
+        import threading
+        import time
+
+        from ibvs_testing import ibvs_cmd
+
+        from schemas import State
+        from services.common.bus import BusSettings
+        from services.task_cli.session import cli_node
+
+        speeds: list[tuple[float, float]] = []
+        settings = BusSettings(robot="uav", endpoint=f"tcp/127.0.0.1:{stack.port}")
+        with cli_node(settings, "compose-test", wait_s=10) as node:
+            node.subscriber(node.keys.state, State, on_message=lambda m: speeds.append(
+                (time.monotonic(), math.hypot(m.linear_velocity.x, m.linear_velocity.y))))
+            stack.reset_large()
+            goal = subprocess.Popen(ibvs_cmd(*GOAL_ARGS), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True, cwd=REPO, env=stack.host_env())
+            out: dict[str, str] = {}
+            def read() -> None:
+                out["stdout"], out["stderr"] = goal.communicate()
+
+            reader = threading.Thread(target=read, daemon=True)
+            reader.start()
+            deadline = time.monotonic() + 60
+            while not (speeds and speeds[-1][1] > 0.08):  # servoing: moving at ~0.2 m/s
+                assert time.monotonic() < deadline and goal.poll() is None, "the robot never got going"
+                time.sleep(0.05)
+            t_kill = time.monotonic()
+            stack.compose("kill", "detector")
+            deadline = t_kill + 10
+            while not any(t > t_kill and v < 0.05 for t, v in speeds):
+                assert time.monotonic() < deadline, f"still moving 10 s after the kill: {speeds[-3:]}"
+                time.sleep(0.05)
+            stopped = next(t for t, v in speeds if t > t_kill and v < 0.05)
+            stack.figures["robot_stopped_after_kill_s"] = round(stopped - t_kill, 2)
+            # `docker kill` counts as a stop by hand: the restart policy leaves it down and compose
+            # brings it back (docs/docker.md). Meanwhile the robot holds still.
+            assert stack.ps()["detector"]["State"] == "exited"
+            time.sleep(2.0)
+            assert all(v < 0.05 for t, v in speeds if t > stopped + 0.5), "moved without a detector"
+            t0 = time.monotonic()
+            stack.compose("up", "-d", "--wait", "--wait-timeout", "300", "detector", timeout=400)
+            stack.figures["detector_back_healthy_s"] = round(time.monotonic() - t0, 1)
+            reader.join(240)
+        # the goal in flight ends: ABORTED for stale input (the detector was away > stale_timeout)
+        # or SUCCEEDED (it came back in time); never lost or hanging
+        done = subprocess.CompletedProcess(goal.args, goal.returncode, out.get("stdout", ""),
+                                           out.get("stderr", ""))
+        flight = stack.record_flight("host, detector killed mid-flight", done, time.monotonic() - t_kill)
+        assert flight["status"] in ("ABORTED", "SUCCEEDED"), flight
+        if flight["status"] == "ABORTED":
+            assert "stale" in flight["message"] and "detector" in flight["message"], flight
+        stack.fly_from_host("host, after the detector came back")
+
+    def test_detector_crash_restarts_by_itself(self, stack: Stack) -> None:
+        """A process that dies by itself (not `docker kill`): restart policy unless-stopped."""
+        import time
+
+        before = stack.inspect("detector")["RestartCount"]
+        t0 = time.monotonic()
+        # SIGKILL to every process of the container but its init (tini), which then exits too
+        stack.compose("exec", "-T", "detector", "sh", "-c", "kill -KILL -1", check=False)
+        deadline = t0 + 60
+        while stack.inspect("detector")["RestartCount"] == before:
+            assert time.monotonic() < deadline, "the engine did not restart the crashed detector"
+            time.sleep(0.2)
+        stack.wait_healthy()
+        stack.figures["crash_restart_healthy_s"] = round(time.monotonic() - t0, 1)
+
+    def test_router_restart_services_reconnect(self, stack: Stack) -> None:
+        import time
+
+        started = {s: stack.inspect(s)["State"]["StartedAt"] for s in STACK if s != "router"}
+        t0 = time.monotonic()
+        stack.compose("restart", "router", timeout=120)
+        stack.wait_healthy()
+        stack.figures["router_restart_healthy_s"] = round(time.monotonic() - t0, 1)
+        # they reconnected by themselves: not one of them was restarted
+        assert {s: stack.inspect(s)["State"]["StartedAt"] for s in started} == started
+        stack.fly_from_host("host, after `docker compose restart router`")
+
+    def test_down_leaves_nothing(self, stack: Stack) -> None:
+        import socket
+        import time
+
+        t0 = time.monotonic()
+        stack.down()
+        stack.figures["down_s"] = round(time.monotonic() - t0, 1)
+        assert stack.leftovers() == {"containers": [], "networks": [], "volumes": []}
+        with socket.socket() as s:  # the router's host port is free again
+            s.bind(("127.0.0.1", stack.port))
