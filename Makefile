@@ -55,3 +55,12 @@ netdeps:
 	  echo "installing iproute2 (netns tests)"; \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends iproute2) >/dev/null || exit 1; \
 	fi
+
+# -- compose-test (issue 14): the docker compose stack for real -------------------------------
+# Installs and starts what is missing (docker.io, the Compose v2 plugin, dockerd, a stand-in base
+# image where no registry answers), then build, up --wait, flights, faults, down: see
+# deploy/compose_test.sh and docs/docker.md ("Tests"). Skips with one line where no engine can
+# be had (not root, no apt-get); fails instead under CI=true.
+.PHONY: compose-test
+compose-test: setup
+	deploy/compose_test.sh

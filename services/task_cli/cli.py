@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "hz": "services.task_cli.cmd_hz:command",
     "params": "services.task_cli.cmd_params:command",
     "diag": "services.task_cli.cmd_diag:command",
+    "health": "services.task_cli.cmd_health:command",
 }
 
 
