@@ -46,3 +46,20 @@ validate: setup
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# --- test-only Debian packages (not in the Docker image: deploy/apt-packages.txt stays lean) -----
+# chromium: the browser tests of `ibvs view` drive Debian's chromium through Playwright.
+TEST_APT_PACKAGES := chromium
+.PHONY: test-sysdeps
+test: test-sysdeps
+test-sysdeps:
+	@missing=""; for p in $(TEST_APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Debian packages for the tests:$$missing"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$missing) >/dev/null || exit 1; \
+	  else \
+	    echo "note: the browser tests need Debian packages (they skip without them):"; \
+	    echo "  sudo apt-get install -y --no-install-recommends$$missing"; \
+	  fi; \
+	fi
