@@ -300,7 +300,11 @@ class Bridge:
     # -- the page's requests (run on worker threads: they block on the bus) -----------------------
     def _session_or_error(self):  # noqa: ANN202
         s = self.session
-        if s is None or not (self._stack or {}).get("router"):
+        try:
+            linked = s is not None and bool(list(s.info.routers_zid()))
+        except Exception:
+            linked = False
+        if not linked:
             raise FormError(f"no stack: no zenoh router at {self.settings.endpoint}")
         return s
 
