@@ -140,13 +140,23 @@ function renderTruth() {
 // -- charts (the thesis' Figure 6.1 a and c, and |e|), drawn at most 5 times a second -----------
 const COLORS = ["#ff6b6b", "#4dabf7", "#51cf66", "#fcc419", "#cc5de8"];
 
+// at most ~2 points per pixel column are drawn: a long goal costs the page no more than a short one
+function thin(pts, n) {
+  if (pts.length <= n) return pts;
+  const step = pts.length / n, out = [];
+  for (let i = 0; i < n; i++) out.push(pts[Math.floor(i * step)]);
+  out.push(pts[pts.length - 1]);
+  return out;
+}
+
 function chart(cv, series, unit) {
   const c = cv.getContext("2d"), W = cv.width, H = cv.height, L = 46, R = 8, T = 8, B = 20;
+  series = series.map((s) => ({ ...s, pts: thin(s.pts, 2 * W) }));
   c.fillStyle = "#0c0f12"; c.fillRect(0, 0, W, H);
   const pts = series.flatMap((s) => s.pts);
   if (!pts.length) { c.fillStyle = "#8a94a0"; c.font = "12px sans-serif"; c.fillText("no goal yet", L, H / 2); return; }
-  let t1 = Math.max(...pts.map((p) => p[0]), 1e-6), y0 = Math.min(0, ...pts.map((p) => p[1])),
-    y1 = Math.max(0, ...pts.map((p) => p[1]));
+  let t1 = 1e-6, y0 = 0, y1 = 0;
+  for (const [t, y] of pts) { t1 = Math.max(t1, t); y0 = Math.min(y0, y); y1 = Math.max(y1, y); }
   if (y1 - y0 < 1e-9) { y1 += 1e-3; y0 -= 1e-3; }
   const X = (t) => L + ((W - L - R) * t) / t1, Y = (y) => T + ((H - T - B) * (y1 - y)) / (y1 - y0);
   c.strokeStyle = "#2c333d"; c.lineWidth = 1; c.beginPath();
@@ -206,7 +216,10 @@ function onUpdate(m) {
     }
   }
   if ("servo" in sl || "stack" in sl) renderStatus();
-  if ("servo" in sl && sl.servo.state === "done") note(statusText());
+  if ("servo" in sl && sl.servo.state === "done") {
+    const key = `${sl.servo.goal_id} ${sl.servo.status}`;
+    if (key !== V.lastNoted) { V.lastNoted = key; note(statusText()); }
+  }
   if ("tags" in sl || "servo" in sl || "stack" in sl) draw();
 }
 
