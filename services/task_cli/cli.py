@@ -38,6 +38,7 @@ COMMANDS: dict[str, str] = {
     "params": "services.task_cli.cmd_params:command",
     "diag": "services.task_cli.cmd_diag:command",
     "health": "services.task_cli.cmd_health:command",
+    "view": "services.view.cli:command",
 }
 
 
