@@ -1,6 +1,6 @@
 """``ibvs record``, ``ibvs export``, ``ibvs plot``: the rosbag-to-figures pipeline of thesis ch. 6.
 
-Exit codes: 0 ok, 1 recording/reading failed, 2 usage error, 7 no router.
+Exit codes: 0 ok, 1 recording/reading failed (e.g. a full disk), 2 usage error, 7 no router.
 """
 
 from __future__ import annotations
@@ -43,15 +43,22 @@ def _fail(msg: str, code: int) -> None:
               help="Camera frames to keep: every-N (every N-th frame), all, or none.")
 @click.option("--query-timeout", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
               help="Seconds to wait for sim/world and servo/status replies.")
+@click.option("--raw", is_flag=True,
+              help="Write the exact msgpack wire copy (bit-exact replays) instead of Foxglove channels.")
 @bus_options
-def record_command(out: Path, duration: float | None, images: object, query_timeout: float,
+def record_command(out: Path, duration: float | None, images: object, query_timeout: float, raw: bool,
                    settings: BusSettings) -> None:
-    """Record every key of ibvs/<robot>/** to an MCAP file (zstd, msgpack payloads).
+    """Record every key of ibvs/<robot>/** to an MCAP file (zstd) that Foxglove decodes.
 
     \b
-    Also queries sim/world (once) and servo/status (at start and per new goal) and writes the
-    replies on their keys, so the file is self-contained for `ibvs plot`. Stops on Ctrl-C,
-    SIGTERM or after --duration; prints the messages per channel.
+    Default: camera frames as foxglove.RawImage, tags as foxglove.ImageAnnotations, ground
+    truth as foxglove.FrameTransforms + SceneUpdate, every message as json with its JSON
+    Schema; log time = sim time, publish time = wall clock. --raw: the msgpack wire copy
+    (log time = wall clock). `ibvs plot` and `ibvs export` read both.
+    Also queries sim/world (once), servo/status (at start and per new goal) and the services'
+    diagnostics (every 5 s) and writes the replies on their keys, so the file is
+    self-contained. Stops on Ctrl-C, SIGTERM or after --duration, or at the first failed write
+    (full disk: exit 1, the part written stays readable); prints the messages per channel.
     """
     from services.task_cli.record import Recorder
 
@@ -62,7 +69,7 @@ def record_command(out: Path, duration: float | None, images: object, query_time
     try:
         try:
             rec = Recorder(node, settings.keys, out, images=images,  # type: ignore[arg-type]
-                           query_timeout=query_timeout).start()
+                           fmt="raw" if raw else "foxglove", query_timeout=query_timeout).start()
         except OSError as exc:
             _fail(f"cannot write {out}: {exc}", EXIT_FAILED)
         node.ready()  # alive/recorder, once the subscriber is declared
@@ -76,6 +83,9 @@ def record_command(out: Path, duration: float | None, images: object, query_time
     finally:
         node.close()
     _print_summary(stats)
+    if rec.failed is not None:
+        _fail(f"writing {out} failed: {rec.failed.strerror or rec.failed}; stopped; the {stats.total} "
+              f"messages before that are readable (ibvs plot/export salvage the file)", EXIT_FAILED)
 
 
 def _wait(node: Node, rec: object, deadline: float | None) -> None:
@@ -90,11 +100,11 @@ def _wait(node: Node, rec: object, deadline: float | None) -> None:
     console = Console(stderr=True)
     live = console.status("recording ...") if console.is_terminal else nullcontext()
     with live as status:
-        while not node.stopped:
+        while not node.stopped and not rec.failed_event.is_set():
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 break
-            node.wait(0.2 if left is None else min(0.2, left))
+            rec.failed_event.wait(0.2 if left is None else min(0.2, left))
             if status is not None:
                 s = rec.stats
                 status.update(f"recording: {s.total} messages, {s.wall_s:.0f} s"

@@ -220,10 +220,13 @@ def _expected(fl: Flight, every: int) -> dict[str, int]:
 # -- tests ----------------------------------------------------------------------------------------
 
 
-def test_record_cli_export_plot(node: Node, spawn, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize("kind", ["foxglove", "raw"])
+def test_record_cli_export_plot(node: Node, spawn, tmp_path: Path, kind: str) -> None:  # type: ignore[no-untyped-def]
+    """Both kinds of recording (default Foxglove channels, --raw msgpack) read back the same."""
     status = serve_world_and_status(node)
     out = tmp_path / "run.mcap"
-    proc = spawn("record", str(out), "--duration", "3", "--images", "every-7")
+    proc = spawn("record", str(out), "--duration", "3", "--images", "every-7",
+                 *(["--raw"] if kind == "raw" else []))
     _wait_line(spawn, proc, "recording ")
     time.sleep(0.3)  # the subscription travels to the router
     fl = publish_flight(node, 160, status=status)
@@ -234,15 +237,33 @@ def test_record_cli_export_plot(node: Node, spawn, tmp_path: Path) -> None:  # t
     ns = node.keys.ns
     exp = _expected(fl, 7)
     models = topic_models()
-    assert set(chans) == {f"{ns}/{s}" for s in models}, chans.keys()
+    derived = {"foxglove/calibration": ("foxglove.CameraCalibration", exp["camera/info"]),
+               "foxglove/annotations": ("foxglove.ImageAnnotations", exp["tags"]),
+               "foxglove/tf": ("foxglove.FrameTransforms", exp["state"])}
+    if kind == "raw":
+        assert set(chans) == {f"{ns}/{s}" for s in models}, chans.keys()
+    else:
+        assert set(chans) == {f"{ns}/{s}" for s in [*models, *derived, "foxglove/scene"]}, chans.keys()
+        for suffix, (name, n) in derived.items():
+            assert chans[f"{ns}/{suffix}"] == (name, "protobuf", "protobuf", n), suffix
+        # one scene per sim second of state (8 s of flight) plus one for the world
+        assert 8 <= chans[f"{ns}/foxglove/scene"][3] <= 10
     for suffix, model in models.items():
         name, enc, menc, n = chans[f"{ns}/{suffix}"]
-        assert (name, enc, menc) == (model.__name__, "jsonschema", "msgpack"), suffix
+        if kind == "raw":
+            assert (name, enc, menc) == (model.__name__, "jsonschema", "msgpack"), suffix
+        elif suffix == "camera/image":
+            assert (name, enc, menc) == ("foxglove.RawImage", "protobuf", "protobuf")
+        else:
+            assert (name, enc, menc) == (model.__name__, "jsonschema", "json"), suffix
         assert n == exp[suffix], (suffix, n, exp[suffix], log)
     assert "servo/feedback" in log and str(exp["servo/feedback"]) in log  # the summary table
 
     rec = read_recording(out)
+    assert rec.kind == kind and not rec.undecodable
     assert rec.counts() == {f"{ns}/{s}": n for s, n in exp.items()}
+    assert [im.header.seq for im in rec.messages("camera/image")] == list(range(0, 160, 7))
+    assert rec.messages("camera/image")[1].data == bytes((7 + j) % 256 for j in range(32 * 24))
     st = rec.messages("servo/status")
     assert [s.active for s in st] == [False, True] and st[1].goal == GOAL
     assert rec.messages("sim/world") == [WORLD]
