@@ -84,8 +84,9 @@ def record_command(out: Path, duration: float | None, images: object, query_time
         node.close()
     _print_summary(stats)
     if rec.failed is not None:
-        _fail(f"writing {out} failed: {rec.failed.strerror or rec.failed}; stopped; the {stats.total} "
-              f"messages before that are readable (ibvs plot/export salvage the file)", EXIT_FAILED)
+        _fail(f"writing {out} failed: {rec.failed.strerror or rec.failed}; recording stopped after "
+              f"{stats.total} messages; what reached the disk stays readable (ibvs plot/export salvage it)",
+              EXIT_FAILED)
 
 
 def _wait(node: Node, rec: object, deadline: float | None) -> None:

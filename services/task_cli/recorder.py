@@ -17,6 +17,10 @@ start, status at start and on every new goal id seen in feedback/results) and wr
 on their keys; ``diag/<service>`` is queried every :data:`DIAG_PERIOD_S`; so a recording is
 self-contained. Metadata record ``ibvs``: robot, format, image policy, recorder start time.
 
+The file is written with Foxglove's ``mcap`` library, the messages are encoded by Foxglove's SDK
+(``foxglove.messages``): the SDK's own MCAP sink takes a log time only (no publish time, no
+sequence), and both are part of this file format.
+
 Zenoh's callback only copies the payload and appends to a queue (it must not block or call
 zenoh); a writer thread decodes, filters, converts and writes; a query thread does the ``get``\\ s
 so a slow or missing server never stalls the writing. Unknown keys and undecodable payloads are
@@ -228,7 +232,8 @@ class Recorder:
             for spec in self._converter.specs.values():
                 if spec.derived:
                     self._fox_channel(spec)
-        self._file.flush()  # the header is on disk: even a recording killed at once is an MCAP file
+        self._writer.flush()  # schemas, channels and metadata on disk: even a recording cut at once
+        self._file.flush()  # lists its channels
         self._threads = [threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True),
                          threading.Thread(target=self._query_loop, name="recorder-queries", daemon=True)]
         for t in self._threads:
