@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "record": "services.task_cli.cmd_record:record_command",
     "export": "services.task_cli.cmd_record:export_command",
     "plot": "services.task_cli.cmd_record:plot_command",
+    "foxglove": "services.task_cli.cmd_foxglove:command",
 }
 
 

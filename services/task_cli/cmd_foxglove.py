@@ -1,0 +1,60 @@
+"""``ibvs foxglove``: the robot, live, in Foxglove (a Foxglove WebSocket server on the bus).
+
+Exit codes: 0 stopped by Ctrl-C/SIGTERM, 1 the port cannot be bound, 7 no router.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from services.common.bus import BusError, BusSettings, Node
+from services.common.cli_options import bus_options
+
+EXIT_FAILED = 1
+EXIT_NO_ROUTER = 7
+
+
+@click.command("foxglove")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on.")
+@click.option("--port", type=click.IntRange(0, 65535), default=8765, show_default=True,
+              help="WebSocket port (0: a free one, printed).")
+@click.option("--backlog", type=click.IntRange(min=1), default=32, show_default=True,
+              help="Messages queued per client before the oldest is dropped (slow clients get the "
+                   "newest data).")
+@bus_options
+def command(host: str, port: int, backlog: int, settings: BusSettings) -> None:
+    """Serve ibvs/<robot> to Foxglove: open ws://HOST:PORT in Foxglove (or Lichtblick).
+
+    \b
+    Channels as in `ibvs record` (camera image + calibration + tag annotations, transforms and
+    3D scene, every message as json); log time = sim time. Services: <ns>/servo/goal
+    {tag_id, depth, x, y, yaw (deg)}, <ns>/servo/cancel, <ns>/sim/reset. Parameters panel: the
+    controller's servo/params (validated by the controller). Listens to a key only while a
+    client watches a channel made from it.
+    """
+    from services.foxglove.live import FoxgloveBridge
+
+    try:
+        node = Node("foxglove", settings, wait_s=3.0).__enter__()
+    except BusError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(EXIT_NO_ROUTER)
+    try:
+        try:
+            bridge = FoxgloveBridge(node, host, port, backlog=backlog).start()
+        except Exception as exc:  # the SDK raises RuntimeError for a port in use
+            click.echo(f"error: cannot serve on {host}:{port}: {exc}", err=True)
+            sys.exit(EXIT_FAILED)
+        node.ready()
+        # Tests and scripts wait for this line.
+        click.echo(f"foxglove server on ws://{host}:{bridge.port} ({settings.keys.all}); Ctrl-C to stop")
+        sys.stdout.flush()
+        try:
+            while not node.stopped:
+                node.wait(0.5)
+        finally:
+            bridge.close()
+    finally:
+        node.close()
