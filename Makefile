@@ -46,3 +46,12 @@ validate: setup
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# -- Foxglove tests (issue 12): Foxglove's own TypeScript packages (@mcap/core, ws-protocol, ...)
+# installed exactly from tests/foxglove/node/package-lock.json before the tests run.
+FOXGLOVE_NODE := tests/foxglove/node
+.PHONY: foxglove-node
+foxglove-node:
+	@command -v npm >/dev/null || { echo "npm (Node >= 20) is needed for tests/foxglove"; exit 1; }
+	cd $(FOXGLOVE_NODE) && npm ci --no-audit --no-fund --loglevel=error
+test: foxglove-node

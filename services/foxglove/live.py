@@ -434,10 +434,12 @@ class FoxgloveBridge:
 
 
 def _like(value: Any, current: Any) -> Any:
-    """Foxglove's panel sends numbers as floats: an integral float for an int parameter is an int
-    (the controller's validation then judges the value itself)."""
-    if isinstance(current, bool) or not isinstance(current, int) or isinstance(value, bool):
+    """JSON has one number type: an integral number for an int parameter is an int, any number
+    for a float parameter a float (the controller's validation then judges the value itself)."""
+    if isinstance(current, bool) or isinstance(value, bool):
         return value
-    if isinstance(value, float) and value.is_integer():
+    if isinstance(current, int) and isinstance(value, float) and value.is_integer():
         return int(value)
+    if isinstance(current, float) and isinstance(value, int):
+        return float(value)
     return value

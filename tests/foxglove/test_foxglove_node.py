@@ -181,3 +181,35 @@ def test_live_server_with_foxglove_client(stack: Stack, tmp_path: Path) -> None:
         assert _diag(stack)["subscribed_keys"] == 0
     finally:
         assert _stop(srv) == 0, log.read_text()
+
+
+def test_live_services_and_parameters(stack: Stack, tmp_path: Path) -> None:
+    """Reset, cancel, a rejected and a canceled goal, and servo/params through the parameter
+    protocol (the controller's validation decides)."""
+    node = _node()
+    log = tmp_path / "foxglove.log"
+    srv = _spawn(stack, log, "foxglove", "--port", "0")
+    try:
+        port = int(_wait_for(log, r"foxglove server on ws://127\.0\.0\.1:(\d+)", srv).group(1))
+        ns = stack.settings.keys.ns
+        p = subprocess.run([node, "services_client.mjs", f"ws://127.0.0.1:{port}", ns, "lambda/w", "120"],
+                           cwd=NODE_DIR, capture_output=True, text=True, timeout=150)
+        assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-2000:] + log.read_text()[-3000:]
+        steps = {e["step"]: e for e in (json.loads(line) for line in p.stdout.splitlines()
+                                        if line.startswith("{"))}
+        w0 = steps["params"]["lambda/w"]
+        assert steps["params"]["count"] > 10 and isinstance(w0, int | float)
+        assert steps["badParam"]["lambda/w"] == w0 and "lambda/w" in steps["badParam"]["status"]
+        assert steps["goodParam"]["lambda/w"] == pytest.approx(w0 + 0.05)
+        assert steps["restoreParam"]["lambda/w"] == pytest.approx(w0)
+        assert steps["reset"]["body"]["ok"] is True
+        assert steps["cancelIdle"]["body"] == {"ok": False, "goal_id": None, "message": "no active goal"}
+        rej = steps["goalRejected"]["body"]
+        assert rej["accepted"] is False and "depth" in rej["reason"], rej
+        gid = steps["goal"]["body"]["goal_id"]
+        assert steps["goal"]["body"]["accepted"] and gid
+        assert steps["cancel"]["body"]["ok"] is True
+        canceled = steps["canceled"]["body"]
+        assert canceled["status"] == "CANCELED" and canceled["goal_id"] == gid
+    finally:
+        assert _stop(srv) == 0, log.read_text()
