@@ -39,6 +39,7 @@ COMMANDS: dict[str, str] = {
     "diag": "services.task_cli.cmd_diag:command",
     "health": "services.task_cli.cmd_health:command",
     "view": "services.view.cli:command",
+    "foxglove": "services.task_cli.cmd_foxglove:command",
 }
 
 
