@@ -36,24 +36,25 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from schemas import Features, Feedback, Goal, Pose, TagDetections, Vector3, decode, encode  # noqa: E402
+from schemas import Goal, Pose, TagDetections, Vector3, decode, encode  # noqa: E402
 from services.controller.attitude import leveling_rotation  # noqa: E402
-from services.controller.camera import CameraModel  # noqa: E402
+from services.controller.camera import ControllerCamera  # noqa: E402
 from services.controller.features import error  # noqa: E402
 from services.controller.imu_buffer import ImuBuffer  # noqa: E402
 from services.controller.params import Params  # noqa: E402
 from services.controller.plant import KinematicPlant, Tag  # noqa: E402
+from services.controller.server import feedback_of  # noqa: E402
 from services.controller.servo import Servo, measure, select_detection  # noqa: E402
 from services.controller.validation import validate_goal  # noqa: E402
 
 TARGET_MS = 0.5
 
 
-def record_frames(n: int, profile: str) -> tuple[list, list, CameraModel, Params]:
+def record_frames(n: int, profile: str) -> tuple[list, list, ControllerCamera, Params]:
     params = Params.load(profile=profile, environ={})
     plant = KinematicPlant(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18), tilt=True, noise_px=0.3, seed=1,
                            tags=[Tag(id=0), Tag(id=18, x=0.6, y=0.4)])
-    cam = CameraModel.from_info(plant.info)
+    cam = ControllerCamera.from_info(plant.info)
     servo = Servo(params, cam)
     g = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)))
     servo.start(validate_goal(g, params, cam))
@@ -142,14 +143,7 @@ def bench(n: int, profile: str) -> dict:
                 tags = decode(raw, TagDetections)
                 im = buf.at(tags.header.stamp, params["imu_max_age"], 0.0)
                 out = servo.step(tags, im)
-                fb = Feedback(goal_id="bench", stamp=tags.header.stamp, seq=tags.header.seq,
-                              phase=out.phase, tag_visible=out.tag_visible,
-                              error=Features(xn=out.e[0], yn=out.e[1], an=out.e[2], theta=out.e[3]),
-                              error_norm=out.error_norm,
-                              s=Features(xn=out.s.xn, yn=out.s.yn, an=out.s.an, theta=out.s.theta),
-                              s_star=Features(xn=out.s_star.xn, yn=out.s_star.yn, an=out.s_star.an,
-                                              theta=out.s_star.theta),
-                              command=out.twist)
+                fb = feedback_of("bench", tags, out, [])
                 encode(out.twist)
                 encode(fb)
             if out.outcome is not None:

@@ -168,12 +168,16 @@ class TagDetections(Msg):
 
 
 class Twist(Msg):
-    """Velocity command on ``cmd_vel``: body frame FLU (x forward, y left, z up), m/s and rad/s.
-    ``header.stamp``/``header.seq`` are those of the camera frame the command answers."""
+    """Velocity command on ``cmd_vel``, m/s and rad/s, FLU axes (x forward, y left, z up) of the
+    frame named by ``header.frame_id``: ``body`` (the body itself, tilt included) or ``heading``
+    (gravity-aligned, rotated by the body's yaw only: what a levelled law commands and the sim's
+    and hector's velocity loops take). ``header.stamp``/``header.seq`` are those of the camera
+    frame the command answers."""
 
     header: Header
-    linear: Vector3 = Field(default_factory=Vector3, description="m/s, body FLU")
-    angular: Vector3 = Field(default_factory=Vector3, description="rad/s, body FLU (only z is used)")
+    linear: Vector3 = Field(default_factory=Vector3, description="m/s, FLU of header.frame_id")
+    angular: Vector3 = Field(default_factory=Vector3,
+                             description="rad/s, FLU of header.frame_id (only z is used)")
 
 
 # -- action: goal / feedback / result -------------------------------------------------------------
@@ -181,12 +185,14 @@ class Twist(Msg):
 GoalStatus = Literal["SUCCEEDED", "ABORTED", "PREEMPTED", "CANCELED", "REJECTED"]
 Phase = Literal["IDLE", "ACQUIRING", "SERVOING", "HOLDING", "SEARCHING", "CONVERGED"]
 FEATURE_NAMES = ("xn", "yn", "an", "theta")
+"""The ``moments`` feature set's names (the default set, and the layout of old recordings)."""
 FEATURE_UNITS = ("m", "m", "m", "rad")
 
 
 class Features(Msg):
-    """IBVS features s = (xn, yn, an, theta) (thesis 4.2): normalized centroid (m), normalized
-    area (m) and tag yaw in the image (rad)."""
+    """The ``moments`` features s = (xn, yn, an, theta) (thesis 4.2): normalized centroid (m),
+    normalized area (m) and tag yaw in the image (rad). :class:`Feedback` carried these until it
+    became generic (named lists); they still decode there (upgraded) and build one in Python."""
 
     xn: Finite = 0.0
     yn: Finite = 0.0
@@ -210,6 +216,9 @@ class Goal(Msg):
     tolerance_translation: float | None = Field(default=None, description="feature error norm, m")
     tolerance_rotation: float | None = Field(default=None, description="yaw error, rad")
     timeout_s: float | None = Field(default=None, description="abort after this many sim seconds")
+    features: str = Field(default="moments", description=(
+        "visual feature set to servo on: 'moments' (the thesis' xn, yn, an, theta) or 'points' "
+        "(the four corners, textbook IBVS); validated by the server against its registry"))
 
 
 class GoalAccepted(Msg):
@@ -223,29 +232,77 @@ class GoalRejected(Msg):
     reason: str
 
 
+def _features_map(v: object) -> object:
+    """A ``Features`` instance -> its name -> value map (the wire layout)."""
+    return dict(zip(FEATURE_NAMES, v.as_list(), strict=True)) if isinstance(v, Features) else v
+
+
 class Feedback(Msg):
+    """One frame of a running goal. The features are generic: ``s``, ``s_star`` and ``error`` map
+    each feature's name to its value in the goal's feature set's order, ``feature_units`` its unit
+    (read them with :meth:`feature_rows`). For the default ``moments`` set these maps are exactly
+    the old ``Features`` layout (xn, yn, an, theta), so old recordings decode unchanged."""
+
     goal_id: str = Field(description="the goal this feedback belongs to")
     stamp: NonNeg = Field(description="sim time of the camera frame, s")
     seq: int = Field(default=0, ge=0, description="camera frame seq")
     phase: Phase = Field(description="what the servo is doing now")
     tag_visible: bool = Field(description="the requested tag was detected in this frame")
-    error: Features = Field(description="e = s - s_star per axis (thesis F3)")
-    error_norm: NonNeg = Field(description="translation part |(e_xn, e_yn, e_an)|, m")
-    s: Features = Field(description="current features")
-    s_star: Features = Field(description="desired features")
-    command: Twist = Field(description="the cmd_vel sent for this frame (body FLU)")
+    feature_set: str = Field(default="moments", description="the goal's feature set (Goal.features)")
+    error: dict[str, Finite] = Field(max_length=64, description=(
+        "e = s - s_star per feature (thesis F3), name -> value in the set's order"))
+    error_norm: NonNeg = Field(description=(
+        "translation part |(e_xn, e_yn, e_an)| of the moment error of the same corners, m (the stop "
+        "test's, whatever the feature set)"))
+    error_rotation: NonNeg = Field(default=0.0, description=(
+        "|e_theta| of the moment error, rad (the stop test's rotation part; old recordings: from "
+        "error.theta)"))
+    s: dict[str, Finite] = Field(max_length=64, description="current features, name -> value")
+    s_star: dict[str, Finite] = Field(max_length=64, description="desired features, name -> value")
+    feature_units: dict[str, str] = Field(
+        default_factory=lambda: dict(zip(FEATURE_NAMES, FEATURE_UNITS, strict=True)), max_length=64,
+        description="feature name -> unit ('1': dimensionless); default: the moment set's")
+    command: Twist = Field(description="the cmd_vel sent for this frame (frame in its header)")
     s_star_corners: list[Point2] = Field(default_factory=list, max_length=4, description=(
         "where the tag's corners will be at the goal (TL, TR, BR, BL, pixels): the projection "
         "of the goal pose that defines s_star, for overlays"))
+
+    @model_validator(mode="before")
+    @classmethod
+    def _upgrade(cls, data: object) -> object:
+        """``Features`` instances (Python callers) -> maps; no ``error_rotation`` (recordings
+        before it existed) -> |error.theta|."""
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for k in ("error", "s", "s_star"):
+            if k in out:
+                out[k] = _features_map(out[k])
+        err = out.get("error")
+        if "error_rotation" not in out and isinstance(err, dict):
+            th = err.get("theta")
+            if isinstance(th, int | float) and not isinstance(th, bool) and math.isfinite(th):
+                out["error_rotation"] = abs(float(th))
+        return out
+
+    @model_validator(mode="after")
+    def _rows_match(self) -> Feedback:
+        names = list(self.error)
+        for k in ("s", "s_star", "feature_units"):
+            if list(getattr(self, k)) != names:
+                raise ValueError(f"{k}: features {list(getattr(self, k))} do not match error's {names}")
+        return self
+
+    @property
+    def feature_names(self) -> list[str]:
+        return list(self.error)
 
     def feature_rows(self) -> list[tuple[str, str, float, float, float]]:
         """(name, unit, s, s_star, e) per visual feature, in the feature set's order.
 
         Clients (CLI, view, Foxglove, plots) read features through this, never by position, so a
         new feature set changes no client."""
-        return [(n, u, s, ss, e) for n, u, s, ss, e in zip(
-            FEATURE_NAMES, FEATURE_UNITS, self.s.as_list(), self.s_star.as_list(), self.error.as_list(),
-            strict=True)]
+        return [(n, self.feature_units[n], self.s[n], self.s_star[n], e) for n, e in self.error.items()]
 
 
 class Result(Msg):
@@ -256,6 +313,7 @@ class Result(Msg):
     message: str = Field(default="", description="human-readable reason or summary")
     duration_s: NonNeg = Field(default=0.0, description="sim seconds from acceptance to the end")
     iterations: int = Field(default=0, ge=0, description="control iterations (frames) served")
+    feature_set: str = Field(default="", description="the goal's feature set ('' when unknown)")
 
 
 class GoalReply(Msg):

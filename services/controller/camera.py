@@ -15,10 +15,11 @@ Point = tuple[float, float]
 
 
 @dataclass(frozen=True, slots=True)
-class CameraModel:
-    """Intrinsics (pixels, OpenCV pixel-centre convention) and the mount: ``R_body_cam`` and
-    ``t_body_cam`` are the pose of the camera optical frame in the body FLU frame
-    (p_body = R_body_cam p_cam + t_body_cam)."""
+class ControllerCamera:
+    """The camera as the controller knows it from ``camera/info`` (the simulator's own model is
+    :class:`services.sim.camera.SimCamera`). Intrinsics (pixels, OpenCV pixel-centre convention)
+    and the mount: ``R_body_cam`` and ``t_body_cam`` are the pose of the camera optical frame in
+    the body FLU frame (p_body = R_body_cam p_cam + t_body_cam)."""
 
     width: int
     height: int
@@ -31,7 +32,7 @@ class CameraModel:
     rate_hz: float | None = None  # nominal frame rate: frame stamps are whole ticks of 1/rate_hz
 
     @classmethod
-    def from_info(cls, info: CameraInfo) -> CameraModel:
+    def from_info(cls, info: CameraInfo) -> ControllerCamera:
         q = info.mount.orientation
         p = info.mount.position
         n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w) ** 0.5

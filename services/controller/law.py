@@ -1,9 +1,18 @@
-"""The control law F3-F4: e -> PID (thesis eq. 4.5) with adaptive gain -> camera velocity ->
-velocity twist transform to the body (thesis eq. 4.6) -> saturation -> (vx, vy, vz, wz).
+"""The ``thesis`` control law F3-F4 (the default): e -> PID (thesis eq. 4.5) with adaptive
+gain -> camera velocity -> velocity twist transform to the body (thesis eq. 4.6) -> saturation ->
+(vx, vy, vz, wz). Also what every law shares: :class:`Gains`, :class:`Command`,
+:func:`saturate`, :func:`twist_cam_to_body`.
 
 Sign convention (checked by the finite-difference test): in the parallel case the interaction
 matrix of s = (xn, yn, an, theta) restricted to (vx, vy, vz, wz) is L' = -I4 (thesis eq. 4.3), so
 v_cam = -lambda L'^+ e = lambda e (thesis eq. 4.4): a positive error moves the camera along +axis.
+The law never evaluates L (it assumes -I4), so it drives only the ``moments`` feature set.
+
+Adaptive gain: evaluated at x = max(|e_xn|, |e_yn|, |e_an|), the infinity norm of the
+TRANSLATIONAL error (metres), yaw excluded; the yaw axis has its own gain ``lambda/w``. That is
+a choice, not ViSP's rule: with L'^+ = -I4 ViSP's x = ||L^+ e||_inf would be
+max(|e_xn|, |e_yn|, |e_an|, |e_theta|) and mix radians into the metres (a large yaw error would
+lower the translational gain). The ``visp`` law (:mod:`law_visp`) uses ViSP's rule.
 """
 
 from __future__ import annotations
@@ -11,30 +20,55 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .geometry import Mat3, Vec3, cross, matvec, transpose
+from .geometry import Mat3, Vec3, cross, matvec, transpose, wrap_pi
+from .laws import register_law
+from .params import SPECS
 from .pid import PID, AdaptiveGain, ConstantGain
+
+# Gains field -> parameter key: the defaults are the parameters' (params.SPECS), one source.
+GAIN_KEYS = {"kp": "k/p", "ki": "k/i", "kd": "k/d", "i_max": "k/i_max", "i_zone": "k/i_zone",
+             "i_delay": "k/i_delay", "use_adapt_lambda": "use_adapt_lambda", "lambda_": "lambda/lambda",
+             "lambda_zero": "lambda/zero", "lambda_inf": "lambda/inf", "lambda_slope": "lambda/slope",
+             "lambda_w": "lambda/w", "ki_w": "lambda/w_i", "kd_w": "lambda/w_d", "v_max": "v_max",
+             "w_max": "w_max"}
+
+
+def _d(field: str):  # the default of a Gains field: its parameter's
+    return SPECS[GAIN_KEYS[field]].default
 
 
 @dataclass(frozen=True, slots=True)
 class Gains:
-    """What the law needs from the parameters (see :mod:`params`)."""
+    """What the laws need from the parameters (keys in :data:`GAIN_KEYS`; defaults from
+    :data:`params.SPECS`)."""
 
-    kp: float = 0.8
-    ki: float = 0.005
-    kd: float = 0.001
-    i_max: float = 0.1
-    i_zone: float = 0.05
-    i_delay: float = 0.0
-    use_adapt_lambda: bool = True
-    lambda_: float = 1.0
-    lambda_zero: float = 1.2
-    lambda_inf: float = 0.4
-    lambda_slope: float = 5.0
-    lambda_w: float = 0.25
-    ki_w: float = 0.0
-    kd_w: float = 0.0
-    v_max: float = 0.2
-    w_max: float = 0.2
+    kp: float = _d("kp")
+    ki: float = _d("ki")
+    kd: float = _d("kd")
+    i_max: float = _d("i_max")
+    i_zone: float = _d("i_zone")
+    i_delay: float = _d("i_delay")
+    use_adapt_lambda: bool = _d("use_adapt_lambda")
+    lambda_: float = _d("lambda_")
+    lambda_zero: float = _d("lambda_zero")
+    lambda_inf: float = _d("lambda_inf")
+    lambda_slope: float = _d("lambda_slope")
+    lambda_w: float = _d("lambda_w")
+    ki_w: float = _d("ki_w")
+    kd_w: float = _d("kd_w")
+    v_max: float = _d("v_max")
+    w_max: float = _d("w_max")
+
+    @classmethod
+    def from_values(cls, values: dict) -> Gains:
+        """From a full parameter mapping (``Params.values``)."""
+        return cls(**{f: values[k] for f, k in GAIN_KEYS.items()})
+
+
+def gain_schedule(g: Gains) -> AdaptiveGain | ConstantGain:
+    """lambda(x): ViSP's adaptive gain (``use_adapt_lambda``) or the constant ``lambda/lambda``."""
+    return (AdaptiveGain(g.lambda_zero, g.lambda_inf, g.lambda_slope) if g.use_adapt_lambda
+            else ConstantGain(g.lambda_))
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,32 +111,49 @@ def saturate(v: Vec3, wz: float, v_max: float, w_max: float) -> tuple[Vec3, floa
     return v, wz, sat_v, sat_w
 
 
+@register_law
 class ControlLaw:
-    """Stateful (PID integrals and derivatives) law for one goal; :meth:`reset` between goals."""
+    """The ``thesis`` law. Stateful (PID integrals and derivatives) for one goal; :meth:`reset`
+    between goals."""
+
+    name = "thesis"
+    feature_sets = ("moments",)  # L' = -I4 holds for (xn, yn, an, theta) only
 
     def __init__(self, gains: Gains) -> None:
         self.gains = gains
         g = gains
-        self.gain = (AdaptiveGain(g.lambda_zero, g.lambda_inf, g.lambda_slope) if g.use_adapt_lambda
-                     else ConstantGain(g.lambda_))
+        self.gain = gain_schedule(g)
         self.pids = [PID(g.kp, g.ki, g.kd, i_max=g.i_max, i_zone=g.i_zone, i_delay=g.i_delay)
                      for _ in range(3)]
-        self.pid_w = PID(g.lambda_w, g.ki_w, g.kd_w, i_max=g.i_max)
+        # yaw: the derivative of the WRAPPED difference (no kick across +-180 deg)
+        self.pid_w = PID(g.lambda_w, g.ki_w, g.kd_w, i_max=g.i_max, wrap=wrap_pi)
+
+    @classmethod
+    def from_params(cls, params) -> ControlLaw:
+        return cls(params.gains())
 
     def reset(self) -> None:
         for p in self.pids:
             p.reset()
         self.pid_w.reset()
 
-    def compute(self, e: tuple[float, float, float, float], dt: float, R_body_cam: Mat3,
-                t_body_cam: Vec3, R_tilt: Mat3 | None = None) -> Command:
-        """F4 for error e = (e_xn, e_yn, e_an, e_theta) after ``dt`` sim seconds.
+    def carry_over(self, old: object) -> None:
+        """Keep the running goal's integrals and last errors across a parameter change."""
+        if isinstance(old, ControlLaw):
+            for new_pid, old_pid in zip([*self.pids, self.pid_w], [*old.pids, old.pid_w], strict=True):
+                new_pid.take_state(old_pid)
+
+    def compute(self, e, dt: float, R_body_cam: Mat3, t_body_cam: Vec3, R_tilt: Mat3 | None = None,
+                *, L=None, L_star=None) -> Command:
+        """F4 for error e = (e_xn, e_yn, e_an, e_theta) after ``dt`` sim seconds (``L`` and
+        ``L_star`` are not used: L' = -I4).
 
         ``R_tilt`` (level body -> body), when given, turns the level-frame command into the real
         body frame (attitude compensation with ``cmd_frame: body``)."""
         g = self.gains
         ex, ey, ez, eth = e
-        lambda_ = self.gain(max(abs(ex), abs(ey), abs(ez)))  # ViSP: x = |L^+ e|_inf
+        # translational infinity norm, yaw excluded: this law's documented choice (module doc)
+        lambda_ = self.gain(max(abs(ex), abs(ey), abs(ez)))
         px, py, pz = self.pids
         v_cam = (lambda_ * px.update(ex, dt), lambda_ * py.update(ey, dt),  # thesis eq. 4.5
                  lambda_ * pz.update(ez, dt))

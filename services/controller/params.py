@@ -19,11 +19,12 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from .law import Gains
+if TYPE_CHECKING:
+    from .law import Gains
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 ENV_PREFIX = "IBVS_CTRL_"
@@ -42,6 +43,10 @@ class Spec:
     hi: float | None = None
     lo_open: bool = False
     choices: tuple[str, ...] = ()
+    choices_of: Any = None  # () -> names, for choices known only at run time (registries)
+
+    def allowed(self) -> tuple[str, ...]:
+        return tuple(self.choices_of()) if self.choices_of is not None else self.choices
 
 
 def _f(default: float, help: str, lo: float | None = None, hi: float | None = None,
@@ -51,9 +56,9 @@ def _f(default: float, help: str, lo: float | None = None, hi: float | None = No
 
 SPECS: dict[str, Spec] = {
     # -- thesis listing 5.5 -----------------------------------------------------------------------
-    "depth": _f(1.0, "thesis' default depth, m; kept for the listing: Z* comes from the goal pose "
-                "and is used only as the depth estimate of the interaction matrix in feedback",
-                0.0, 100.0, True),
+    "depth": _f(1.0, "thesis' default depth, m: accepted for the listing and NOT used: Z* comes from "
+                "the goal pose, and the interaction matrices take the current depth from the tag's "
+                "known size and the desired one from the goal", 0.0, 100.0, True),
     "use_adapt_lambda": Spec("bool", True, "adaptive gain (ViSP vpAdaptiveGain) instead of lambda/lambda"),
     "lambda/lambda": _f(1.0, "constant visual gain when use_adapt_lambda is false, 1/s", 0.0, 100.0, True),
     "lambda/zero": _f(1.2, "adaptive gain at zero error (l0)", 0.0, 100.0, True),
@@ -69,6 +74,13 @@ SPECS: dict[str, Spec] = {
     "k/i": _f(0.005, "PID integral gain (times lambda), 1/s", 0.0, 100.0),
     "k/d": _f(0.001, "PID derivative gain (times lambda), s", 0.0, 100.0),
     # -- ours -------------------------------------------------------------------------------------
+    "law": Spec("str", "thesis", "control law (registered in services/controller/laws.py), applied from "
+                "the next goal: 'thesis' (L' = -I4, per-axis PID, moments only) or 'visp' (ViSP's "
+                "v = -lambda (L cVe eJe)^+ e on vx, vy, vz, wz, any feature set)",
+                choices_of=lambda: _law_names()),
+    "interaction": Spec("str", "current", "visp law: the interaction matrix L from the 'current' "
+                        "features, the 'desired' ones or their 'mean' (ViSP's CURRENT, DESIRED, MEAN)",
+                        choices=("current", "desired", "mean")),
     "k/i_max": _f(0.05, "anti-windup: bound on |k/i * integral|, m", 0.0, 10.0),
     "k/i_zone": _f(0.02, "anti-windup: integrate only while |e| <= this, m", 0.0, 100.0),
     "k/i_delay": _f(0.0, "anti-windup: integrate only after |e| stayed within k/i_zone this long, s",
@@ -117,6 +129,12 @@ SPECS: dict[str, Spec] = {
                             0.0, 90.0),
 }
 
+def _law_names() -> list[str]:
+    from .laws import law_names
+
+    return law_names()
+
+
 THESIS_KEYS = ("depth", "use_adapt_lambda", "lambda/lambda", "lambda/zero", "lambda/inf", "lambda/slope",
                "lambda/w", "tol/error/translation", "tol/error/rotation", "rate", "k/p", "k/i", "k/d")
 
@@ -140,8 +158,9 @@ def _check(key: str, value: Any) -> Any:
             raise ParamError(f"{key}: expected true or false, got {value!r}")
         return value
     if k == "str":
-        if not isinstance(value, str) or (spec.choices and value not in spec.choices):
-            raise ParamError(f"{key}: expected one of {', '.join(spec.choices)}, got {value!r}")
+        allowed = spec.allowed()
+        if not isinstance(value, str) or (allowed and value not in allowed):
+            raise ParamError(f"{key}: expected one of {', '.join(allowed)}, got {value!r}")
         return value
     if k == "sizes":
         if not isinstance(value, Mapping):
@@ -270,13 +289,9 @@ class Params:
         return dict(self.values)
 
     def gains(self) -> Gains:
-        v = self.values
-        return Gains(kp=v["k/p"], ki=v["k/i"], kd=v["k/d"], i_max=v["k/i_max"], i_zone=v["k/i_zone"],
-                     i_delay=v["k/i_delay"],
-                     use_adapt_lambda=v["use_adapt_lambda"], lambda_=v["lambda/lambda"],
-                     lambda_zero=v["lambda/zero"], lambda_inf=v["lambda/inf"],
-                     lambda_slope=v["lambda/slope"], lambda_w=v["lambda/w"], ki_w=v["lambda/w_i"],
-                     kd_w=v["lambda/w_d"], v_max=v["v_max"], w_max=v["w_max"])
+        from .law import Gains
+
+        return Gains.from_values(self.values)
 
     def tag_size(self, tag_id: int) -> float:
         return float(self.values["tag_sizes"].get(str(tag_id), self.values["tag_size"]))

@@ -16,6 +16,7 @@ approach is not integrated, a steady offset from wind is).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 
@@ -24,8 +25,9 @@ class AdaptiveGain:
     """lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf  (ViSP vpAdaptiveGain).
 
     ``l0`` gain at x = 0, ``linf`` gain for x -> inf, ``slope_0`` = l0', the slope at x = 0.
-    ViSP evaluates x as the infinity norm of the unscaled velocity; here L'^+ e = -e, so x is the
-    infinity norm of the translational error."""
+    ViSP evaluates x as the infinity norm of the whole unscaled velocity L^+ e. What x each law
+    passes is that law's documented choice (:mod:`law`: the translational error only;
+    :mod:`law_visp`: ViSP's rule)."""
 
     l0: float
     linf: float
@@ -62,6 +64,9 @@ class PID:
     i_delay: float = 0.0
     """integrate only once |e| has stayed within i_zone this long (s): the tail of an approach
     passes through the zone quickly and is not integrated; a steady offset (wind) is"""
+    wrap: Callable[[float], float] | None = None
+    """for an angle error: the derivative is of wrap(e - e_prev) (the wrapped difference), so a
+    crossing of +-180 deg is the small true change, not a 2 pi jump"""
     integral: float = 0.0
     _e_prev: float | None = field(default=None, repr=False)
     _pending: float = field(default=0.0, repr=False)
@@ -72,6 +77,13 @@ class PID:
         self._e_prev = None
         self._pending = 0.0
         self._in_zone = 0.0
+
+    def take_state(self, old: PID) -> None:
+        """Continue ``old``'s running goal (integral, last error, zone timer) with these gains:
+        a parameter change between frames must not reset the integral nor kick the derivative."""
+        self.integral = old.integral
+        self._e_prev = old._e_prev
+        self._in_zone = old._in_zone
 
     def update(self, e: float, dt: float) -> float:
         """The output for error ``e`` after ``dt`` s (sim time); call :meth:`commit` afterwards.
@@ -84,7 +96,8 @@ class PID:
             if self._in_zone > self.i_delay:
                 integral += e * dt
             if self._e_prev is not None:
-                de = (e - self._e_prev) / dt
+                diff = e - self._e_prev
+                de = (self.wrap(diff) if self.wrap is not None else diff) / dt
         if self.ki > 0.0 and math.isfinite(self.i_max):
             bound = self.i_max / self.ki
             integral = max(-bound, min(bound, integral))

@@ -23,7 +23,6 @@ import time
 
 from schemas import (
     CameraInfo,
-    Features,
     Feedback,
     Header,
     Imu,
@@ -37,8 +36,7 @@ from schemas import (
 from services.common.bus import CallError, Node, RateLimitedLog, ServeError
 from services.common.protocol import ActionServer, GoalHandle
 
-from .camera import CameraModel
-from .features import FeatureVector
+from .camera import ControllerCamera
 from .imu_buffer import ImuBuffer
 from .params import ParamError, Params
 from .servo import Servo, StepOutput
@@ -49,8 +47,16 @@ log = logging.getLogger("ibvs.controller")
 STALE_REPEAT_S = 0.1
 
 
-def _features(f: FeatureVector) -> Features:
-    return Features(xn=f.xn, yn=f.yn, an=f.an, theta=f.theta)
+def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> Feedback:
+    """The goal's feature set's rows (names, units, s, s*, e) as the servo measured them."""
+    names = out.feature_names
+    return Feedback(goal_id=goal_id, stamp=msg.header.stamp, seq=msg.header.seq, phase=out.phase,  # type: ignore[arg-type]
+                    tag_visible=out.tag_visible, feature_set=out.feature_set,
+                    error=dict(zip(names, out.e, strict=True)), error_norm=out.error_norm,
+                    error_rotation=out.error_rotation, s=dict(zip(names, out.s, strict=True)),
+                    s_star=dict(zip(names, out.s_star, strict=True)),
+                    feature_units=dict(zip(names, out.feature_units, strict=True)), command=out.twist,
+                    s_star_corners=desired)
 
 
 class ControllerService:
@@ -128,12 +134,12 @@ class ControllerService:
         with self._lock:
             info, self._pending_camera = self._pending_camera, None
             params, self._pending_params = self._pending_params, None
-        if info is not None and (why := CameraModel.check(info)) is not None:
+        if info is not None and (why := ControllerCamera.check(info)) is not None:
             self.bad_camera_info += 1
             self._warn.warning("ignoring camera/info (#%d): %s", self.bad_camera_info, why)
             info = None
         if info is not None:
-            cam = CameraModel.from_info(info)
+            cam = ControllerCamera.from_info(info)
             if cam != self.servo.camera:
                 log.info("camera: %dx%d fx=%.2f fy=%.2f cx=%.2f cy=%.2f mount t=%s", cam.width, cam.height,
                          cam.fx, cam.fy, cam.cx, cam.cy, cam.t_body_cam)
@@ -171,10 +177,10 @@ class ControllerService:
 
     def _result(self, h: GoalHandle, status: str, message: str, out: StepOutput | None,
                 stamp: float) -> Result:
-        e = out.e if out is not None else (0.0, 0.0, 0.0, 0.0)
         return Result(goal_id=h.goal_id, status=status,  # type: ignore[arg-type]
                       final_error=out.error_norm if out is not None else 0.0,
-                      final_error_rotation=abs(e[3]), message=message,
+                      final_error_rotation=out.error_rotation if out is not None else 0.0,
+                      feature_set=out.feature_set if out is not None else "", message=message,
                       duration_s=max(0.0, stamp - h.accepted_stamp) if out is not None else 0.0,
                       iterations=self.servo.iterations)
 
@@ -220,11 +226,7 @@ class ControllerService:
 
     def _report(self, h: GoalHandle, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> None:
         """F5: Feedback for this frame; the Result when the servo finished the goal."""
-        h.feedback(Feedback(goal_id=h.goal_id, stamp=msg.header.stamp, seq=msg.header.seq,
-                            phase=out.phase, tag_visible=out.tag_visible,  # type: ignore[arg-type]
-                            error=Features(xn=out.e[0], yn=out.e[1], an=out.e[2], theta=out.e[3]),
-                            error_norm=out.error_norm, s=_features(out.s), s_star=_features(out.s_star),
-                            command=out.twist, s_star_corners=desired))
+        h.feedback(feedback_of(h.goal_id, msg, out, desired))
         if out.outcome is not None:
             res = self._result(h, out.outcome.status, out.outcome.message, out, msg.header.stamp)
             log.info("goal %s %s: %s", h.goal_id, res.status, res.message)

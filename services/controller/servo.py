@@ -1,10 +1,16 @@
 """The per-frame controller without any bus: goal state machine + features + law.
 
-    servo = Servo(Params.load(profile="default"), CameraModel.from_info(info))
+    servo = Servo(Params.load(profile="default"), ControllerCamera.from_info(info))
     servo.start(validate_goal(goal, servo.params, servo.camera))
     out = servo.step(tags, imu)     # every TagDetections message, imu at its stamp (or None)
     publish(out.twist)              # always, header = the frame's stamp and seq
     if out.outcome: ...             # SUCCEEDED / ABORTED with message, goal over
+
+Seams: the goal's feature set (``task.features``, :mod:`featureset`) gives s, s*, e and L; the
+law (parameter ``law`` at goal start, :mod:`laws`) maps them to the command. Whatever the set,
+the stop test (F5), ``error_norm``/``error_rotation`` and SEARCHING use the moment error
+(xn, yn, an, theta) of the same corners: metric, what the goal's tolerances are in, so every
+feature set and law is judged by one criterion.
 
 Clocks: every timeout here (goal timeout, acquire_timeout, lost_hold, lost_timeout) and the
 PID's dt are SIMULATION time from ``tags.header.stamp``; the wall-clock stale watchdog lives
@@ -26,10 +32,12 @@ from dataclasses import dataclass
 from schemas import Header, Imu, TagDetection, TagDetections, Twist, Vector3
 
 from .attitude import NO_TILT, LevelingRotation, level_points, leveling_rotation
-from .camera import CameraModel, Point
-from .features import FeatureVector, Moments, current_features, error
+from .camera import ControllerCamera, Point
+from .features import MOMENTS, FeatureVector, Moments, current_features, error
+from .featureset import TagView, current_view
 from .geometry import matvec, transpose
-from .law import ZERO_COMMAND, Command, ControlLaw, saturate, twist_cam_to_body
+from .law import ZERO_COMMAND, Command, saturate, twist_cam_to_body
+from .laws import Law, make_law
 from .params import Params
 from .validation import ServoTask
 
@@ -49,14 +57,21 @@ class StepOutput:
     twist: Twist
     phase: str
     tag_visible: bool
-    s: FeatureVector
-    s_star: FeatureVector
-    e: tuple[float, float, float, float]
+    s: tuple[float, ...]
+    """the goal's feature set's s (names and units in ``feature_names``/``feature_units``)"""
+    s_star: tuple[float, ...]
+    e: tuple[float, ...]
     error_norm: float
+    """|(e_xn, e_yn, e_an)| of the moment error, m (the stop test's translation part)"""
     command: Command
     outcome: Outcome | None = None
     updated: bool = False
     """True when the law ran on this frame (False: command repeated, or not servoing)."""
+    error_rotation: float = 0.0
+    """|e_theta| of the moment error, rad (the stop test's rotation part)"""
+    feature_set: str = ""
+    feature_names: tuple[str, ...] = ()
+    feature_units: tuple[str, ...] = ()
 
 
 def zero_twist(header: Header) -> Twist:
@@ -74,7 +89,7 @@ def select_detection(dets: Sequence[TagDetection], tag_id: int, family: str) -> 
     return best
 
 
-def measure(det: TagDetection, camera: CameraModel, leveling: LevelingRotation,
+def measure(det: TagDetection, camera: ControllerCamera, leveling: LevelingRotation,
             a_star: float, z_star: float) -> tuple[FeatureVector, Moments, list[Point]]:
     """F2 (+ attitude compensation): normalized, levelled corners -> s."""
     cx, cy, fx, fy = camera.cx, camera.cy, camera.fx, camera.fy
@@ -90,32 +105,34 @@ def measure(det: TagDetection, camera: CameraModel, leveling: LevelingRotation,
 class Servo:
     """One goal at a time; :meth:`step` for every ``tags`` message."""
 
-    def __init__(self, params: Params, camera: CameraModel | None = None) -> None:
+    def __init__(self, params: Params, camera: ControllerCamera | None = None) -> None:
         self.params = params
         self.camera = camera
         self.task: ServoTask | None = None
-        self.law = ControlLaw(params.gains())
+        self.law: Law = make_law(params["law"], params)
+        self.cmd_frame_id = "body"
         self._reset_goal_state()
 
     # -- configuration -------------------------------------------------------------------------
-    def set_camera(self, camera: CameraModel) -> None:
+    def set_camera(self, camera: ControllerCamera) -> None:
         self.camera = camera
 
     def apply_params(self, params: Params) -> None:
-        """New parameters between frames; the running goal keeps its integrals."""
+        """New parameters between frames; the running goal keeps its law (a new ``law`` applies
+        from the next goal) and its state (integrals)."""
         self.params = params
         old = self.law
-        self.law = ControlLaw(params.gains())
-        for new_pid, old_pid in zip([*self.law.pids, self.law.pid_w], [*old.pids, old.pid_w], strict=True):
-            new_pid.integral = old_pid.integral
-            new_pid._e_prev = old_pid._e_prev
+        self.law = make_law(self.task.law if self.task is not None else params["law"], params)
+        self.law.carry_over(old)
 
     # -- goal lifecycle ------------------------------------------------------------------------
     def _reset_goal_state(self) -> None:
         self.t0: float | None = None
         self.last_seen: float | None = None
-        self.last_s: FeatureVector | None = None
-        self.last_e: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+        self.last_s: FeatureVector | None = None  # moment features: search, feedback while lost
+        self.last_e: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # moment error
+        self.last_fs: tuple[float, ...] | None = None  # the goal's feature set: s and e
+        self.last_fe: tuple[float, ...] | None = None
         self.last_update: float | None = None
         self.next_due: float | None = None
         self.last_cmd: Command = ZERO_COMMAND
@@ -130,6 +147,8 @@ class Servo:
     def start(self, task: ServoTask, stamp: float | None = None) -> None:
         """Begin servoing ``task``; ``stamp`` (sim s) of acceptance, else the next frame's."""
         self.task = task
+        if self.law.name != task.law:
+            self.law = make_law(task.law, self.params)
         self.law.reset()
         self._reset_goal_state()
         self.t0 = stamp
@@ -163,14 +182,26 @@ class Servo:
     # -- the frame -----------------------------------------------------------------------------
     def _out(self, header: Header, phase: str, visible: bool, s: FeatureVector, e, cmd: Command,
              outcome: Outcome | None = None, updated: bool = False) -> StepOutput:
+        """``s``, ``e``: the moment features and error (stop test); the goal's set's own s, e are
+        the last measured (``last_fs``, ``last_fe``)."""
         self.phase = phase
-        tw = Twist(header=Header(stamp=header.stamp, seq=header.seq, frame_id="body"),
+        tw = Twist(header=Header(stamp=header.stamp, seq=header.seq, frame_id=self.cmd_frame_id),
                    linear=Vector3(x=cmd.v_body[0], y=cmd.v_body[1], z=cmd.v_body[2]),
                    angular=Vector3(z=cmd.wz_body))
-        star = self.task.desired.s_star if self.task is not None else ZERO_S
-        return StepOutput(twist=tw, phase=phase, tag_visible=visible, s=s, s_star=star, e=e,
+        task = self.task
+        if task is None:
+            return StepOutput(twist=tw, phase=phase, tag_visible=visible, s=(), s_star=(), e=(),
+                              error_norm=0.0, command=cmd, outcome=outcome, updated=updated)
+        fs = task.features
+        if fs is MOMENTS:
+            fs_s, fs_e = s.as_tuple(), e
+        else:
+            n = len(fs)
+            fs_s, fs_e = self.last_fs or (0.0,) * n, self.last_fe or (0.0,) * n
+        return StepOutput(twist=tw, phase=phase, tag_visible=visible, s=fs_s, s_star=task.s_star, e=fs_e,
                           error_norm=math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]), command=cmd,
-                          outcome=outcome, updated=updated)
+                          outcome=outcome, updated=updated, error_rotation=abs(e[3]),
+                          feature_set=fs.name, feature_names=fs.names, feature_units=fs.units)
 
     def _finish(self, header: Header, status: str, message: str, visible: bool, s: FeatureVector,
                 e) -> StepOutput:
@@ -183,6 +214,7 @@ class Servo:
         h = tags.header
         t = h.stamp
         task, cam, P = self.task, self.camera, self.params
+        self.cmd_frame_id = "body"
         if task is None or cam is None:
             return self._out(h, "IDLE", False, ZERO_S, (0.0, 0.0, 0.0, 0.0), ZERO_COMMAND)
         if self.t0 is None:
@@ -203,10 +235,20 @@ class Servo:
             if abs(n - 1.0) < 0.01:  # else not an attitude: no compensation on this frame
                 leveling = leveling_rotation((q.x / n, q.y / n, q.z / n, q.w / n), cam.R_body_cam)
         R_tilt = leveling.R_tilt if (leveling is not NO_TILT and P["cmd_frame"] == "body") else None
+        # the frame the linear command is in: levelled and not rotated back -> the heading frame
+        self.cmd_frame_id = "heading" if (leveling is not NO_TILT and R_tilt is None) else "body"
 
+        view: TagView | None = None
+        fs_s: tuple[float, ...] = ()
+        pts: list[Point] = []
         if det is not None:
             try:
-                s, _m, _pts = measure(det, cam, leveling, task.desired.a_star, task.desired.z_star)
+                s, _m, pts = measure(det, cam, leveling, task.desired.a_star, task.desired.z_star)
+                if task.features is not MOMENTS:
+                    view = current_view(pts, task.ref)
+                    fs_s = task.features.value(view, task.ref)
+                    if not all(math.isfinite(v) for v in fs_s):
+                        raise ValueError(f"non-finite {task.features.name} features")
             except ValueError as exc:  # degenerate corners: treat as not seen
                 log.debug("frame %d: %s", h.seq, exc)
                 det = None
@@ -217,8 +259,14 @@ class Servo:
             return self._not_seen(h, t, dt_frame, s, e, R_tilt)
 
         # -- servoing: F3, F4, F5 -------------------------------------------------------------
-        e = error(s, task.desired.s_star)  # thesis eq. 2.1, yaw wrapped
+        e = error(s, task.desired.s_star)  # thesis eq. 2.1, yaw wrapped: the stop test's error
         self.last_s, self.last_e, self.last_seen = s, e, t
+        fs = task.features
+        if fs is MOMENTS:  # the law's e is the moment error itself
+            fs_s, fs_e = s.as_tuple(), e
+        else:
+            fs_e = fs.error(fs_s, task.s_star)  # each feature wraps its own angles
+            self.last_fs, self.last_fe = fs_s, fs_e
         self.search_travel, self.search_climbed = (0.0, 0.0), 0.0
         e_lin = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         ok, e_mean = self._converged(e, task)
@@ -230,13 +278,25 @@ class Servo:
         updated = False
         if self.resume or self.next_due is None or t >= self.next_due - 1e-9:
             dt = 0.0 if (self.resume or self.last_update is None) else self.span(t, self.last_update)
-            self.last_cmd = self.law.compute(e, dt, cam.R_body_cam, cam.t_body_cam, R_tilt)
+            self.last_cmd = self.law.compute(fs_e, dt, cam.R_body_cam, cam.t_body_cam, R_tilt,
+                                             L=self._interaction(pts, view, fs_s),
+                                             L_star=task.L_star)
             self.last_update = t
             due = (self.next_due if self.next_due is not None else t) + period
             self.next_due = due if due > t else t + period
             self.resume = False
             updated = True
         return self._out(h, "SERVOING", True, s, e, self.last_cmd, updated=updated)
+
+    def _interaction(self, pts: list[Point], view: TagView | None, s: tuple[float, ...]):
+        """L_s at this frame, computed only if the law asks for it (``thesis`` never does)."""
+        task = self.task
+        assert task is not None
+
+        def L():
+            v = view if view is not None else current_view(pts, task.ref)
+            return task.features.interaction(v, task.ref, s)
+        return L
 
     def tolerance_translation(self, task: ServoTask) -> float:
         """tol/error/translation, scaled by (Z* / 1 m)^success/depth_exponent when Z* > 1 m: the

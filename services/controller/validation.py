@@ -1,7 +1,8 @@
 """Goal validation: every rule of the controller issue, each with its own reason.
 
-A goal that passes becomes a :class:`ServoTask` (desired features, tag size, tolerances,
-timeout). The target not being in view is NOT a rejection (the server waits ``acquire_timeout``).
+A goal that passes becomes a :class:`ServoTask` (its feature set and law, desired features,
+tag size, tolerances, timeout). The target not being in view is NOT a rejection (the server
+waits ``acquire_timeout``).
 """
 
 from __future__ import annotations
@@ -11,9 +12,11 @@ from dataclasses import dataclass
 
 from schemas import TAG_FAMILIES, Goal
 
-from .camera import CameraModel
+from .camera import ControllerCamera
 from .features import DesiredFeatures, desired_features
+from .featureset import FeatureSet, GoalRef, Row6, TagView, desired_view, feature_set
 from .geometry import Mat3, Vec3, quat_to_matrix
+from .laws import check_pair
 from .params import Params
 
 
@@ -29,9 +32,20 @@ class ServoTask:
     R_cam_tag: Mat3
     t_cam_tag: Vec3
     desired: DesiredFeatures
+    """the moment set's s* and the goal's projection (the stop test, overlays)"""
     tol_translation: float
     tol_rotation: float
     timeout_s: float
+    features: FeatureSet
+    """the goal's feature set (``Goal.features``): what the law servoes on"""
+    law: str
+    """the control law's name (parameter ``law`` at acceptance)"""
+    ref: GoalRef
+    view_star: TagView
+    s_star: tuple[float, ...]
+    """s* of ``features``"""
+    L_star: tuple[Row6, ...]
+    """L_s at the desired view (depths from the goal pose)"""
 
 
 def _finite(name: str, v: float | None) -> None:
@@ -39,12 +53,19 @@ def _finite(name: str, v: float | None) -> None:
         raise GoalInvalid(f"{name} must be a finite number, got {v!r}")
 
 
-def validate_goal(goal: Goal, params: Params, camera: CameraModel | None) -> ServoTask:
+def validate_goal(goal: Goal, params: Params, camera: ControllerCamera | None) -> ServoTask:
     """The task for ``goal``, or :class:`GoalInvalid` with the reason."""
     if goal.tag_family not in TAG_FAMILIES:
         raise GoalInvalid(f"unknown tag family {goal.tag_family!r} (known: {', '.join(TAG_FAMILIES)})")
     if goal.tag_id < 0:
         raise GoalInvalid(f"tag id {goal.tag_id} is negative: AprilTag ids are >= 0")
+    try:
+        fs = feature_set(goal.features)
+    except KeyError as exc:
+        raise GoalInvalid(f"features: {exc.args[0]}") from None
+    law = params["law"]
+    if (why := check_pair(law, fs.name)) is not None:
+        raise GoalInvalid(f"features {fs.name!r}: {why}")
     p, q = goal.pose.position, goal.pose.orientation
     for name, v in (("pose.position.x", p.x), ("pose.position.y", p.y), ("pose.position.z", p.z),
                     ("pose.orientation.x", q.x), ("pose.orientation.y", q.y),
@@ -88,9 +109,13 @@ def validate_goal(goal: Goal, params: Params, camera: CameraModel | None) -> Ser
             raise GoalInvalid(f"desired tag projection leaves the image: {name} corner at "
                               f"({u:.1f}, {v:.1f}) px is not inside {camera.width}x{camera.height} "
                               f"with a {margin:g} px margin")
+    ref = GoalRef(a_star=desired.a_star, z_star=desired.z_star, tag_size=size)
+    view_star = desired_view(desired.corners_norm, desired.corner_depths)
+    s_star = fs.value(view_star, ref)
     return ServoTask(
         tag_id=goal.tag_id, tag_family=goal.tag_family, tag_size=size, R_cam_tag=R, t_cam_tag=t,
-        desired=desired,
+        desired=desired, features=fs, law=law, ref=ref, view_star=view_star, s_star=s_star,
+        L_star=fs.interaction(view_star, ref, s_star),
         tol_translation=goal.tolerance_translation or params["tol/error/translation"],
         tol_rotation=goal.tolerance_rotation or params["tol/error/rotation"],
         timeout_s=goal.timeout_s or params["goal_timeout"],

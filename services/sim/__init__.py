@@ -22,12 +22,12 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
       (optical frame in the world), ``camera_info() -> CameraInfo``, ``world_info() -> WorldInfo``.
     - ``time`` (sim s, never goes backwards), ``episode_time``, ``episode``, ``frame_seq``
       (monotonic over the process), ``dt``, ``steps_per_frame``, ``stats`` (SimStats), ``cam``
-      (CameraModel: ``K``, ``R_body_opt``, ``t_body_cam``, ``project(points, R, p)``), ``close()``.
+      (SimCamera: ``K``, ``R_body_opt``, ``t_body_cam``, ``project(points, R, p)``), ``close()``.
     - ``check_command(Twist) -> str | None``, ``check_pose(x, y, z, yaw) -> str | None``.
 
 ``services.sim.camera``
     ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035)``;
-    ``CameraModel.from_model(model, cfg)``: intrinsics and mount read back from the compiled model.
+    ``SimCamera.from_model(model, cfg)``: intrinsics and mount read back from the compiled model.
 ``services.sim.world``
     ``load_world(path=None) -> World`` (None = the packaged ``default_world.yaml``: tag 0 at the
     origin, tag 18 at (0.9, 0.45) yaw 30 deg), ``parse_world(dict)``, ``WorldError`` (names the

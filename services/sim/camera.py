@@ -66,8 +66,10 @@ OPT_FROM_MJCAM = np.diag([1.0, -1.0, -1.0])
 
 
 @dataclass(frozen=True)
-class CameraModel:
-    """Pinhole model and mount read back from the compiled model (never typed twice)."""
+class SimCamera:
+    """The simulator's camera: pinhole model and mount read back from the compiled MuJoCo model
+    (never typed twice); what it renders with and publishes as ``camera/info``. The controller's
+    view of the same camera is :class:`services.controller.camera.ControllerCamera`."""
 
     width: int
     height: int
@@ -80,7 +82,7 @@ class CameraModel:
     rate_hz: float
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel, cfg: CameraConfig, name: str = CAMERA_NAME) -> CameraModel:
+    def from_model(cls, model: mujoco.MjModel, cfg: CameraConfig, name: str = CAMERA_NAME) -> SimCamera:
         cid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
         if cid < 0:
             raise ValueError(f"no camera {name!r} in the model")

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from schemas import CameraInfo, Header, Image, Imu, Pose, Quaternion, State, Twist, Vector3, WorldInfo
-from services.sim.camera import CameraConfig, CameraModel, mat_to_quat_xyzw
+from services.sim.camera import CameraConfig, SimCamera, mat_to_quat_xyzw
 from services.sim.control import GRAVITY, Controller, ControllerGains
 from services.sim.disturbances import Disturbances, Gusts, add_noise
 from services.sim.model import (
@@ -136,7 +136,7 @@ class Simulator:
         self.state_every = max(1, math.floor(1.0 / (state_rate_hz * self.dt) + 1e-9))
         self.model, self.xml = build_model(self.world, self.camera, self.quad, self.dt)
         self.data = mujoco.MjData(self.model)
-        self.cam = CameraModel.from_model(self.model, self.camera)
+        self.cam = SimCamera.from_model(self.model, self.camera)
         self.controller = Controller(quad=self.quad, gains=gains or ControllerGains())
         self.stats = SimStats()
         self._body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, BODY_NAME)

@@ -77,14 +77,14 @@ def load_pose_file(path: Path) -> Pose:
 
 def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float,
                pose_file: Path | None, tag_size: float | None, timeout: float | None,
-               tol_t: float | None, tol_r: float | None) -> Goal:
+               tol_t: float | None, tol_r: float | None, features: str = "moments") -> Goal:
     if family not in TAG_FAMILIES:
         raise CliError(f"unknown tag family {family!r} (known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
     pose = load_pose_file(pose_file) if pose_file else Pose(
         position=Vector3(x=x, y=y, z=depth), orientation=yaw_quaternion(math.radians(yaw_deg)))
     try:
         return Goal(tag_id=tag, tag_family=family, pose=pose, tag_size=tag_size, timeout_s=timeout,
-                    tolerance_translation=tol_t, tolerance_rotation=tol_r)
+                    tolerance_translation=tol_t, tolerance_rotation=tol_r, features=features)
     except ValidationError as exc:
         e = exc.errors()[0]
         raise CliError(f"goal: {'.'.join(map(str, e['loc']))}: {e['msg']}", EXIT_USAGE) from None
@@ -96,11 +96,24 @@ def result_json(res: Result) -> dict:
             "duration_s": res.duration_s, "iterations": res.iterations, "message": res.message}
 
 
+def _fmt_row(name: str, unit: str, e: float) -> str:
+    """One feature's error, by its unit (radians shown in degrees)."""
+    if unit == "rad":
+        return f"{name} {math.degrees(e):+6.1f} deg"
+    return f"{name} {e:+.3f}"
+
+
 def _fmt_fb(fb: Feedback) -> str:
-    e = fb.error
+    """Phase, the stop test's errors, then every feature's error by name (the goal's set)."""
     vis = "" if fb.tag_visible else " (tag not seen)"
-    return (f"{fb.phase:<10} |e| {fb.error_norm:.4f} m  xn {e.xn:+.3f} yn {e.yn:+.3f} an {e.an:+.3f} "
-            f"theta {math.degrees(e.theta):+6.1f} deg{vis}")
+    rows = fb.feature_rows()
+    if len(rows) > 4:  # e.g. points: 8 rows; the largest error says more than a wrapped line
+        name, unit, _s, _ss, e = max(rows, key=lambda r: abs(r[4]))
+        feats = f"{len(rows)} {fb.feature_set} features, max |e| {_fmt_row(name, unit, e)}"
+    else:
+        feats = " ".join(_fmt_row(n, u, e) for n, u, _s, _ss, e in rows)
+    return (f"{fb.phase:<10} |e| {fb.error_norm:.4f} m {math.degrees(fb.error_rotation):5.1f} deg  "
+            f"{feats}{vis}")
 
 
 class _Progress:
@@ -231,15 +244,18 @@ def command() -> None:
               help="How long to wait for the servo server (wall s).")
 @click.option("--wall-timeout", type=float, default=None,
               help="Give up after this many wall seconds (default from --timeout).")
+@click.option("--features", default="moments", show_default=True,
+              help="Visual features to servo on: 'moments' (the thesis' xn, yn, an, theta) or 'points' "
+                   "(the four corners; needs a law that uses L, e.g. `ibvs controller --profile visp`).")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per line on stdout.")
 @bus_options
 def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float, pose_file: Path | None,
          tag_size: float | None, timeout: float | None, tol_translation: float | None,
-         tol_rotation: float | None, server_timeout: float, wall_timeout: float | None, as_json: bool,
-         settings: BusSettings) -> None:
+         tol_rotation: float | None, server_timeout: float, wall_timeout: float | None, features: str,
+         as_json: bool, settings: BusSettings) -> None:
     """Send a goal, show its progress, print the result."""
     goal = build_goal(tag, family, depth, x, y, yaw_deg, pose_file, tag_size, timeout, tol_translation,
-                      tol_rotation)
+                      tol_rotation, features)
     with cli_node(settings) as node:
         assert node.session is not None
         code = run_goal(ActionClient(node.session, node.keys), goal, as_json=as_json,

@@ -2,8 +2,9 @@
 
 Panels, all against sim time (the ``Header`` stamps), t = 0 at goal acceptance when known:
 
-- (a) ``feature_errors``: e = s - s* per axis, from ``servo/feedback``;
-- (b) ``error_norm``: |e_t| (translation features) and |e_theta|, log scale;
+- (a) ``feature_errors``: e = s - s* per feature, from ``servo/feedback``, named and unit-labelled
+  by the goal's feature set (``Feedback.feature_names``/``feature_units``);
+- (b) ``error_norm``: the stop test's |e_t| and |e_theta| (moment error, whatever the set), log scale;
 - (c) ``commanded_velocity``: ``cmd_vel`` (body FLU), vx, vy, vz, wz;
 - (d) ``position``: ground-truth camera position in the world vs the desired one (dashed), the
   desired pose from ``sim/world`` + the goal's cdMo in ``servo/status``;
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from schemas.messages import FEATURE_NAMES, Feedback, Goal, Result, TagInfo
+from schemas.messages import Feedback, Goal, Result, TagInfo
 from services.task_cli import metrics
 from services.task_cli.record import ACCEPTED_SUFFIX, Recording
 
@@ -177,6 +178,159 @@ def _decorate(ax: Any, run: GoalRun, letter: str, title: str, ylabel: str) -> No
         ax.axvline(run.t_end - run.t0, color="0.6", lw=0.8, ls=":")
 
 
+def _feature_label(name: str, unit: str) -> str:
+    if name in _FEATURE_LABELS:
+        return _FEATURE_LABELS[name]
+    base, _, sub = name.partition("_")
+    sym = f"{base}_{{{sub}}}" if sub else base
+    return f"$e_{{{sym}}}$ [{unit}]"
+
+
+def _feature_colors(n: int) -> list[str]:
+    """The moment set keeps its four colours; larger sets cycle matplotlib's tab10."""
+    return list(COLORS) if n <= len(COLORS) else [f"C{i % 10}" for i in range(n)]
+
+
+def _plot_feature_errors(ax: Any, fb: list[Feedback], run: GoalRun) -> list[str]:
+    """(a) e = s - s* per feature, names and units from the feedback's feature set."""
+    if not fb:
+        _no_data(ax, "feedback")
+        return []
+    rows = fb[-1].feature_rows()  # the plotted goal's set; other goals' sets are left out
+    names = [r[0] for r in rows]
+    units = [r[1] for r in rows]
+    mine = [f for f in fb if f.feature_names == names]
+    t = np.array([f.stamp for f in mine]) - run.t0
+    # frames without the tag carry no error: left out (a gap when the tag is lost for long)
+    seen = np.array([f.tag_visible for f in mine])
+    errors = np.array([[f.error[n] for n in names] for f in mine])
+    for i, (name, unit, c) in enumerate(zip(names, units, _feature_colors(len(names)), strict=True)):
+        ax.plot(*_gapped(t, errors[:, i], seen), color=c, lw=1.2, label=_feature_label(name, unit))
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.legend(loc="upper right", fontsize=8, ncol=2 if len(names) <= 4 else 4)
+    return ["feature_errors"]
+
+
+def _plot_error_norm(ax: Any, fb: list[Feedback], run: GoalRun) -> list[str]:
+    """(b) the stop test's |e_t| and |e_theta| (moment error, any feature set), log scale."""
+    if not fb:
+        _no_data(ax, "feedback")
+        return []
+    t = np.array([f.stamp for f in fb]) - run.t0
+    seen = np.array([f.tag_visible for f in fb])
+    en = np.array([f.error_norm for f in fb])
+    eth = np.array([f.error_rotation for f in fb])
+    # log scale: an exact zero has no place on it (and would stretch the axis): leave a gap
+    ax.semilogy(*_gapped(t, en, seen & (en > 0)), color="k", lw=1.2, label=r"$\|e_t\|$ [m]")
+    ax.semilogy(*_gapped(t, eth, seen & (eth > 0)), color=COLORS[3], lw=1.0, label=r"$|e_\theta|$ [rad]")
+    if run.goal is not None and run.goal.tolerance_translation:
+        ax.axhline(run.goal.tolerance_translation, color="k", lw=0.8, ls="--", label="tolerance (t)")
+    if run.goal is not None and run.goal.tolerance_rotation:
+        ax.axhline(run.goal.tolerance_rotation, color=COLORS[3], lw=0.8, ls="--",
+                   label=r"tolerance ($\theta$)")
+    pos = np.concatenate([en[en > 0], eth[eth > 0]])
+    if pos.size:
+        # a converged yaw error sits at ~1e-14 (float noise): do not let it squash the axis
+        ax.set_ylim(bottom=max(float(pos.min()) / 2, LOG_FLOOR))
+    ax.legend(loc="upper right", fontsize=8)
+    return ["error_norm"]
+
+
+def _plot_commands(ax: Any, cmds: list[Any], run: GoalRun) -> list[str]:
+    """(c) the commanded velocities (cmd_vel, or the feedback's copy)."""
+    if not cmds:
+        _no_data(ax, "cmd_vel")
+        return []
+    t = np.array([c.header.stamp for c in cmds]) - run.t0
+    for lab, vals, c in (("$v_x$", [m.linear.x for m in cmds], COLORS[0]),
+                         ("$v_y$", [m.linear.y for m in cmds], COLORS[1]),
+                         ("$v_z$", [m.linear.z for m in cmds], COLORS[2])):
+        ax.plot(t, vals, color=c, lw=1.2, label=lab + " [m/s]")
+    ax.plot(t, [m.angular.z for m in cmds], color=COLORS[3], lw=1.2, label=r"$\omega_z$ [rad/s]")
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    return ["commanded_velocity"]
+
+
+def _plot_position(ax: Any, states: list[Any], run: GoalRun) -> list[str]:
+    """(d) ground-truth camera position vs the desired one (dashed)."""
+    if not states:
+        _no_data(ax, "ground-truth state")
+        return []
+    desired = run.desired
+    t = np.array([s.header.stamp for s in states]) - run.t0
+    pos = np.array([s.camera.position.as_list() for s in states])
+    for i, (lab, c) in enumerate(zip("xyz", COLORS[:3], strict=True)):
+        ax.plot(t, pos[:, i], color=c, lw=1.2, label=f"${lab}$")
+        if desired is not None:
+            ax.axhline(float(desired[0][i]), color=c, lw=1.0, ls="--", label=f"${lab}_d$")
+    if desired is None:
+        ax.text(0.01, 0.97, "desired pose unknown (no sim/world or goal recorded)",
+                transform=ax.transAxes, fontsize=8, color="0.4", va="top")
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    return ["position"]
+
+
+def _plot_achieved_velocity(ax: Any, states: list[Any], run: GoalRun) -> list[str]:
+    """(e) ground-truth velocity rotated into the body frame (compares with (c)), yaw rate."""
+    if not states:
+        _no_data(ax, "ground-truth state")
+        return []
+    t = np.array([s.header.stamp for s in states]) - run.t0
+    vb = np.array([metrics.quat_to_R(s.body.orientation).T @ np.array(s.linear_velocity.as_list())
+                   for s in states])
+    for i, (lab, c) in enumerate(zip(("$v_x$", "$v_y$", "$v_z$"), COLORS[:3], strict=True)):
+        ax.plot(t, vb[:, i], color=c, lw=1.2, label=lab + " [m/s]")
+    ax.plot(t, [s.angular_velocity.z for s in states], color=COLORS[3], lw=1.2,
+            label=r"$\omega_z$ [rad/s]")
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    return ["achieved_velocity"]
+
+
+def _plot_attitude(ax: Any, rec: Recording, states: list[Any], run: GoalRun) -> list[str]:
+    """(f) roll, pitch, yaw of the body: ground truth, else the IMU."""
+    att = ([(s.header.stamp, s.body.orientation) for s in states] if states
+           else [(m.header.stamp, m.orientation) for m in rec.messages("imu")])
+    if not att:
+        _no_data(ax, "attitude")
+        return []
+    t = np.array([a[0] for a in att]) - run.t0
+    rpy = np.array([metrics.rpy_deg(a[1]) for a in att])
+    rpy[:, 2] = np.degrees(np.unwrap(np.radians(rpy[:, 2])))  # no ±180° jumps
+    for i, (lab, c) in enumerate(zip((r"roll $\phi$", r"pitch $\theta$", r"yaw $\psi$"),
+                                     (COLORS[0], COLORS[1], COLORS[3]), strict=True)):
+        ax.plot(t, rpy[:, i], color=c, lw=1.2, label=lab)
+    desired = run.desired
+    if desired is not None and states:
+        ax.axhline(_desired_yaw_deg(desired[1], states[0]), color=COLORS[3], lw=1.0, ls="--",
+                   label=r"$\psi_d$")
+    ax.legend(loc="upper right", fontsize=8)
+    return ["attitude"]
+
+
+_PANEL_TITLES = (("a", "feature errors e = s − s*", "error"), ("b", "error norm", "norm (log)"),
+                 ("c", "commanded velocities (body FLU)", "m/s, rad/s"),
+                 ("d", "camera position (world, ground truth) vs desired", "m"),
+                 ("e", "achieved velocities (ground truth, body FLU)", "m/s, rad/s"),
+                 ("f", "roll / pitch / yaw (body)", "deg"))
+
+
+def _save(fig: Any, axes: Any, rec: Recording, run: GoalRun, title: str | None, out_png: str | Path) -> Path:
+    """Decorate every panel, label, title and write the figure."""
+    import matplotlib.pyplot as plt
+
+    for ax, (letter, name, ylabel) in zip(axes.flat, _PANEL_TITLES, strict=True):
+        _decorate(ax, run, letter, name, ylabel)
+    xlabel = "sim time since goal acceptance [s]" if run.t0_known else "sim time [s]"
+    for ax in axes[-1]:
+        ax.set_xlabel(xlabel)
+    fig.suptitle(_title(rec, run, title), fontsize=11)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None) -> list[str]:
     """Draw the six panels to ``out_png``; returns the names (:data:`PANELS`) of those that had
     data (the others show "no ... recorded")."""
@@ -187,119 +341,15 @@ def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None
 
     rec = episode(rec)
     run = goal_run(rec)
-    t0 = run.t0
-    drawn: list[str] = []
     fig, axes = plt.subplots(3, 2, figsize=(13, 10.5), sharex=True, constrained_layout=True)
     ax_a, ax_b, ax_c, ax_d, ax_e, ax_f = axes.flat
-
-    # (a) + (b): feature errors, from the feedback of every goal in the file
-    fb: list[Feedback] = rec.messages("servo/feedback")
-    if fb:
-        t = np.array([f.stamp for f in fb]) - t0
-        # frames without the tag carry no error: left out (a gap when the tag is lost for long)
-        seen = np.array([f.tag_visible for f in fb])
-        for name, c in zip(FEATURE_NAMES, COLORS, strict=True):
-            e = np.array([getattr(f.error, name) for f in fb])
-            ax_a.plot(*_gapped(t, e, seen), color=c, lw=1.2, label=_FEATURE_LABELS[name])
-        ax_a.axhline(0.0, color="k", lw=0.6)
-        ax_a.legend(loc="upper right", fontsize=8, ncol=2)
-        drawn.append("feature_errors")
-        en = np.array([f.error_norm for f in fb])
-        eth = np.abs([f.error.theta for f in fb])
-        # log scale: an exact zero has no place on it (and would stretch the axis): leave a gap
-        ax_b.semilogy(*_gapped(t, en, seen & (en > 0)), color="k", lw=1.2, label=r"$\|e_t\|$ [m]")
-        ax_b.semilogy(*_gapped(t, eth, seen & (eth > 0)), color=COLORS[3], lw=1.0,
-                      label=r"$|e_\theta|$ [rad]")
-        if run.goal is not None and run.goal.tolerance_translation:
-            ax_b.axhline(run.goal.tolerance_translation, color="k", lw=0.8, ls="--",
-                         label="tolerance (t)")
-        if run.goal is not None and run.goal.tolerance_rotation:
-            ax_b.axhline(run.goal.tolerance_rotation, color=COLORS[3], lw=0.8, ls="--",
-                         label=r"tolerance ($\theta$)")
-        pos = np.concatenate([en[en > 0], eth[eth > 0]])
-        if pos.size:
-            # a converged yaw error sits at ~1e-14 (float noise): do not let it squash the axis
-            ax_b.set_ylim(bottom=max(float(pos.min()) / 2, LOG_FLOOR))
-        ax_b.legend(loc="upper right", fontsize=8)
-        drawn.append("error_norm")
-    else:
-        _no_data(ax_a, "feedback")
-        _no_data(ax_b, "feedback")
-    _decorate(ax_a, run, "a", "feature errors e = s − s*", "error")
-    _decorate(ax_b, run, "b", "error norm", "norm (log)")
-
-    # (c) commanded velocities: cmd_vel, or the feedback's copy when cmd_vel was not recorded
-    cmds = rec.messages("cmd_vel") or [f.command for f in fb]
-    if cmds:
-        t = np.array([c.header.stamp for c in cmds]) - t0
-        for lab, vals, c in (("$v_x$", [m.linear.x for m in cmds], COLORS[0]),
-                             ("$v_y$", [m.linear.y for m in cmds], COLORS[1]),
-                             ("$v_z$", [m.linear.z for m in cmds], COLORS[2])):
-            ax_c.plot(t, vals, color=c, lw=1.2, label=lab + " [m/s]")
-        ax_c.plot(t, [m.angular.z for m in cmds], color=COLORS[3], lw=1.2, label=r"$\omega_z$ [rad/s]")
-        ax_c.legend(loc="upper right", fontsize=8, ncol=2)
-        drawn.append("commanded_velocity")
-    else:
-        _no_data(ax_c, "cmd_vel")
-    _decorate(ax_c, run, "c", "commanded velocities (body FLU)", "m/s, rad/s")
-
-    # (d), (e), (f): ground truth
+    fb: list[Feedback] = rec.messages("servo/feedback")  # every goal's in the file
     states = rec.messages("state")
-    desired = run.desired
-    if states:
-        t = np.array([s.header.stamp for s in states]) - t0
-        pos = np.array([s.camera.position.as_list() for s in states])
-        for i, (lab, c) in enumerate(zip("xyz", COLORS[:3], strict=True)):
-            ax_d.plot(t, pos[:, i], color=c, lw=1.2, label=f"${lab}$")
-            if desired is not None:
-                ax_d.axhline(float(desired[0][i]), color=c, lw=1.0, ls="--", label=f"${lab}_d$")
-        if desired is None:
-            ax_d.text(0.01, 0.97, "desired pose unknown (no sim/world or goal recorded)",
-                      transform=ax_d.transAxes, fontsize=8, color="0.4", va="top")
-        ax_d.legend(loc="upper right", fontsize=8, ncol=2)
-        drawn.append("position")
-
-        vb = np.array([metrics.quat_to_R(s.body.orientation).T @ np.array(s.linear_velocity.as_list())
-                       for s in states])
-        for i, (lab, c) in enumerate(zip(("$v_x$", "$v_y$", "$v_z$"), COLORS[:3], strict=True)):
-            ax_e.plot(t, vb[:, i], color=c, lw=1.2, label=lab + " [m/s]")
-        ax_e.plot(t, [s.angular_velocity.z for s in states], color=COLORS[3], lw=1.2,
-                  label=r"$\omega_z$ [rad/s]")
-        ax_e.legend(loc="upper right", fontsize=8, ncol=2)
-        drawn.append("achieved_velocity")
-        att = [(s.header.stamp, s.body.orientation) for s in states]
-    else:
-        _no_data(ax_d, "ground-truth state")
-        _no_data(ax_e, "ground-truth state")
-        # attitude from the IMU when there is no ground truth
-        att = [(m.header.stamp, m.orientation) for m in rec.messages("imu")]
-    _decorate(ax_d, run, "d", "camera position (world, ground truth) vs desired", "m")
-    _decorate(ax_e, run, "e", "achieved velocities (ground truth, body FLU)", "m/s, rad/s")
-
-    if att:
-        t = np.array([a[0] for a in att]) - t0
-        rpy = np.array([metrics.rpy_deg(a[1]) for a in att])
-        rpy[:, 2] = np.degrees(np.unwrap(np.radians(rpy[:, 2])))  # no ±180° jumps
-        for i, (lab, c) in enumerate(zip((r"roll $\phi$", r"pitch $\theta$", r"yaw $\psi$"),
-                                         (COLORS[0], COLORS[1], COLORS[3]), strict=True)):
-            ax_f.plot(t, rpy[:, i], color=c, lw=1.2, label=lab)
-        if desired is not None and states:
-            ax_f.axhline(_desired_yaw_deg(desired[1], states[0]), color=COLORS[3], lw=1.0, ls="--",
-                         label=r"$\psi_d$")
-        ax_f.legend(loc="upper right", fontsize=8)
-        drawn.append("attitude")
-    else:
-        _no_data(ax_f, "attitude")
-    _decorate(ax_f, run, "f", "roll / pitch / yaw (body)", "deg")
-
-    xlabel = "sim time since goal acceptance [s]" if run.t0_known else "sim time [s]"
-    for ax in axes[-1]:
-        ax.set_xlabel(xlabel)
-    fig.suptitle(_title(rec, run, title), fontsize=11)
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    drawn = [*_plot_feature_errors(ax_a, fb, run), *_plot_error_norm(ax_b, fb, run),
+             *_plot_commands(ax_c, rec.messages("cmd_vel") or [f.command for f in fb], run),
+             *_plot_position(ax_d, states, run), *_plot_achieved_velocity(ax_e, states, run),
+             *_plot_attitude(ax_f, rec, states, run)]
+    out = _save(fig, axes, rec, run, title, out_png)
     log.info("wrote %s (%s)", out, ", ".join(drawn))
     return drawn
 

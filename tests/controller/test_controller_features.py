@@ -8,7 +8,7 @@ import random
 import pytest
 
 from services.controller.attitude import level_points, leveling_rotation
-from services.controller.camera import CameraModel
+from services.controller.camera import ControllerCamera
 from services.controller.features import (
     current_features,
     desired_features,
@@ -32,7 +32,7 @@ from services.controller.geometry import (
 )
 from services.controller.plant import R_BODY_CAM_DOWN, camera_info
 
-CAM = CameraModel.from_info(camera_info())
+CAM = ControllerCamera.from_info(camera_info())
 SIZE = 0.2
 
 

@@ -8,13 +8,13 @@ import math
 import pytest
 
 from schemas import Goal, Pose, Quaternion, Vector3
-from services.controller.camera import CameraModel
+from services.controller.camera import ControllerCamera
 from services.controller.params import Params
 from services.controller.plant import KinematicPlant, Tag, camera_info
 from services.controller.servo import Servo
 from services.controller.validation import GoalInvalid, validate_goal
 
-CAM = CameraModel.from_info(camera_info())
+CAM = ControllerCamera.from_info(camera_info())
 P = Params.load(profile="default", environ={})
 
 
@@ -124,7 +124,7 @@ def fly(servo: Servo, plant: KinematicPlant, frames: int, hide=None, dt=1 / 30):
 def start(profile="default", g=None, **plant_kw):
     params = Params.load(profile=profile, environ={})
     plant = KinematicPlant(**{"x": -0.9, "y": -0.5, "z": 2.0, "yaw": math.radians(18), **plant_kw})
-    servo = Servo(params, CameraModel.from_info(plant.info))
+    servo = Servo(params, ControllerCamera.from_info(plant.info))
     servo.start(validate_goal(g or Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0))), params, servo.camera))
     return servo, plant
 
@@ -238,7 +238,7 @@ def test_attitude_compensation_helps_at_high_speed():
         params = Params.load(profile="default", environ={})
         params.update({"v_max": 1.0, "attitude_compensation": comp, "lambda/zero": 2.0, "lambda/inf": 1.0})
         plant = KinematicPlant(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18), tilt=True, tau=0.15)
-        servo = Servo(params, CameraModel.from_info(plant.info))
+        servo = Servo(params, ControllerCamera.from_info(plant.info))
         servo.start(validate_goal(Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0))), params, servo.camera))
         outs = fly(servo, plant, 30 * 20)
         results[comp] = (outs[-1].outcome.status if outs[-1].outcome else outs[-1].phase, len(outs))
