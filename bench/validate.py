@@ -4,7 +4,9 @@
     python bench/validate.py --random 10 --loop-seconds 10   # quicker
 
 Writes docs/validation.md and docs/validation/*.png (the thesis' Figure 6.1/6.2 panels of both
-thesis cases for both profiles, made by `ibvs plot` from recordings of the flights).
+thesis cases for both profiles, made by `ibvs plot` from recordings of the flights), and the
+feature-set x law comparison of `bench/features.py` (docs/validation/features.json,
+features-*.png; `--features-random 0` leaves the last one as it is).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+import features as features_bench  # noqa: E402
 import loop as loop_bench  # noqa: E402
 
 from services.common.protocol import GoalEvent  # noqa: E402
@@ -161,6 +164,9 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
     for prof, name, s, png in plots:
         w(f"### {name} displacement, `{prof}` profile: {s['status']}, settling {f(s['settling_time_s'])} s\n")
         w(f"![{name} {prof}]({png})\n")
+    comparison = FIG / "features.json"
+    if comparison.exists():  # bench/features.py: feature sets x laws
+        w(features_bench.section(json.loads(comparison.read_text())))
     w("## Raw figures\n")
     w("```json")
     w(json.dumps({"flights": {k: v for k, v in flights.items() if k != "scenarios"}, "loop": loop}, indent=1))
@@ -174,6 +180,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--random", type=int, default=50)
     ap.add_argument("--loop-seconds", type=float, default=20.0)
+    ap.add_argument("--features-random", type=int, default=10,
+                    help="random scenarios of the feature-set x law comparison (0: keep the last one)")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite docs/validation.md from docs/validation/figures.json, flying nothing")
     args = ap.parse_args()
@@ -193,6 +201,10 @@ def main() -> None:
     log("flight benchmark:")
     cmd = [sys.executable, str(ROOT / "bench" / "flight.py"), "--random", str(args.random), "--extras", "--json"]
     flights = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+    if args.features_random > 0:
+        log("feature sets x control laws:")
+        comparison = features_bench.run(args.features_random, 1, log, plots=True)
+        (FIG / "features.json").write_text(json.dumps(comparison, indent=1))
     log("loop benchmark:")
     rows = [loop_bench.run_rate(float(r), args.loop_seconds, log) for r in (30, 60, 100)]
     loop = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}

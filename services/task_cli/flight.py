@@ -14,14 +14,18 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from schemas import (
+    CameraInfo,
+    CameraInfoRequest,
     Feedback,
     Goal,
     Pose,
     Quaternion,
     ResetRequest,
     ResetResponse,
+    Result,
     ResumeRequest,
     State,
+    TagInfo,
     WorldInfo,
     WorldRequest,
 )
@@ -74,6 +78,11 @@ class FlightReport:
     feedback_count: int = 0
     reset_stamp: float = 0.0  # sim time of the episode's start
     realtime_factor: float | None = None  # sim seconds flown per wall second (lockstep: pipeline speed)
+    features: str = "moments"  # the goal's feature set
+    path_length_m: float | None = None  # camera path (ground truth), acceptance to the result
+    straight_line_m: float | None = None  # camera distance to its goal at acceptance
+    path_ratio: float | None = None  # path_length_m / straight_line_m (1 = straight)
+    min_border_margin_px: float | None = None  # closest any tag corner came to the image border
     errors: list[metrics.PoseError] = field(default_factory=list, repr=False)
     states: list[State] = field(default_factory=list, repr=False)  # ground truth since the reset
 
@@ -89,6 +98,127 @@ def _tilt_deg(q: Quaternion) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(math.radians(r)) * math.cos(math.radians(p))))))
 
 
+@dataclass
+class _Episode:
+    """What one goal's stream said: the stamps of acceptance, the result, the feedback."""
+
+    t_accept: float | None = None  # sim s, the flight's start (>= the reset)
+    accept_stamp: float = 0.0  # the controller's clock for duration_s
+    result: Result | None = None
+    last_event: GoalEvent | None = None
+    feedbacks: list[Feedback] = field(default_factory=list)
+
+
+class _GroundTruth:
+    """The sim's ``state`` since the reset, collected on the subscriber's thread."""
+
+    def __init__(self, node: Node, since: float) -> None:
+        self.since = since
+        self.states: list[State] = []
+        self._cond = threading.Condition(threading.Lock())
+        self._sub = node.subscriber(node.keys.state, State, on_message=self._on_state)
+
+    def _on_state(self, st: State) -> None:
+        if st.header.stamp >= self.since:
+            with self._cond:
+                self.states.append(st)
+                self._cond.notify_all()
+
+    def wait_until(self, stamp: float, timeout: float) -> None:
+        with self._cond:
+            self._cond.wait_for(lambda: bool(self.states) and self.states[-1].header.stamp >= stamp,
+                                timeout=max(0.0, timeout))
+
+    def snapshot(self) -> list[State]:
+        with self._cond:
+            return list(self.states)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def _reset(node: Node, scenario: Scenario) -> tuple[ResetResponse, bool]:
+    """Reset to the scenario's start. Lockstep: hold the clock after the reset until the goal is
+    accepted, so that the flight is the same bit for bit (the goal meets the same frame).
+    Realtime sims refuse a paused reset: then a plain one. Returns (reply, paused)."""
+    keys = node.keys
+    x, y, z, yaw_deg = scenario.start
+    r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg), paused=True),
+                  ResetResponse, timeout=30)
+    paused = r.ok
+    if not r.ok and "lockstep" in r.message:
+        r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
+                      timeout=30)
+    if not r.ok:
+        raise RuntimeError(f"reset refused: {r.message}")
+    return r, paused
+
+
+def _resume(node: Node) -> None:
+    rr = node.call(node.keys.sim_resume, ResumeRequest(), ResetResponse, timeout=30)
+    if not rr.ok:
+        raise RuntimeError(f"resume refused: {rr.message}")
+
+
+def _follow(node: Node, goal: Goal, reset: ResetResponse, paused: bool, *, server_timeout: float,
+            wall_timeout: float | None, on_event: Callable[[GoalEvent], None] | None,
+            during: Callable[[float], None] | None) -> _Episode:
+    """Send the goal and follow its stream to the end; resume a paused sim once it is accepted
+    (and, whatever happens, never leave it frozen)."""
+    assert node.session is not None
+    ep = _Episode()
+    try:
+        for ev in ActionClient(node.session, node.keys).send(goal, server_timeout=server_timeout,
+                                                             wall_timeout=wall_timeout):
+            ep.last_event = ev
+            if on_event is not None:
+                on_event(ev)
+            if ev.kind == "accepted" and ev.accepted is not None:
+                ep.accept_stamp = ev.accepted.stamp
+                ep.t_accept = max(ep.accept_stamp, reset.stamp)  # the flight starts at the reset or later
+                if paused:
+                    paused = False
+                    _resume(node)
+            elif ev.kind == "feedback" and ev.feedback is not None:
+                ep.feedbacks.append(ev.feedback)
+                if during is not None and ep.t_accept is not None:
+                    during(ev.feedback.stamp - ep.t_accept)
+            elif ev.kind == "result":
+                ep.result = ev.result
+    finally:
+        if paused:  # rejected or lost before acceptance: do not leave the sim frozen
+            _resume(node)
+    return ep
+
+
+def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: _Episode,
+           info: CameraInfo | None) -> None:
+    """The ground-truth figures of the flight since acceptance (``flown``)."""
+    assert ep.t_accept is not None
+    desired = metrics.desired_camera_pose_world(tag, goal.pose)
+    errors = [metrics.camera_error(s, desired) for s in flown]
+    rep.errors = errors
+    if not errors:
+        return
+    rep.settling_time_s = metrics.settling_time(errors, ep.t_accept)
+    t_end = ep.accept_stamp + rep.duration_s
+    at_end = min(errors, key=lambda e: abs(e.stamp - t_end))
+    rep.final_position_error_mm = at_end.position_m * 1000.0
+    rep.final_yaw_error_deg = abs(at_end.yaw_deg)
+    rep.final_angle_error_deg = at_end.angle_deg
+    rep.max_tilt_deg = max(_tilt_deg(s.body.orientation) for s in flown)
+    rep.max_speed_m_s = max(math.sqrt(sum(v * v for v in s.linear_velocity.as_list())) for s in flown)
+    rep.overshoot_m = metrics.overshoot_m(errors, ep.t_accept, errors[0].offset_world)
+    until_end = [s for s in flown if s.header.stamp <= t_end + 1e-9] if ep.result is not None else flown
+    rep.path_length_m = metrics.path_length_m(until_end)
+    rep.straight_line_m = errors[0].position_m
+    if rep.straight_line_m > 1e-6:
+        rep.path_ratio = rep.path_length_m / rep.straight_line_m
+    if info is not None:
+        rep.min_border_margin_px = min(metrics.border_margin_px(metrics.tag_corners_px(s, tag, info), info)
+                                       for s in until_end) if until_end else None
+
+
 def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: float = 1.0,
         wall_timeout: float | None = None, server_timeout: float = 30.0,
         on_event: Callable[[GoalEvent], None] | None = None,
@@ -102,94 +232,39 @@ def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: flo
     t_wall0 = time.monotonic()
     world = node.call(keys.sim_world, WorldRequest(), WorldInfo, timeout=10)
     tag = next((t for t in world.tags if t.id == goal.tag_id), None)
-    x, y, z, yaw_deg = scenario.start
-    # Lockstep: hold the clock after the reset until the goal is accepted, so that the flight is
-    # the same bit for bit (the goal meets the same frame). Realtime sims refuse a paused reset.
-    r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg), paused=True),
-                  ResetResponse, timeout=30)
-    paused = r.ok
-    if not r.ok and "lockstep" in r.message:
-        r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
-                      timeout=30)
-    if not r.ok:
-        raise RuntimeError(f"reset refused: {r.message}")
-    states: list[State] = []
-    lock = threading.Lock()
-    got_state = threading.Condition(lock)
-
-    def on_state(st: State) -> None:
-        if st.header.stamp >= r.stamp:
-            with got_state:
-                states.append(st)
-                got_state.notify_all()
-
-    sub = node.subscriber(keys.state, State, on_message=on_state)
-    client = ActionClient(node.session, keys)
-    t_accept: float | None = None
-    accept_stamp = 0.0
-    result = None
-    last_event: GoalEvent | None = None
-    feedbacks: list[Feedback] = []
+    info = _camera_info(node)
+    reset, paused = _reset(node, scenario)
+    truth = _GroundTruth(node, reset.stamp)
     try:
-        stream = client.send(goal, server_timeout=server_timeout, wall_timeout=wall_timeout)
-        for ev in stream:
-            last_event = ev
-            if on_event is not None:
-                on_event(ev)
-            if ev.kind == "accepted" and ev.accepted is not None:
-                accept_stamp = ev.accepted.stamp  # the controller's clock for duration_s
-                t_accept = max(accept_stamp, r.stamp)  # the flight starts at the reset at the earliest
-                if paused:
-                    paused = False
-                    rr = node.call(keys.sim_resume, ResumeRequest(), ResetResponse, timeout=30)
-                    if not rr.ok:
-                        raise RuntimeError(f"resume refused: {rr.message}")
-            elif ev.kind == "feedback" and ev.feedback is not None:
-                feedbacks.append(ev.feedback)
-                if during is not None and t_accept is not None:
-                    during(ev.feedback.stamp - t_accept)
-            elif ev.kind == "result":
-                result = ev.result
-        if result is not None and t_accept is not None:
-            t_end = accept_stamp + result.duration_s
-            deadline = time.monotonic() + max(10.0, 10 * hold_s)
-            with got_state:
-                got_state.wait_for(lambda: bool(states) and states[-1].header.stamp >= t_end + hold_s,
-                                   timeout=max(0.0, deadline - time.monotonic()))
+        ep = _follow(node, goal, reset, paused, server_timeout=server_timeout, wall_timeout=wall_timeout,
+                     on_event=on_event, during=during)
+        if ep.result is not None and ep.t_accept is not None:  # the hold after the result
+            truth.wait_until(ep.accept_stamp + ep.result.duration_s + hold_s, max(10.0, 10 * hold_s))
     finally:
-        sub.undeclare()
-        if paused:  # rejected or lost before acceptance: do not leave the sim frozen
-            node.call(keys.sim_resume, ResumeRequest(), ResetResponse, timeout=30)
+        truth.close()
+    result, last = ep.result, ep.last_event
     rep = FlightReport(scenario=scenario.name, status=result.status if result else
-                       (last_event.kind.upper() if last_event else "NO_REPLY"),
-                       message=result.message if result else (last_event.text if last_event else ""),
-                       wall_s=time.monotonic() - t_wall0, feedback_count=len(feedbacks),
-                       reset_stamp=r.stamp)
-    with lock:
-        rep.states = list(states)
+                       (last.kind.upper() if last else "NO_REPLY"),
+                       message=result.message if result else (last.text if last else ""),
+                       wall_s=time.monotonic() - t_wall0, feedback_count=len(ep.feedbacks),
+                       reset_stamp=reset.stamp, features=goal.features)
+    rep.states = truth.snapshot()
     if len(rep.states) > 1 and rep.wall_s > 0:
         rep.realtime_factor = (rep.states[-1].header.stamp - rep.states[0].header.stamp) / rep.wall_s
     if result is not None:
         rep.duration_s, rep.iterations = result.duration_s, result.iterations
-    if tag is None or t_accept is None:
+    if tag is None or ep.t_accept is None:
         return rep
-    desired = metrics.desired_camera_pose_world(tag, goal.pose)
-    with lock:
-        flown = [s for s in states if s.header.stamp >= t_accept]
-    errors = [metrics.camera_error(s, desired) for s in flown]
-    rep.errors = errors
-    if not errors:
-        return rep
-    rep.settling_time_s = metrics.settling_time(errors, t_accept)
-    t_end = accept_stamp + rep.duration_s
-    at_end = min(errors, key=lambda e: abs(e.stamp - t_end))
-    rep.final_position_error_mm = at_end.position_m * 1000.0
-    rep.final_yaw_error_deg = abs(at_end.yaw_deg)
-    rep.final_angle_error_deg = at_end.angle_deg
-    rep.max_tilt_deg = max(_tilt_deg(s.body.orientation) for s in flown)
-    rep.max_speed_m_s = max(math.sqrt(sum(v * v for v in s.linear_velocity.as_list())) for s in flown)
-    rep.overshoot_m = metrics.overshoot_m(errors, t_accept, errors[0].offset_world)
+    _score(rep, [s for s in rep.states if s.header.stamp >= ep.t_accept], tag, goal, ep, info)
     return rep
+
+
+def _camera_info(node: Node) -> CameraInfo | None:
+    """The intrinsics, for the tag's image-border margin (None when the sim does not answer)."""
+    try:
+        return node.call(node.keys.camera_info, CameraInfoRequest(), CameraInfo, timeout=5)
+    except Exception:
+        return None
 
 
 def record_path_for(plot: Path | None) -> Path | None:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from schemas import Pose, Quaternion, State, TagInfo
+from schemas import CameraInfo, Pose, Quaternion, State, TagInfo
 from services.controller.geometry import quat_to_matrix, rot_z
 
 
@@ -113,3 +113,36 @@ def overshoot_m(errors: Sequence[PoseError], t0: float, start_offset: Sequence[f
         if e.stamp >= t0:
             worst = max(worst, -float(np.dot(np.array(e.offset_world), u)))
     return worst
+
+
+def path_length_m(states: Sequence[State]) -> float:
+    """Length of the camera's ground-truth path through ``states`` (m)."""
+    p = np.array([s.camera.position.as_list() for s in states])
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def tag_corners_px(state: State, tag: TagInfo, info: CameraInfo) -> list[tuple[float, float]]:
+    """Where the tag's corners (TL, TR, BR, BL) are in the image at ``state`` (ground truth,
+    pinhole, pixels); a corner behind the camera gets inf."""
+    t_wo, R_wo = tag_pose_world(tag)
+    t_wc = np.array(state.camera.position.as_list())
+    R_wc = quat_to_R(state.camera.orientation)
+    h = tag.size / 2.0
+    out = []
+    for c in ((-h, -h, 0.0), (h, -h, 0.0), (h, h, 0.0), (-h, h, 0.0)):
+        p_c = R_wc.T @ (t_wo + R_wo @ np.array(c) - t_wc)
+        if p_c[2] <= 1e-6:
+            out.append((math.inf, math.inf))
+            continue
+        out.append((info.fx * p_c[0] / p_c[2] + info.cx, info.fy * p_c[1] / p_c[2] + info.cy))
+    return out
+
+
+def border_margin_px(corners: Sequence[tuple[float, float]], info: CameraInfo) -> float:
+    """Smallest distance of a corner to the image border (px; negative: outside the image)."""
+    m = math.inf
+    for u, v in corners:
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return -math.inf
+        m = min(m, u + 0.5, info.width - 0.5 - u, v + 0.5, info.height - 0.5 - v)
+    return m
