@@ -58,3 +58,22 @@ def test_path_length_and_border_margin():
     assert metrics.path_length_m(path) == pytest.approx(0.4 + 0.5)
     assert metrics.border_margin_px(metrics.tag_corners_px(state(t_des + np.array([5.0, 0, 0])), TAG, INFO),
                                     INFO) < 0
+
+
+def test_plot_draws_a_points_recording_by_name(tmp_path):
+    """Panel (a) takes the 8 rows and their names from the feedback, (b) the stop test's errors."""
+    from pathlib import Path
+
+    from services.task_cli.plot import _feature_label, plot_recording
+    from services.task_cli.record import Entry, Recording
+
+    ns = "ibvs/uav"
+    names = [f"{a}_{c}" for c in ("tl", "tr", "br", "bl") for a in "xy"]
+    fbs = [Entry(10**8 * i, _fb(names, ["1"] * 8, [0.05 * 0.9**i] * 8, feature_set="points"))
+           for i in range(30)]
+    rec = Recording(Path("points.mcap"), ns)
+    rec.topics = {f"{ns}/servo/feedback": fbs}
+    drawn = plot_recording(rec, tmp_path / "p.png")
+    assert drawn[:3] == ["feature_errors", "error_norm", "commanded_velocity"]
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert _feature_label("x_tl", "1") == "$e_{x_{tl}}$ [1]" and _feature_label("an", "m") == r"$e_{a_n}$ [m]"
