@@ -27,7 +27,7 @@ from schemas import (
     decode,
 )
 from services.common.protocol import MAX_WALL_TIMEOUT_S, check_wall_timeout
-from services.controller.camera import CameraModel
+from services.controller.camera import ControllerCamera
 from services.controller.params import ParamError, Params
 from services.controller.plant import camera_info
 from services.controller.stale import stale_reason
@@ -35,7 +35,7 @@ from services.controller.validation import GoalInvalid, validate_goal
 from services.sim.commander import CommanderLock
 from services.sim.simulator import ROBOT_INFO
 
-CAM = CameraModel.from_info(camera_info())
+CAM = ControllerCamera.from_info(camera_info())
 P = Params.load(profile="default", environ={})
 ROBOT = ROBOT_INFO.model_dump()
 
