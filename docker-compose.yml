@@ -12,7 +12,7 @@
 #   IBVS_MUJOCO_GL                     MUJOCO_GL of the sim (egl)
 #   IBVS_WORLD, IBVS_PARAMS            file names in IBVS_CONFIG_DIR (mounted read-only on /config):
 #                                      sim --world /config/$IBVS_WORLD, controller --params ...
-#   IBVS_PROFILE                       controller --profile (default | thesis)
+#   IBVS_PROFILE                       controller --profile (default | fast | thesis)
 #   IBVS_ROUTER_PORT                   host port of the router (127.0.0.1 only)
 #   IBVS_CONFIG_DIR, IBVS_IMAGE        host folder mounted on /config (./deploy/config); image name
 # Every `environment:` key set here is one a service reads; the other settings become command-line
@@ -23,8 +23,9 @@
 #    build as the services, same scouting/adminspace settings), so what CI tests is what runs here;
 #    no zenohd can be had on the project's machines to test a zenohd config with;
 #  - one image to build and no second image to pin and keep in step with the pip package;
-#  - routing runs on zenoh's own threads, not Python's (../shared/notes/zenoh.md): the Python
-#    process around it adds no per-message cost.
+#  - routing runs on zenoh's own threads, not Python's (zenoh's router is Rust code inside the
+#    extension: no Python and no GIL per message), so the Python process around it adds no
+#    per-message cost.
 # To use zenohd instead: image eclipse/zenoh:<the installed eclipse-zenoh version>, command
 # `-l tcp/0.0.0.0:7447 --no-multicast-scouting` (zenohd ignores ZENOH_CONFIG).
 #

@@ -3,7 +3,13 @@
 - :func:`make_config` / :func:`open_session`: client mode, endpoint from ``--endpoint`` or
   ``IBVS_ENDPOINT`` (default ``tcp/127.0.0.1:7447``) or a zenoh config file (``--zenoh-config`` /
   ``ZENOH_CONFIG``), waiting for the router with retry, multicast scouting off, scouting delay 0,
-  shared memory off unless asked for (see ``shared/notes/zenoh.md`` for why each).
+  shared memory off unless asked for. Why each (measured, eclipse-zenoh 1.10.2): zenoh's default
+  scouting delay makes every ``open()`` sleep 500 ms; multicast and gossip scouting are useless
+  with explicit endpoints (and Docker networks carry no multicast); with the ``connect/retry``
+  below (inserted as one object: 100 ms doubling to 1 s) a client reconnects by itself within
+  ~0.2 s of a router restart, its subscribers re-declared; shared memory, zenoh's default for
+  same-host payloads >= 3 KB, is reported upstream to drop samples silently when a receiver is
+  descheduled for > 100 ms, and containers fall back to TCP anyway.
 - :class:`Node`: a session, the service's liveliness token ``alive/<service>``, typed publishers,
   subscribers and queryables, and SIGINT/SIGTERM ending in a clean close.
 

@@ -11,7 +11,8 @@ Cascade, evaluated at every physics step (plain floats: numpy is ~15x slower for
 The linear command is taken in the gravity-aligned HEADING frame (body yaw only, hector's
 ``base_stabilized``): at zero tilt that is the body FLU frame, and a tilt never turns a horizontal
 command into a vertical one. A P-only velocity loop is the default: hector's PI (P 2, I 1)
-overshoots a step by ~21 %, which hurts visual servoing (see shared/notes/mujoco.md).
+overshoots a step by ~21 %, which hurts visual servoing (measured on this model: a 0.2 m/s vx
+step overshoots 21 % with a 0.53 s rise under hector's PI, 0.5 % under P only).
 
 Wind is rejected by a disturbance observer instead of an integrator (``dob_tau``): the external
 acceleration is what the measured velocity change has beyond what the applied thrust at the
