@@ -14,6 +14,8 @@ from services.task_cli.errors import EXIT_USAGE, CliError, NoServer
 from services.task_cli.introspect import human, known_keys, owner_hint, resolve_key, to_json
 from services.task_cli.session import cli_node
 
+GOAL_ONLY = ("servo/feedback", "servo/result")  # published only while a goal runs: wait for one
+
 
 @click.command("echo")
 @click.argument("key")
@@ -22,13 +24,14 @@ from services.task_cli.session import cli_node
 @click.option("--json", "as_json", is_flag=True,
               help="One JSON object per line: the message's wire model (see `ibvs schemas`); "
                    "bytes as base64.")
-@click.option("--timeout", type=click.FloatRange(min=0.0), default=5.0, show_default=True,
-              help="Exit 7 when no message arrives within this many wall seconds (0: wait forever).")
+@click.option("--timeout", type=click.FloatRange(min=0.0), default=None,
+              help="Exit 7 when no message arrives within this many wall seconds (0: wait forever). "
+                   "Default 5, except for servo/feedback and servo/result (only while a goal runs): 0.")
 @click.option("--period", type=click.FloatRange(min=0.05), default=1.0, show_default=True,
               help="For keys read by a query (sim/world, servo/status, servo/params, diag/<service>): "
                    "seconds between queries.")
 @bus_options
-def command(key: str, once: bool, count: int | None, as_json: bool, timeout: float, period: float,
+def command(key: str, once: bool, count: int | None, as_json: bool, timeout: float | None, period: float,
             settings: BusSettings) -> None:
     """Print the messages on KEY (relative to ibvs/<robot>: `tags`, `camera/info`, `servo/feedback`).
 
@@ -40,6 +43,8 @@ def command(key: str, once: bool, count: int | None, as_json: bool, timeout: flo
         raise CliError(f"unknown key {key!r}: known keys are {', '.join(known_keys())} "
                        "(`ibvs keys` lists what is live)", EXIT_USAGE)
     model = spec.model
+    if timeout is None:
+        timeout = 0.0 if spec.rel in GOAL_ONLY else 5.0
 
     def show(msg: object) -> None:
         if as_json:

@@ -360,6 +360,11 @@ def test_up_from_a_folder_with_its_own_schemas_and_services(tmp_path):
         text = (logs / f"{name}.log").read_text()
         assert "ImportError" not in text and "Traceback" not in text, text[-2000:]
     assert "ready: " in (logs / "sim.log").read_text()
+    # ibvs demo too (a short goal timeout: only the stack start and the report matter here)
+    r = subprocess.run([str(IBVS), "demo", "--scenario", "small", "--timeout", "0.5"], capture_output=True,
+                       text=True, cwd=proj, timeout=180)
+    assert r.returncode in (0, 4), (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
+    assert "scenario small: " in r.stdout and "ImportError" not in r.stderr
 
 
 def test_up_default_log_dir_is_kept_after_a_clean_stop(tmp_path):
