@@ -1,9 +1,10 @@
-"""Reports of the ``ibvs`` introspection commands that are not a bus message themselves.
+"""Reports of the ``ibvs`` commands whose ``--json`` output is not a bus message itself.
 
 ``ibvs keys --json`` prints a list of :class:`KeyEntry`, ``ibvs hz --json`` ends with one
-:class:`RateReport`. They are models here (and JSON Schemas from ``ibvs schemas``) so that every
-``--json`` output of ``ibvs`` has a schema to validate against; every other ``--json`` output is a
-wire message of :mod:`schemas.messages` as it is (see docs/protocol.md, "The CLI's --json").
+:class:`RateReport`, ``ibvs demo --json`` prints one :class:`DemoReport`. They are models here
+(with JSON Schemas from ``ibvs schemas``) so that every ``--json`` output of ``ibvs`` has a schema
+to validate against; every other ``--json`` output is a wire message of :mod:`schemas.messages`
+as it is (docs/protocol.md, "The ibvs command: --json is the wire").
 """
 
 from __future__ import annotations
@@ -50,4 +51,22 @@ class RateReport(Msg):
     malformed: int = Field(default=0, ge=0, description="samples that did not decode as the key's model")
 
 
-TOOL_REPORTS = (KeyEntry, RateReport)
+class DemoReport(Msg):
+    """``ibvs demo --json``: the flight's result and its ground-truth figures (from ``state``)."""
+
+    scenario: str = Field(description="the thesis' initial displacement: large or small")
+    status: str = Field(description="the goal's end: SUCCEEDED, ABORTED, ... (or LOST / TIMEOUT)")
+    message: str = Field(default="", description="the result's message")
+    duration_s: NonNeg = Field(description="sim seconds from acceptance to the result")
+    iterations: int = Field(ge=0, description="control iterations (frames) served")
+    settling_time_s: NonNeg | None = Field(description="sim s until the camera stays within 1 cm and 0.5 deg")
+    final_position_error_mm: NonNeg | None = Field(description="camera position error at the result, mm")
+    final_yaw_error_deg: NonNeg | None = Field(description="camera yaw error at the result, deg")
+    max_tilt_deg: NonNeg = Field(description="largest body tilt, deg")
+    max_speed_m_s: NonNeg = Field(description="largest body speed, m/s")
+    overshoot_m: NonNeg = Field(description="largest overshoot past the goal, m")
+    plot: str | None = Field(default=None, description="the figure written (--plot)")
+    recording: str | None = Field(default=None, description="the MCAP recording next to the figure")
+
+
+TOOL_REPORTS = (KeyEntry, RateReport, DemoReport)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -95,14 +94,16 @@ def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool
         plot_recording(read_recording(rec_path), plot, title=f"ibvs demo: {scenario} displacement")
         plotted = plot
     if as_json:
-        click.echo(json.dumps({
-            "scenario": rep.scenario, "status": rep.status, "duration_s": rep.duration_s,
-            "settling_time_s": rep.settling_time_s, "final_position_error_mm": rep.final_position_error_mm,
-            "final_yaw_error_deg": rep.final_yaw_error_deg, "plot": str(plotted) if plotted else None,
-            "max_tilt_deg": rep.max_tilt_deg, "max_speed_m_s": rep.max_speed_m_s,
-            "overshoot_m": rep.overshoot_m, "iterations": rep.iterations, "message": rep.message,
-            "recording": str(rec_path) if rec_path else None,
-        }))
+        from schemas.tools import DemoReport
+
+        click.echo(DemoReport(
+            scenario=rep.scenario, status=rep.status, duration_s=rep.duration_s,
+            settling_time_s=rep.settling_time_s, final_position_error_mm=rep.final_position_error_mm,
+            final_yaw_error_deg=rep.final_yaw_error_deg, plot=str(plotted) if plotted else None,
+            max_tilt_deg=rep.max_tilt_deg, max_speed_m_s=rep.max_speed_m_s,
+            overshoot_m=rep.overshoot_m, iterations=rep.iterations, message=rep.message,
+            recording=str(rec_path) if rec_path else None,
+        ).model_dump_json())
     else:
         _print_report(rep, plotted)
     sys.exit(STATUS_EXIT.get(rep.status, EXIT_NO_SERVER))

@@ -302,9 +302,10 @@ COMMANDS = [
 ]
 
 
-@pytest.mark.parametrize("args", COMMANDS, ids=lambda a: a[0] + ("-" + a[1] if a[0] == "task" else ""))
-def test_no_router_exit_7_and_the_hint(args):
-    r = ibvs(None, *args, "--endpoint", "tcp/127.0.0.1:9", timeout=60)
+@pytest.mark.parametrize("args", [*COMMANDS, ["record", "never.mcap", "--duration", "1"]],
+                         ids=lambda a: a[0] + ("-" + a[1] if a[0] == "task" else ""))
+def test_no_router_exit_7_and_the_hint(args, tmp_path):
+    r = ibvs(None, *args, "--endpoint", "tcp/127.0.0.1:9", timeout=60, cwd=tmp_path)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 7, (args, r.returncode, r.stderr)
     assert len(lines) == 1 and lines[0].startswith("ibvs: error: no zenoh router"), r.stderr
@@ -324,7 +325,7 @@ def test_no_service_exit_7_and_the_hint(stack, args):
 # -- ibvs up from any folder, logs kept -------------------------------------------------------------
 
 
-def test_up_from_a_folder_with_its_own_schemas_and_services(tmp_path):
+def test_up_from_a_folder_with_its_own_schemas_and_services(tmp_path, schemas):
     proj = tmp_path / "my_project"
     for pkg in ("schemas", "services"):
         (proj / pkg).mkdir(parents=True)
@@ -361,10 +362,11 @@ def test_up_from_a_folder_with_its_own_schemas_and_services(tmp_path):
         assert "ImportError" not in text and "Traceback" not in text, text[-2000:]
     assert "ready: " in (logs / "sim.log").read_text()
     # ibvs demo too (a short goal timeout: only the stack start and the report matter here)
-    r = subprocess.run([str(IBVS), "demo", "--scenario", "small", "--timeout", "0.5"], capture_output=True,
-                       text=True, cwd=proj, timeout=180)
+    r = subprocess.run([str(IBVS), "demo", "--scenario", "small", "--timeout", "0.5", "--json"],
+                       capture_output=True, text=True, cwd=proj, timeout=180)
     assert r.returncode in (0, 4), (r.returncode, r.stdout[-2000:], r.stderr[-3000:])
-    assert "scenario small: " in r.stdout and "ImportError" not in r.stderr
+    rep = valid(schemas, "DemoReport", json.loads(r.stdout))
+    assert rep["scenario"] == "small" and rep["iterations"] > 0 and "ImportError" not in r.stderr
 
 
 def test_up_default_log_dir_is_kept_after_a_clean_stop(tmp_path):

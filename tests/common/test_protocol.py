@@ -88,10 +88,14 @@ def test_cancel(client):
     assert acc.kind == "accepted"
     st = client.status()
     assert st.active and st.goal_id == acc.accepted.goal_id
+    assert next(stream).kind == "feedback"
     resp = client.cancel()
     assert resp.ok and resp.goal_id == acc.accepted.goal_id
     rest = list(stream)
     assert rest[-1].result.status == "CANCELED"
+    # a server without end_result: the figures of the goal's last feedback (the stub: |e| = 1/n)
+    res = rest[-1].result
+    assert res.iterations >= 1 and res.final_error == pytest.approx(1.0 / res.iterations)
     assert not client.cancel().ok  # nothing left to cancel
     assert not client.status().active
 
