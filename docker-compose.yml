@@ -24,8 +24,9 @@
 #    build as the services, same scouting/adminspace settings), so what CI tests is what runs here;
 #    no zenohd can be had on the project's machines to test a zenohd config with;
 #  - one image to build and no second image to pin and keep in step with the pip package;
-#  - routing runs on zenoh's own (Rust) threads, not Python's: the Python process around it only
-#    waits for SIGTERM and adds no per-message cost.
+#  - routing runs on zenoh's own threads, not Python's (zenoh's router is Rust code inside the
+#    extension: no Python and no GIL per message), so the Python process around it adds no
+#    per-message cost.
 # To use zenohd instead: image eclipse/zenoh:<the installed eclipse-zenoh version>, command
 # `-l tcp/0.0.0.0:7447 --no-multicast-scouting` (zenohd ignores ZENOH_CONFIG).
 #
