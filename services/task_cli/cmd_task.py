@@ -12,7 +12,7 @@ import click
 import yaml
 from pydantic import ValidationError
 
-from schemas import TAG_FAMILIES, Feedback, Goal, Pose, Quaternion, Result, Vector3, tag_id_range
+from schemas import TAG_FAMILIES, Feedback, Goal, Pose, Quaternion, Result, Vector3, clip, tag_id_range
 from services.common.bus import BusSettings, CallError
 from services.common.cli_options import bus_options
 from services.common.protocol import (
@@ -107,7 +107,8 @@ def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg:
                pose_file: Path | None, tag_size: float | None, timeout: float | None,
                tol_t: float | None, tol_r: float | None) -> Goal:
     if family not in TAG_FAMILIES:
-        raise CliError(f"unknown tag family {family!r} (known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
+        raise CliError(f"--family: unknown tag family {clip(family, 40)!r} "
+                       f"(known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
     lo, hi = tag_id_range(family)
     if not lo <= tag <= hi:
         raise CliError(f"--tag {tag}: the {family} family has ids {lo}-{hi}", EXIT_USAGE)
@@ -247,8 +248,8 @@ def command() -> None:
 
 @command.command("send", epilog=EXIT_CODES_HELP)
 @click.option("--tag", "tag", type=click.IntRange(0, None), required=True, help="AprilTag id to servo on.")
-@click.option("--family", type=click.Choice(TAG_FAMILIES), default="36h11", show_default=True,
-              help="AprilTag family.")
+@click.option("--family", default="36h11", show_default=True,
+              help=f"AprilTag family ({', '.join(TAG_FAMILIES)}).")
 @click.option("--depth", type=Bounded(0.0, 100.0, True, "m"), default=1.0, show_default=True,
               help="Desired tag position along the optical axis (m): the height above the tag.")
 @click.option("--x", "x", type=Bounded(-100.0, 100.0, unit="m"), default=0.0, show_default=True,
