@@ -94,3 +94,67 @@ def test_busy_reply_is_an_error_reply_payload():
     # what clients decode: an ErrorReply, reason starting with 'busy'
     r = decode(encode(ErrorReply(reason="busy: 256 requests already wait on k; retry later")), ErrorReply)
     assert r.reason.startswith("busy")
+
+
+def test_goal_burst_on_a_paused_server_every_query_answered(settings, tmp_path):
+    """The issue's case: the server paused 0.5 s (SIGSTOP) while 1000 goals arrive. Each query
+    gets at least one reply (accepted ... result, or an immediate 'busy' rejection), none ends
+    silent (before: 355 of 1000 streams ended with no reply)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from schemas import Goal, Pose, Vector3
+
+    stub = Path(__file__).with_name("servo_stub_server.py")
+    env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot,
+           "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    with (tmp_path / "stub.log").open("w") as log:
+        proc = subprocess.Popen([sys.executable, str(stub)], env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        with Node("client", settings, liveliness=False, handle_signals=False, wait_s=10) as client:
+            from services.common.bus import wait_for_liveliness
+
+            assert wait_for_liveliness(client.session, client.keys.alive("controller"), 30)
+            per_query: list[list[int]] = []  # [replies, ended]
+            lock = threading.Lock()
+            goal = encode(Goal(tag_id=0, pose=Pose(position=Vector3(z=1000.0))))  # runs until preempted
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                for _ in range(1000):
+                    box = [0, 0]
+                    per_query.append(box)
+
+                    def on_reply(_r, box=box):
+                        with lock:
+                            box[0] += 1
+
+                    def on_end(box=box):
+                        with lock:
+                            box[1] += 1
+
+                    client.session.get(client.keys.servo_goal, zenoh.handlers.Callback(on_reply, on_end),
+                                       payload=goal, timeout=120.0,
+                                       consolidation=zenoh.ConsolidationMode.NONE)
+                time.sleep(0.5)
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            deadline = time.monotonic() + 110
+            while True:
+                with lock:
+                    ended = sum(b[1] for b in per_query)
+                if ended >= 999:  # the last goal runs on: it is never preempted
+                    break
+                assert time.monotonic() < deadline, ended
+                time.sleep(0.1)
+            with lock:
+                silent = sum(1 for b in per_query if b[1] and b[0] == 0)
+            d = decode(next(iter(client.session.get(client.keys.diag("controller"), timeout=5)))
+                       .ok.payload.to_bytes(), Diagnostics)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert silent == 0
+    assert d.counters["goals_busy"] > 0  # 1000 > the goals a paused loop may queue: said 'busy'
