@@ -40,6 +40,7 @@ from schemas import (
     RobotInfoRequest,
     TagDetections,
     Twist,
+    clip,
 )
 from services.common.bus import CallError, Commander, Node, RateLimitedLog, ServeError
 from services.common.protocol import ActionServer, GoalHandle
@@ -156,7 +157,7 @@ class ControllerService:
         try:
             changed = new.update(req.set)
         except ParamError as exc:
-            log.warning("parameters from %s rejected: %s", who, exc)
+            self._warn.warning("parameters from %s rejected: %s", who, clip(str(exc), 300))
             raise ServeError(f"rejected: {exc}") from None
         with self._lock:
             self._pending_params = new
@@ -167,7 +168,7 @@ class ControllerService:
         else:
             log.info("parameters set by %s: %s", who, diff)
         return ParamsResponse(ok=True, params=new.as_wire(),
-                              message=f"set {', '.join(sorted(changed))}; applied from the next frame")
+                              message=clip(f"set {', '.join(sorted(changed))}; applied from the next frame"))
 
     # -- loop ----------------------------------------------------------------------------------
     def _apply_pending(self) -> None:
