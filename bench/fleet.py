@@ -145,6 +145,13 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
         "per_robot": per_robot,
     }
     row["fleet_cpu_cores_per_robot"] = row["fleet_cpu_cores"] / n
+    # CPU per camera frame of one robot (its sim + detector + controller, plus its share of the
+    # router): holds under contention, where the cores/robot figure only shows the share it got.
+    frames = sum(x["frames"] for x in per_robot)
+    row["cpu_ms_per_frame"] = 1e3 * (c1 - c0) / frames if frames else None
+    # the N whose frames at `rate` would fill every core of an otherwise idle machine (an estimate)
+    row["robots_filling_the_cpus_est"] = (os.cpu_count() or 1) / (row["cpu_ms_per_frame"] / 1e3 * rate) \
+        if row["cpu_ms_per_frame"] else None
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
     log(f"  N={n}{' secure' if extra else ''}: {row['succeeded']}/{n} SUCCEEDED, "
@@ -152,6 +159,7 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
         f"misses {row['misses']}, dropped {row['dropped']}, "
         f"loop p99 max {row['loop_p99_ms_max'] or 0:.1f} ms, "
         f"fleet CPU {row['fleet_cpu_cores']:.2f} cores ({row['fleet_cpu_cores_per_robot']:.2f}/robot), "
+        f"{row['cpu_ms_per_frame'] or 0:.1f} ms CPU per frame, "
         f"host busy {row['host_cpu_busy_pct']:.0f}% of {row['cpus']} cores: "
         f"{'holds' if row['holds'] else 'does not hold'}")
     return row
@@ -189,15 +197,20 @@ def main() -> None:
         print(json.dumps(out))
     else:
         print("\n| N | secure | succeeded | settling median s | misses | dropped | loop p99 max ms "
-              "| fleet CPU cores | per robot | host busy % | holds |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+              "| fleet CPU cores | per robot | CPU ms/frame | host busy % | holds |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {r['succeeded']}/{r['robots']} | "
                   f"{r['settling_s_median'] or 0:.2f} | "
                   f"{r['misses']} | {r['dropped']} | {r['loop_p99_ms_max'] or 0:.1f} | "
                   f"{r['fleet_cpu_cores']:.2f} | "
-                  f"{r['fleet_cpu_cores_per_robot']:.2f} | {r['host_cpu_busy_pct']:.0f} | {r['holds']} |")
+                  f"{r['fleet_cpu_cores_per_robot']:.2f} | {r['cpu_ms_per_frame'] or 0:.1f} | "
+                  f"{r['host_cpu_busy_pct']:.0f} | {r['holds']} |")
         print(f"largest N holding the target: {out['largest_n_holding']}")
+        est = [r["robots_filling_the_cpus_est"] for r in rows if r["robots_filling_the_cpus_est"]]
+        if est:
+            print(f"CPU per frame says {min(est):.1f}..{max(est):.1f} robots at {args.rate:g} Hz would fill "
+                  f"{os.cpu_count()} idle cores (an estimate: latency limits come first)")
 
 
 if __name__ == "__main__":
