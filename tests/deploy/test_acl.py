@@ -329,3 +329,18 @@ def test_cli_says_the_router_refused_it(split: Split) -> None:
                          split.ground.endpoint, "--zenoh-config", str(split.gr.client_file("observer"))],
                         capture_output=True, text=True, timeout=60, env=env)
     assert ok.returncode == 0, ok.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["up", "--role", "onboard"], "--secrets"),
+    (["up", "--role", "ground", "--secrets", "{tmp}", "--join", "tcp/127.0.0.1:1"], "--join"),
+    (["router", "--role", "ground", "--secrets", "{tmp}", "--link", "tls/127.0.0.1:1"], "ibvs certs"),
+    (["router", "--role", "onboard", "--secrets", "{onboard}", "--link", "tcp/127.0.0.1:1"], "TLS"),
+])
+def test_role_usage_errors_are_one_line(split: Split, tmp_path: Path, args: list[str], needle: str) -> None:
+    args = [a.format(tmp=tmp_path, onboard=split.root / "onboard") for a in args]
+    r = subprocess.run([sys.executable, "-m", "services.task_cli.cli", *args], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
