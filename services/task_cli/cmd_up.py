@@ -75,7 +75,10 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
         stack.wait_ready()
         click.echo(ready_line(stack, mode))
         sys.stdout.flush()
+        link_log = LinkLog(stack) if role is not None and join is None else None
         while not stop.wait(0.2):
+            if link_log is not None:
+                link_log.echo_new()
             dead = stack.dead()
             if dead is not None:
                 click.echo(f"ibvs: error: {stack.death_report(dead)}", err=True)
@@ -102,3 +105,26 @@ def ready_line(stack: Stack, mode: str) -> str:
     robots = ", ".join(stack.robot_names)
     return (f"ready: {router}; sim ({mode}), detector, controller alive (robot{'s' if c.robots > 1 else ''} "
             f"{robots}); logs in {stack.log_dir}. Ctrl-C stops all.")
+
+
+class LinkLog:
+    """Echoes the router's "link up" / "link down" lines (services/common/router.py) as they come,
+    so that the operator sees the radio link's state in the `ibvs up` console."""
+
+    def __init__(self, stack: Stack) -> None:
+        self.path = stack.child("router").log_path
+        self.offset = 0
+
+    def echo_new(self) -> None:
+        try:
+            with self.path.open("rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except OSError:
+            return
+        end = data.rfind(b"\n") + 1  # whole lines only
+        self.offset += end
+        for line in data[:end].decode(errors="replace").splitlines():
+            if "link up" in line or "link down" in line:
+                click.echo(line.split("ibvs.router: ", 1)[-1], err="link down" in line)
+                sys.stdout.flush()
