@@ -16,6 +16,7 @@ Everything reaches the web side through a :class:`Sink` (thread-safe, never bloc
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import deque
@@ -44,6 +45,8 @@ from services.view import page
 from services.view.form import FormError, depth_range, goal_from_form, reset_from_form
 
 log = logging.getLogger("ibvs.view")
+
+ENCODER_NICE = 10  # niceness of the JPEG encoder thread
 
 
 class Sink(Protocol):
@@ -191,6 +194,12 @@ class Bridge:
 
     def _encode_loop(self, w: _Watch) -> None:
         assert w.image is not None
+        # JPEG encoding is the view's one real cost (ms per frame): on a shared box it yields to
+        # the control loop's processes (Linux nice is per thread)
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), ENCODER_NICE)
+        except (OSError, AttributeError):
+            pass
         period = 1.0 / self.max_fps if self.max_fps > 0 else 0.0
         params = [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)]
         while not w.stop.is_set():

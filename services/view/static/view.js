@@ -45,7 +45,12 @@ function outline(corners, color, width, dash) {
   ctx.closePath(); ctx.stroke(); ctx.restore();
 }
 
-function draw() {
+let drawQueued = false;
+function draw() {  // at most once per animation frame, however many updates came
+  if (!drawQueued) { drawQueued = true; requestAnimationFrame(() => { drawQueued = false; paint(); }); }
+}
+
+function paint() {
   const w = camera.width, h = camera.height, k = Math.max(1, w / 640);
   if (V.bitmap) ctx.drawImage(V.bitmap, 0, 0, w, h);
   else { ctx.fillStyle = "#000"; ctx.fillRect(0, 0, w, h); }
@@ -173,7 +178,10 @@ function chart(cv, series, unit) {
   });
 }
 
-let chartsDirty = false;
+let chartsDirty = false, textDirty = false;
+// the text lines follow at 10 Hz: re-laying out the page per feedback costs a software-rendered
+// browser more than the picture itself
+setInterval(() => { if (textDirty) { textDirty = false; renderStatus(); renderTruth(); } }, 100);
 function renderCharts() {
   chartsDirty = false;
   const P = V.points, t0 = P.length ? P[0].t : 0, names = P.length ? P[0].names : [];
@@ -205,7 +213,7 @@ function onUpdate(m) {
   if ("tags" in sl) V.tags = sl.tags;
   if ("servo" in sl) V.servo = sl.servo;
   if ("stack" in sl) V.stack = sl.stack;
-  if ("state" in sl) { V.state = sl.state; renderTruth(); }
+  if ("state" in sl) { V.state = sl.state; textDirty = true; }
   for (const ev of m.events || []) {
     if (ev.kind === "fb") addPoint(ev);
     else if (ev.kind === "history") { V.goal = ev.goal_id; V.points = ev.points.slice(); chartsDirty = true; }
@@ -215,7 +223,7 @@ function onUpdate(m) {
       if (cb) cb(ev); else note(ev.message);
     }
   }
-  if ("servo" in sl || "stack" in sl) renderStatus();
+  if ("servo" in sl || "stack" in sl) textDirty = true;
   if ("servo" in sl && sl.servo.state === "done") {
     const key = `${sl.servo.goal_id} ${sl.servo.status}`;
     if (key !== V.lastNoted) { V.lastNoted = key; note(statusText()); }
