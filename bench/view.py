@@ -140,6 +140,7 @@ def ws_client_main(url: str, seconds: float) -> None:
                     break
                 if msg.type == aiohttp.WSMsgType.BINARY:
                     n += 1
+                    await ws.send_str('{"type": "ack"}')  # as the page does once it drew a frame
             print(json.dumps({"frames": n, "wall_s": time.monotonic() - t0}), flush=True)
 
     asyncio.run(run())

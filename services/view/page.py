@@ -7,10 +7,13 @@ The page protocol (one WebSocket, ``/ws``):
   slow page only ever gets the newest. ``events`` are the current goal's feedback points for the
   charts (``{"kind": "fb", ...}``, bounded per page) and notices.
 - server -> page, binary: one camera frame: uint32 LE ``n``, ``n`` bytes of JSON
-  (``seq``, ``stamp``, ``width``, ``height``), then the JPEG. Only the newest frame is sent.
+  (``seq``, ``stamp``, ``width``, ``height``), then the JPEG. Only the newest frame is sent,
+  and only while the page has fewer than 2 frames unacknowledged: the page answers every frame
+  it drew with ``{"type": "ack"}``.
 - server -> page, text: ``{"type": "reply", "req": id, "ok": bool, "message": str}`` answers
   the page's own request.
-- page -> server, text: ``{"type": "goal" | "cancel" | "reset", "req": id, ...form fields}``.
+- page -> server, text: ``{"type": "goal" | "cancel" | "reset", "req": id, ...form fields}``,
+  ``{"type": "ack"}``.
 """
 
 from __future__ import annotations

@@ -31,6 +31,10 @@ log = logging.getLogger("ibvs.view")
 STATIC = Path(__file__).with_name("static")
 HISTORY_POINTS = 3000  # feedback points of the current goal kept for a page opened mid-flight
 EVENTS_PER_PAGE = 1000  # a slow page loses the oldest chart points beyond this, never blocks us
+# Frames a page may have unacknowledged. The socket's own buffers (megabytes on loopback) would
+# otherwise hold seconds of old frames for a page that draws slowly: with the page acking each
+# frame it drew, it gets the newest frame whenever it is ready, never a backlog.
+FRAMES_IN_FLIGHT = 2
 
 
 class PageClient:
@@ -41,6 +45,7 @@ class PageClient:
         self.seen: dict[str, int] = {}
         self.frame_seen = -1
         self.frames_sent = 0
+        self.in_flight = 0  # frames sent and not yet acknowledged by the page
 
 
 class Hub:
@@ -136,8 +141,9 @@ class Hub:
             if slots or events:
                 await c.ws.send_str(json.dumps({"type": "update", "slots": slots, "events": events}))
             f = self.latest_frame
-            if f is not None and f[0] != c.frame_seen:
+            if f is not None and f[0] != c.frame_seen and c.in_flight < FRAMES_IN_FLIGHT:
                 c.frame_seen = f[0]
+                c.in_flight += 1
                 await c.ws.send_bytes(f[1])
                 c.frames_sent += 1
                 self.frames_sent += 1
@@ -195,6 +201,10 @@ def make_app(settings: BusSettings, *, max_fps: float = 30.0, jpeg_quality: int 
                     hub.reply(c, None, False, "bad request: not a JSON object")
                     continue
                 kind, req = data.get("type"), data.get("req")
+                if kind == "ack":  # the page drew a frame: it may have the next
+                    c.in_flight = max(0, c.in_flight - 1)
+                    c.wake.set()
+                    continue
                 action = {"goal": lambda d=data: bridge.send_goal(d), "cancel": bridge.cancel,
                           "reset": lambda d=data: bridge.reset(d)}.get(kind)  # type: ignore[arg-type]
                 if action is None:

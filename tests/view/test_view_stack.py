@@ -8,6 +8,7 @@ import concurrent.futures
 import json
 import socket
 import subprocess
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -145,3 +146,54 @@ def test_warns_when_not_on_loopback() -> None:
 def test_bad_port_is_a_usage_error(port: str) -> None:
     r = subprocess.run(ibvs_cmd("view", "--port", port), capture_output=True, text=True, cwd=REPO, timeout=30)
     assert r.returncode == 2 and "--port" in r.stderr
+
+
+def test_a_slow_page_gets_the_newest_frame_never_a_backlog(start_view, node) -> None:  # noqa: ANN001
+    """Frames published at 50 Hz; a page that does not acknowledge gets 2 frames and no more; once
+    it acknowledges, the next frame is the newest one, not the next in line."""
+    import aiohttp
+    import numpy as np
+
+    from schemas import Header, Image
+    from services.view.page import parse_frame_packet
+
+    view = start_view(node.settings.endpoint, node.settings.robot)
+    pub = node.publisher(node.keys.camera_image, Image, reliable=False)
+    stop, seq = threading.Event(), [0]
+    pixels = (np.arange(640 * 480) % 251).astype(np.uint8).tobytes()
+
+    def publish() -> None:
+        while not stop.wait(0.02):
+            seq[0] += 1
+            pub.put(Image(header=Header(stamp=seq[0] / 50, seq=seq[0]), width=640, height=480, data=pixels))
+
+    async def slow_page() -> tuple[list[int], int, int, int]:
+        got: list[int] = []
+        async with aiohttp.ClientSession() as http, http.ws_connect(view.url + "ws") as ws:
+            async def next_frame() -> int:
+                while True:
+                    msg = await ws.receive(timeout=10)
+                    if msg.type == aiohttp.WSMsgType.BINARY:
+                        return parse_frame_packet(msg.data)[0]["seq"]
+
+            got.append(await next_frame())
+            await asyncio.sleep(1.5)  # busy page: no ack
+            sent = view.stats()["frames_sent"]
+            got.append(await next_frame())
+            await ws.send_str('{"type": "ack"}')
+            newest_before = seq[0]
+            got.append(await next_frame())
+            return got, sent, newest_before, seq[0]
+
+    t = threading.Thread(target=publish, daemon=True)
+    t.start()
+    try:
+        with concurrent.futures.ThreadPoolExecutor(1) as ex:
+            got, sent, newest_before, newest_after = ex.submit(asyncio.run, slow_page()).result(timeout=60)
+    finally:
+        stop.set()
+        t.join(5)
+    assert sent == 2  # 75 frames were published meanwhile
+    assert got[1] <= got[0] + 3
+    # after the ack: a frame from the last moments (encoder period 1/30 s), not frame got[1] + 1
+    assert got[2] >= newest_before - 3 and got[2] <= newest_after, (got, newest_before)

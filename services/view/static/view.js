@@ -16,7 +16,10 @@ window.ibvsView = V;
 // -- frames -----------------------------------------------------------------------------------
 function onFrame(buf) {
   // only the newest frame is decoded: one decode at a time, later ones replace the pending one
-  if (V.decoding) { V.pending = buf; return; }
+  if (V.decoding) {
+    if (V.pending && ws && ws.readyState === WebSocket.OPEN) ws.send('{"type":"ack"}');  // dropped unseen
+    V.pending = buf; return;
+  }
   V.decoding = true;
   const n = new DataView(buf).getUint32(0, true);
   const head = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
@@ -30,6 +33,7 @@ function onFrame(buf) {
     draw();
   }).catch(() => {}).finally(() => {
     V.decoding = false;
+    if (ws && ws.readyState === WebSocket.OPEN) ws.send('{"type":"ack"}');  // ready for the next one
     if (V.pending) { const p = V.pending; V.pending = null; onFrame(p); }
   });
 }
