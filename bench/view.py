@@ -307,6 +307,8 @@ def main() -> None:
     out = {"camera": "640x480 at 30 Hz, realtime", "window_s": args.seconds / 2,
            "no_page": a, "ws_client": w, "page": b,
            "latency_p99_ratio_ws_client_vs_no_page": ratio(w), "latency_p99_ratio_page_vs_no_page": ratio(b),
+           "windows": [{**{k: v for k, v in r.items() if k != "latency_s"},
+                        "latency_ms_p99": (pct(r["latency_s"], 0.99) or 0.0) * 1e3} for r in rows],
            "goal_results": results, "target_page_fps": 15.0, "target_met": b["frames_per_s_median"] >= 15.0,
            "load_average": os.getloadavg()}
     if args.json:
