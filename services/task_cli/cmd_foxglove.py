@@ -6,6 +6,7 @@ Exit codes: 0 stopped by Ctrl-C/SIGTERM, 1 the port cannot be bound, 7 no router
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import click
 
@@ -23,8 +24,11 @@ EXIT_NO_ROUTER = 7
 @click.option("--backlog", type=click.IntRange(min=1), default=32, show_default=True,
               help="Messages queued per client before the oldest is dropped (slow clients get the "
                    "newest data).")
+@click.option("--write-layout", "layout_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the Foxglove layout for this robot (camera, 3D, Figure 6.1 plots, parameters, "
+                   "services) to this file and exit.")
 @bus_options
-def command(host: str, port: int, backlog: int, settings: BusSettings) -> None:
+def command(host: str, port: int, backlog: int, layout_file: Path | None, settings: BusSettings) -> None:
     """Serve ibvs/<robot> to Foxglove: open ws://HOST:PORT in Foxglove (or Lichtblick).
 
     \b
@@ -34,6 +38,12 @@ def command(host: str, port: int, backlog: int, settings: BusSettings) -> None:
     controller's servo/params (validated by the controller). Listens to a key only while a
     client watches a channel made from it.
     """
+    if layout_file is not None:
+        from services.foxglove.layout import layout_json
+
+        layout_file.write_text(layout_json(settings.keys.ns))
+        click.echo(f"{layout_file}: Foxglove layout for {settings.keys.ns} (Foxglove: Layouts, Import)")
+        return
     from services.foxglove.live import FoxgloveBridge
 
     try:
