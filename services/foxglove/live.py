@@ -1,8 +1,10 @@
 """``ibvs foxglove``: a Foxglove WebSocket server on the bus (Foxglove's SDK server).
 
 - Channels: the recording's (:func:`services.foxglove.convert.channel_specs`), converted by the
-  same :class:`~services.foxglove.convert.Converter`; log time = sim time, and the server
-  broadcasts the sim time (``Capability.Time``) so Foxglove's clock follows the simulation.
+  same :class:`~services.foxglove.convert.Converter`; log time = sim time. No ``Capability.Time``
+  broadcasts: they travel on the SDK's control-plane queue, which disconnects a client that
+  stalls long enough to fill it (measured: a 2 s stall at 10 Hz broadcasts); Foxglove's clock
+  follows the messages' log times instead.
 - No load when nobody watches: a zenoh subscriber exists only for the keys that a subscribed
   channel is made from (``ChannelSpec.deps``); with no client there is none, and a camera frame
   costs this process nothing. Queried keys (``sim/world``, ``servo/status``, ``diag/*``) are
@@ -70,7 +72,6 @@ POLLED: dict[str, tuple[BaseModel, type[BaseModel], float]] = {
     **{f"diag/{s}": (DiagnosticsRequest(), Diagnostics, 2.0) for s in ("sim", "detector", "controller")},
 }
 QUEUE_MAX = 2000  # non-image samples waiting for conversion (oldest dropped beyond)
-TIME_PERIOD_S = 0.1  # wall s between sim-time broadcasts
 
 
 # -- service bodies (Foxglove's side of the wire: json) ------------------------------------------
@@ -156,7 +157,6 @@ class FoxgloveBridge:
         self._polled_at: dict[str, float] = {}
         self._stop = threading.Event()
         self._dirty = True
-        self._last_time = 0.0
         self._params_cache: dict[str, Any] = {}
         self._emit_lock = threading.Lock()  # the converter's state: worker and goal threads
         self.server: Any = None
@@ -175,7 +175,7 @@ class FoxgloveBridge:
         ]
         self.server = foxglove.start_server(
             name=f"aerial-ibvs {self.keys.robot}", host=self.host, port=self.port, context=self._ctx,
-            capabilities=[Capability.Services, Capability.Parameters, Capability.Time],
+            capabilities=[Capability.Services, Capability.Parameters],
             supported_encodings=["json"], services=services, server_listener=self,
             message_backlog_size=self.backlog)
         self.port = self.server.port
@@ -327,10 +327,6 @@ class FoxgloveBridge:
             outs = self._conv.convert(suffix, msg, wanted=self._watched)
         for out in outs:
             self._channels[out.channel.suffix].log(out.data, log_time=out.log_time_ns)
-        now = time.monotonic()
-        if self.server is not None and now - self._last_time >= TIME_PERIOD_S:
-            self._last_time = now
-            self.server.broadcast_time(round(self._conv.t_sim * 1e9))
 
     # -- services (the SDK calls these on its own threads, not zenoh's) --------------------------
     def _svc_goal(self, req: ServiceRequest) -> bytes:

@@ -13,12 +13,12 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
+from foxglove_testing import NODE_DIR, node_binary
 from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import CameraInfo, CameraInfoRequest, Diagnostics, DiagnosticsRequest
@@ -28,18 +28,7 @@ from services.task_cli.record import read_recording
 from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
-NODE_DIR = Path(__file__).parent / "node"
 START = "-0.9,-0.5,2.0,18"  # the thesis' large displacement
-
-
-def _node() -> str:
-    node = shutil.which("node")
-    if node is None or not (NODE_DIR / "node_modules" / "@mcap" / "core").exists():
-        msg = f"node or {NODE_DIR}/node_modules missing: run `npm ci` there (make test does)"
-        if os.environ.get("CI"):
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return node
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +72,7 @@ def _stop(proc: subprocess.Popen) -> int:
 
 
 def test_recording_of_a_real_flight_decodes_with_mcap_core(stack: Stack, tmp_path: Path) -> None:
-    node = _node()
+    node = node_binary()
     out = tmp_path / "flight.mcap"
     log = tmp_path / "record.log"
     assert _ibvs(stack, "reset", START).returncode == 0
@@ -144,7 +133,7 @@ def _diag(stack: Stack) -> dict[str, float]:
 
 
 def test_live_server_with_foxglove_client(stack: Stack, tmp_path: Path) -> None:
-    node = _node()
+    node = node_binary()
     log = tmp_path / "foxglove.log"
     assert _ibvs(stack, "reset", START).returncode == 0
     srv = _spawn(stack, log, "foxglove", "--port", "0")
@@ -166,7 +155,7 @@ def test_live_server_with_foxglove_client(stack: Stack, tmp_path: Path) -> None:
         topics = {c["topic"] for c in by["advertise"]["channels"]}
         assert topics == {s.topic for s in channel_specs(ns).values()}
         assert set(by["services"]["names"]) == {f"{ns}/servo/goal", f"{ns}/servo/cancel", f"{ns}/sim/reset"}
-        assert {"services", "parameters", "time"} <= set(by["serverInfo"]["capabilities"])
+        assert {"services", "parameters"} <= set(by["serverInfo"]["capabilities"])
         assert by["firstImage"]["bytes"] > 0
         assert 0 in by["firstTags"]["ids"]
         assert by["parameters"]["count"] > 0
@@ -186,7 +175,7 @@ def test_live_server_with_foxglove_client(stack: Stack, tmp_path: Path) -> None:
 def test_live_services_and_parameters(stack: Stack, tmp_path: Path) -> None:
     """Reset, cancel, a rejected and a canceled goal, and servo/params through the parameter
     protocol (the controller's validation decides)."""
-    node = _node()
+    node = node_binary()
     log = tmp_path / "foxglove.log"
     srv = _spawn(stack, log, "foxglove", "--port", "0")
     try:
