@@ -57,4 +57,4 @@ def test_pupil_small_images_are_padded_not_crashed(pupil: Detector) -> None:
 def test_one_pupil_detector_per_process() -> None:
     a = Detector(backend="pupil")
     b = Detector(backend="pupil")
-    assert a._pupil is b._pupil
+    assert a._backend._pupil is b._backend._pupil

@@ -1,0 +1,150 @@
+"""Sub-pixel tag corners from the four sides of the black square (full resolution).
+
+Along each side, profiles of the image are sampled across the edge (bilinear, every 0.25 px);
+each profile gives one edge point, a weighted total-least-squares line is fitted per side (one
+outlier pass) and the corners are the lines' intersections.
+
+The edge point of a profile, and why (measured on the simulator's MuJoCo frames against the exact
+pinhole projection, 5 depths 0.5-2.5 m x 7 yaws 0-90 deg, bench/detector.py ``rendered_bias``):
+
+1. Crossing of the mid level. The threshold is half-way between the side's dark and bright levels
+   (the extremes of the side's mean profile: the black border and the white margin). A blurred
+   edge crosses its mid level at the true edge whatever the blur's width, as long as the blur is
+   symmetric. The renderer's texture filtering (trilinear mipmaps) blurs the edge by sigma ~0.75 px
+   at 2.5 m but leaves it centred: the profile through the exact edge reads 128 of 0..255 there.
+   The former estimator (AprilTag's: centroid of the squared gradient within +-0.6 cell) was
+   pulled by that blur reaching the 1-cell white margin's outer edge (ground beyond) and the data
+   bits inside: -0.13 px (inward) at 2.5 m, +0.03 px at 0.5 m, table mean -0.026 px.
+2. Area correction. On a sharp edge (texture magnified, or a real camera's box-filtered pixel)
+   the linear interpolation between two pixel centres does not cross the mid level at the edge:
+   up to +-0.1 px, the same for every profile of an axis-aligned side (pixel locking). The edge
+   is therefore moved to where the integral of the normalized profile over +-1.5 px around the
+   crossing says it is: for a step blurred by any symmetric kernel (the pixel's box included) the
+   integral over a window centred on the edge is exactly its half-width; around an off-centre
+   crossing the error is second order in the offset.
+Result: every (depth, yaw) cell within +-0.015 px, table mean -0.0003 px (was -0.026 px; max
+cell 0.134 px).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_EDGE_STEP = 0.25  # px between samples along the normal
+_EDGE_T = (0.12, 0.88)  # part of each side sampled (away from the corners)
+_EDGE_K = (6, 20)  # samples per side: min, max (about one per 2 px of side)
+_SEARCH_CELLS = 0.9  # the profile spans +-0.9 cell: never past the white margin or the border
+_AREA_HALF_PX = 1.5  # half-width of the area correction's window (a sharp edge spans +-1 px)
+_NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
+
+
+def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted total-least-squares lines through the points of each row: E (4, K, 2), W (4, K).
+    Returns (centroids (4, 2), unit normals (4, 2)); closed form, no per-side loop."""
+    sw = np.maximum(W.sum(axis=1), 1e-12)
+    mu = (E * W[..., None]).sum(axis=1) / sw[:, None]
+    q = E - mu[:, None, :]
+    sxx = (W * q[..., 0] ** 2).sum(axis=1)
+    syy = (W * q[..., 1] ** 2).sum(axis=1)
+    sxy = (W * q[..., 0] * q[..., 1]).sum(axis=1)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
+    return mu, np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+
+
+def _take(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    return np.take_along_axis(a, idx[..., None], axis=2)[..., 0]
+
+
+def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edge position along each profile (dark inside -> bright outside). ``vals``: (S, K, M)
+    profiles of S sides, K samples each, at offsets ``offs`` (M, regular step). Returns
+    (offset (S, K), weight (S, K)); weight 0 = no edge found in that profile."""
+    h = float(offs[1] - offs[0])
+    avg = vals.mean(axis=1)
+    lo, hi = avg.min(axis=1), avg.max(axis=1)
+    con = np.maximum(hi - lo, 1e-6)
+    u = (vals - lo[:, None, None]) / con[:, None, None]  # 0 = dark level, 1 = bright level
+    du = u[..., 1:] - u[..., :-1]
+    up = (u[..., :-1] < 0.5) & (u[..., 1:] >= 0.5)  # dark -> bright crossings of the mid level
+    s_cross = offs[:-1] + h * np.where(up, (0.5 - u[..., :-1]) / np.where(du > 0, du, 1.0), 0.0)
+    dist = np.where(up, np.abs(s_cross), np.inf)  # the crossing nearest to the current edge
+    j = dist.argmin(axis=2)
+    found = np.isfinite(_take(dist, j))
+    s0 = _take(s_cross, j)
+    w = np.where(found & (hi - lo >= 4.0)[:, None], _take(du, j), 0.0)
+    # area correction over [s0 - a, s0 + a]: the integral of u there is a for an edge at s0
+    trap = np.cumsum(0.5 * h * (u[..., 1:] + u[..., :-1]), axis=2)
+    C = np.concatenate([np.zeros(u.shape[:2] + (1,)), trap], axis=2)
+    a = np.minimum(_AREA_HALF_PX, offs[-1] - np.abs(s0) - 1e-9)
+
+    def integral_to(x: np.ndarray) -> np.ndarray:
+        q = (x - offs[0]) / h
+        i0 = np.clip(np.floor(q).astype(np.intp), 0, len(offs) - 2)
+        c0, c1 = _take(C, i0), _take(C, i0 + 1)
+        return c0 + (q - i0) * (c1 - c0)
+
+    area = integral_to(s0 + a) - integral_to(s0 - a)
+    s = np.where(a > 0.2, s0 + a - area, s0)
+    return s, w
+
+
+def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int) -> np.ndarray | None:
+    """Corners of the black square from its four edges (see the module docstring).
+
+    ``corners``: (4, 2) cyclic quad, OpenCV pixel centres; ``cells``: black-square width in cells
+    (the profiles stay within 0.9 cell of the side). Returns the refined (4, 2) corners, or None
+    when the fit is unusable (the caller falls back)."""
+    c = np.asarray(corners, dtype=np.float64)
+    nxt = c[_NEXT]
+    side = nxt - c
+    L = np.hypot(side[:, 0], side[:, 1])
+    if L.min() < 4.0:
+        return None
+    # shoelace sign: > 0 means clockwise on screen (y down), the black square on the right-hand
+    # side of each directed edge; the outward normal is then (dy, -dx)
+    area2 = float(np.sum(c[:, 0] * nxt[:, 1] - nxt[:, 0] * c[:, 1]))
+    d = side / L[:, None]
+    n = (1.0 if area2 > 0 else -1.0) * np.stack([d[:, 1], -d[:, 0]], axis=1)  # (4, 2)
+    cell = L.min() / cells
+    r = float(np.clip(_SEARCH_CELLS * cell, 1.0, 4.0))
+    offs = np.arange(-r, r + 1e-9, _EDGE_STEP)
+    k = int(np.clip(L.min() / 2, *_EDGE_K))
+    t = np.linspace(*_EDGE_T, k)
+    P = c[:, None, :] + t[None, :, None] * side[:, None, :]  # (4, k, 2) sample points on the sides
+    X = P[..., 0, None] + offs * n[:, None, 0, None]  # (4, k, m)
+    Y = P[..., 1, None] + offs * n[:, None, 1, None]
+    # crop the tag's neighbourhood before the float conversion (the whole frame costs ~0.3 ms)
+    h, w = gray.shape
+    x0, y0 = max(0, int(X.min()) - 1), max(0, int(Y.min()) - 1)
+    x1, y1 = min(w, int(X.max()) + 3), min(h, int(Y.max()) + 3)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    roi = gray[y0:y1, x0:x1].astype(np.float32)
+    vals = cv2.remap(roi, (X - x0).reshape(4 * k, -1).astype(np.float32),
+                     (Y - y0).reshape(4 * k, -1).astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1).astype(np.float64)
+    s0, W = edge_offsets(vals, offs)
+    if (np.count_nonzero(W, axis=1) < 3).any():
+        return None
+    E = P + s0[..., None] * n[:, None, :]
+    mu, nrm = _weighted_lines(E, W)
+    # one outlier pass: drop edge points far from their side's line, refit
+    res = np.abs(((E - mu[:, None, :]) * nrm[:, None, :]).sum(axis=2))
+    sd = np.sqrt((W * res**2).sum(axis=1) / np.maximum(W.sum(axis=1), 1e-12))
+    W2 = np.where(res <= 2.5 * sd[:, None] + 0.05, W, 0.0)
+    if (np.count_nonzero(W2, axis=1) >= 3).all():
+        mu, nrm = _weighted_lines(E, W2)
+    # corner i = intersection of side i-1 and side i (Cramer's rule)
+    n1, n2 = nrm[_PREV], nrm
+    b1 = (n1 * mu[_PREV]).sum(axis=1)
+    b2 = (n2 * mu).sum(axis=1)
+    det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
+    if (np.abs(det) < 1e-6).any():
+        return None
+    out = np.stack([(b1 * n2[:, 1] - b2 * n1[:, 1]) / det, (n1[:, 0] * b2 - n2[:, 0] * b1) / det], axis=1)
+    # a fit that moves a corner by more than half a cell latched onto something else
+    if np.abs(out - c).max() > max(1.5, 0.5 * cell):
+        return None
+    return out
