@@ -9,6 +9,7 @@ plot with every panel.
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import time
 from pathlib import Path
@@ -46,33 +47,50 @@ def test_msgpack_v1_recording_still_reads_exports_and_plots(tmp_path: Path) -> N
     assert len((tmp_path / "csv" / "servo_feedback.csv").read_text().splitlines()) == 101
 
 
+DISK = 2 * 1024 * 1024
+
+
 @pytest.fixture
 def small_disk(tmp_path: Path):  # type: ignore[no-untyped-def]
-    """A 2 MiB tmpfs (root only: mount)."""
-    if os.geteuid() != 0:
-        if os.environ.get("CI"):
-            pytest.fail("the full-disk test needs root (mount -t tmpfs) and CI runs as root")
-        pytest.skip("the full-disk test mounts a tmpfs: run as root")
+    """(directory, message, preexec): a 2 MiB tmpfs when we may mount one (root), else a 2 MiB
+    file-size limit (RLIMIT_FSIZE: writes fail with EFBIG; Python ignores SIGXFSZ). Both make the
+    recorder's write fail mid-file; the tmpfs is the real full disk."""
     d = tmp_path / "disk"
     d.mkdir()
-    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], check=True)
-    try:
-        yield d
-    finally:
-        subprocess.run(["umount", "-l", str(d)], check=False)
+    mounted = os.geteuid() == 0 and subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={DISK}", "tmpfs", str(d)], capture_output=True).returncode == 0
+    if mounted:
+        try:
+            yield d, "No space left on device", None
+        finally:
+            subprocess.run(["umount", "-l", str(d)], check=False)
+        return
+    print(f"no tmpfs (uid {os.geteuid()}): a {DISK} byte file-size limit stands in for the full disk")
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (DISK, DISK))
+
+    yield d, "File too large", limit
 
 
-def test_record_full_disk_stops_with_one_line(node: Node, spawn, small_disk: Path) -> None:  # type: ignore[no-untyped-def]
+def test_record_full_disk_stops_with_one_line(node: Node, spawn, small_disk) -> None:  # type: ignore[no-untyped-def]
     """The first failed write ends `ibvs record`: one error line, exit 1, the summary printed,
     no traceback; the part written reads back (salvage)."""
+    from ibvs_testing import REPO, ibvs_cmd
     from record_testing import publish_flight, wait_line
 
-    out = small_disk / "full.mcap"
-    proc = spawn("record", str(out), "--duration", "60", "--images", "all")
+    disk, reason, preexec = small_disk
+    out = disk / "full.mcap"
+    log_path = disk.parent / "record.log"
+    env = {**os.environ, "IBVS_ENDPOINT": node.settings.endpoint, "IBVS_ROBOT": node.settings.robot}
+    with log_path.open("w") as log_f:
+        proc = subprocess.Popen(ibvs_cmd("record", str(out), "--duration", "60", "--images", "all"),
+                                stdout=log_f, stderr=subprocess.STDOUT, cwd=REPO, env=env, preexec_fn=preexec)
+    spawn.procs.append((proc, log_path))  # stopped by the fixture whatever happens
     wait_line(spawn, proc, "recording ")
     time.sleep(0.3)
     t0 = time.monotonic()
-    # random-ish pixels do not compress: 160 x 120 x 200 frames = 3.8 MB per 200 frames for a 2 MiB disk
+    # random pixels do not compress: 160 x 120 x 200 frames = 3.8 MB for a 2 MiB disk
     frames = 0
     while proc.poll() is None and frames < 2000:
         publish_flight(node, 20, image_px=(160, 120), noise=True)
@@ -82,7 +100,7 @@ def test_record_full_disk_stops_with_one_line(node: Node, spawn, small_disk: Pat
     log = spawn.log_of(proc)
     assert "Traceback" not in log and "internal error" not in log, log
     err = [ln for ln in log.splitlines() if ln.startswith("error: ")]
-    assert len(err) == 1 and "No space left on device" in err[0], log
+    assert len(err) == 1 and reason in err[0], log
     assert "messages in" in log  # the summary
     rec = read_recording(out)
     assert rec.truncated and len(rec.messages("state")) > 10, rec.counts()
