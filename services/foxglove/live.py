@@ -344,7 +344,7 @@ class FoxgloveBridge:
                 for ev in client.send(goal, server_timeout=3.0):
                     if ev.kind == "accepted" and ev.accepted is not None:
                         self._emit(ACCEPTED_SUFFIX, ev.accepted)
-                    if not got.is_set():
+                    if not got.is_set() and (ev.kind == "accepted" or ev.terminal):  # not notes
                         answer["ev"] = ev
                         got.set()
             except ServerUnavailable as exc:
