@@ -115,9 +115,24 @@ class Out:
     sequence: int = 0
 
 
+def _inline_refs(node: object, defs: dict[str, object]) -> object:
+    """The schema with every ``{"$ref": "#/$defs/X"}`` replaced by X (the wire models have no
+    cycles): a reader that does not resolve references still sees every field."""
+    if isinstance(node, dict):
+        ref = node.get("$ref")
+        if isinstance(ref, str) and ref.startswith("#/$defs/"):
+            extra = {k: v for k, v in node.items() if k != "$ref"}
+            return {**_inline_refs(defs[ref[len("#/$defs/"):]], defs), **extra}  # type: ignore[dict-item]
+        return {k: _inline_refs(v, defs) for k, v in node.items() if k != "$defs"}
+    if isinstance(node, list):
+        return [_inline_refs(v, defs) for v in node]
+    return node
+
+
 @functools.cache
 def _json_schema(model: type[BaseModel]) -> bytes:
-    return json.dumps(model.model_json_schema()).encode()
+    schema = model.model_json_schema()
+    return json.dumps(_inline_refs(schema, schema.get("$defs", {}))).encode()
 
 
 def _pb(topic: str, suffix: str, cls: type, deps: tuple[str, ...]) -> ChannelSpec:

@@ -175,3 +175,18 @@ def test_layout_file_is_the_generated_one_and_names_real_topics() -> None:
     assert named and named <= topics, named - topics
     services = {json.dumps(doc).count(f"{NS}/{s}") > 0 for s in ("servo/goal", "servo/cancel", "sim/reset")}
     assert services == {True}
+
+
+def test_json_schemas_are_self_contained_and_validate_their_messages() -> None:
+    """No $ref/$defs (a reader that does not resolve references sees every field)."""
+    import jsonschema
+
+    c = Converter(NS)
+    fb = _fb("g1", 1.0, [])
+    (out,) = [o for o in c.convert("servo/feedback", fb)]
+    text = out.channel.schema_data.decode()
+    assert "$ref" not in text and "$defs" not in text
+    jsonschema.validate(json.loads(out.data), json.loads(text))
+    for spec in channel_specs(NS).values():
+        if spec.message_encoding == "json":
+            assert b"$ref" not in spec.schema_data, spec.topic
