@@ -35,6 +35,8 @@ for (const ch of reader.channelsById.values()) {
                       frameId: obj.frameId ?? obj.frame_id, bytes: obj.data.length };
       } else if (entry.schema === "foxglove.ImageAnnotations" && (obj.points ?? []).length === 0) {
         continue; // a frame without tags: look for one with an outline
+      } else if (entry.schema === "foxglove.FrameTransforms" && (obj.transforms ?? []).length <= 2) {
+        continue; // before the world's reply (a query) came: no tag frames yet
       } else {
         entry.sample = JSON.parse(JSON.stringify(obj, (_k, v) => (v instanceof Uint8Array ? v.length : v)));
       }
