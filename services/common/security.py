@@ -43,6 +43,16 @@ LINK_LEASE_MS = 3000
 # The ground router's retry towards the onboard link (and every client's towards its router).
 LINK_RETRY = {"period_init_ms": 200, "period_max_ms": 2000, "period_increase_factor": 2}
 
+# Samples towards the ground never block the onboard router. Measured (tests/deploy/test_netns.py):
+# with a ground subscriber on `ibvs/uav/**` (a recorder, the view) and the link cut, the link's
+# queue filled and the router's forwarding waited on it (reliable messages wait up to 5 s for
+# room): no camera frame reached the detector for 5 s and the goal in flight ABORTED on board.
+# So over the TLS link every put is sent as DROP, and in its own lower-priority queue: the goal
+# stream's replies (whose QoS zenoh cannot overwrite; 20 Hz, small) keep a queue of their own that
+# does not fill within the link's lease. Loopback sessions on board keep their own QoS.
+LINK_NEVER_BLOCKS = {"id": "link-never-blocks", "link_protocols": ["tls"], "messages": ["put", "delete"],
+                     "flows": ["egress"], "overwrite": {"congestion_control": "drop", "priority": "data_low"}}
+
 # Key expressions relative to every robot (``ibvs/*``): a fleet shares one ACL.
 READ_QUERIES = ("servo/status", "sim/world", "camera/info", "diag/**")  # change nothing
 OPERATOR_QUERIES = ("servo/goal", "servo/cancel", "servo/params", "sim/reset")
@@ -148,13 +158,16 @@ class HostSecrets:
         else:
             user, password = self.credentials("ground")
             tls = {"root_ca_certificate": str(self.ca), "verify_name_on_connect": True}
-        return {
+        out: dict[str, object] = {
             "transport/auth/usrpwd": {"user": user, "password": password,
                                       "dictionary_file": str(self.users)},
             "transport/link/tls": tls,
             "transport/link/tx/lease": LINK_LEASE_MS,
             "access_control": acl(self.role),
         }
+        if self.role == "onboard":
+            out["qos"] = {"network": [LINK_NEVER_BLOCKS]}
+        return out
 
 
 def client_config_text(user: str, password: str) -> str:

@@ -4,9 +4,11 @@ inside these two namespaces). The link is TLS with user/password (secrets from `
 
 - a goal sent from the ground SUCCEEDS;
 - the link cut mid-flight (`ip link set ... down`; this machine has no netem, so delay and loss
-  cannot be emulated, a cut can): the goal completes on board, the ground client reports the lost
-  server (exit 7) within its timeout, and once the link is back `ibvs task status` from the ground
-  shows the finished goal's result;
+  cannot be emulated, a cut can) while a ground recorder subscribes to every stream: the goal
+  completes on board and the onboard loop never stalls (before services/common/security.py's
+  LINK_NEVER_BLOCKS the dead link held the onboard router for 5 s and the goal ABORTED), the
+  ground client reports the lost server (exit 7) within its timeout, and once the link is back
+  `ibvs task status` from the ground shows the finished goal's result;
 - the onboard router restarted: the ground reconnects by itself and flies again.
 
 Needs root (CI is root). Elsewhere the module is skipped with one line saying so; never in CI.
@@ -217,6 +219,24 @@ def test_goal_from_the_ground_succeeds(hosts: tuple[NetPair, Path], tmp_path: Pa
     assert st["last_result"]["goal_id"] == res["goal_id"]
 
 
+SIM_COUNTERS = """
+import json, sys
+from schemas import Diagnostics, DiagnosticsRequest
+from services.common.bus import BusSettings, Node
+with Node("t", BusSettings(endpoint=sys.argv[1], config_file=sys.argv[2]), liveliness=False,
+          handle_signals=False, wait_s=10) as n:
+    print(json.dumps(n.call(n.keys.diag("sim"), DiagnosticsRequest(), Diagnostics, timeout=10).counters))
+"""
+
+
+def onboard_sim_counters(pair: NetPair, secrets: Path) -> dict:
+    r = subprocess.run(["ip", "netns", "exec", pair.ns["onboard"], sys.executable, "-c", SIM_COUNTERS, LOCAL,
+                        str(secrets / "onboard" / "onboard.json5")], capture_output=True, text=True,
+                       cwd=REPO, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
 def test_link_cut_mid_flight(hosts: tuple[NetPair, Path], tmp_path: Path) -> None:
     pair, secrets = hosts
     start_onboard(pair, secrets, tmp_path)
@@ -226,6 +246,11 @@ def test_link_cut_mid_flight(hosts: tuple[NetPair, Path], tmp_path: Path) -> Non
     # the thesis' large case: a flight of several seconds
     r = pair.run("ground", "reset", "-0.9,-0.5,2.0,18", "--zenoh-config", op)
     assert r.returncode == 0, r.stderr
+    # a ground tool subscribed to everything, camera frames included (what the view does)
+    rec_log = tmp_path / "record.log"
+    pair.popen("ground", rec_log, "record", str(tmp_path / "ground.mcap"), "--zenoh-config",
+               str(secrets / "ground" / "observer.json5"))
+    time.sleep(3)
     log = tmp_path / "send.log"
     wall_timeout = 40.0
     send = pair.popen("ground", log, *send_args(secrets, "--wall-timeout", str(wall_timeout)))
@@ -249,12 +274,16 @@ def test_link_cut_mid_flight(hosts: tuple[NetPair, Path], tmp_path: Path) -> Non
         assert time.monotonic() < deadline, f"the goal did not finish on board: {r.stdout} {r.stderr}"
         time.sleep(0.5)
     assert last["status"] == "SUCCEEDED", last
+    # the onboard loop never waited on the dead link (the lease is 3 s; load spikes stay far below)
+    worst = onboard_sim_counters(pair, secrets)["latency_ms_max"]
+    assert worst < 2000, f"the onboard loop stalled {worst:.0f} ms while the link was down"
     # the link comes back: the ground sees the finished goal's result
     pair.restore()
     st = wait_link(pair, secrets)
     assert st["last_result"]["goal_id"] == accepted["goal_id"]
     assert st["last_result"]["status"] == "SUCCEEDED"
-    print(f"link cut {t_lost:.1f} s before the ground client reported the lost server (exit 7)")
+    print(f"link cut {t_lost:.1f} s before the ground client reported the lost server (exit 7); "
+          f"onboard loop latency max {worst:.0f} ms")
 
 
 def test_onboard_router_restart(hosts: tuple[NetPair, Path], tmp_path: Path) -> None:
