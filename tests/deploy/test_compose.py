@@ -832,7 +832,8 @@ class Stack:
 
     def record_flight(self, how: str, r: subprocess.CompletedProcess, wall_s: float) -> dict[str, Any]:
         lines = [json.loads(x) for x in r.stdout.splitlines() if x.startswith("{")]
-        result = next((x for x in reversed(lines) if x.get("type") in ("result", "error")), {})
+        # `task send --json` prints one GoalReply per line: the result is the last one's `result`
+        result = next((x.get("result") or {} for x in reversed(lines) if x.get("type") == "result"), {})
         flight = {"from": how, "rc": r.returncode, "status": result.get("status", result.get("kind")),
                   "final_error_m": result.get("final_error"), "duration_sim_s": result.get("duration_s"),
                   "iterations": result.get("iterations"), "wall_s": round(wall_s, 1),

@@ -212,7 +212,7 @@ def test_goal_from_the_ground_succeeds(hosts: tuple[NetPair, Path], tmp_path: Pa
     wait_link(pair, secrets)
     r = pair.run("ground", *send_args(secrets, "--wall-timeout", "60"), timeout=90)
     assert r.returncode == 0, r.stderr
-    res = json.loads(r.stdout.splitlines()[-1])
+    res = json.loads(r.stdout.splitlines()[-1])["result"]  # one GoalReply per line
     assert res["status"] == "SUCCEEDED", res
     # the observer reads the same result, and its own goal is denied (no server answers it)
     st = json.loads(ground_status(pair, secrets, "observer").stdout)
@@ -254,7 +254,7 @@ def test_link_cut_mid_flight(hosts: tuple[NetPair, Path], tmp_path: Path) -> Non
     log = tmp_path / "send.log"
     wall_timeout = 40.0
     send = pair.popen("ground", log, *send_args(secrets, "--wall-timeout", str(wall_timeout)))
-    accepted = json.loads(wait_line(log, send, '{"type": "accepted"', timeout=30))
+    accepted = json.loads(wait_line(log, send, '{"type":"accepted"', timeout=30))["accepted"]
     pair.cut()
     t_cut = time.monotonic()
     code = send.wait(wall_timeout + 10)
@@ -310,5 +310,5 @@ def test_onboard_router_restart(hosts: tuple[NetPair, Path], tmp_path: Path) -> 
     print(f"ground reconnected {time.monotonic() - t0:.1f} s after the onboard router came back")
     r = pair.run("ground", *send_args(secrets, "--wall-timeout", "60"), timeout=90)
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout.splitlines()[-1])["status"] == "SUCCEEDED"
+    assert json.loads(r.stdout.splitlines()[-1])["result"]["status"] == "SUCCEEDED"
     assert services.poll() is None, "the onboard services died with their router"
