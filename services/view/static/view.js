@@ -96,6 +96,7 @@ camera.addEventListener("click", (ev) => {
   const v = ((ev.clientY - r.top) * camera.height) / r.height - 0.5;
   const hit = ((V.tags && V.tags.detections) || []).find((d) => inside(d.corners, u, v));
   V.selected = hit ? hit.id : null;
+  V.selectedFamily = hit ? hit.family : null;
   $("selected-tag").textContent = hit ? `tag ${hit.id}` : "none";
   draw();
 });
@@ -265,7 +266,8 @@ const values = (form) => Object.fromEntries(new FormData(form).entries());
 
 $("goal-form").addEventListener("submit", (ev) => {
   ev.preventDefault();
-  request("goal", { tag_id: V.selected, ...values(ev.target) }, "message");
+  const family = V.selectedFamily ? { tag_family: V.selectedFamily } : {};
+  request("goal", { tag_id: V.selected, ...family, ...values(ev.target) }, "message");
 });
 $("cancel").addEventListener("click", () => request("cancel", {}, "message"));
 $("reset-form").addEventListener("submit", (ev) => {
