@@ -268,8 +268,10 @@ def test_rejected_goal_shows_the_controllers_reason(page, bus: Node) -> None:  #
     page.get_by_label("x (m)").fill("5")  # the tag would be far outside the picture at the goal
     page.get_by_role("button", name="Servo").click()
     status = page.get_by_test_id("status")
-    expect(status).to_contain_text("REJECTED: desired tag projection leaves the image")
-    assert servo_status(bus).last_result.status == "REJECTED"
+    expect(status).to_contain_text("REJECTED: ")
+    last = servo_status(bus).last_result
+    assert last.status == "REJECTED" and last.message  # the controller's own words, shown as such
+    expect(status).to_have_text(f"REJECTED: {last.message}")
 
 
 def test_assets_are_served_by_the_package(view) -> None:

@@ -125,12 +125,12 @@ function statusText() {
     const norm = s.error_norm == null ? "" : `  |e| ${s.error_norm.toFixed(4)} m`;
     return `${s.phase}  ${tag}${errorText(s)}${norm}${s.tag_visible === false ? "  (tag not seen)" : ""}`;
   }
-  if (s.final_error == null) return `${s.status}: ${s.message}`;
+  // a rejected goal never ran: its reason is all there is (from the stream or servo/result alike)
+  if (s.status === "REJECTED" || s.final_error == null) return `${s.status}: ${s.message}`;
   const deg = ((s.final_error_rotation || 0) * 180) / Math.PI;
   const msg = s.message ? `  (${s.message})` : "";
-  const head = s.status === "REJECTED" ? `REJECTED: ${s.message}` : s.status;
-  return `${head}  final error ${s.final_error.toFixed(4)} m, ${deg.toFixed(2)} deg  duration ${
-    (s.duration_s || 0).toFixed(2)} s${s.status === "REJECTED" ? "" : msg}`;
+  return `${s.status}  final error ${s.final_error.toFixed(4)} m, ${deg.toFixed(2)} deg  duration ${
+    (s.duration_s || 0).toFixed(2)} s${msg}`;
 }
 
 function renderStatus() {
