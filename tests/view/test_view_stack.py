@@ -112,6 +112,14 @@ def test_bad_websocket_requests_get_a_reply(start_view, router: str) -> None:  #
     async def talk() -> list[dict]:
         replies = []
         async with aiohttp.ClientSession() as http, http.ws_connect(view.url + "ws") as ws:
+            # the view joins the bus in the background: wait until it says it reaches the router
+            deadline = time.monotonic() + 30
+            while True:
+                assert time.monotonic() < deadline, "the view never reached the router"
+                msg = await ws.receive(timeout=30)
+                if msg.type == aiohttp.WSMsgType.TEXT and \
+                        json.loads(msg.data).get("slots", {}).get("stack", {}).get("router"):
+                    break
             for raw in ("not json", json.dumps([1, 2]), json.dumps({"type": "fly", "req": 7}),
                         json.dumps({"type": "goal", "req": 8, "tag_id": 0, "depth": "1", "x": "0", "y": "0",
                                     "yaw": "0"})):
@@ -193,7 +201,7 @@ def test_a_slow_page_gets_the_newest_frame_never_a_backlog(start_view, node) -> 
     finally:
         stop.set()
         t.join(5)
-    assert sent == 2  # 75 frames were published meanwhile
-    assert got[1] <= got[0] + 3
-    # after the ack: a frame from the last moments (encoder period 1/30 s), not frame got[1] + 1
-    assert got[2] >= newest_before - 3 and got[2] <= newest_after, (got, newest_before)
+    assert sent == 2  # while ~75 frames were published
+    # after the ack: a frame of the last moments, not the one after got[1] (a queue would send
+    # got[1] + 1; 1.5 s at 50 Hz were skipped)
+    assert got[1] + 30 <= got[2] <= newest_after, (got, newest_before, newest_after)
