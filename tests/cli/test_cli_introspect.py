@@ -319,7 +319,7 @@ def test_no_service_exit_7_and_the_hint(stack, args):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 7, (args, r.returncode, r.stderr)
     assert len(lines) == 1 and NO_SERVER_HINT in lines[0], r.stderr
-    assert "running?" in lines[0] or "nothing live" in lines[0], lines[0]
+    assert "running" in lines[0] or "nothing live" in lines[0], lines[0]
 
 
 # -- ibvs up from any folder, logs kept -------------------------------------------------------------

@@ -74,6 +74,17 @@ def test_tag_not_in_world_exits_4_target_not_found(stack):
 
 def test_cancel_exits_6(stack):
     assert ibvs(stack, "reset", "-0.9,-0.5,2.0,18").returncode == 0
+    # slow enough to be still flying when the cancel comes: a lockstep flight runs faster than the
+    # wall clock, and each `ibvs` call takes seconds on a loaded box
+    v_max = json.loads(ibvs(stack, "params", "get", "v_max", "--json").stdout)["params"]["v_max"]
+    assert ibvs(stack, "params", "set", "v_max=0.02").returncode == 0
+    try:
+        _cancel_exits_6(stack)
+    finally:
+        assert ibvs(stack, "params", "set", f"v_max={v_max}").returncode == 0
+
+
+def _cancel_exits_6(stack):
     env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
     send = subprocess.Popen(ibvs_cmd("task", "send", "--tag", "0", "--json"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
