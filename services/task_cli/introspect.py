@@ -201,7 +201,8 @@ def render(msg: BaseModel, indent: int = 0) -> list[str]:
 def image_summary(img: Image) -> str:
     """A camera frame in one line, never its bytes."""
     data = img.data
-    mean = sum(data[:: max(1, len(data) // 4096)]) / max(1, len(data[:: max(1, len(data) // 4096)]))
+    sample = data[:: max(1, len(data) // 4096)]  # ~4096 pixels are enough for a mean
+    mean = sum(sample) / max(1, len(sample))
     return (f"Image seq {img.header.seq} stamp {img.header.stamp:.3f} s frame {img.header.frame_id or '-'}: "
             f"{img.width}x{img.height} px {img.encoding}, {len(data)} bytes, mean grey {mean:.1f} (0-255)")
 
