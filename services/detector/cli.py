@@ -72,7 +72,7 @@ def tags(settings: BusSettings, as_json: bool, snapshot: Path | None, timeout: f
             while len(frames) > 8:
                 frames.popitem(last=False)
 
-    with cli_node(settings, "tags-cli", wait_s=min(timeout, 3.0)) as node:
+    with cli_node(settings, "tags-cli") as node:
         if snapshot is not None:
             node.subscriber(node.keys.camera_image, Image, on_message=keep_frame)
         sub = node.subscriber(node.keys.tags, TagDetections, latest_only=True)

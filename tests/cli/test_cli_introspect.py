@@ -302,24 +302,39 @@ COMMANDS = [
 ]
 
 
-@pytest.mark.parametrize("args", [*COMMANDS, ["record", "never.mcap", "--duration", "1"]],
-                         ids=lambda a: a[0] + ("-" + a[1] if a[0] == "task" else ""))
-def test_no_router_exit_7_and_the_hint(args, tmp_path):
-    r = ibvs(None, *args, "--endpoint", "tcp/127.0.0.1:9", timeout=60, cwd=tmp_path)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode == 7, (args, r.returncode, r.stderr)
-    assert len(lines) == 1 and lines[0].startswith("ibvs: error: no zenoh router"), r.stderr
-    assert NO_SERVER_HINT in lines[0]
+def _run_all(argvs: list[list[str]], env: dict[str, str], cwd: Path,
+             at_once: int = 3) -> list[subprocess.CompletedProcess]:
+    """Run the commands a few side by side (each mostly waits for a timeout; more at once would
+    starve their own connection on a 2-core box) and collect them."""
+    done = []
+    for i in range(0, len(argvs), at_once):
+        batch = argvs[i:i + at_once]
+        procs = [subprocess.Popen(ibvs_cmd(*a), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env=env, cwd=cwd) for a in batch]
+        for a, p in zip(batch, procs, strict=True):
+            out, err = p.communicate(timeout=120)
+            done.append(subprocess.CompletedProcess(a, p.returncode, out, err))
+    return done
 
 
-@pytest.mark.parametrize("args", COMMANDS, ids=lambda a: a[0] + ("-" + a[1] if a[0] == "task" else ""))
-def test_no_service_exit_7_and_the_hint(stack, args):
+def test_no_router_exit_7_and_the_hint(tmp_path):
+    argvs = [[*a, "--endpoint", "tcp/127.0.0.1:9"] for a in
+             [*COMMANDS, ["record", "never.mcap", "--duration", "1"]]]
+    for r in _run_all(argvs, dict(os.environ), tmp_path):
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 7, (r.args, r.returncode, r.stderr)
+        assert len(lines) == 1 and lines[0].startswith("ibvs: error: no zenoh router"), (r.args, r.stderr)
+        assert NO_SERVER_HINT in lines[0], r.args
+
+
+def test_no_service_exit_7_and_the_hint(stack, tmp_path):
     """A router but no such robot: the services are not there."""
-    r = ibvs(stack, *args, "--robot", "nobody", timeout=60)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode == 7, (args, r.returncode, r.stderr)
-    assert len(lines) == 1 and NO_SERVER_HINT in lines[0], r.stderr
-    assert "running" in lines[0] or "nothing live" in lines[0], lines[0]
+    env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": "nobody"}
+    for r in _run_all(COMMANDS, env, tmp_path):
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 7, (r.args, r.returncode, r.stderr)
+        assert len(lines) == 1 and NO_SERVER_HINT in lines[0], (r.args, r.stderr)
+        assert "running" in lines[0] or "nothing live" in lines[0], (r.args, lines[0])
 
 
 # -- ibvs up from any folder, logs kept -------------------------------------------------------------
