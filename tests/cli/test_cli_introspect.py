@@ -205,8 +205,9 @@ def test_state_world_tags_status_json_are_wire_models(stack, schemas, tmp_path):
 
 def _send(stack: Stack, *args: str) -> subprocess.Popen:
     env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
-    return subprocess.Popen(ibvs_cmd("task", "send", "--json", *args), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+    # --timeout 900 sim s: a slow lockstep goal must not time out while a loaded box runs the test
+    return subprocess.Popen(ibvs_cmd("task", "send", "--json", "--timeout", "900", *args),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
 
 
 def _read_until_feedback(proc: subprocess.Popen, n: int) -> list[dict]:
@@ -267,7 +268,10 @@ def test_canceled_and_preempted_results_carry_real_figures(stack, schemas, slow_
 
     head_b = _read_until_feedback(b, 5)
     c = ibvs(stack, "task", "cancel", "--json")
-    assert valid(schemas, "CancelResponse", json.loads(ok(c)))["ok"] is True
+    if c.returncode != 0:  # say how b ended
+        b.kill()
+        raise AssertionError((c.stdout, c.stderr, _rest(b)[-1500:]))
+    assert valid(schemas, "CancelResponse", json.loads(c.stdout))["ok"] is True
     out_b = _rest(b)
     assert b.returncode == 6
     lines_b = head_b + [json.loads(ln) for ln in out_b.splitlines()]
