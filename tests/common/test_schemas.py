@@ -176,7 +176,7 @@ def test_schemas_command_writes_json_schema(tmp_path):
     r = CliRunner().invoke(main, ["schemas", "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
     files = sorted(p.name for p in tmp_path.glob("*.schema.json"))
-    from schemas.tools import TOOL_REPORTS  # ibvs keys/hz/demo --json: reports, not bus messages
+    from schemas.tools import TOOL_REPORTS
 
     assert "Twist.schema.json" in files and len(files) == len(ALL_MESSAGES) + len(TOOL_REPORTS)
     import jsonschema
