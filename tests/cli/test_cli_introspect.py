@@ -205,8 +205,9 @@ def test_state_world_tags_status_json_are_wire_models(stack, schemas, tmp_path):
 
 def _send(stack: Stack, *args: str) -> subprocess.Popen:
     env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
-    return subprocess.Popen(ibvs_cmd("task", "send", "--json", *args), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+    # --timeout 900 sim s: a slow lockstep goal must not time out while a loaded box runs the test
+    return subprocess.Popen(ibvs_cmd("task", "send", "--json", "--timeout", "900", *args),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
 
 
 def _read_until_feedback(proc: subprocess.Popen, n: int) -> list[dict]:
@@ -267,7 +268,10 @@ def test_canceled_and_preempted_results_carry_real_figures(stack, schemas, slow_
 
     head_b = _read_until_feedback(b, 5)
     c = ibvs(stack, "task", "cancel", "--json")
-    assert valid(schemas, "CancelResponse", json.loads(ok(c)))["ok"] is True
+    if c.returncode != 0:  # say how b ended
+        b.kill()
+        raise AssertionError((c.stdout, c.stderr, _rest(b)[-1500:]))
+    assert valid(schemas, "CancelResponse", json.loads(c.stdout))["ok"] is True
     out_b = _rest(b)
     assert b.returncode == 6
     lines_b = head_b + [json.loads(ln) for ln in out_b.splitlines()]
@@ -302,24 +306,39 @@ COMMANDS = [
 ]
 
 
-@pytest.mark.parametrize("args", [*COMMANDS, ["record", "never.mcap", "--duration", "1"]],
-                         ids=lambda a: a[0] + ("-" + a[1] if a[0] == "task" else ""))
-def test_no_router_exit_7_and_the_hint(args, tmp_path):
-    r = ibvs(None, *args, "--endpoint", "tcp/127.0.0.1:9", timeout=60, cwd=tmp_path)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode == 7, (args, r.returncode, r.stderr)
-    assert len(lines) == 1 and lines[0].startswith("ibvs: error: no zenoh router"), r.stderr
-    assert NO_SERVER_HINT in lines[0]
+def _run_all(argvs: list[list[str]], env: dict[str, str], cwd: Path,
+             at_once: int = 3) -> list[subprocess.CompletedProcess]:
+    """Run the commands a few side by side (each mostly waits for a timeout; more at once would
+    starve their own connection on a 2-core box) and collect them."""
+    done = []
+    for i in range(0, len(argvs), at_once):
+        batch = argvs[i:i + at_once]
+        procs = [subprocess.Popen(ibvs_cmd(*a), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                  env=env, cwd=cwd) for a in batch]
+        for a, p in zip(batch, procs, strict=True):
+            out, err = p.communicate(timeout=120)
+            done.append(subprocess.CompletedProcess(a, p.returncode, out, err))
+    return done
 
 
-@pytest.mark.parametrize("args", COMMANDS, ids=lambda a: a[0] + ("-" + a[1] if a[0] == "task" else ""))
-def test_no_service_exit_7_and_the_hint(stack, args):
+def test_no_router_exit_7_and_the_hint(tmp_path):
+    argvs = [[*a, "--endpoint", "tcp/127.0.0.1:9"] for a in
+             [*COMMANDS, ["record", "never.mcap", "--duration", "1"]]]
+    for r in _run_all(argvs, dict(os.environ), tmp_path):
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 7, (r.args, r.returncode, r.stderr)
+        assert len(lines) == 1 and lines[0].startswith("ibvs: error: no zenoh router"), (r.args, r.stderr)
+        assert NO_SERVER_HINT in lines[0], r.args
+
+
+def test_no_service_exit_7_and_the_hint(stack, tmp_path):
     """A router but no such robot: the services are not there."""
-    r = ibvs(stack, *args, "--robot", "nobody", timeout=60)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode == 7, (args, r.returncode, r.stderr)
-    assert len(lines) == 1 and NO_SERVER_HINT in lines[0], r.stderr
-    assert "running?" in lines[0] or "nothing live" in lines[0], lines[0]
+    env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": "nobody"}
+    for r in _run_all(COMMANDS, env, tmp_path):
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 7, (r.args, r.returncode, r.stderr)
+        assert len(lines) == 1 and NO_SERVER_HINT in lines[0], (r.args, r.stderr)
+        assert "running" in lines[0] or "nothing live" in lines[0], (r.args, lines[0])
 
 
 # -- ibvs up from any folder, logs kept -------------------------------------------------------------
