@@ -80,6 +80,8 @@ class Detector:
     refine_edges: bool = True
     thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
     opencv_decimate: int = 1
+    decode_rejected: bool = True  # opencv + edges: second-chance decoding (services.detector.decode)
+    denoise: bool = True  # opencv: noisy frames searched on a blurred copy (backends/opencv.py)
 
     def __post_init__(self) -> None:
         if self.family not in TAG_FAMILIES:

@@ -53,49 +53,50 @@ def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return mu, np.stack([-np.sin(theta), np.cos(theta)], axis=1)
 
 
-def _take(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    return np.take_along_axis(a, idx[..., None], axis=2)[..., 0]
-
-
 def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Edge position along each profile (dark inside -> bright outside). ``vals``: (S, K, M)
     profiles of S sides, K samples each, at offsets ``offs`` (M, regular step). Returns
     (offset (S, K), weight (S, K)); weight 0 = no edge found in that profile."""
+    S, K, M = vals.shape
     h = float(offs[1] - offs[0])
     avg = vals.mean(axis=1)
     lo, hi = avg.min(axis=1), avg.max(axis=1)
     con = np.maximum(hi - lo, 1e-6)
-    u = (vals - lo[:, None, None]) / con[:, None, None]  # 0 = dark level, 1 = bright level
-    du = u[..., 1:] - u[..., :-1]
-    up = (u[..., :-1] < 0.5) & (u[..., 1:] >= 0.5)  # dark -> bright crossings of the mid level
-    s_cross = offs[:-1] + h * np.where(up, (0.5 - u[..., :-1]) / np.where(du > 0, du, 1.0), 0.0)
+    u = ((vals - lo[:, None, None]) * (1.0 / con)[:, None, None]).reshape(S * K, M)  # 0 dark, 1 bright
+    a0, a1 = u[:, :-1], u[:, 1:]
+    up = (a0 < 0.5) & (a1 >= 0.5)  # dark -> bright crossings of the mid level
+    du = a1 - a0
+    s_cross = offs[:-1] + h * (0.5 - a0) / np.where(up, du, 1.0)
     dist = np.where(up, np.abs(s_cross), np.inf)  # the crossing nearest to the current edge
-    j = dist.argmin(axis=2)
-    found = np.isfinite(_take(dist, j))
-    s0 = _take(s_cross, j)
-    w = np.where(found & (hi - lo >= 4.0)[:, None], _take(du, j), 0.0)
+    row = np.arange(S * K)
+    j = dist.argmin(axis=1)
+    found = np.isfinite(dist[row, j])
+    s0 = np.where(found, s_cross[row, j], 0.0)
+    w = np.where(found, du[row, j], 0.0).reshape(S, K) * (hi - lo >= 4.0)[:, None]
     # area correction over [s0 - a, s0 + a]: the integral of u there is a for an edge at s0
-    trap = np.cumsum(0.5 * h * (u[..., 1:] + u[..., :-1]), axis=2)
-    C = np.concatenate([np.zeros(u.shape[:2] + (1,)), trap], axis=2)
+    C = np.zeros((S * K, M))
+    np.cumsum(0.5 * h * (a0 + a1), axis=1, out=C[:, 1:])
     a = np.minimum(_AREA_HALF_PX, offs[-1] - np.abs(s0) - 1e-9)
 
     def integral_to(x: np.ndarray) -> np.ndarray:
         q = (x - offs[0]) / h
-        i0 = np.clip(np.floor(q).astype(np.intp), 0, len(offs) - 2)
-        c0, c1 = _take(C, i0), _take(C, i0 + 1)
-        return c0 + (q - i0) * (c1 - c0)
+        i0 = np.clip(q.astype(np.intp), 0, M - 2)
+        c0 = C[row, i0]
+        return c0 + (q - i0) * (C[row, i0 + 1] - c0)
 
     area = integral_to(s0 + a) - integral_to(s0 - a)
     s = np.where(a > 0.2, s0 + a - area, s0)
-    return s, w
+    return s.reshape(S, K), w
 
 
-def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int) -> np.ndarray | None:
+def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
+                      max_move_cells: float = 0.5) -> np.ndarray | None:
     """Corners of the black square from its four edges (see the module docstring).
 
     ``corners``: (4, 2) cyclic quad, OpenCV pixel centres; ``cells``: black-square width in cells
     (the profiles stay within 0.9 cell of the side). Returns the refined (4, 2) corners, or None
-    when the fit is unusable (the caller falls back)."""
+    when the fit is unusable (the caller falls back), including a fit that moves a corner by more
+    than ``max_move_cells`` cells (and 1.5 px): it latched onto something else."""
     c = np.asarray(corners, dtype=np.float64)
     nxt = c[_NEXT]
     side = nxt - c
@@ -124,7 +125,7 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int) -> np.n
     roi = gray[y0:y1, x0:x1].astype(np.float32)
     vals = cv2.remap(roi, (X - x0).reshape(4 * k, -1).astype(np.float32),
                      (Y - y0).reshape(4 * k, -1).astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1).astype(np.float64)
+                     borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1)
     s0, W = edge_offsets(vals, offs)
     if (np.count_nonzero(W, axis=1) < 3).any():
         return None
@@ -144,7 +145,6 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int) -> np.n
     if (np.abs(det) < 1e-6).any():
         return None
     out = np.stack([(b1 * n2[:, 1] - b2 * n1[:, 1]) / det, (n1[:, 0] * b2 - n2[:, 0] * b1) / det], axis=1)
-    # a fit that moves a corner by more than half a cell latched onto something else
-    if np.abs(out - c).max() > max(1.5, 0.5 * cell):
+    if np.abs(out - c).max() > max(1.5, max_move_cells * cell):
         return None
     return out

@@ -8,11 +8,13 @@ frame as always, so a tag found in the window has exactly the corners a full-fra
 
 The whole frame is searched:
 
-- when the stream is not continuous: the first frame, a frame whose seq does not follow the
-  previous one, or whose stamp step differs from the previous step (a reset jumps the sim clock;
-  a skipped or dropped frame changes the step);
+- when the stream is not continuous: the first frame, a frame of another size than the previous
+  one, a frame whose seq does not follow the previous one, or whose stamp step differs from the
+  previous step (a reset jumps the sim clock; a skipped or dropped frame changes the step);
 - when the window lost a tag of the previous frame (the same frame is searched again, whole);
-- every ``refresh`` frames (tags coming into view);
+- every ``refresh`` frames (tags coming into view): with the default 2, a tag that enters the
+  view outside the window is found on the frame it enters or the next one (it waited up to 15
+  frames with refresh 15). Cost measured in bench/detector.py (``tracking``);
 - when the window would cover most of the frame anyway.
 
 Deterministic: the output is a function of the frames since the last discontinuity, and every
@@ -47,7 +49,7 @@ class TagTracker:
     of the frame the window is not worth it.
     """
 
-    def __init__(self, detector: Detector, *, refresh: int = 15, margin_px: int = 32,
+    def __init__(self, detector: Detector, *, refresh: int = 2, margin_px: int = 32,
                  margin_rate: float = 0.5, max_area: float = 0.5) -> None:
         if refresh < 1:
             raise ValueError(f"refresh {refresh}: must be >= 1")
@@ -60,15 +62,17 @@ class TagTracker:
         self._step: float | None = None  # stamp step between the last two frames
         self._prev: list[TagDetection] = []
         self._since_full = 0
+        self._shape: tuple[int, ...] | None = None
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole."""
-        self._seq, self._step, self._prev, self._since_full = None, None, [], 0
+        self._seq, self._step, self._prev, self._since_full, self._shape = None, None, [], 0, None
 
-    def _continuous(self, header: Header) -> bool:
+    def _continuous(self, header: Header, shape: tuple[int, ...]) -> bool:
         step = header.stamp - self._stamp
         ok = (self._seq is not None and header.seq == self._seq + 1 and self._step is not None
-              and abs(step - self._step) <= STAMP_TOL_S)
+              and abs(step - self._step) <= STAMP_TOL_S and shape == self._shape)
+        self._shape = shape
         self._step = step if self._seq is not None and header.seq == self._seq + 1 else None
         self._seq, self._stamp = header.seq, header.stamp
         return ok
@@ -92,7 +96,7 @@ class TagTracker:
     def detect(self, header: Header, image: np.ndarray) -> list[TagDetection]:
         h, w = image.shape[:2]
         roi = None
-        if self._continuous(header) and self._since_full < self.refresh:
+        if self._continuous(header, image.shape) and self._since_full < self.refresh:
             roi = self.window(w, h)
         dets: list[TagDetection] | None = None
         if roi is not None:

@@ -54,7 +54,7 @@ def test_tracked_tags_have_the_full_frame_corners(flight) -> None:
         for i, c in got.items():
             assert np.array_equal(c, want[i]), (header.seq, i)
         missed += len(set(want) - set(got))
-    assert tracker.stats.window > 0.7 * len(flight)
+    assert tracker.stats.window > 0.4 * len(flight)  # refresh 2: every other frame in a window
     assert tracker.stats.full >= 2 * 2  # each episode: the first frame and the next (new stamp step)
     assert missed <= 2 * tracker.refresh  # a tag coming into view waits at most one refresh
 
@@ -94,3 +94,35 @@ def test_roi_search_finds_the_same_quads(flight) -> None:
     assert [d.id for d in inside] == [dets[0].id]
     assert np.array_equal(corners_array(inside[0]), c)
     assert det.detect(img, (0, 0, 8, 8)) == []
+
+
+def test_a_size_change_is_a_discontinuity(flight) -> None:
+    tracker = TagTracker(Detector())
+    for header, img in flight[:4]:
+        tracker.detect(header, img)
+    full = tracker.stats.full
+    h, img = flight[4]
+    tracker.detect(h, np.ascontiguousarray(img[: img.shape[0] // 2 * 2 : 2, ::2]))  # next seq, half size
+    assert tracker.stats.full == full + 1
+
+
+def test_a_new_tag_outside_the_window_shows_up_within_2_frames() -> None:
+    """Tag 3 stays in view; tag 7 appears far from it at frame k: it must be reported at frame
+    k or k + 1, whatever k is."""
+    from services.detector.synthetic import render
+
+    rng = np.random.default_rng(5)
+    bg = np.full((480, 640), 140.0)
+    one = [dict(id=3, center=(120.0, 120.0), size_px=60.0)]
+    two = one + [dict(id=7, center=(520.0, 380.0), size_px=60.0)]
+    a = render(rng, one, noise=0.0, bg=bg).image
+    b = render(rng, two, noise=0.0, bg=bg).image
+    for k in range(2, 6):
+        tracker = TagTracker(Detector())
+        seen = None
+        for i in range(k + 3):
+            hdr = Header(stamp=i / 30.0, seq=i)
+            ids = {d.id for d in tracker.detect(hdr, b if i >= k else a)}
+            if 7 in ids and seen is None:
+                seen = i
+        assert seen is not None and seen - k <= 1, (k, seen)

@@ -6,6 +6,7 @@ resolution (falls back to SUBPIX on a tag whose fit fails, counted in ``edge_fal
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import cv2
@@ -14,6 +15,7 @@ import numpy as np
 from schemas import TagDetection
 from services.detector.backends import register
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
+from services.detector.decode import decode_quad
 from services.detector.edges import refine_quad_edges
 from services.detector.tag_images import OPENCV_DICTS
 
@@ -52,17 +54,45 @@ def opencv_params(refine: str = "subpix", *, thresh_windows: tuple[int, int, int
     return p
 
 
+# Camera noise: with sigma 0.1 (25 gray levels) the 3 px threshold window turns the noise into
+# thousands of contours and detectMarkers takes ~17 ms instead of ~1.6. Above NOISE_BLUR_ABOVE
+# (gray levels, estimated per frame) the quads are searched on a Gaussian-blurred copy
+# (DENOISE_SIGMA px); the edges are fitted on the original (measured on noisy renders: fitting on a
+# blurred copy gave larger errors on small tags), and candidates the blur made unreadable are
+# decoded again from the original (services/detector/decode.py). Measured (thread time, loaded
+# box, 20 noisy renders 0.5-2.5 m): 19 ms -> ~5-7 ms, 1 of 20 missed (a 21 px tag at 2.5 m);
+# sigma 1.6: ~3.6 ms but 3 of 20 missed, 1.0: ~6 ms.
+NOISE_BLUR_ABOVE = 6.0
+DENOISE_SIGMA = 1.3
+
+
+def noise_sigma(gray: np.ndarray, row_step: int = 8) -> float:
+    """Robust estimate of the pixel noise (gray levels) from every ``row_step``-th row: the median
+    absolute second difference along the row (MAD, scaled for Gaussian noise; edges are rare
+    enough not to move the median). ~0.05 ms at 640x480."""
+    rows = gray[::row_step].astype(np.int16)
+    d2 = rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]
+    if d2.size == 0:
+        return 0.0
+    return float(np.median(np.abs(d2))) * 1.4826 / math.sqrt(6.0)
+
+
 class OpenCVBackend:
     supports_roi = True
 
     def __init__(self, family: str, refine: str, thresh_windows: tuple[int, int, int],
-                 decimate: int = 1) -> None:
+                 decimate: int = 1, decode_rejected: bool = True, denoise: bool = True) -> None:
         if refine not in _REFINE_METHODS:
             raise ValueError(f"refine {refine!r}: one of {', '.join(_REFINE_METHODS)}")
         self.family, self.refine, self.decimate = family, refine, decimate
         self.thresh_windows = thresh_windows
+        self.decode_rejected = decode_rejected and refine == "edges"
+        self.rescued = 0  # tags decoded by the second chance (services.detector.decode)
+        self.denoise = denoise
+        self.denoised = 0  # frames searched on the blurred copy
         self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
         dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[family])
+        self._dict = dic
         # Decimated search: SUBPIX on the small image (cheap) gets the corners within a pixel
         # or so of full size; the edge fit cannot start from polygon-approximation corners
         # that are 2-4 px off (measured on the ViSP photo).
@@ -73,7 +103,8 @@ class OpenCVBackend:
         self._roi_side = 0  # larger side of the window its parameters are scaled for
         self._cells = dic.markerSize + 2  # black-square width in cells
 
-    def _find_quads(self, gray: np.ndarray, roi: Roi) -> tuple[list[np.ndarray], np.ndarray | None]:
+    def _find_quads(self, gray: np.ndarray, roi: Roi
+                    ) -> tuple[list[np.ndarray], np.ndarray | None, list[np.ndarray]]:
         """detectMarkers on the window, corners moved back to full-image pixels. The perimeter
         limits are rates of the searched image's larger side: they are rescaled so that the
         window keeps the full frame's limits in pixels (same candidates, same quads)."""
@@ -87,34 +118,75 @@ class OpenCVBackend:
             q.maxMarkerPerimeterRate = p.maxMarkerPerimeterRate * full / side
             self._aruco_roi.setDetectorParameters(q)
             self._roi_side = side
-        corners, ids, _rejected = self._aruco_roi.detectMarkers(gray[y0:y1, x0:x1])
+        corners, ids, rejected = self._aruco_roi.detectMarkers(gray[y0:y1, x0:x1])
         offset = np.array([x0, y0], dtype=np.float64)
-        return [np.asarray(c, dtype=np.float64).reshape(4, 2) + offset for c in corners], ids
+        return ([np.asarray(c, dtype=np.float64).reshape(4, 2) + offset for c in corners], ids,
+                [np.asarray(c, dtype=np.float64).reshape(4, 2) + offset for c in rejected])
 
-    def detect(self, gray: np.ndarray, roi: Roi | None = None) -> list[TagDetection]:
+    def detect(self, image: np.ndarray, roi: Roi | None = None) -> list[TagDetection]:
         n = self.decimate
-        h, w = gray.shape
+        h, w = image.shape
+        search = fit = image  # a noisy frame: quads searched on a blurred copy (NOISE_BLUR_ABOVE)
+        if self.denoise and noise_sigma(image) > NOISE_BLUR_ABOVE:
+            search = cv2.GaussianBlur(image, (0, 0), DENOISE_SIGMA)
+            self.denoised += 1
         if roi is not None and n == 1 and (roi[0], roi[1], roi[2], roi[3]) != (0, 0, w, h):
-            corners, ids = self._find_quads(gray, clip_roi(roi, w, h))
-        elif n > 1 and min(gray.shape) >= 8 * n:
-            small = cv2.resize(gray, (gray.shape[1] // n, gray.shape[0] // n), interpolation=cv2.INTER_AREA)
+            corners, ids, rejected = self._find_quads(search, clip_roi(roi, w, h))
+        elif n > 1 and min(h, w) >= 8 * n:
+            small = cv2.resize(search, (w // n, h // n), interpolation=cv2.INTER_AREA)
             corners, ids, _rejected = self._aruco.detectMarkers(small)
             # pixel centre i of the 1/n image covers full-size pixels n*i .. n*i + n - 1
             corners = [np.asarray(c, dtype=np.float64) * n + (n - 1) / 2.0 for c in corners]
+            rejected = []
         else:
-            corners, ids, _rejected = self._aruco.detectMarkers(gray)
+            corners, ids, rejected = self._aruco.detectMarkers(search)
         # OpenCV 5: no tags -> ids is an EMPTY array (not None), shape (N,) (4.x: (N, 1)).
-        if ids is None or len(ids) == 0:
-            return []
-        ids = np.asarray(ids).reshape(-1)
+        ids = np.zeros(0, int) if ids is None else np.asarray(ids).reshape(-1)
         out = []
         for i, c in zip(ids, corners, strict=True):
             quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
             if self.refine == "edges":
-                quad = self._refine_edges(gray, quad)
+                quad = self._refine_edges(fit, quad)
             elif n > 1 and self.refine == "subpix":
-                quad = self._subpix(gray, quad)
+                quad = self._subpix(fit, quad)
             out.append(make_detection(int(i), quad, self.family))
+        if self.decode_rejected and len(rejected):
+            out += self._second_chance(fit, image, rejected, out)
+        return out
+
+    def _second_chance(self, gray: np.ndarray, original: np.ndarray, rejected: list[np.ndarray],
+                       found: list[TagDetection]) -> list[TagDetection]:
+        """Rejected candidates, edge-fitted on ``gray`` and decoded again from ``original``
+        (services.detector.decode)."""
+        taken = [np.array([[p.u, p.v] for p in d.corners], np.float32) for d in found]
+        out: list[TagDetection] = []
+        for c in rejected:
+            q = np.asarray(c, dtype=np.float64).reshape(4, 2)
+            ctr = q.mean(axis=0)
+            # a quad inside a found tag is one of its data-bit blobs (most of the rejected)
+            pt = (float(ctr[0]), float(ctr[1]))
+            if any(cv2.pointPolygonTest(t, pt, False) >= 0 for t in taken):
+                continue
+            nxt = np.roll(q, -1, axis=0)
+            if float(np.sum(q[:, 0] * nxt[:, 1] - nxt[:, 0] * q[:, 1])) < 0:  # clockwise on screen
+                q = q[::-1].copy()
+            # polygon-approximation corners of a small or blurred tag can be 2-3 px off: if the
+            # fit refuses, a first fit may move them by up to a cell, a second must confirm
+            fitted = refine_quad_edges(gray, q, self._cells)
+            if fitted is None:
+                first = refine_quad_edges(gray, q, self._cells, max_move_cells=1.0)
+                fitted = None if first is None else refine_quad_edges(gray, first, self._cells)
+            if fitted is None:
+                continue
+            hit = decode_quad(original, fitted, self._dict)
+            if hit is None:
+                continue
+            tag_id, rot = hit
+            quad = np.roll(fitted, rot, axis=0)[OPENCV_TO_OURS]  # detectMarkers' order, then ours
+            det = make_detection(tag_id, quad, self.family)
+            taken.append(quad.astype(np.float32))
+            out.append(det)
+            self.rescued += 1
         return out
 
     def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
@@ -136,4 +208,5 @@ class OpenCVBackend:
 
 @register("opencv")
 def make(settings: Detector) -> OpenCVBackend:
-    return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate)
+    return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate,
+                         settings.decode_rejected, settings.denoise)
