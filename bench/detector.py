@@ -48,6 +48,9 @@ from services.detector.synthetic import match, random_scene, tag_free_scene  # n
 REALDATA = REPO.parent / "shared" / "realdata"
 TARGET_FPS = 200.0
 TARGET_MEDIAN_ERR = 0.3
+TARGET_FPS_16 = 250.0  # issue 16: with the recall and bias fixes
+TARGET_NOISE_MS = 5.0  # issue 16: camera noise sigma 0.1
+TARGET_SWARMATHON = 44  # issue 16: AprilTag 3 (pupil-apriltags, decimate 1) finds 44 of 47
 
 
 @dataclass
@@ -169,6 +172,162 @@ def bench_real(det: Detector) -> dict:
     return out
 
 
+# -- issue 16: rendered-frame bias, real photos through the service, noise, tracking ---------------
+
+BIAS_DEPTHS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m, camera above the tag's top face
+BIAS_YAWS = (0, 15, 30, 45, 60, 75, 90)  # deg
+BIAS_OFFSETS = ((0.0, 0.0), (0.013, -0.007), (-0.021, 0.017), (0.05, 0.04))  # m (x z: scaled by depth)
+TARGET_BIAS_PX = 0.02
+
+
+def render_frames(noise_sigma: float = 0.0, seed: int = 0) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
+    """(depth, yaw_deg, gray, exact corners (4, 2)) of tag 0 on the simulator's MuJoCo frames
+    (default world, 640x480, 100 deg), corners from the exact pinhole projection."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.sim.camera import CameraConfig  # noqa: F401  (the sim is an optional part here)
+    from services.sim.disturbances import add_noise
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z
+
+    rng = np.random.default_rng(seed)
+    out = []
+    with Simulator() as sim:
+        mount = -sim.camera.mount_z  # optical centre below the body centre
+        corners_w = np.array(sim.world.tag(0).corners_world())
+        for z in BIAS_DEPTHS:
+            for yaw in BIAS_YAWS:
+                for dx, dy in BIAS_OFFSETS:
+                    scale = z if (dx, dy) == BIAS_OFFSETS[-1] else 1.0
+                    sim.reset(dx * scale, dy * scale, TAG_TOP_Z + z + mount, np.radians(yaw))
+                    img = sim.render()
+                    if noise_sigma > 0:
+                        img = add_noise(img, noise_sigma, rng)
+                    p, R = sim.body_pose()
+                    out.append((z, yaw, img, sim.cam.project(corners_w, R, p)))
+    return out
+
+
+def radial_bias(found: np.ndarray, truth: np.ndarray) -> float:
+    """Mean of the corner errors along the outward diagonals, px (> 0: the tag looks larger)."""
+    ctr = truth.mean(axis=0)
+    out = (truth - ctr) / np.linalg.norm(truth - ctr, axis=1)[:, None]
+    return float(((found - truth) * out).sum(axis=1).mean())
+
+
+def bench_rendered(dets: dict[str, Detector], frames: list) -> dict:
+    """Per config: the depth x yaw table of the mean radial corner bias on rendered frames."""
+    out: dict = {}
+    for name, det in dets.items():
+        cells: dict[tuple[float, int], list[float]] = {}
+        missed = 0
+        for z, yaw, img, truth in frames:
+            d0 = [d for d in det.detect(img) if d.id == 0]
+            if not d0:
+                missed += 1
+                continue
+            cells.setdefault((z, yaw), []).append(radial_bias(corners_array(d0[0]), truth))
+        table = [[round(float(np.mean(cells[(z, y)])), 4) if (z, y) in cells else None for y in BIAS_YAWS]
+                 for z in BIAS_DEPTHS]
+        flat = [v for row in table for v in row if v is not None]
+        out[name] = {"table_px": table, "mean_px": round(float(np.mean(flat)), 4) if flat else None,
+                     "max_abs_cell_px": round(float(np.max(np.abs(flat))), 4) if flat else None,
+                     "missed": missed}
+    return {"depths_m": list(BIAS_DEPTHS), "yaws_deg": list(BIAS_YAWS), "frames": len(frames),
+            "target_px": TARGET_BIAS_PX, "configs": out}
+
+
+def bench_noise(dets: dict[str, Detector], frames: list, repeat: int) -> dict:
+    """Detection time and result on rendered frames with camera noise sigma 0.1 (the sim's)."""
+    imgs = [f[2] for f in frames]
+    times = time_interleaved(dets, imgs, repeat)
+    out = {}
+    for name, det in dets.items():
+        errs, missed = [], 0
+        for _z, _y, img, truth in frames:
+            d0 = [d for d in det.detect(img) if d.id == 0]
+            if not d0:
+                missed += 1
+                continue
+            errs.append(float(np.linalg.norm(corners_array(d0[0]) - truth, axis=1).mean()))
+        out[name] = {"ms_median": round(float(np.median(times[name])), 3), "missed": missed,
+                     "frames": len(frames), "corner_err_median_px": round(float(np.median(errs)), 3)
+                     if errs else None}
+    return {"noise_sigma": 0.1, "configs": out}
+
+
+def bench_tracking(frames: list, repeat: int) -> dict:
+    """Cost of the service's window tracking: ms per frame on a stream of renders (one depth and
+    yaw per 4 consecutive frames, so the tag moves a little), full-frame search vs the tracker
+    with refresh 15 (the former default) and 2 (a new tag shows up within 2 frames)."""
+    from schemas import Header
+    from services.detector.tracking import TagTracker
+
+    imgs = [f[2] for f in frames]
+    out = {}
+    for name, refresh in (("full_frame", 0), ("refresh_15", 15), ("refresh_2", 2)):
+        best = np.full(len(imgs), np.inf)
+        for _ in range(repeat):
+            det = Detector()
+            tr = TagTracker(det, refresh=refresh) if refresh else None
+            for j, img in enumerate(imgs):
+                hdr = Header(stamp=j / 30.0, seq=j)
+                t0 = time.perf_counter()
+                if tr is None:
+                    det.detect(img)
+                else:
+                    tr.detect(hdr, img)
+                best[j] = min(best[j], time.perf_counter() - t0)
+        out[name] = {"ms_mean": round(float(best.mean() * 1e3), 3),
+                     "ms_median": round(float(np.median(best) * 1e3), 3)}
+    return out
+
+
+def service_real_recall(timeout_s: float = 20.0) -> dict:
+    """The real photos fed to the detector SERVICE over zenoh (its default config, tracking on,
+    a router and the service as processes); reference tags matched as in bench_real."""
+    from schemas import Header, Image, TagDetections
+    from services.task_cli.session import cli_node
+    from services.task_cli.stack import Stack, StackConfig
+
+    photos: list[tuple[str, np.ndarray, list]] = []
+    sw = REALDATA / "apriltag-swarmathon"
+    for txt in sorted(p for p in sw.glob("*.txt") if p.name.lower() != "readme.txt"):
+        photos.append(("swarmathon", _gray(txt.with_suffix(".jpg")), read_swarmathon(txt)))
+    vp = REALDATA / "visp" / "AprilTag.png"
+    if vp.exists():
+        ref = read_visp_detections(REALDATA / "visp" / "ground_truth_detection.txt", row_first=True)
+        photos.append(("visp_photo", _gray(vp), sorted(ref.items())))
+    if not photos:
+        return {"skipped": "no ../shared/realdata"}
+    res: dict = {}
+    with Stack(StackConfig(services=("detector",), log_level="WARNING")) as stack, \
+            cli_node(stack.settings, "bench-detector") as node:
+        sub = node.subscriber(node.keys.tags, TagDetections, depth=64)
+        pub = node.publisher(node.keys.camera_image, Image, reliable=True)
+        for seq, (kind, img, ref) in enumerate(photos):
+            h, w = img.shape
+            msg = Image(header=Header(stamp=seq * 10.0, seq=seq * 10, frame_id="camera_optical"),
+                        width=w, height=h, data=img.tobytes())
+            got = None
+            deadline = time.monotonic() + timeout_s
+            while got is None and time.monotonic() < deadline:
+                pub.put(msg)
+                t_end = time.monotonic() + 1.0
+                while time.monotonic() < t_end:
+                    m = sub.recv(timeout=0.1)
+                    if m is not None and m.header.seq == seq * 10:
+                        got = m
+                        break
+            if got is None:
+                raise RuntimeError(f"no tags message from the detector service for photo {seq}")
+            m_, _e = match_reference(ref, got.detections)
+            r = res.setdefault(kind, {"matched": 0, "reference": 0, "extra": 0})
+            r["matched"] += m_
+            r["reference"] += len(ref)
+            r["extra"] += len(got.detections) - m_
+    return res
+
+
 def real_matched(r: dict) -> int:
     """Reference tags matched over all real photos (the recall figure the target compares)."""
     return sum(r[k]["matched"] for k in ("swarmathon", "visp_photo") if k in r)
@@ -183,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"comma list of {', '.join(c.name for c in CONFIGS)} or 'all' "
                          f"(default: {DEFAULT_CONFIGS})")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--no-rendered", action="store_true",
+                    help="skip the simulator's frames (bias table, noise, tracking cost)")
+    ap.add_argument("--no-service", action="store_true",
+                    help="skip the real photos through the detector service (router + process)")
     args = ap.parse_args(argv)
 
     cv2.setNumThreads(1)
@@ -229,6 +392,39 @@ def main(argv: list[str] | None = None) -> int:
             t["real_matched_pupil_default"] = real_matched(results["pupil-d2"]["real"])
             t["real_recall_ok"] = t["real_matched"] >= t["real_matched_pupil_default"]
         report["targets"] = t
+
+    side = {n: d for n, d in dets.items() if n in ("opencv", "pupil-d1")}  # ours vs AprilTag 3
+    if not args.no_rendered:
+        try:
+            frames = render_frames()
+            noisy = render_frames(noise_sigma=0.1, seed=args.seed)
+        except Exception as exc:  # no EGL/OSMesa here
+            report["rendered_skipped"] = repr(exc)
+        else:
+            report["rendered_bias"] = bench_rendered(side, frames)
+            report["noise"] = bench_noise(side, noisy[::4], args.repeat)
+            report["tracking"] = bench_tracking(frames, args.repeat)
+    if not args.no_service and "opencv" in results:
+        report["service_real"] = service_real_recall()
+    if "targets" in report:
+        t = report["targets"]
+        t["fps_target_issue16"] = TARGET_FPS_16
+        t["fps_ok_issue16"] = t["fps_median"] >= TARGET_FPS_16
+        rb = report.get("rendered_bias", {}).get("configs", {}).get("opencv")
+        if rb:
+            t["rendered_bias_mean_px"] = rb["mean_px"]
+            t["rendered_bias_max_abs_cell_px"] = rb["max_abs_cell_px"]
+            t["rendered_bias_ok"] = abs(rb["mean_px"]) <= TARGET_BIAS_PX
+        nz = report.get("noise", {}).get("configs", {}).get("opencv")
+        if nz:
+            t["noise_ms_median"] = nz["ms_median"]
+            t["noise_ms_ok"] = nz["ms_median"] < TARGET_NOISE_MS
+        sr = report.get("service_real", {})
+        if "swarmathon" in sr:
+            t["service_swarmathon_matched"] = sr["swarmathon"]["matched"]
+            t["service_swarmathon_ok"] = sr["swarmathon"]["matched"] >= TARGET_SWARMATHON
+        if "visp_photo" in sr:
+            t["service_visp_ok"] = sr["visp_photo"]["matched"] == sr["visp_photo"]["reference"]
 
     if args.json:
         print(json.dumps(report))
@@ -280,6 +476,41 @@ def print_table(rep: dict) -> None:
             line += (f", real tags matched {t['real_matched']} vs pupil default "
                      f"{t['real_matched_pupil_default']} ({_ok(t['real_recall_ok'])})")
         print(line)
+    rb = rep.get("rendered_bias")
+    if rb:
+        print(f"\nmean radial corner bias on the simulator's frames (px, > 0 = outward), "
+              f"{rb['frames']} frames, depth (m) x yaw (deg):")
+        for name, r in rb["configs"].items():
+            print(f"  {name}: mean {r['mean_px']:+.4f}, max |cell| {r['max_abs_cell_px']:.4f}, "
+                  f"missed {r['missed']}")
+            print("    depth " + " ".join(f"{y:>7}" for y in rb["yaws_deg"]))
+            for z, row in zip(rb["depths_m"], r["table_px"], strict=True):
+                print(f"    {z:5.1f} " + " ".join("      -" if v is None else f"{v:+7.3f}" for v in row))
+    nz = rep.get("noise")
+    if nz:
+        print("noise sigma 0.1 renders: " + ", ".join(
+            f"{n} {r['ms_median']:.2f} ms, missed {r['missed']}/{r['frames']}, "
+            f"err med {r['corner_err_median_px']}" for n, r in nz["configs"].items()))
+    tr = rep.get("tracking")
+    if tr:
+        print("tracking cost (ms per frame, mean/median): " + ", ".join(
+            f"{n} {r['ms_mean']:.2f}/{r['ms_median']:.2f}" for n, r in tr.items()))
+    sr = rep.get("service_real")
+    if sr:
+        print("real photos through the detector service: " + ", ".join(
+            f"{k} {v['matched']}/{v['reference']}+{v['extra']}"
+            for k, v in sr.items() if isinstance(v, dict)))
+    t = rep.get("targets", {})
+    if "fps_ok_issue16" in t:
+        print(f"issue 16 targets: fps {t['fps_median']:.0f} (>= {t['fps_target_issue16']:.0f}: "
+              f"{_ok(t['fps_ok_issue16'])})"
+              + (f", bias mean {t['rendered_bias_mean_px']:+.4f} px ({_ok(t['rendered_bias_ok'])})"
+                 if "rendered_bias_ok" in t else "")
+              + (f", noise {t['noise_ms_median']:.2f} ms ({_ok(t['noise_ms_ok'])})"
+                 if "noise_ms_ok" in t else "")
+              + (f", service Swarmathon {t['service_swarmathon_matched']}/47 "
+                 f"({_ok(t['service_swarmathon_ok'])})" if "service_swarmathon_ok" in t else "")
+              + (f", ViSP {_ok(t['service_visp_ok'])}" if "service_visp_ok" in t else ""))
 
 
 if __name__ == "__main__":

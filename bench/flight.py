@@ -226,5 +226,88 @@ def main() -> None:
     print(f"  ({out['wall_s']:.0f} s wall)")
 
 
+# -- issue 16: depth sweep (ground-truth error against goal depth) ---------------------------------
+# Separate from main()'s sets (run with --depth-sweep, or call depth_sweep()): goals straight above
+# tag 0 at each depth, from several starts around it; the target is the issue's bound.
+
+SWEEP_DEPTHS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m, goal depth (tag in the desired camera frame)
+
+
+def sweep_target_mm(depth_m: float) -> float:
+    """Issue 16: final ground-truth error <= 0.2 % of the goal depth + 0.5 mm."""
+    return 0.002 * depth_m * 1000.0 + 0.5
+
+
+def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3) -> list[tuple[Scenario, bool]]:
+    """``starts`` start poses per goal depth: above, below and beside the goal, turned."""
+    out = []
+    for d in depths:
+        cands = [(0.25, -0.15, d + 0.4, 25.0), (-0.2, 0.2, max(0.6, d - 0.3), -40.0),
+                 (0.1, 0.25, d + 0.1, 120.0), (-0.3, -0.1, d + 0.6, -150.0)]
+        for i, st in enumerate(cands[:starts]):
+            out.append((Scenario(f"d{d:.1f}s{i}", st, tag_id=0, depth=d, yaw_deg=0.0), False))
+    return out
+
+
+def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tuple[str, ...] = (),
+                depths: tuple[float, ...] = SWEEP_DEPTHS, log=print) -> dict:
+    """Lockstep flights to each goal depth from ``starts`` starts; per depth the final ground-truth
+    position error (mm), its component along the optical axis (the depth error: > 0 = too far)
+    and the issue's target."""
+    rows = []
+    cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING")
+    with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
+        for sc, _ in sweep_scenarios(depths, starts):
+            rep = fly(node, sc, goal=sc.goal(timeout_s=60.0))
+            depth_err = None
+            if rep.errors:
+                t_end = rep.errors[0].stamp + rep.duration_s
+                at_end = min(rep.errors, key=lambda e: abs(e.stamp - t_end))
+                depth_err = 1000.0 * at_end.offset_world[2]  # level camera: world z = camera height
+            rows.append((sc, rep, depth_err))
+            log(f"  {' '.join(detector_args) or 'opencv':<16} {sc.name:<8} {rep.status:<10} err "
+                f"{_f(rep.final_position_error_mm)} mm (depth {_f(depth_err)} mm, target "
+                f"{sweep_target_mm(sc.depth):.1f})  {rep.wall_s:.1f} s wall")
+    by_depth: dict = {}
+    for sc, rep, dz in rows:
+        r = by_depth.setdefault(f"{sc.depth:.1f}", {"target_mm": round(sweep_target_mm(sc.depth), 2),
+                                                     "flights": []})
+        r["flights"].append({"scenario": sc.name, "start": list(sc.start), "status": rep.status,
+                             "error_mm": rep.final_position_error_mm, "depth_error_mm": dz})
+    for r in by_depth.values():
+        errs = [f["error_mm"] for f in r["flights"] if f["error_mm"] is not None]
+        r["error_mm_max"] = max(errs) if errs else None
+        r["ok"] = bool(errs) and all(f["status"] == "SUCCEEDED" for f in r["flights"]) \
+            and max(errs) <= r["target_mm"]
+    return {"profile": profile, "detector_args": list(detector_args), "starts": starts,
+            "depths": by_depth, "all_ok": all(r["ok"] for r in by_depth.values())}
+
+
+def sweep_main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="issue 16 depth sweep: goals at 0.5-2.5 m, several starts")
+    ap.add_argument("--depth-sweep", action="store_true")
+    ap.add_argument("--starts", type=int, default=3, help="starts per goal depth (default 3)")
+    ap.add_argument("--profile", default="default")
+    ap.add_argument("--with-apriltag", action="store_true",
+                    help="also fly the sweep with the detector's pupil backend (AprilTag 3, decimate 2)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
+    out = {"opencv": depth_sweep(args.profile, starts=args.starts, log=log)}
+    if args.with_apriltag:
+        out["pupil"] = depth_sweep(args.profile, starts=args.starts, detector_args=("--backend", "pupil"),
+                                   log=log)
+    if args.json:
+        print(json.dumps(out))
+        return
+    for name, res in out.items():
+        print(f"\ndepth sweep ({name} detector, profile {res['profile']}, {res['starts']} starts per depth):")
+        for d, r in res["depths"].items():
+            errs = " ".join(_f(f["error_mm"]) for f in r["flights"])
+            dz = " ".join(_f(f["depth_error_mm"]) for f in r["flights"])
+            print(f"  {d} m: error {errs} mm (depth {dz}), max {_f(r['error_mm_max'])} <= "
+                  f"{r['target_mm']:.1f} mm: {'ok' if r['ok'] else 'MISSED'}")
+
+
 if __name__ == "__main__":
-    main()
+    sweep_main() if "--depth-sweep" in sys.argv[1:] else main()

@@ -48,9 +48,11 @@ def test_visp_photo_all_12_tags_within_1px_of_the_reference() -> None:
 
 
 def test_swarmathon_small_tags_recall() -> None:
-    """47 small (15-45 px) id-0 tags in 3 JPEG photos: at least as many as pupil-apriltags' default
-    (29 of 47, measured) and no tag of another id. The reference ran without edge refinement, so
-    it is itself ~1 px off on these tags: the corner bound is loose (measured median 0.9 px)."""
+    """47 small (15-45 px) id-0 tags in 3 JPEG photos: at least as many as AprilTag 3 itself at
+    decimate 1 (44 of 47, measured; its default decimate 2: 29) and no tag of another id (the
+    photos hold more id-0 tags than the reference lists: extra ones are not counted against). The
+    reference ran without edge refinement, so it is itself ~1 px off on these tags: the corner
+    bound is loose (measured median 0.9 px)."""
     folder = shared_path("realdata", "apriltag-swarmathon")
     det = Detector()
     matched = total = 0
@@ -68,7 +70,7 @@ def test_swarmathon_small_tags_recall() -> None:
     assert total == 47
     assert max(all_errs) < 4.0
     assert float(np.median(all_errs)) < 2.0
-    assert matched >= 29
+    assert matched >= 44  # measured 44 (38 before the second-chance decoding)
 
 
 def test_visp_rendered_benchmark_36h11() -> None:

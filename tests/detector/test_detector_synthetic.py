@@ -219,3 +219,44 @@ def test_decimated_quads_refined_at_full_size() -> None:
         m, errs, false = match(scene.tags, found)
         assert (m, false) == (2, 0)
         assert max(errs) < tol, refine
+
+
+def test_backends_are_one_module_plus_a_registration() -> None:
+    from services.detector import backends
+
+    with pytest.raises(ValueError, match="opencv"):
+        Detector(backend="nope")
+
+    class Fixed:
+        supports_roi = False
+
+        def __init__(self, family: str) -> None:
+            self.family = family
+
+        def detect(self, gray, roi=None):
+            from services.detector.conventions import make_detection
+
+            square = np.array([[1.0, 1.0], [9.0, 1.0], [9.0, 9.0], [1.0, 9.0]])
+            return [make_detection(5, square, self.family)]
+
+    backends.register("fixed-test")(lambda settings: Fixed(settings.family))
+    det = Detector(backend="fixed-test")
+    assert [d.id for d in det.detect(np.zeros((20, 20), np.uint8))] == [5]
+    assert "fixed-test" in backends.names()
+
+
+def test_second_chance_decodes_a_tag_aruco_rejects() -> None:
+    """Small blurred tags (16 px, 2 px per cell, blur 1 px) that aruco's own decoding mostly
+    rejects are read from their edge-fitted corners (measured 9 of 12 vs 1); no wrong id. Tag-free
+    frames stay empty (test above)."""
+    rng = np.random.default_rng(11)
+    hits = {True: 0, False: 0}
+    for k in range(12):
+        spec = dict(id=int(rng.integers(0, 100)), center=(60.0 + 45 * k, 240.0), size_px=16.0,
+                    yaw=float(rng.uniform(-3, 3)))
+        scene = render(rng, [spec], noise=1.0, blur=1.0)
+        for second in (True, False):
+            found = Detector(decode_rejected=second).detect(scene.image)
+            assert {d.id for d in found} <= {spec["id"]}
+            hits[second] += bool(found)
+    assert hits[True] >= hits[False] + 5, hits
