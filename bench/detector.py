@@ -94,7 +94,9 @@ def time_interleaved(dets: dict[str, Detector], images: list[np.ndarray],
                      repeat: int) -> dict[str, np.ndarray]:
     """Per-frame detection time (ms) of every detector, interleaved frame by frame so that load
     from other processes hits all configurations alike; each frame's time is the best of
-    ``repeat`` runs (what the code costs, not how often the core was taken away)."""
+    ``repeat`` runs (what the code costs, not how often the core was taken away). The clock is
+    the thread's CPU time (``time.thread_time``): on a box loaded 10x over, wall time measured
+    the other processes (94 ms a frame for a 4 ms detector); CPU time stays within ~30 %."""
     for det in dets.values():  # warm-up
         for img in images[:5]:
             det.detect(img)
@@ -102,9 +104,9 @@ def time_interleaved(dets: dict[str, Detector], images: list[np.ndarray],
     for _ in range(repeat):
         for j, img in enumerate(images):
             for name, det in dets.items():
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 det.detect(img)
-                best[name][j] = min(best[name][j], time.perf_counter() - t0)
+                best[name][j] = min(best[name][j], time.thread_time() - t0)
     return {name: t * 1e3 for name, t in best.items()}
 
 
@@ -271,12 +273,12 @@ def bench_tracking(frames: list, repeat: int) -> dict:
             tr = TagTracker(det, refresh=refresh) if refresh else None
             for j, img in enumerate(imgs):
                 hdr = Header(stamp=j / 30.0, seq=j)
-                t0 = time.perf_counter()
+                t0 = time.thread_time()
                 if tr is None:
                     det.detect(img)
                 else:
                     tr.detect(hdr, img)
-                best[j] = min(best[j], time.perf_counter() - t0)
+                best[j] = min(best[j], time.thread_time() - t0)
         out[name] = {"ms_mean": round(float(best.mean() * 1e3), 3),
                      "ms_median": round(float(np.median(best) * 1e3), 3)}
     return out
@@ -447,7 +449,8 @@ def print_table(rep: dict) -> None:
     m = rep["machine"]
     print(f"AprilTag detector benchmark: {rep['synthetic_frames']} synthetic {rep['image']} frames "
           f"(seed {rep['seed']}), 1 thread, OpenCV {m['opencv']}, {m['cores']} cores, "
-          f"load {rep['load_average_1min']}; time = best of {rep['timing_repeat']} per frame, interleaved")
+          f"load {rep['load_average_1min']}; time = thread CPU time, best of {rep['timing_repeat']} "
+          f"per frame, interleaved")
     hdr = (f"{'config':<18} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
            f"{'err p95':>8} {'false':>6} | {'swarm':>9} {'visp':>6} {'visp px':>8} {'rendered':>8} "
            f"{'pl tags':>7}")

@@ -250,15 +250,18 @@ def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3) -
 
 
 def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tuple[str, ...] = (),
-                depths: tuple[float, ...] = SWEEP_DEPTHS, log=print) -> dict:
+                depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0, log=print) -> dict:
     """Lockstep flights to each goal depth from ``starts`` starts; per depth the final ground-truth
     position error (mm), its component along the optical axis (the depth error: > 0 = too far)
-    and the issue's target."""
+    and the issue's target. ``tolerance_m`` > 0: the goals' tolerance_translation (the profile
+    scales it by depth^success/depth_exponent: the default profile's 1 mm is 6.25 mm at 2.5 m, more
+    than the issue's 5.5 mm bound there)."""
     rows = []
+    overrides = {"tolerance_translation": tolerance_m} if tolerance_m > 0 else {}
     cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING")
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         for sc, _ in sweep_scenarios(depths, starts):
-            rep = fly(node, sc, goal=sc.goal(timeout_s=60.0))
+            rep = fly(node, sc, goal=sc.goal(timeout_s=60.0, **overrides))
             depth_err = None
             if rep.errors:
                 t_end = rep.errors[0].stamp + rep.duration_s
@@ -279,7 +282,7 @@ def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tup
         r["error_mm_max"] = max(errs) if errs else None
         r["ok"] = bool(errs) and all(f["status"] == "SUCCEEDED" for f in r["flights"]) \
             and max(errs) <= r["target_mm"]
-    return {"profile": profile, "detector_args": list(detector_args), "starts": starts,
+    return {"profile": profile, "detector_args": list(detector_args), "starts": starts, "goal": overrides,
             "depths": by_depth, "all_ok": all(r["ok"] for r in by_depth.values())}
 
 
@@ -290,13 +293,17 @@ def sweep_main(argv: list[str] | None = None) -> None:
     ap.add_argument("--profile", default="default")
     ap.add_argument("--with-apriltag", action="store_true",
                     help="also fly the sweep with the detector's pupil backend (AprilTag 3, decimate 2)")
+    ap.add_argument("--tolerance", type=float, default=0.0,
+                    help="goal tolerance_translation, m (default 0: the profile's)")
+    ap.add_argument("--depths", default=",".join(str(d) for d in SWEEP_DEPTHS))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
-    out = {"opencv": depth_sweep(args.profile, starts=args.starts, log=log)}
+    depths = tuple(float(d) for d in args.depths.split(","))
+    kw = dict(starts=args.starts, depths=depths, tolerance_m=args.tolerance, log=log)
+    out = {"opencv": depth_sweep(args.profile, **kw)}
     if args.with_apriltag:
-        out["pupil"] = depth_sweep(args.profile, starts=args.starts, detector_args=("--backend", "pupil"),
-                                   log=log)
+        out["pupil"] = depth_sweep(args.profile, detector_args=("--backend", "pupil"), **kw)
     if args.json:
         print(json.dumps(out))
         return
