@@ -42,13 +42,23 @@ def _cell_points(cells: int) -> tuple[np.ndarray, np.ndarray]:
 _POINTS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def decode_quad(gray: np.ndarray, quad: np.ndarray, dictionary: cv2.aruco.Dictionary
-                ) -> tuple[int, int] | None:
-    """(id, rotation) of the tag whose black square is ``quad`` ((4, 2), cyclic, in the order of the
-    candidate: corner 0 = the square's (0, 0)), or None. ``rotation`` is OpenCV's: the candidate
-    corners rolled by it are the marker's corners in ``detectMarkers`` order."""
-    bits_n = dictionary.markerSize
-    cells = bits_n + 2
+def looks_like_a_tag(gray: np.ndarray, quad: np.ndarray, cells: int, max_border_errors: int = 8) -> bool:
+    """Cheap pre-check on unrefined corners (before the edge fit): a dark border ring inside a
+    bright margin ring, loosely (corners may be 2 px off)."""
+    got = _read_cells(gray, quad, cells)
+    if got is None:
+        return False
+    cell, margin = got
+    ring = np.ones((cells, cells), bool)
+    ring[1:-1, 1:-1] = False
+    border = float(np.median(cell[ring]))
+    if margin - border < MIN_CONTRAST:
+        return False
+    return int(np.count_nonzero(cell[ring] > 0.5 * (margin + border))) <= max_border_errors
+
+
+def _read_cells(gray: np.ndarray, quad: np.ndarray, cells: int) -> tuple[np.ndarray, float] | None:
+    """(cells x cells mean of each cell, median level of the margin ring), or None (off the image)."""
     if cells not in _POINTS:
         _POINTS[cells] = _cell_points(cells)
     inside, outside = _POINTS[cells]
@@ -63,6 +73,19 @@ def decode_quad(gray: np.ndarray, quad: np.ndarray, dictionary: cv2.aruco.Dictio
     n_in = cells * cells
     cell = vals[: n_in * 9].reshape(cells, cells, 9).mean(axis=2)
     margin = float(np.median(vals[n_in * 9:].reshape(-1, 9).mean(axis=1)))
+    return cell, margin
+
+
+def decode_quad(gray: np.ndarray, quad: np.ndarray, dictionary: cv2.aruco.Dictionary
+                ) -> tuple[int, int] | None:
+    """(id, rotation) of the tag whose black square is ``quad`` ((4, 2), cyclic, in the order of the
+    candidate: corner 0 = the square's (0, 0)), or None. ``rotation`` is OpenCV's: the candidate
+    corners rolled by it are the marker's corners in ``detectMarkers`` order."""
+    cells = dictionary.markerSize + 2
+    got = _read_cells(gray, quad, cells)
+    if got is None:
+        return None
+    cell, margin = got
     ring = np.ones((cells, cells), bool)
     ring[1:-1, 1:-1] = False
     border = float(np.median(cell[ring]))

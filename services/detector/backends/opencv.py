@@ -15,7 +15,7 @@ import numpy as np
 from schemas import TagDetection
 from services.detector.backends import register
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
-from services.detector.decode import decode_quad
+from services.detector.decode import decode_quad, looks_like_a_tag
 from services.detector.edges import refine_quad_edges
 from services.detector.tag_images import OPENCV_DICTS
 
@@ -66,15 +66,18 @@ NOISE_BLUR_ABOVE = 6.0
 DENOISE_SIGMA = 1.3
 
 
-def noise_sigma(gray: np.ndarray, row_step: int = 8) -> float:
+def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
     """Robust estimate of the pixel noise (gray levels) from every ``row_step``-th row: the median
     absolute second difference along the row (MAD, scaled for Gaussian noise; edges are rare
-    enough not to move the median). ~0.05 ms at 640x480."""
+    enough not to move the median), the median read from a histogram (no sort): ~0.05 ms at
+    640x480."""
     rows = gray[::row_step].astype(np.int16)
-    d2 = rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]
+    d2 = np.abs(rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]).ravel()
     if d2.size == 0:
         return 0.0
-    return float(np.median(np.abs(d2))) * 1.4826 / math.sqrt(6.0)
+    cum = np.cumsum(np.bincount(d2))
+    med = float(np.searchsorted(cum, (d2.size + 1) // 2))
+    return med * 1.4826 / math.sqrt(6.0)
 
 
 class OpenCVBackend:
@@ -170,6 +173,8 @@ class OpenCVBackend:
             nxt = np.roll(q, -1, axis=0)
             if float(np.sum(q[:, 0] * nxt[:, 1] - nxt[:, 0] * q[:, 1])) < 0:  # clockwise on screen
                 q = q[::-1].copy()
+            if not looks_like_a_tag(original, q, self._cells):  # ~30 us: most candidates end here
+                continue
             # polygon-approximation corners of a small or blurred tag can be 2-3 px off: if the
             # fit refuses, a first fit may move them by up to a cell, a second must confirm
             fitted = refine_quad_edges(gray, q, self._cells)
