@@ -78,13 +78,13 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
     np.cumsum(0.5 * h * (a0 + a1), axis=1, out=C[:, 1:])
     a = np.minimum(_AREA_HALF_PX, offs[-1] - np.abs(s0) - 1e-9)
 
-    def integral_to(x: np.ndarray) -> np.ndarray:
-        q = (x - offs[0]) / h
-        i0 = np.clip(q.astype(np.intp), 0, M - 2)
-        c0 = C[row, i0]
-        return c0 + (q - i0) * (C[row, i0 + 1] - c0)
-
-    area = integral_to(s0 + a) - integral_to(s0 - a)
+    # the integral from the start of the profile to s0 + a and to s0 - a, both in one pass
+    q = (np.concatenate([s0 + a, s0 - a]) - offs[0]) / h
+    i0 = np.clip(q.astype(np.intp), 0, M - 2)
+    r2 = np.concatenate([row, row])
+    c0 = C[r2, i0]
+    cum = c0 + (q - i0) * (C[r2, i0 + 1] - c0)
+    area = cum[: S * K] - cum[S * K:]
     s = np.where(a > 0.2, s0 + a - area, s0)
     return s.reshape(S, K), w
 
@@ -134,9 +134,11 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     # one outlier pass: drop edge points far from their side's line, refit
     res = np.abs(((E - mu[:, None, :]) * nrm[:, None, :]).sum(axis=2))
     sd = np.sqrt((W * res**2).sum(axis=1) / np.maximum(W.sum(axis=1), 1e-12))
-    W2 = np.where(res <= 2.5 * sd[:, None] + 0.05, W, 0.0)
-    if (np.count_nonzero(W2, axis=1) >= 3).all():
-        mu, nrm = _weighted_lines(E, W2)
+    keep = res <= 2.5 * sd[:, None] + 0.05
+    if not keep.all():
+        W2 = np.where(keep, W, 0.0)
+        if (np.count_nonzero(W2, axis=1) >= 3).all():
+            mu, nrm = _weighted_lines(E, W2)
     # corner i = intersection of side i-1 and side i (Cramer's rule)
     n1, n2 = nrm[_PREV], nrm
     b1 = (n1 * mu[_PREV]).sum(axis=1)
