@@ -54,12 +54,13 @@ x-service: &service
 
 # Timing of every health check (the `test:` is per service, `ibvs health SERVICE --timeout 10`).
 # One check is a Python start (~0.2 CPU s; every 5 s keeps four of them under a tenth of a core),
-# which takes seconds on a loaded machine: a generous timeout, so that only a service that does
-# not answer turns unhealthy, never a slow check.
+# which took 10-30 s on a 2-core machine at a load average of 20-40: a generous timeout and
+# retries, so that only a service that stopped answering turns unhealthy, never a slow machine
+# (an unhealthy router keeps `docker compose run` and `up` of the others from starting).
 x-health: &health
   interval: 5s
-  timeout: 30s
-  retries: 3
+  timeout: 60s
+  retries: 5
   start_period: 60s
 
 x-bus-env: &bus-env

@@ -108,6 +108,6 @@ say "base image $base; setup took $(( $(date +%s) - T0 )) s"
 export DOCKER_BUILDKIT=0 IBVS_COMPOSE_TEST=1 IBVS_BASE_IMAGE=$base IBVS_COMPOSE_JSON=${IBVS_COMPOSE_JSON:-$STATE/figures.json} \
   IBVS_COMPOSE_LOGS=${IBVS_COMPOSE_LOGS:-$STATE/compose-logs.txt}
 rc=0
-"$BIN/python" -m pytest -q -s tests/deploy/test_compose.py::TestLiveStack -p no:cacheprovider "$@" || rc=$?
+"$BIN/python" -m pytest -q -s --timeout 1800 tests/deploy/test_compose.py::TestLiveStack -p no:cacheprovider "$@" || rc=$?
 say "done in $(( $(date +%s) - T0 )) s (rc $rc)"
 exit $rc

@@ -17,14 +17,18 @@ from __future__ import annotations
 import importlib.metadata
 import importlib.util
 import json
+import math
 import os
 import re
 import shlex
 import shutil
+import socket
 import stat
 import subprocess
 import sys
-from collections.abc import Mapping
+import time
+import uuid
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -722,7 +726,6 @@ def test_health_of_the_router(settings) -> None:
     assert r.returncode == 0 and r.stdout.startswith("healthy: router: "), r
     assert settings.endpoint.rsplit(":", 1)[1] in r.stdout  # its locator, from its admin space
     import dataclasses
-    import socket
 
     with socket.socket() as sock:  # a port nobody listens on
         sock.bind(("127.0.0.1", 0))
@@ -745,7 +748,6 @@ GOAL_ARGS = ("task", "send", "--tag", "0", "--depth", "1", "--json")
 
 
 def free_port() -> int:
-    import socket
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -758,6 +760,15 @@ def docker(*args: str, timeout: float = 120, check: bool = True) -> subprocess.C
         assert r.returncode == 0, (f"docker {' '.join(args)}: rc {r.returncode}\n"
                                   f"{r.stdout[-2000:]}\n{r.stderr[-3000:]}")
     return r
+
+
+def docker_time(stamp: str) -> float:
+    """Docker's RFC 3339 time (nanoseconds, Z) -> POSIX s, like time.time()."""
+    import datetime
+
+    day, _, frac = stamp.rstrip("Z").partition(".")
+    t = datetime.datetime.fromisoformat(day).replace(tzinfo=datetime.UTC)
+    return t.timestamp() + float(f"0.{frac or 0}")
 
 
 def json_lines(text: str) -> list[Any]:
@@ -775,7 +786,6 @@ class Stack:
     `compose run` with another one would recreate the router, as compose does for changed config)."""
 
     def __init__(self) -> None:
-        import uuid
 
         self.project = f"ibvsct{uuid.uuid4().hex[:8]}"
         self.port = free_port()
@@ -805,7 +815,6 @@ class Stack:
 
     def wait_healthy(self, timeout: float = 300) -> float:
         """Wall s until every stack service is running and healthy."""
-        import time
 
         t0 = time.monotonic()
         while True:
@@ -840,15 +849,27 @@ class Stack:
         self.figures["flights"].append(flight)
         return flight
 
-    def fly_from_host(self, how: str = "host `ibvs task send`") -> dict[str, Any]:
-        import time
+    def fly(self, how: str, send: Callable[[], subprocess.CompletedProcess]) -> dict[str, Any]:
+        """Reset to the large case and fly one goal; it must SUCCEED. One exception, taken once: a
+        goal ABORTED for stale input while every service is running means the machine starved the
+        realtime sim of CPU (it drops the frames that are late: no frames, no tags; seen here at a
+        load average of 20-40 on 2 cores): that flight is recorded, and flown again."""
 
-        self.reset_large()
-        t0 = time.monotonic()
-        r = self.ibvs(*GOAL_ARGS, timeout=240)
-        flight = self.record_flight(how, r, time.monotonic() - t0)
-        assert r.returncode == 0 and flight["status"] == "SUCCEEDED", (flight, r.stderr[-2000:])
+        for attempt in (1, 2):
+            self.reset_large()
+            t0 = time.monotonic()
+            r = send()
+            label = how if attempt == 1 else f"{how} (flown again)"
+            flight = self.record_flight(label, r, time.monotonic() - t0)
+            starved = (flight["status"] == "ABORTED" and "stale input" in (flight["message"] or "")
+                       and all(self.ps()[s]["State"] == "running" for s in STACK))
+            if not starved:
+                break
+        assert r.returncode == 0 and flight["status"] == "SUCCEEDED", (flight, r.stderr[-3000:])
         return flight
+
+    def fly_from_host(self, how: str = "host `ibvs task send`") -> dict[str, Any]:
+        return self.fly(how, lambda: self.ibvs(*GOAL_ARGS, timeout=240))
 
     def save_logs(self) -> None:
         """Every container's log, to IBVS_COMPOSE_LOGS (deploy/compose_test.sh: next to dockerd's)."""
@@ -870,7 +891,6 @@ class Stack:
 
 @pytest.fixture(scope="class")
 def stack() -> Any:
-    import time
 
     if os.environ.get("IBVS_COMPOSE_TEST") != "1":
         pytest.skip("the live compose stack is `make compose-test`'s (deploy/compose_test.sh sets it up)")
@@ -941,79 +961,58 @@ class TestLiveStack:
         stack.fly_from_host()
 
     def test_goal_from_a_task_container(self, stack: Stack) -> None:
-        import time
 
         router_id = stack.ps()["router"]["ID"]
-        stack.reset_large()
-        t0 = time.monotonic()
-        r = stack.compose("run", "--rm", "-T", "task", "ibvs", *GOAL_ARGS, check=False, timeout=300)
-        how = "`docker compose run --rm task ibvs task send`"
-        flight = stack.record_flight(how, r, time.monotonic() - t0)
-        assert r.returncode == 0 and flight["status"] == "SUCCEEDED", (flight, r.stderr[-3000:])
+        stack.fly("`docker compose run --rm task ibvs task send`", lambda: stack.compose(
+            "run", "--rm", "-T", "task", "ibvs", *GOAL_ARGS, check=False, timeout=300))
         assert stack.ps()["router"]["ID"] == router_id, "`compose run` recreated the router"
         task = docker("ps", "-aq", "--filter", f"label=com.docker.compose.project={stack.project}",
                       "--filter", "label=com.docker.compose.service=task").stdout.split()
         assert not task, "`run --rm` left its container"
 
     def test_detector_killed_mid_flight(self, stack: Stack) -> None:
-        import math
-        import threading
-        import time
-
+        """The robot stops; the goal in flight ends ABORTED for stale input (stale_timeout, 5 s
+        wall); `docker kill` is a stop by hand, so the engine leaves the detector down and compose
+        brings it back (docs/docker.md); the next goal succeeds."""
         from ibvs_testing import ibvs_cmd
 
         from schemas import State
         from services.common.bus import BusSettings
         from services.task_cli.session import cli_node
 
-        speeds: list[tuple[float, float]] = []
+        speeds: list[tuple[float, float]] = []  # (wall clock s, horizontal speed m/s): docker's clock too
         settings = BusSettings(robot="uav", endpoint=f"tcp/127.0.0.1:{stack.port}")
         with cli_node(settings, "compose-test", wait_s=10) as node:
             node.subscriber(node.keys.state, State, on_message=lambda m: speeds.append(
-                (time.monotonic(), math.hypot(m.linear_velocity.x, m.linear_velocity.y))))
+                (time.time(), math.hypot(m.linear_velocity.x, m.linear_velocity.y))))
             stack.reset_large()
             goal = subprocess.Popen(ibvs_cmd(*GOAL_ARGS), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                     text=True, cwd=REPO, env=stack.host_env())
-            out: dict[str, str] = {}
-            def read() -> None:
-                out["stdout"], out["stderr"] = goal.communicate()
-
-            reader = threading.Thread(target=read, daemon=True)
-            reader.start()
             deadline = time.monotonic() + 60
             while not (speeds and speeds[-1][1] > 0.08):  # servoing: moving at ~0.2 m/s
                 assert time.monotonic() < deadline and goal.poll() is None, "the robot never got going"
                 time.sleep(0.05)
-            t_kill = time.monotonic()
             stack.compose("kill", "detector")
-            deadline = t_kill + 10
-            while not any(t > t_kill and v < 0.05 for t, v in speeds):
-                assert time.monotonic() < deadline, f"still moving 10 s after the kill: {speeds[-3:]}"
-                time.sleep(0.05)
-            stopped = next(t for t, v in speeds if t > t_kill and v < 0.05)
-            stack.figures["robot_stopped_after_kill_s"] = round(stopped - t_kill, 2)
-            # `docker kill` counts as a stop by hand: the restart policy leaves it down and compose
-            # brings it back (docs/docker.md). Meanwhile the robot holds still.
-            assert stack.ps()["detector"]["State"] == "exited"
-            time.sleep(2.0)
+            died = docker_time(stack.inspect("detector")["State"]["FinishedAt"])
+            try:
+                stdout, stderr = goal.communicate(timeout=120)
+            finally:
+                goal.kill()
+            stopped = next((t for t, v in speeds if t > died and v < 0.05), None)
+            assert stopped is not None, f"still moving after the detector died: {speeds[-3:]}"
+            stack.figures["robot_stopped_after_kill_s"] = round(stopped - died, 2)
             assert all(v < 0.05 for t, v in speeds if t > stopped + 0.5), "moved without a detector"
-            t0 = time.monotonic()
-            stack.compose("up", "-d", "--wait", "--wait-timeout", "300", "detector", timeout=400)
-            stack.figures["detector_back_healthy_s"] = round(time.monotonic() - t0, 1)
-            reader.join(240)
-        # the goal in flight ends: ABORTED for stale input (the detector was away > stale_timeout)
-        # or SUCCEEDED (it came back in time); never lost or hanging
-        done = subprocess.CompletedProcess(goal.args, goal.returncode, out.get("stdout", ""),
-                                           out.get("stderr", ""))
-        flight = stack.record_flight("host, detector killed mid-flight", done, time.monotonic() - t_kill)
-        assert flight["status"] in ("ABORTED", "SUCCEEDED"), flight
-        if flight["status"] == "ABORTED":
-            assert "stale" in flight["message"] and "detector" in flight["message"], flight
+        flight = stack.record_flight("host, detector killed mid-flight", subprocess.CompletedProcess(
+            goal.args, goal.returncode, stdout, stderr), time.time() - died)
+        assert flight["status"] == "ABORTED" and "stale input" in flight["message"], flight
+        assert stack.ps()["detector"]["State"] == "exited", "a killed container stays down"
+        t0 = time.monotonic()
+        stack.compose("up", "-d", "--wait", "--wait-timeout", "300", "detector", timeout=400)
+        stack.figures["detector_back_healthy_s"] = round(time.monotonic() - t0, 1)
         stack.fly_from_host("host, after the detector came back")
 
     def test_detector_crash_restarts_by_itself(self, stack: Stack) -> None:
         """A process that dies by itself (not `docker kill`): restart policy unless-stopped."""
-        import time
 
         before = stack.inspect("detector")["RestartCount"]
         t0 = time.monotonic()
@@ -1027,7 +1026,6 @@ class TestLiveStack:
         stack.figures["crash_restart_healthy_s"] = round(time.monotonic() - t0, 1)
 
     def test_router_restart_services_reconnect(self, stack: Stack) -> None:
-        import time
 
         started = {s: stack.inspect(s)["State"]["StartedAt"] for s in STACK if s != "router"}
         t0 = time.monotonic()
@@ -1039,8 +1037,6 @@ class TestLiveStack:
         stack.fly_from_host("host, after `docker compose restart router`")
 
     def test_down_leaves_nothing(self, stack: Stack) -> None:
-        import socket
-        import time
 
         t0 = time.monotonic()
         stack.down()
