@@ -789,13 +789,18 @@ class Stack:
 
         self.project = f"ibvsct{uuid.uuid4().hex[:8]}"
         self.port = free_port()
-        self.env = {**defaults_env(), "IBVS_ROUTER_PORT": str(self.port), "DOCKER_BUILDKIT": "0"}
+        # lockstep (the project's rule for flight tests): a realtime sim drops every frame that is
+        # late, and on a loaded 2-core machine (load average 20-40 seen here) that starved the
+        # pipeline into stale-input aborts; lockstep renders every frame and waits for its answer.
+        mode = os.environ.get("IBVS_COMPOSE_SIM_MODE", "lockstep")
+        self.env = {**defaults_env(), "IBVS_ROUTER_PORT": str(self.port), "DOCKER_BUILDKIT": "0",
+                    "IBVS_SIM_MODE": mode}
         if os.environ.get("IBVS_BASE_IMAGE"):
             self.env["IBVS_BASE_IMAGE"] = os.environ["IBVS_BASE_IMAGE"]
         self.image = "aerial-ibvs:latest"
         base = self.env.get("IBVS_BASE_IMAGE", "python:3.11-slim-bookworm")
         self.figures: dict[str, Any] = {"project": self.project, "router_port": self.port, "base_image": base,
-                                        "flights": []}
+                                        "sim_mode": mode, "flights": []}
 
     def compose(self, *args: str, timeout: float = 300, check: bool = True) -> subprocess.CompletedProcess:
         cmd = ["docker", "compose", "-f", str(COMPOSE), "--project-directory", str(REPO), "-p", self.project,
@@ -918,8 +923,10 @@ def print_figures(fig: dict[str, Any]) -> None:
     out = os.environ.get("IBVS_COMPOSE_JSON")
     if out:
         Path(out).write_text(json.dumps(fig, indent=2) + "\n")
-    lines = [f"compose-test figures (project {fig['project']}, base {fig['base_image']}):"]
+    lines = [f"compose-test figures (project {fig['project']}, base {fig['base_image']}, "
+             f"sim {fig['sim_mode']}):"]
     for k in ("build_s", "image_size_mb", "up_to_healthy_s", "robot_stopped_after_kill_s",
+              "robot_stopped_after_kill_sim_s",
               "detector_back_healthy_s", "crash_restart_healthy_s", "router_restart_healthy_s", "down_s"):
         if k in fig:
             lines.append(f"  {k}: {fig[k]}")
@@ -980,16 +987,16 @@ class TestLiveStack:
         from services.common.bus import BusSettings
         from services.task_cli.session import cli_node
 
-        speeds: list[tuple[float, float]] = []  # (wall clock s, horizontal speed m/s): docker's clock too
+        speeds: list[tuple[float, float, float]] = []  # (wall clock s as docker's, sim s, horizontal m/s)
         settings = BusSettings(robot="uav", endpoint=f"tcp/127.0.0.1:{stack.port}")
         with cli_node(settings, "compose-test", wait_s=10) as node:
             node.subscriber(node.keys.state, State, on_message=lambda m: speeds.append(
-                (time.time(), math.hypot(m.linear_velocity.x, m.linear_velocity.y))))
+                (time.time(), m.header.stamp, math.hypot(m.linear_velocity.x, m.linear_velocity.y))))
             stack.reset_large()
             goal = subprocess.Popen(ibvs_cmd(*GOAL_ARGS), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                     text=True, cwd=REPO, env=stack.host_env())
             deadline = time.monotonic() + 60
-            while not (speeds and speeds[-1][1] > 0.08):  # servoing: moving at ~0.2 m/s
+            while not (speeds and speeds[-1][2] > 0.08):  # servoing: moving at ~0.2 m/s
                 assert time.monotonic() < deadline and goal.poll() is None, "the robot never got going"
                 time.sleep(0.05)
             stack.compose("kill", "detector")
@@ -998,10 +1005,18 @@ class TestLiveStack:
                 stdout, stderr = goal.communicate(timeout=120)
             finally:
                 goal.kill()
-            stopped = next((t for t, v in speeds if t > died and v < 0.05), None)
-            assert stopped is not None, f"still moving after the detector died: {speeds[-3:]}"
+            # lockstep: without answers the sim steps one frame per lockstep timeout (2 s wall),
+            # applying the controller's zero commands: the robot slows in sim time, slowly in wall
+            deadline = time.monotonic() + 90
+            while not any(t > died and v < 0.05 for t, _, v in speeds):
+                assert time.monotonic() < deadline, f"moving 90 s after the detector died: {speeds[-3:]}"
+                time.sleep(0.1)
+            stopped, stopped_sim = next((t, st) for t, st, v in speeds if t > died and v < 0.05)
+            died_sim = max(st for t, st, _ in speeds if t <= died)
             stack.figures["robot_stopped_after_kill_s"] = round(stopped - died, 2)
-            assert all(v < 0.05 for t, v in speeds if t > stopped + 0.5), "moved without a detector"
+            stack.figures["robot_stopped_after_kill_sim_s"] = round(stopped_sim - died_sim, 2)
+            time.sleep(1.0)
+            assert all(v < 0.05 for t, _, v in speeds if t > stopped + 0.5), "moved without a detector"
         flight = stack.record_flight("host, detector killed mid-flight", subprocess.CompletedProcess(
             goal.args, goal.returncode, stdout, stderr), time.time() - died)
         assert flight["status"] == "ABORTED" and "stale input" in flight["message"], flight
