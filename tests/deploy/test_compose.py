@@ -1057,5 +1057,7 @@ class TestLiveStack:
         stack.down()
         stack.figures["down_s"] = round(time.monotonic() - t0, 1)
         assert stack.leftovers() == {"containers": [], "networks": [], "volumes": []}
-        with socket.socket() as s:  # the router's host port is free again
+        with socket.socket() as s:  # nobody listens on the router's host port any more
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # closed connections may linger
             s.bind(("127.0.0.1", stack.port))
+            s.listen()
