@@ -956,13 +956,17 @@ class TestLiveStack:
     def test_runs_as_non_root(self, stack: Stack) -> None:
         user = json_lines(docker("image", "inspect", stack.image).stdout)[0]["Config"]["User"]
         assert user not in ("", "root", "0"), f"image USER {user!r}"
-        # every process of every service container (tini, ibvs): uid of /proc/N/status
-        script = ("import pathlib; print(sorted({int(l.split()[1])"
-                  " for p in pathlib.Path('/proc').glob('[0-9]*')"
-                  " for l in (p / 'status').read_text().splitlines() if l.startswith('Uid:')}))")
+        # every process of every service container (tini, ibvs, health checks): (name, real uid) of
+        # /proc/N/status; not the runtime's own `runc:[..:INIT]`, a root process for an instant
+        # while it sets up a `docker exec` (a health check) before dropping to the image's user
+        script = ("import json, pathlib; st = [dict(l.split(':', 1) for l in (p / 'status').read_text()"
+                  ".splitlines() if ':' in l) for p in pathlib.Path('/proc').glob('[0-9]*')]; "
+                  "print(json.dumps([(d['Name'].strip(), int(d['Uid'].split()[0])) for d in st]))")
         for s in STACK:
-            uids = json.loads(stack.compose("exec", "-T", s, "python", "-c", script).stdout)
-            assert uids and 0 not in uids, f"{s}: processes of uids {uids}"
+            procs = json.loads(stack.compose("exec", "-T", s, "python", "-c", script).stdout)
+            procs = [(name, uid) for name, uid in procs if not name.startswith("runc:")]
+            assert procs and all(uid != 0 for _, uid in procs), f"{s}: processes {procs}"
+            assert any(name in ("ibvs", "python", "python3") for name, _ in procs), procs
 
     def test_goal_from_the_host(self, stack: Stack) -> None:
         stack.fly_from_host()
