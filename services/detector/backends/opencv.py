@@ -57,13 +57,13 @@ def opencv_params(refine: str = "subpix", *, thresh_windows: tuple[int, int, int
 # Camera noise: with sigma 0.1 (25 gray levels) the 3 px threshold window turns the noise into
 # thousands of contours and detectMarkers takes ~17 ms instead of ~1.6. Above NOISE_BLUR_ABOVE
 # (gray levels, estimated per frame) the quads are searched on a Gaussian-blurred copy
-# (DENOISE_SIGMA px); the edges are fitted on the original (measured on noisy renders: fitting on a
-# blurred copy gave larger errors on small tags), and candidates the blur made unreadable are
-# decoded again from the original (services/detector/decode.py). Measured (thread time, loaded
-# box, 20 noisy renders 0.5-2.5 m): 19 ms -> ~5-7 ms, 1 of 20 missed (a 21 px tag at 2.5 m);
-# sigma 1.6: ~3.6 ms but 3 of 20 missed, 1.0: ~6 ms.
+# (DENOISE_SIGMA px); the edges are fitted on the original (fitting on a blurred copy gave larger
+# errors on small tags), a quad the blur put 2-3 px off gets a two-step fit (OpenCVBackend._fit),
+# and candidates the blur made unreadable are decoded again from the original (decode.py).
+# Measured on noisy renders (thread CPU time, box loaded 8x): 19 ms -> ~6 ms a frame; 40 frames of
+# one pose at 2.0 m: 0 missed, tag-size sigma 0.045 px. Sigma 1.3: ~5 ms but 5 of 40 missed at 2 m.
 NOISE_BLUR_ABOVE = 6.0
-DENOISE_SIGMA = 1.3
+DENOISE_SIGMA = 1.0
 
 
 def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
@@ -175,12 +175,7 @@ class OpenCVBackend:
                 q = q[::-1].copy()
             if not looks_like_a_tag(original, q, self._cells):  # ~30 us: most candidates end here
                 continue
-            # polygon-approximation corners of a small or blurred tag can be 2-3 px off: if the
-            # fit refuses, a first fit may move them by up to a cell, a second must confirm
-            fitted = refine_quad_edges(gray, q, self._cells)
-            if fitted is None:
-                first = refine_quad_edges(gray, q, self._cells, max_move_cells=1.0)
-                fitted = None if first is None else refine_quad_edges(gray, first, self._cells)
+            fitted = self._fit(gray, q)
             if fitted is None:
                 continue
             hit = decode_quad(original, fitted, self._dict)
@@ -194,8 +189,18 @@ class OpenCVBackend:
             self.rescued += 1
         return out
 
-    def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
+    def _fit(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+        """The edge fit; if it refuses (corners 2-3 px off: a small tag's polygon approximation,
+        or quads found on the blurred copy of a noisy frame), a first fit may move them by up to a
+        cell and a second one must confirm the square."""
         fitted = refine_quad_edges(gray, quad, self._cells)
+        if fitted is None:
+            first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0)
+            fitted = None if first is None else refine_quad_edges(gray, first, self._cells)
+        return fitted
+
+    def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
+        fitted = self._fit(gray, quad)
         if fitted is not None:
             return fitted
         self.edge_fallbacks += 1
