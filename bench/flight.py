@@ -33,11 +33,13 @@ from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 # velocity loop (P + disturbance observer, services/sim/control.py) then holds the camera within a
 # few mm. With sigma 0.5 m/s (gust peaks over 1 m/s, 5x the cap) a 1 mm goal cannot hold: the large
 # case timed out (60 s) at 12.7 mm; such weather needs a looser goal tolerance_translation.
-# Even at sigma 0.2 the camera wanders by ~5 mm (gust + noise): with the default 1 mm tolerance 2 of
-# 12 goals timed out at 5.6 and 6.1 mm ground-truth error (10/12). A user flying in gusts asks for
-# what the weather allows: the disturbed goals carry tolerance_translation 5 mm (printed).
+# At sigma 0.2 the camera wanders by a few mm (gust + noise). With the detector's earlier corner
+# estimator 2 of 12 goals timed out at the default 1 mm tolerance (5.6 and 6.1 mm); since its edges
+# are fitted at the half-level crossing (unbiased under blur, two-step fit on noisy frames) the
+# set holds at the default tolerance, so the disturbed goals carry no tolerance of their own
+# (--disturbed-tolerance M gives one).
 DISTURBED_SIM_ARGS = ("--noise", "0.1", "--wind", "0.3,0.0", "--gust", "0.2")
-DISTURBED_TOLERANCE_M = 0.005
+DISTURBED_TOLERANCE_M = 0.0  # 0: the controller's default goal tolerance
 
 # Default world: tag 0 at the origin, tag 18 about 1 m away (services/sim/default_world.yaml).
 FX = 268.5  # px, 640x480 / 100 deg horizontal fov
