@@ -65,15 +65,15 @@ def as_gray(image: np.ndarray) -> np.ndarray:
 
 def quad_center(c: np.ndarray) -> tuple[float, float]:
     """Intersection of the diagonals = the homography image of the tag centre."""
-    p0, p1, p2, p3 = (np.asarray(x, dtype=np.float64) for x in c)
-    d1, d2 = p2 - p0, p3 - p1
-    den = d1[0] * d2[1] - d1[1] * d2[0]
+    # Python floats: the same IEEE double arithmetic as numpy's, without its per-scalar overhead
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = np.asarray(c, dtype=np.float64).tolist()
+    d1x, d1y, d2x, d2y = x2 - x0, y2 - y0, x3 - x1, y3 - y1
+    den = d1x * d2y - d1y * d2x
     if abs(den) < 1e-12:
-        m = c.mean(axis=0)
+        m = np.asarray(c, dtype=np.float64).mean(axis=0)
         return float(m[0]), float(m[1])
-    t = ((p1[0] - p0[0]) * d2[1] - (p1[1] - p0[1]) * d2[0]) / den
-    q = p0 + t * d1
-    return float(q[0]), float(q[1])
+    t = ((x1 - x0) * d2y - (y1 - y0) * d2x) / den
+    return x0 + t * d1x, y0 + t * d1y
 
 
 def make_detection(tag_id: int, corners: np.ndarray, family: str, *, decision_margin: float = 0.0,
@@ -83,7 +83,7 @@ def make_detection(tag_id: int, corners: np.ndarray, family: str, *, decision_ma
     cu, cv_ = quad_center(c)
     return TagDetection(
         id=int(tag_id), family=family,  # type: ignore[arg-type]
-        corners=[Point2(u=float(u), v=float(v)) for u, v in c],
+        corners=[Point2(u=u, v=v) for u, v in c.tolist()],
         center=Point2(u=cu, v=cv_),
         decision_margin=max(0.0, float(decision_margin)), hamming=int(hamming),
     )

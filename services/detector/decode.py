@@ -14,6 +14,8 @@ dictionary's Hamming correction limit.
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -42,6 +44,23 @@ def _cell_points(cells: int) -> tuple[np.ndarray, np.ndarray]:
 _POINTS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
+@functools.cache
+def _ring(cells: int) -> np.ndarray:
+    """Mask of the border ring of a cells x cells grid."""
+    ring = np.ones((cells, cells), bool)
+    ring[1:-1, 1:-1] = False
+    ring.flags.writeable = False
+    return ring
+
+
+def _median(x: np.ndarray) -> float:
+    """``float(np.median(x))`` of a 1-D float32 array without np.median's wrapper (~20 us): the
+    same value (the middle element, or the float32 mean of the two middle ones)."""
+    v = np.sort(x)
+    m = v.size // 2
+    return float(v[m] if v.size % 2 else (v[m - 1] + v[m]) / 2)
+
+
 def looks_like_a_tag(gray: np.ndarray, quad: np.ndarray, cells: int, max_border_errors: int = 8) -> bool:
     """Cheap pre-check on unrefined corners (before the edge fit): a dark border ring inside a
     bright margin ring, loosely (corners may be 2 px off)."""
@@ -49,9 +68,8 @@ def looks_like_a_tag(gray: np.ndarray, quad: np.ndarray, cells: int, max_border_
     if got is None:
         return False
     cell, margin = got
-    ring = np.ones((cells, cells), bool)
-    ring[1:-1, 1:-1] = False
-    border = float(np.median(cell[ring]))
+    ring = _ring(cells)
+    border = _median(cell[ring])
     if margin - border < MIN_CONTRAST:
         return False
     return int(np.count_nonzero(cell[ring] > 0.5 * (margin + border))) <= max_border_errors
@@ -72,7 +90,7 @@ def _read_cells(gray: np.ndarray, quad: np.ndarray, cells: int) -> tuple[np.ndar
     vals = vals.astype(np.float32)
     n_in = cells * cells
     cell = vals[: n_in * 9].reshape(cells, cells, 9).mean(axis=2)
-    margin = float(np.median(vals[n_in * 9:].reshape(-1, 9).mean(axis=1)))
+    margin = _median(vals[n_in * 9:].reshape(-1, 9).mean(axis=1))
     return cell, margin
 
 
@@ -86,9 +104,8 @@ def decode_quad(gray: np.ndarray, quad: np.ndarray, dictionary: cv2.aruco.Dictio
     if got is None:
         return None
     cell, margin = got
-    ring = np.ones((cells, cells), bool)
-    ring[1:-1, 1:-1] = False
-    border = float(np.median(cell[ring]))
+    ring = _ring(cells)
+    border = _median(cell[ring])
     if margin - border < MIN_CONTRAST:
         return None
     thr = 0.5 * (margin + border)

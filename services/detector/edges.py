@@ -28,6 +28,8 @@ cell 0.134 px).
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -40,17 +42,29 @@ _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 
 
+@functools.cache
+def _sample_t(k: int) -> np.ndarray:
+    """Positions of the k samples along a side, as fractions of it."""
+    t = np.linspace(*_EDGE_T, k)
+    t.flags.writeable = False
+    return t
+
+
 def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weighted total-least-squares lines through the points of each row: E (4, K, 2), W (4, K).
     Returns (centroids (4, 2), unit normals (4, 2)); closed form, no per-side loop."""
     sw = np.maximum(W.sum(axis=1), 1e-12)
     mu = (E * W[..., None]).sum(axis=1) / sw[:, None]
     q = E - mu[:, None, :]
-    sxx = (W * q[..., 0] ** 2).sum(axis=1)
-    syy = (W * q[..., 1] ** 2).sum(axis=1)
-    sxy = (W * q[..., 0] * q[..., 1]).sum(axis=1)
+    q0, q1 = q[..., 0], q[..., 1]
+    sxx = (W * q0**2).sum(axis=1)
+    syy = (W * q1**2).sum(axis=1)
+    sxy = (W * q0 * q1).sum(axis=1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
-    return mu, np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+    nrm = np.empty((4, 2))
+    np.negative(np.sin(theta), out=nrm[:, 0])
+    np.cos(theta, out=nrm[:, 1])
+    return mu, nrm
 
 
 def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +73,8 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
     (offset (S, K), weight (S, K)); weight 0 = no edge found in that profile."""
     S, K, M = vals.shape
     h = float(offs[1] - offs[0])
-    avg = vals.mean(axis=1)
+    avg = np.add.reduce(vals, axis=1)  # vals.mean(axis=1), the same two ufunc calls without its wrapper
+    np.true_divide(avg, np.intp(K), out=avg, casting="unsafe")
     lo, hi = avg.min(axis=1), avg.max(axis=1)
     con = np.maximum(hi - lo, 1e-6)
     u = ((vals - lo[:, None, None]) * (1.0 / con)[:, None, None]).reshape(S * K, M)  # 0 dark, 1 bright
@@ -68,23 +83,31 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
     du = a1 - a0
     s_cross = offs[:-1] + h * (0.5 - a0) / np.where(up, du, 1.0)
     dist = np.where(up, np.abs(s_cross), np.inf)  # the crossing nearest to the current edge
-    row = np.arange(S * K)
+    # flat indices into the (S*K, M-1) arrays: plain take() is the cheapest gather for small arrays
     j = dist.argmin(axis=1)
-    found = np.isfinite(dist[row, j])
-    s0 = np.where(found, s_cross[row, j], 0.0)
-    w = np.where(found, du[row, j], 0.0).reshape(S, K) * (hi - lo >= 4.0)[:, None]
+    j += np.arange(0, S * K * (M - 1), M - 1)
+    found = np.isfinite(dist.take(j))
+    s0 = np.where(found, s_cross.take(j), 0.0)
+    w = np.where(found, du.take(j), 0.0).reshape(S, K) * (hi - lo >= 4.0)[:, None]
     # area correction over [s0 - a, s0 + a]: the integral of u there is a for an edge at s0
     C = np.zeros((S * K, M))
-    np.cumsum(0.5 * h * (a0 + a1), axis=1, out=C[:, 1:])
+    (0.5 * h * (a0 + a1)).cumsum(axis=1, out=C[:, 1:])
     a = np.minimum(_AREA_HALF_PX, offs[-1] - np.abs(s0) - 1e-9)
 
     # the integral from the start of the profile to s0 + a and to s0 - a, both in one pass
-    q = (np.concatenate([s0 + a, s0 - a]) - offs[0]) / h
-    i0 = np.clip(q.astype(np.intp), 0, M - 2)
-    r2 = np.concatenate([row, row])
-    c0 = C[r2, i0]
-    cum = c0 + (q - i0) * (C[r2, i0 + 1] - c0)
-    area = cum[: S * K] - cum[S * K:]
+    q = np.empty((S * K, 2))
+    np.add(s0, a, out=q[:, 0])
+    np.subtract(s0, a, out=q[:, 1])
+    q -= offs[0]
+    q /= h
+    i0 = q.astype(np.intp)
+    np.maximum(i0, 0, out=i0)  # clip to 0 .. M - 2
+    np.minimum(i0, M - 2, out=i0)
+    f = q - i0
+    i0 += np.arange(0, S * K * M, M)[:, None]  # flat indices into C
+    c0 = C.take(i0)
+    cum = c0 + f * (C.take(i0 + 1) - c0)
+    area = cum[:, 0] - cum[:, 1]
     s = np.where(a > 0.2, s0 + a - area, s0)
     return s.reshape(S, K), w
 
@@ -101,18 +124,23 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     nxt = c[_NEXT]
     side = nxt - c
     L = np.hypot(side[:, 0], side[:, 1])
-    if L.min() < 4.0:
+    L_min = float(L.min())
+    if L_min < 4.0:
         return None
     # shoelace sign: > 0 means clockwise on screen (y down), the black square on the right-hand
     # side of each directed edge; the outward normal is then (dy, -dx)
-    area2 = float(np.sum(c[:, 0] * nxt[:, 1] - nxt[:, 0] * c[:, 1]))
+    area2 = float((c[:, 0] * nxt[:, 1] - nxt[:, 0] * c[:, 1]).sum())
     d = side / L[:, None]
-    n = (1.0 if area2 > 0 else -1.0) * np.stack([d[:, 1], -d[:, 0]], axis=1)  # (4, 2)
-    cell = L.min() / cells
-    r = float(np.clip(_SEARCH_CELLS * cell, 1.0, 4.0))
+    n = np.empty((4, 2))
+    n[:, 0] = d[:, 1]
+    np.negative(d[:, 0], out=n[:, 1])
+    if area2 <= 0:
+        np.negative(n, out=n)
+    cell = L_min / cells
+    r = min(max(_SEARCH_CELLS * cell, 1.0), 4.0)
     offs = np.arange(-r, r + 1e-9, _EDGE_STEP)
-    k = int(np.clip(L.min() / 2, *_EDGE_K))
-    t = np.linspace(*_EDGE_T, k)
+    k = int(min(max(L_min / 2, _EDGE_K[0]), _EDGE_K[1]))
+    t = _sample_t(k)
     P = c[:, None, :] + t[None, :, None] * side[:, None, :]  # (4, k, 2) sample points on the sides
     X = P[..., 0, None] + offs * n[:, None, 0, None]  # (4, k, m)
     Y = P[..., 1, None] + offs * n[:, None, 1, None]
@@ -127,7 +155,7 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
                      (Y - y0).reshape(4 * k, -1).astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1)
     s0, W = edge_offsets(vals, offs)
-    if (np.count_nonzero(W, axis=1) < 3).any():
+    if ((W != 0).sum(axis=1) < 3).any():  # fewer than 3 edge points on a side
         return None
     E = P + s0[..., None] * n[:, None, :]
     mu, nrm = _weighted_lines(E, W)
@@ -137,7 +165,7 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     keep = res <= 2.5 * sd[:, None] + 0.05
     if not keep.all():
         W2 = np.where(keep, W, 0.0)
-        if (np.count_nonzero(W2, axis=1) >= 3).all():
+        if ((W2 != 0).sum(axis=1) >= 3).all():
             mu, nrm = _weighted_lines(E, W2)
     # corner i = intersection of side i-1 and side i (Cramer's rule)
     n1, n2 = nrm[_PREV], nrm
@@ -146,7 +174,9 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
     if (np.abs(det) < 1e-6).any():
         return None
-    out = np.stack([(b1 * n2[:, 1] - b2 * n1[:, 1]) / det, (n1[:, 0] * b2 - n2[:, 0] * b1) / det], axis=1)
+    out = np.empty((4, 2))
+    np.divide(b1 * n2[:, 1] - b2 * n1[:, 1], det, out=out[:, 0])
+    np.divide(n1[:, 0] * b2 - n2[:, 0] * b1, det, out=out[:, 1])
     if np.abs(out - c).max() > max(1.5, max_move_cells * cell):
         return None
     return out
