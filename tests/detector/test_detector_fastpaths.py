@@ -3,9 +3,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
+from services.detector.backends.opencv import noise_sigma
 from services.detector.conventions import make_detection
 from services.detector.decode import _median
 from services.detector.edges import edge_offsets
@@ -41,3 +44,15 @@ def test_detection_centre_is_the_diagonals_intersection() -> None:
     t, _s = np.linalg.solve(A, c[1] - c[0])
     np.testing.assert_allclose([d.center.u, d.center.v], c[0] + t * (c[2] - c[0]), rtol=0, atol=1e-9)
     assert [(p.u, p.v) for p in d.corners] == [tuple(p) for p in c.tolist()]
+
+
+def test_noise_sigma_is_the_scaled_lower_median_of_second_differences() -> None:
+    rng = np.random.default_rng(7)
+    for h, w in ((1, 3), (5, 7), (33, 40), (480, 640)):
+        img = np.clip(128 + rng.normal(0, 12, (h, w)), 0, 255).astype(np.uint8)
+        rows = img[::16].astype(np.int64)
+        d2 = np.sort(np.abs(rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]).ravel())
+        assert noise_sigma(img) == float(d2[(d2.size + 1) // 2 - 1]) * 1.4826 / math.sqrt(6.0)
+    img = np.clip(128 + rng.normal(0, 12, (480, 640)), 0, 255).astype(np.uint8)
+    assert 10.0 < noise_sigma(img) < 14.0
+    assert noise_sigma(np.zeros((2, 2), np.uint8)) == 0.0

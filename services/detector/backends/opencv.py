@@ -70,14 +70,14 @@ DENOISE_SIGMA = 1.0
 def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
     """Robust estimate of the pixel noise (gray levels) from every ``row_step``-th row: the median
     absolute second difference along the row (MAD, scaled for Gaussian noise; edges are rare
-    enough not to move the median), the median read from a histogram (no sort): ~0.05 ms at
-    640x480."""
+    enough not to move the median), the median by a partial sort (np.partition: ~10 us, a
+    histogram's bincount + cumsum took ~45 us; the same value): ~0.03 ms at 640x480."""
     rows = gray[::row_step].astype(np.int16)
     d2 = np.abs(rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]).ravel()
     if d2.size == 0:
         return 0.0
-    cum = np.cumsum(np.bincount(d2))
-    med = float(np.searchsorted(cum, (d2.size + 1) // 2))
+    k = (d2.size + 1) // 2 - 1  # the lower median, as the histogram's search gave it
+    med = float(np.partition(d2, k)[k])
     return med * 1.4826 / math.sqrt(6.0)
 
 
