@@ -3,6 +3,8 @@
     .venv/bin/python bench/detector.py            # table
     .venv/bin/python bench/detector.py --json     # one JSON object
     .venv/bin/python bench/detector.py --n 100 --configs opencv,pupil-d2
+    .venv/bin/python bench/detector.py --configs opencv --no-rendered --no-service --against main
+                                                  # speed of a change, same run, + corner identity
 
 Every configuration runs on ONE thread (``cv2.setNumThreads(1)``, pupil ``nthreads=1``) on the same
 seeded synthetic 640x480 set (1-3 tags of 20-250 px, any yaw, tilt <= 40 deg, noise, blur,
@@ -16,10 +18,15 @@ synthetic set, real-photo recall not below pupil-apriltags' at its default setti
 from __future__ import annotations
 
 import argparse
+import importlib
+import io
 import json
 import os
 import platform
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -335,6 +342,47 @@ def real_matched(r: dict) -> int:
     return sum(r[k]["matched"] for k in ("swarmathon", "visp_photo") if k in r)
 
 
+def detector_at(rev: str) -> type:
+    """The ``Detector`` class of git revision ``rev``: its services/ and schemas/ extracted to a
+    temporary directory and imported under their own names, then the current modules put back
+    (the old classes keep their own modules)."""
+    tmp = Path(tempfile.mkdtemp(prefix="detector-at-"))
+    arch = subprocess.run(["git", "-C", str(REPO), "archive", rev, "services", "schemas"],
+                          check=True, capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(arch)) as tf:
+        tf.extractall(tmp, filter="data")
+    ours = ("services", "schemas")
+    saved = {k: sys.modules.pop(k) for k in list(sys.modules) if k.split(".")[0] in ours}
+    sys.path.insert(0, str(tmp))
+    try:
+        mod = importlib.import_module("services.detector.detect")
+        if not str(mod.__file__).startswith(str(tmp)):
+            raise RuntimeError(f"--against {rev}: imported {mod.__file__}, not the extracted copy")
+        return mod.Detector
+    finally:
+        sys.path.remove(str(tmp))
+        for k in [k for k in sys.modules if k.split(".")[0] in ours]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+
+
+def bench_against(rev: str, scenes: list, free: list[np.ndarray], repeat: int) -> dict:
+    """The default config of revision ``rev`` against the working tree's, interleaved frame by frame
+    on the synthetic set (thread CPU time, medians), and whether every corner is bit-identical."""
+    old, new = detector_at(rev)(), Detector()
+    times = time_interleaved({"before": old, "after": new}, [sc.image for sc in scenes], repeat)
+    differ = 0
+    for img in [sc.image for sc in scenes] + free:
+        a, b = old.detect(img), new.detect(img)
+        if [(d.id, corners_array(d).tobytes()) for d in a] != [(d.id, corners_array(d).tobytes()) for d in b]:
+            differ += 1
+    ms = {k: float(np.median(v)) for k, v in times.items()}
+    return {"rev": rev, "ms_median_before": round(ms["before"], 3), "ms_median_after": round(ms["after"], 3),
+            "fps_before": round(1000.0 / ms["before"], 1), "fps_after": round(1000.0 / ms["after"], 1),
+            "speedup": round(ms["before"] / ms["after"], 3), "frames_with_different_corners": differ,
+            "frames_compared": len(scenes) + len(free)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--n", type=int, default=300, help="synthetic frames (default 300)")
@@ -348,6 +396,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="skip the simulator's frames (bias table, noise, tracking cost)")
     ap.add_argument("--no-service", action="store_true",
                     help="skip the real photos through the detector service (router + process)")
+    ap.add_argument("--against", metavar="REV",
+                    help="also time the default config of git revision REV side by side with the "
+                         "working tree's (and count frames whose corners differ)")
     args = ap.parse_args(argv)
 
     cv2.setNumThreads(1)
@@ -395,6 +446,8 @@ def main(argv: list[str] | None = None) -> int:
             t["real_recall_ok"] = t["real_matched"] >= t["real_matched_pupil_default"]
         report["targets"] = t
 
+    if args.against:
+        report["against"] = bench_against(args.against, scenes, free, args.repeat)
     side = {n: d for n, d in dets.items() if n in ("opencv", "pupil-d1")}  # ours vs AprilTag 3
     if not args.no_rendered:
         try:
@@ -514,6 +567,12 @@ def print_table(rep: dict) -> None:
               + (f", service Swarmathon {t['service_swarmathon_matched']}/47 "
                  f"({_ok(t['service_swarmathon_ok'])})" if "service_swarmathon_ok" in t else "")
               + (f", ViSP {_ok(t['service_visp_ok'])}" if "service_visp_ok" in t else ""))
+    if "against" in rep:
+        g = rep["against"]
+        print(f"\nagainst {g['rev']} (default config, interleaved): {g['ms_median_before']} -> "
+              f"{g['ms_median_after']} ms a frame ({g['fps_before']} -> {g['fps_after']} frames/s, "
+              f"x{g['speedup']}); frames with different corners: {g['frames_with_different_corners']} "
+              f"of {g['frames_compared']}")
 
 
 if __name__ == "__main__":
