@@ -83,6 +83,7 @@ def topic_models() -> dict[str, type]:
         "cmd_vel": m.Twist,
         "servo/feedback": m.Feedback,
         "servo/result": m.Result,
+        "robot/info": m.RobotInfo,
         # written by `ibvs record` itself from queries, so that a recording is self-contained
         "servo/status": m.ServoStatus,
         "sim/world": m.WorldInfo,

@@ -25,6 +25,7 @@ from schemas import (
     Pose,
     Quaternion,
     Result,
+    RobotInfo,
     ServoStatus,
     State,
     StatusRequest,
@@ -96,6 +97,7 @@ def publish_flight(node: Node, frames: int, *, image_px: tuple[int, int] = (32, 
     put("camera/info", CameraInfo(header=Header(stamp=0.0, seq=0, frame_id="camera_optical"), width=w,
                                   height=h, fx=30.0, fy=30.0, cx=w / 2, cy=h / 2,
                                   mount=Pose(position=_v(T_BC), orientation=_quat(R_BC))))
+    put("robot/info", RobotInfo(name="test", max_speed=2.0, max_yaw_rate=3.14))
     dt = 1.0 / RATE_HZ
     last_fb_t = 0.0
     for i in range(frames):
