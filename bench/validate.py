@@ -184,6 +184,9 @@ def main() -> None:
                     help="random scenarios of the feature-set x law comparison (0: keep the last one)")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite docs/validation.md from docs/validation/figures.json, flying nothing")
+    ap.add_argument("--loop-only", action="store_true",
+                    help="re-measure only the real-time loop (wall clock: do it on a quiet machine) and "
+                         "rewrite docs/validation.md with the flights of docs/validation/figures.json")
     args = ap.parse_args()
     import time
 
@@ -191,6 +194,16 @@ def main() -> None:
     if args.report_only:
         data = json.loads(figures.read_text())
         args.random, args.loop_seconds = data["args"]["random"], data["args"]["loop_seconds"]
+        out = write_report(data["flights"], data["loop"], [tuple(p) for p in data["plots"]], args, data["wall_s"])
+        print(f"wrote {out.relative_to(ROOT)}")
+        return
+    if args.loop_only:
+        data = json.loads(figures.read_text())
+        args.random = data["args"]["random"]
+        rows = [loop_bench.run_rate(float(r), args.loop_seconds, print) for r in (30, 60, 100)]
+        data["loop"] = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}
+        data["args"]["loop_seconds"] = args.loop_seconds
+        figures.write_text(json.dumps(data, indent=1))
         out = write_report(data["flights"], data["loop"], [tuple(p) for p in data["plots"]], args, data["wall_s"])
         print(f"wrote {out.relative_to(ROOT)}")
         return
@@ -204,7 +217,10 @@ def main() -> None:
     if args.features_random > 0:
         log("feature sets x control laws:")
         comparison = features_bench.run(args.features_random, 1, log, plots=True)
-        (FIG / "features.json").write_text(json.dumps(comparison, indent=1))
+        last = FIG / "features.json"
+        if last.exists():  # the hand-written reading of the table survives a re-run
+            comparison.setdefault("notes", json.loads(last.read_text()).get("notes", ""))
+        last.write_text(json.dumps(comparison, indent=1))
     log("loop benchmark:")
     rows = [loop_bench.run_rate(float(r), args.loop_seconds, log) for r in (30, 60, 100)]
     loop = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}
