@@ -35,3 +35,11 @@ def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
         return f(*args, settings=settings, **kwargs)
 
     return wrapper
+
+
+def requester_name(tool: str) -> str:
+    """Who asks, for the servers' logs (``ParamsRequest.requester``): 'TOOL@HOST:PID', at most 64."""
+    import os
+    import socket
+
+    return f"{tool}@{socket.gethostname()}:{os.getpid()}"[:64]

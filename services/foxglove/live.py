@@ -59,6 +59,7 @@ from schemas import (
 )
 from schemas.codec import DecodeError
 from services.common.bus import CallError, Node
+from services.common.cli_options import requester_name
 from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
 from services.foxglove.convert import ACCEPTED_SUFFIX, IMAGE_SUFFIX, Converter, wire_models
 
@@ -414,7 +415,7 @@ class FoxgloveBridge:
         try:
             current = self._params_cache or self._params(ParamsRequest()).params
             new = {p.name: _like(p.get_value(), current.get(p.name)) for p in parameters}
-            resp = self._params(ParamsRequest(set=new))
+            resp = self._params(ParamsRequest(set=new, requester=requester_name("ibvs foxglove")))
         except (CallError, ValidationError) as exc:
             reason = exc.reason if isinstance(exc, CallError) else _bad_request(exc)
             self._status(f"parameters not set: {reason}")

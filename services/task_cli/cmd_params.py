@@ -10,7 +10,7 @@ import yaml
 
 from schemas import ParamsRequest, ParamsResponse
 from services.common.bus import BusSettings, CallError
-from services.common.cli_options import bus_options
+from services.common.cli_options import bus_options, requester_name
 from services.task_cli.errors import EXIT_REJECTED, EXIT_USAGE, CliError, NoServer
 from services.task_cli.introspect import to_json
 from services.task_cli.session import cli_node
@@ -88,7 +88,7 @@ def command(action: str, items: tuple[str, ...], as_json: bool, timeout: float,
     if action == "set":
         changes = parse_assignments(items)
         try:
-            req = ParamsRequest(set=changes)  # type: ignore[arg-type]
+            req = ParamsRequest(set=changes, requester=requester_name("ibvs params"))  # type: ignore[arg-type]
         except ValueError as exc:
             raise CliError(f"not a parameter value: {exc}", EXIT_USAGE) from None
         before = _request(settings, ParamsRequest(), timeout).params

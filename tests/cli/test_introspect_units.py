@@ -102,3 +102,13 @@ def test_snapshot_id_label_is_outside_the_tag_and_inside_the_image(cx, cy):
     white_label = (b > 240) & (g > 240) & (r > 240)
     assert white_label[y0:y1, x0:x1].sum() > 30  # the id's white strokes on the black box
     assert white_label.sum() == white_label[y0:y1, x0:x1].sum()  # nothing white elsewhere
+
+
+def test_params_set_names_its_requester_within_the_wire_bound():
+    from schemas import ParamsRequest
+    from services.common.cli_options import requester_name
+
+    who = requester_name("ibvs params" + "x" * 100)
+    assert who.startswith("ibvs params") and len(who) <= 64
+    assert ParamsRequest(set={"v_max": 0.2}, requester=requester_name("ibvs params")).requester.startswith(
+        "ibvs params@")
