@@ -64,15 +64,25 @@ def _median(x: np.ndarray) -> float:
 def looks_like_a_tag(gray: np.ndarray, quad: np.ndarray, cells: int, max_border_errors: int = 8) -> bool:
     """Cheap pre-check on unrefined corners (before the edge fit): a dark border ring inside a
     bright margin ring, loosely (corners may be 2 px off)."""
+    return _bordered_cells(gray, quad, cells, max_border_errors) is not None
+
+
+def _bordered_cells(gray: np.ndarray, quad: np.ndarray, cells: int, max_border_errors: int
+                    ) -> tuple[np.ndarray, float] | None:
+    """(cell means, black/white threshold) when ``quad`` shows a dark border ring inside a bright
+    margin with at most ``max_border_errors`` bright border cells, else None."""
     got = _read_cells(gray, quad, cells)
     if got is None:
-        return False
+        return None
     cell, margin = got
     ring = _ring(cells)
     border = _median(cell[ring])
     if margin - border < MIN_CONTRAST:
-        return False
-    return int(np.count_nonzero(cell[ring] > 0.5 * (margin + border))) <= max_border_errors
+        return None
+    thr = 0.5 * (margin + border)
+    if int(np.count_nonzero(cell[ring] > thr)) > max_border_errors:
+        return None
+    return cell, thr
 
 
 def _read_cells(gray: np.ndarray, quad: np.ndarray, cells: int) -> tuple[np.ndarray, float] | None:
@@ -99,18 +109,10 @@ def decode_quad(gray: np.ndarray, quad: np.ndarray, dictionary: cv2.aruco.Dictio
     """(id, rotation) of the tag whose black square is ``quad`` ((4, 2), cyclic, in the order of the
     candidate: corner 0 = the square's (0, 0)), or None. ``rotation`` is OpenCV's: the candidate
     corners rolled by it are the marker's corners in ``detectMarkers`` order."""
-    cells = dictionary.markerSize + 2
-    got = _read_cells(gray, quad, cells)
+    got = _bordered_cells(gray, quad, dictionary.markerSize + 2, MAX_BORDER_ERRORS)
     if got is None:
         return None
-    cell, margin = got
-    ring = _ring(cells)
-    border = _median(cell[ring])
-    if margin - border < MIN_CONTRAST:
-        return None
-    thr = 0.5 * (margin + border)
-    if int(np.count_nonzero(cell[ring] > thr)) > MAX_BORDER_ERRORS:
-        return None
+    cell, thr = got
     bits = (cell[1:-1, 1:-1] > thr).astype(np.uint8)
     ok, idx, rot = dictionary.identify(bits, MAX_CORRECTION_RATE)
     return (int(idx), int(rot)) if ok else None
