@@ -397,6 +397,7 @@ class _GoalFollower:
         self.stale_timeout = 0.0
         self.attached = False  # the goal stream is alive
         self.detached_until: float | None = None  # outage deadline (monotonic) while detached
+        self.topic_result: Result | None = None  # servo/result seen while the stream was alive
         self.server_gone_at: float | None = None  # the server's token went away (link up?)
         self.link_down = False
         self.outage = False  # our link dropped after acceptance: ride it out
@@ -489,7 +490,10 @@ class _GoalFollower:
         elif tag == "res":
             res: Result = item  # type: ignore[assignment]
             if self.goal_id is not None and res.goal_id == self.goal_id:
-                yield GoalEvent("result", result=res)
+                if self.attached:  # the stream's own result follows its last feedback: wait for it
+                    self.topic_result = res
+                else:
+                    yield GoalEvent("result", result=res)
         yield from self._check_server_gone()
         yield from self._check_detached()
 
@@ -530,6 +534,8 @@ class _GoalFollower:
         self.attached = False
         if self.goal_id is None:
             yield GoalEvent("lost", text="server lost: the goal stream ended without a reply")
+        elif self.topic_result is not None:  # the stream lost its last reply; servo/result had it
+            yield GoalEvent("result", result=self.topic_result)
         else:
             # the server ended it without a result (killed: its token goes too, see
             # _check_server_gone), or the bus dropped it (our link goes down): follow by id
