@@ -12,6 +12,7 @@ import click
 
 from services.common.bus import BusError, BusSettings, Node
 from services.common.cli_options import bus_options
+from services.common.logs import exit_without_finalizing
 
 EXIT_FAILED = 1
 EXIT_NO_ROUTER = 7
@@ -68,3 +69,6 @@ def command(host: str, port: int, backlog: int, layout_file: Path | None, settin
             bridge.close()
     finally:
         node.close()
+    # The SDK's runtime threads outlive stop(); a log record from one of them during interpreter
+    # finalization aborts the process (SIGABRT after "Shutdown complete"), so skip finalization.
+    exit_without_finalizing(0)
