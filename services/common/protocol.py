@@ -533,7 +533,15 @@ class _GoalFollower:
     def _on_stream_end(self) -> Iterator[GoalEvent]:
         self.attached = False
         if self.goal_id is None:
-            yield GoalEvent("lost", text="server lost: the goal stream ended without a reply")
+            if self.server_gone_at is None and self.client.wait_for_server(0.5):
+                # The server's token is still there but the goal got no answer at all: what a
+                # router's access list does to a session that may not send goals.
+                yield GoalEvent("lost", text=(
+                    f"no answer to the goal although {self.client.keys.alive(self.client.server)} is "
+                    "alive: the router may deny this session goals (access list: an observer's "
+                    "credentials?), or the reply was lost"))
+            else:
+                yield GoalEvent("lost", text="server lost: the goal stream ended without a reply")
         elif self.topic_result is not None:  # the stream lost its last reply; servo/result had it
             yield GoalEvent("result", result=self.topic_result)
         else:

@@ -331,6 +331,19 @@ def test_cli_says_the_router_refused_it(split: Split) -> None:
     assert ok.returncode == 0, ok.stderr
 
 
+
+def test_cli_says_an_observer_goal_was_denied(split: Split, witness: Witness) -> None:
+    """An observer's `ibvs task send` is dropped by the access list: the CLI says that, not
+    "server lost", exits 7, and the robot does not move."""
+    p0 = witness.position()
+    r = subprocess.run([sys.executable, "-m", "services.task_cli.cli", "task", "send", "--tag", "0",
+                        "--depth", "1.5", "--endpoint", split.ground.endpoint,
+                        "--zenoh-config", str(split.gr.client_file("observer"))],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 7, (r.returncode, r.stderr)
+    assert "access list" in r.stderr and "server lost" not in r.stderr, r.stderr
+    assert far(witness.position(), p0) < 0.01, "the robot moved"
+
 @pytest.mark.parametrize("args, needle", [
     (["up", "--role", "onboard"], "--secrets"),
     (["up", "--role", "ground", "--secrets", "{tmp}", "--join", "tcp/127.0.0.1:1"], "--join"),
