@@ -50,13 +50,13 @@ def command(host: str, port: int, backlog: int, layout_file: Path | None, settin
     try:
         node = Node("foxglove", settings, wait_s=3.0).__enter__()
     except BusError as exc:
-        click.echo(f"error: {exc}", err=True)
+        click.echo(f"ibvs: error: {exc}", err=True)
         sys.exit(EXIT_NO_ROUTER)
     try:
         try:
             bridge = FoxgloveBridge(node, host, port, backlog=backlog).start()
         except Exception as exc:  # the SDK raises RuntimeError for a port in use
-            click.echo(f"error: cannot serve on {host}:{port}: {exc}", err=True)
+            click.echo(f"ibvs: error: cannot serve on {host}:{port}: {exc}", err=True)
             sys.exit(EXIT_FAILED)
         node.ready()
         # Tests and scripts wait for this line.

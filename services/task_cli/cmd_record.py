@@ -31,7 +31,7 @@ class _ImagesParam(click.ParamType):
 
 
 def _fail(msg: str, code: int) -> None:
-    click.echo(f"error: {msg}", err=True)
+    click.echo(f"ibvs: error: {msg}", err=True)
     sys.exit(code)
 
 

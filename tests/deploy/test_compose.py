@@ -931,10 +931,13 @@ def print_figures(fig: dict[str, Any]) -> None:
               "detector_back_healthy_s", "crash_restart_healthy_s", "router_restart_healthy_s", "down_s"):
         if k in fig:
             lines.append(f"  {k}: {fig[k]}")
+    def _fmt(v: object) -> str:
+        return f"{v:.2f}" if isinstance(v, float) else str(v)
+
     for f in fig["flights"]:
         err = f"{f['final_error_m'] * 1000:.1f} mm" if isinstance(f["final_error_m"], float) else "-"
         lines.append(f"  flight from {f['from']}: {f['status']} (rc {f['rc']}), final error {err}, "
-                     f"{f['duration_sim_s']} s sim, {f['wall_s']} s wall")
+                     f"{_fmt(f['duration_sim_s'])} s sim, {_fmt(f['wall_s'])} s wall")
     sys.stderr.write("\n" + "\n".join(lines) + "\n")
 
 

@@ -99,7 +99,7 @@ def test_record_full_disk_stops_with_one_line(node: Node, spawn, small_disk) -> 
     assert time.monotonic() - t0 < 30  # not the --duration
     log = spawn.log_of(proc)
     assert "Traceback" not in log and "internal error" not in log, log
-    err = [ln for ln in log.splitlines() if ln.startswith("error: ")]
+    err = [ln for ln in log.splitlines() if ln.startswith("ibvs: error: ")]
     assert len(err) == 1 and reason in err[0], log
     assert "messages in" in log  # the summary
     rec = read_recording(out)
