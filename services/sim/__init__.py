@@ -26,7 +26,9 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
     - ``check_command(Twist) -> str | None``, ``check_pose(x, y, z, yaw) -> str | None``.
 
 ``services.sim.camera``
-    ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035)``;
+    ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035,
+    supersample=1)`` (``supersample`` S: each pixel the mean of S x S rendered points, a sensor's
+    area integration; 1 is GL's point sampling);
     ``SimCamera.from_model(model, cfg)``: intrinsics and mount read back from the compiled model.
 ``services.sim.world``
     ``load_world(path=None) -> World`` (None = the packaged ``default_world.yaml``: tag 0 at the

@@ -30,8 +30,16 @@ class CameraConfig:
     rate_hz: float = 30.0
     mount_z: float = -0.035  # optical centre below the body centre, m (body frame)
     znear: float = 0.01  # m; the near clip plane
+    # Pixel-area integration: render S x S points per pixel and average them (box filter), as a
+    # real sensor's pixel integrates the light over its area. 1 = point-sampled (GL's default):
+    # an edge's rendered profile is then aliased and axis-aligned tag edges lock to the pixel
+    # grid (corner error up to +-0.06 px at yaw 0, depending on the sub-pixel position); 2 cuts
+    # that to <= 0.017 px at about 4x the render time (see docs/validation.md, depth sweep).
+    supersample: int = 1
 
     def __post_init__(self) -> None:
+        if not (1 <= self.supersample <= 4):
+            raise ValueError(f"supersample {self.supersample}: must be 1..4")
         if not (8 <= self.width <= 8192 and 8 <= self.height <= 8192):
             raise ValueError(f"camera size {self.width}x{self.height}: each side must be in 8..8192")
         if not (1.0 <= self.fov_deg <= 170.0):

@@ -54,6 +54,9 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--height", type=int, default=480, show_default=True, help="Image height, px.")
 @click.option("--fov", "fov_deg", type=float, default=100.0, show_default=True,
               help="Horizontal field of view, deg.")
+@click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
+              help="Render SxS points per pixel and average them (a sensor pixel's area "
+                   "integration: unbiased corners on axis-aligned tags; ~S^2 render time).")
 @click.option("--start", default="0,0,1,0", show_default=True, metavar="X,Y,Z,YAW_DEG",
               help="Initial body pose (m, world; yaw deg).")
 @click.option("--noise", type=float, default=0.0, show_default=True,
@@ -71,8 +74,8 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
 @bus_options
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
-        start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...], lockstep_timeout: float,
-        stats_period: float, seed: int, settings: BusSettings) -> None:
+        supersample: int, start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...],
+        lockstep_timeout: float, stats_period: float, seed: int, settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
     from services.sim.camera import CameraConfig
@@ -90,7 +93,8 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         raise click.BadParameter("--lockstep-timeout must be > 0")
     try:
         world = load_world(world_file)
-        camera = CameraConfig(width=width, height=height, fov_deg=fov_deg, rate_hz=camera_rate)
+        camera = CameraConfig(width=width, height=height, fov_deg=fov_deg, rate_hz=camera_rate,
+                              supersample=supersample)
         dist = Disturbances(wind=Wind(velocity=(wv[0], wv[1], wv[2] if len(wv) > 2 else 0.0),
                                       gust_sigma=gust),
                             camera_noise_sigma=noise, hide=tuple(parse_hide(h) for h in hide))

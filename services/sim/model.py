@@ -89,12 +89,14 @@ def build_mjcf(world: World, camera: CameraConfig, quad: QuadParams, timestep: f
                       f'gear="0 0 1 0 0 {_f(s * quad.drag_torque_coef)}" '
                       f'ctrlrange="0 {_f(quad.rotor_max_thrust)}"/>')
     ix, iy, iz = quad.inertia
+    off_w = max(camera.width * camera.supersample, 640)  # the GL buffer: supersampled size
+    off_h = max(camera.height * camera.supersample, 480)
     return f"""<mujoco model="aerial_ibvs">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{_f(timestep)}"/>
   <statistic extent="2" center="0 0 1"/>
   <visual>
-    <global offwidth="{max(camera.width, 640)}" offheight="{max(camera.height, 480)}"/>
+    <global offwidth="{off_w}" offheight="{off_h}"/>
     <quality shadowsize="0" offsamples="0"/>
     <map znear="{_f(camera.znear / 2)}" zfar="50"/>
     <headlight ambient="{_f(amb)} {_f(amb)} {_f(amb)}" diffuse="0 0 0" specular="0 0 0" active="1"/>

@@ -6,6 +6,12 @@ is read as RGBA (the GL driver's native layout, a plain copy; ``mjr_readPixels``
 RGB, which Mesa's llvmpipe converts pixel by pixel), then converted with OpenCV's RGB-to-gray
 weights and flipped to row 0 = top. Measured at 640x480 on llvmpipe: readback + conversion
 0.19 ms instead of 0.46 ms (mjr_readPixels + flipud + cvtColor).
+
+``supersample`` S > 1 renders S*W x S*H and averages each S x S block (``cv2.INTER_AREA`` at an
+integer factor is the exact block mean): the pixel integrates over its area like a sensor's. The
+optical centre stays put: output pixel i covers fine pixels S*i .. S*i + S - 1, whose mean centre
+is S*i + (S - 1) / 2, the fine-grid point of output coordinate i under the pixel-centre
+convention (fine = S * (i + 0.5) - 0.5).
 """
 
 from __future__ import annotations
@@ -19,7 +25,13 @@ class GrayRenderer:
     """``update(data, camera_id, option)``, then edit :attr:`scene` if needed, then ``render()``.
     The GL context is bound to the creating thread."""
 
-    def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000) -> None:
+    def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000, *,
+                 supersample: int = 1) -> None:
+        if supersample < 1:
+            raise ValueError(f"supersample {supersample}: must be >= 1")
+        self.out_size = (width, height)
+        self.supersample = supersample
+        width, height = width * supersample, height * supersample  # what GL renders
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
             raise ValueError(f"image {width}x{height} exceeds the model's offscreen buffer "
                              f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}")
@@ -60,6 +72,8 @@ class GrayRenderer:
         gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 1)
         gl.glReadPixels(0, 0, self.width, self.height, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, self._rgba)
         cv2.cvtColor(self._rgba, cv2.COLOR_RGBA2GRAY, dst=self._gray)
+        if self.supersample > 1:  # the block means, then the flip (both exact, in either order)
+            return cv2.flip(cv2.resize(self._gray, self.out_size, interpolation=cv2.INTER_AREA), 0)
         return cv2.flip(self._gray, 0)  # GL's row 0 is the bottom
 
     def close(self) -> None:

@@ -165,7 +165,8 @@ class Simulator:
         self._scene_opt.geomgroup[ROBOT_GEOM_GROUP] = 0  # the camera does not see the airframe
         self._scene_opt.sitegroup[:] = 0  # nor the sites (markers; ~0.1 ms per frame to draw)
         if render:
-            self._renderer = GrayRenderer(self.model, self.camera.height, self.camera.width)
+            self._renderer = GrayRenderer(self.model, self.camera.height, self.camera.width,
+                                         supersample=self.camera.supersample)
         self._wind_on = self.disturbances.wind.enabled
         # episode state
         self.episode = -1

@@ -49,10 +49,13 @@ from services.task_cli.stack import Stack, StackConfig, StackError
                    "namespace ibvs/<robot>N and tag (id N).")
 @click.option("--zenoh-config", "zenoh_config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Client config of the services (credentials), e.g. with --join.")
+@click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
+              help="The sim camera integrates each pixel over SxS points (`ibvs sim --supersample`): "
+                   "2 removes the pixel locking of axis-aligned tags for ~2.4x the render time.")
 def command(mode: str, world: Path | None, params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
             secrets: Path | None, link: str | None, join: str | None, robots: int,
-            zenoh_config: Path | None) -> None:
+            zenoh_config: Path | None, supersample: int) -> None:
     """Start router + sim + detector + controller; Ctrl-C or SIGTERM stops them all."""
     setup_logging(log_level, "up")
     if role is not None and secrets is None:
@@ -73,7 +76,8 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
     stack = Stack(StackConfig(endpoint=join or endpoint, robot=robot, mode=mode, world=world, params=params,
                               profile=profile, start=start, log_dir=log_dir, log_level=log_level,
                               role=role, secrets=secrets, link=link, start_router=join is None,
-                              robots=robots, zenoh_config=zenoh_config))
+                              robots=robots, zenoh_config=zenoh_config,
+                              sim_args=("--supersample", str(supersample)) if supersample > 1 else ()))
     code = 0
     try:
         stack.start()

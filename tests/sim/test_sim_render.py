@@ -35,3 +35,45 @@ def test_gray_renderer_matches_mujoco_renderer(pose) -> None:
         assert got.min() < 60 and got.max() > 180  # a tag in view, not a blank buffer
     finally:
         sim.close()
+
+
+def _radial_bias_px(found: np.ndarray, truth: np.ndarray) -> float:
+    """Mean corner error along the outward diagonals, px (> 0: the tag looks larger)."""
+    ctr = truth.mean(axis=0)
+    out = (truth - ctr) / np.linalg.norm(truth - ctr, axis=1)[:, None]
+    return float(((found - truth) * out).sum(axis=1).mean())
+
+
+def test_supersampled_camera_integrates_pixels_and_unlocks_axis_aligned_edges() -> None:
+    """--supersample 2: the same picture geometry (size, intrinsics) from 2x2 points per pixel.
+    A point-sampled edge of an axis-aligned tag locks to the pixel grid (the corner error swings
+    with the sub-pixel position); pixel-area integration takes that away."""
+    from services.detector.detect import Detector, corners_array
+    from services.sim.camera import CameraConfig
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z
+
+    with pytest.raises(ValueError, match="supersample"):
+        CameraConfig(supersample=5)
+    det = Detector()
+    worst: dict[int, float] = {}
+    infos = {}
+    for s in (1, 2):
+        with Simulator(camera=CameraConfig(supersample=s)) as sim:
+            infos[s] = sim.cam.camera_info()
+            corners_w = np.array(sim.world.tag(0).corners_world())
+            errs = []
+            for k in range(8):  # quarter-pixel steps of the tag in the picture, yaw 0
+                dx = k * 0.25 / sim.cam.fx * 1.5 + 0.0003 * k
+                sim.reset(dx, 0.6 * dx, TAG_TOP_Z + 1.5 - sim.camera.mount_z, 0.0)
+                img = sim.render()
+                assert img.shape == (480, 640) and img.dtype == np.uint8
+                p, r = sim.body_pose()
+                truth = sim.cam.project(corners_w, r, p)
+                d0 = [d for d in det.detect(img) if d.id == 0]
+                assert d0, f"supersample {s}: tag 0 not found at step {k}"
+                errs.append(_radial_bias_px(corners_array(d0[0]), truth))
+            worst[s] = max(abs(e) for e in errs)
+    assert infos[1] == infos[2]  # what the controller is told does not change
+    assert worst[2] <= 0.025, worst
+    assert worst[2] < 0.5 * worst[1], worst  # measured: 0.059 px point-sampled, 0.017 px at 2
