@@ -3,6 +3,7 @@
     python bench/flight.py                 # large + small + 50 random, both profiles, table
     python bench/flight.py --random 10 --json
     python bench/flight.py --only large --extras   # + noise/gusts, + v_max 1.0 with/without compensation
+    python bench/flight.py --depth-sweep --compare-supersample 2   # accuracy at 0.5-2.5 m, camera models
 
 Every figure is in simulation seconds (lockstep), measured on ground truth (the sim's `state`):
 settling = from goal acceptance until the camera stays within 1 cm and 0.5 deg of the goal.
@@ -252,15 +253,18 @@ def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3) -
 
 
 def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tuple[str, ...] = (),
-                depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0, log=print) -> dict:
+                depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0, supersample: int = 1,
+                log=print) -> dict:
     """Lockstep flights to each goal depth from ``starts`` starts; per depth the final ground-truth
     position error (mm), its component along the optical axis (the depth error: > 0 = too far)
     and the issue's target. ``tolerance_m`` > 0: the goals' tolerance_translation (the profile
     scales it by depth^success/depth_exponent: the default profile's 1 mm is 6.25 mm at 2.5 m, more
-    than the issue's 5.5 mm bound there)."""
+    than the issue's 5.5 mm bound there). ``supersample`` > 1: the sim's camera integrates each
+    pixel over its area (``ibvs sim --supersample``) instead of point-sampling it."""
     rows = []
     overrides = {"tolerance_translation": tolerance_m} if tolerance_m > 0 else {}
-    cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING")
+    cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING",
+                      sim_args=("--supersample", str(supersample)) if supersample > 1 else ())
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         for sc, _ in sweep_scenarios(depths, starts):
             rep = fly(node, sc, goal=sc.goal(timeout_s=60.0, **overrides))
@@ -284,7 +288,8 @@ def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tup
         r["error_mm_max"] = max(errs) if errs else None
         r["ok"] = bool(errs) and all(f["status"] == "SUCCEEDED" for f in r["flights"]) \
             and max(errs) <= r["target_mm"]
-    return {"profile": profile, "detector_args": list(detector_args), "starts": starts, "goal": overrides,
+    return {"profile": profile, "detector_args": list(detector_args), "supersample": supersample,
+            "starts": starts, "goal": overrides,
             "depths": by_depth, "all_ok": all(r["ok"] for r in by_depth.values())}
 
 
@@ -298,19 +303,28 @@ def sweep_main(argv: list[str] | None = None) -> None:
     ap.add_argument("--tolerance", type=float, default=0.0,
                     help="goal tolerance_translation, m (default 0: the profile's)")
     ap.add_argument("--depths", default=",".join(str(d) for d in SWEEP_DEPTHS))
+    ap.add_argument("--supersample", type=int, default=1,
+                    help="the sim camera's points per pixel side (ibvs sim --supersample; default 1)")
+    ap.add_argument("--compare-supersample", type=int, default=0, metavar="S",
+                    help="also fly the sweep with --supersample S, side by side in one run")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     depths = tuple(float(d) for d in args.depths.split(","))
     kw = dict(starts=args.starts, depths=depths, tolerance_m=args.tolerance, log=log)
-    out = {"opencv": depth_sweep(args.profile, **kw)}
+    out = {"opencv": depth_sweep(args.profile, supersample=args.supersample, **kw)}
+    if args.compare_supersample > 0:
+        out[f"opencv+supersample{args.compare_supersample}"] = depth_sweep(
+            args.profile, supersample=args.compare_supersample, **kw)
     if args.with_apriltag:
         out["pupil"] = depth_sweep(args.profile, detector_args=("--backend", "pupil"), **kw)
     if args.json:
         print(json.dumps(out))
         return
-    for name, res in out.items():
-        print(f"\ndepth sweep ({name} detector, profile {res['profile']}, {res['starts']} starts per depth):")
+    for res in out.values():
+        det = " ".join(res["detector_args"]) or "opencv"
+        print(f"\ndepth sweep ({det} detector, profile {res['profile']}, sim supersample "
+              f"{res['supersample']}, {res['starts']} starts per depth):")
         for d, r in res["depths"].items():
             errs = " ".join(_f(f["error_mm"]) for f in r["flights"])
             dz = " ".join(_f(f["depth_error_mm"]) for f in r["flights"])

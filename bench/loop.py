@@ -65,8 +65,9 @@ def goals_forever(node, stop: threading.Event) -> list[str]:
     return results
 
 
-def run_rate(rate: float, seconds: float, log) -> dict:
-    cfg = StackConfig(mode="realtime", sim_args=("--camera-rate", str(rate)), log_level="WARNING")
+def run_rate(rate: float, seconds: float, log, supersample: int = 1) -> dict:
+    cfg = StackConfig(mode="realtime", log_level="WARNING",
+                      sim_args=("--camera-rate", str(rate), "--supersample", str(supersample)))
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         r = node.call(node.keys.sim_reset, ResetRequest(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18)),
                       ResetResponse, timeout=10)
@@ -91,6 +92,7 @@ def run_rate(rate: float, seconds: float, log) -> dict:
     misses = dc("misses")  # not answered within one frame period
     row = {
         "rate_hz": rate,
+        "supersample": supersample,
         "wall_s": wall,
         "frames_published": int(published),
         "frames_published_per_s": published / wall,
@@ -103,7 +105,8 @@ def run_rate(rate: float, seconds: float, log) -> dict:
         "latency_samples": int(s1.counters.get("latency_samples", 0)),
         "goal_results": results,
     }
-    log(f"  {rate:5.0f} Hz: published {row['frames_published']} ({row['frames_published_per_s']:.1f}/s), "
+    ss = f" (supersample {supersample})" if supersample > 1 else ""
+    log(f"  {rate:5.0f} Hz{ss}: published {row['frames_published']} ({row['frames_published_per_s']:.1f}/s), "
         f"answered {row['frames_answered']} ({row['frames_answered_late']} late), "
         f"dropped {row['frames_dropped_sim']} + skipped "
         f"{row['frames_skipped_detector']}, latency median {row['latency_ms_median']:.1f} ms p99 "
@@ -115,7 +118,7 @@ def target_met_60hz(rows: list[dict]) -> bool | None:
     """60 Hz sustained: every frame answered (the last may be in flight), none dropped or skipped,
     p99 latency <= 20 ms. None when 60 Hz was not run."""
     for row in rows:
-        if row["rate_hz"] == 60:
+        if row["rate_hz"] == 60 and row.get("supersample", 1) == 1:
             return (row["frames_answered"] >= row["frames_published"] - 1 and row["frames_dropped_sim"] == 0
                     and row["frames_skipped_detector"] == 0 and (row["latency_ms_p99"] or 1e9) <= 20.0)
     return None
@@ -125,11 +128,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rates", default="30,60,100")
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--supersample", default="1",
+                    help="sim camera supersampling per rate, e.g. 1,2: each rate with each, side by side")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     log(f"realtime loop, 640x480, {args.seconds:g} s per rate (wall clock):")
-    rows = [run_rate(float(r), args.seconds, log) for r in args.rates.split(",")]
+    rows = [run_rate(float(r), args.seconds, log, int(ss)) for r in args.rates.split(",")
+            for ss in args.supersample.split(",")]
     out = {"rows": rows, "target": "60 Hz sustained, no drops, p99 <= 20 ms"}
     met = target_met_60hz(rows)
     if met is not None:

@@ -24,6 +24,16 @@ pinhole projection, 5 depths 0.5-2.5 m x 7 yaws 0-90 deg, bench/detector.py ``re
    crossing the error is second order in the offset.
 Result: every (depth, yaw) cell within +-0.015 px, table mean -0.0003 px (was -0.026 px; max
 cell 0.134 px).
+
+What is left is the renderer's, not this fit's: GL samples the filtered texture at each pixel's
+centre (a real sensor integrates over the pixel), so the profile across an edge is a point-sampled
+ramp whose width (the mip level's texel) is rarely a whole number of pixels. Its samples carry
+aliasing no estimator can undo: on an axis-aligned side every profile sees the same sub-pixel
+phase, and the corner error swings with the tag's sub-pixel position, up to +-0.06 px at yaw 0
+(+-0.017 px at yaw 1 deg, where the phase varies along the side). Blurring the samples does not
+help (it keeps their sum). The sim's ``--supersample 2`` (pixel-area integration) brings yaw 0 to
+<= 0.017 px and the depth sweep's flights within 0.2 % + 0.5 mm (``bench/flight.py --depth-sweep
+--compare-supersample 2``).
 """
 
 from __future__ import annotations
