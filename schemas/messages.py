@@ -404,6 +404,20 @@ class ParamsRequest(Msg):
                                             description="parameter name -> new value")
     requester: Name = Field(default="", description=(
         "who asks (e.g. 'ibvs params set@host:pid'): logged by the server with every change"))
+    describe: bool = Field(default=False, description=(
+        "a read that also returns every parameter's descriptor (type, description, range)"))
+
+
+class ParamDescriptor(Msg):
+    """What a parameter is and which values the server accepts (ROS' ParameterDescriptor)."""
+
+    type: Literal["float", "int", "bool", "str", "sizes"] = Field(description="the value's kind")
+    description: Text = Field(default="", description="meaning, with the unit")
+    min: Finite | None = Field(default=None, description="lowest accepted value (number kinds)")
+    min_open: bool = Field(default=False, description="min itself is not accepted")
+    max: Finite | None = Field(default=None, description=(
+        "highest accepted value: the robot's limit (robot/info) where it is lower"))
+    choices: list[Name] = Field(default_factory=list, max_length=64, description="accepted strings")
 
 
 class ParamsResponse(Msg):
@@ -411,6 +425,8 @@ class ParamsResponse(Msg):
     params: dict[ParamKey, ParamValue] = Field(default_factory=dict, max_length=256,
                                                description="all parameters now")
     message: Text = Field(default="", description="rejection reason when ok is false")
+    descriptors: dict[ParamKey, ParamDescriptor] = Field(default_factory=dict, max_length=256, description=(
+        "name -> descriptor, for a read with describe (empty otherwise)"))
 
 
 # -- simulator services ---------------------------------------------------------------------------
@@ -512,7 +528,7 @@ def quat_norm(q: Quaternion) -> float:
 ALL_MESSAGES: tuple[type[Msg], ...] = (
     Header, Vector3, Quaternion, Pose, Point2, Image, CameraInfo, Imu, State, TagDetection,
     TagDetections, Twist, Features, Goal, GoalAccepted, GoalRejected, Feedback, Result, GoalReply,
-    CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamsResponse,
+    CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamDescriptor, ParamsResponse,
     ResetRequest, ResumeRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
     DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest, RobotInfoRequest, RobotInfo,
 )

@@ -23,6 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from schemas import ParamDescriptor, clip
+
 if TYPE_CHECKING:
     from .law import Gains
 
@@ -313,6 +315,19 @@ class Params:
 
     def as_wire(self) -> dict[str, Any]:
         return dict(self.values)
+
+    def descriptors(self) -> dict[str, ParamDescriptor]:
+        """Every parameter's :class:`ParamDescriptor` for the wire: its spec, with the robot's
+        ceiling as the max where that is lower."""
+        out = {}
+        for k, sp in SPECS.items():
+            hi = sp.hi
+            top = self.ceilings.get(k)
+            if top is not None and (hi is None or top < hi):
+                hi = top
+            out[k] = ParamDescriptor(type=sp.kind, description=clip(sp.help), min=sp.lo, max=hi,  # type: ignore[arg-type]
+                                     min_open=sp.lo_open, choices=list(sp.allowed()))
+        return out
 
     def gains(self) -> Gains:
         from .law import Gains

@@ -159,7 +159,8 @@ class ControllerService:
         with self._lock:
             base = self._pending_params or self.params
         if not req.set:
-            return ParamsResponse(ok=True, params=base.as_wire(), message="current parameters")
+            return ParamsResponse(ok=True, params=base.as_wire(), message="current parameters",
+                                  descriptors=base.descriptors() if req.describe else {})
         new = Params(base.values, ceilings=base.ceilings)
         who = req.requester or "an unnamed client"
         try:

@@ -8,7 +8,7 @@ import difflib
 import click
 import yaml
 
-from schemas import ParamsRequest, ParamsResponse
+from schemas import ParamDescriptor, ParamsRequest, ParamsResponse
 from services.common.bus import BusSettings, CallError
 from services.common.cli_options import bus_options, requester_name
 from services.task_cli.errors import EXIT_REJECTED, EXIT_USAGE, CliError, NoServer
@@ -16,11 +16,16 @@ from services.task_cli.introspect import to_json
 from services.task_cli.session import cli_node
 
 
-def descriptions() -> dict[str, str]:
-    """Each parameter's description with its unit (the installed controller's spec table)."""
-    from services.controller.params import SPECS
-
-    return {k: s.help for k, s in SPECS.items()}
+def _range(d: ParamDescriptor) -> str:
+    """``[0, 100]``, ``(0, 1]``, ``>= 0``, ``one of a|b``; empty when unbounded."""
+    if d.choices:
+        return "one of " + "|".join(d.choices)
+    lo = None if d.min is None else f"{'(' if d.min_open else '['}{d.min:g}"
+    if lo is not None and d.max is not None:
+        return f"{lo}, {d.max:g}]"
+    if lo is not None:
+        return f"{'>' if d.min_open else '>='} {d.min:g}"
+    return "" if d.max is None else f"<= {d.max:g}"
 
 
 def parse_assignments(items: tuple[str, ...]) -> dict[str, object]:
@@ -102,7 +107,8 @@ def command(action: str, items: tuple[str, ...], as_json: bool, timeout: float,
             click.echo(f"{k}: {_fmt(before.get(k))} -> {_fmt(resp.params.get(k))}")
         click.echo(resp.message)
         return
-    resp = _request(settings, ParamsRequest(), timeout)
+    # the descriptors come from the controller itself (its version, its robot's limits)
+    resp = _request(settings, ParamsRequest(describe=True), timeout)
     params = resp.params
     if action == "get":
         unknown = [n for n in items if n not in params]
@@ -113,10 +119,12 @@ def command(action: str, items: tuple[str, ...], as_json: bool, timeout: float,
             raise CliError(f"unknown parameter {text}; `ibvs params` lists them", EXIT_USAGE)
         params = {n: params[n] for n in items}
     if as_json:
-        click.echo(to_json(ParamsResponse(ok=resp.ok, params=params, message=resp.message)))
+        click.echo(to_json(ParamsResponse(ok=resp.ok, params=params, message=resp.message,
+                                          descriptors={n: d for n, d in resp.descriptors.items()
+                                                       if n in params})))
         return
-    desc = descriptions()
     width = max((len(k) for k in params), default=4)
     for k, v in params.items():
-        d = desc.get(k, "")
-        click.echo(f"{k:<{width}}  {_fmt(v):<10}" + (f"  # {d}" if d else ""))
+        d = resp.descriptors.get(k)
+        note = "" if d is None else "  # " + "; ".join(x for x in (d.description, _range(d)) if x)
+        click.echo(f"{k:<{width}}  {_fmt(v):<10}{note}")

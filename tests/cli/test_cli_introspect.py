@@ -140,8 +140,20 @@ def test_params_list_get_set_and_invalid_set(stack, schemas):
     kp = next(ln for ln in out.splitlines() if ln.startswith("k/p "))
     assert "#" in kp  # with its description
     assert any(ln.startswith("v_max ") and "m/s" in ln for ln in out.splitlines())
+    assert "[0, 100]" in kp  # its range, from the controller's descriptor
     full = valid(schemas, "ParamsResponse", json.loads(ok(ibvs(stack, "params", "list", "--json"))))
     before = full["params"]
+    # descriptors come over the wire from the running controller, capped by its robot's limits
+    desc = full["descriptors"]
+    assert set(desc) == set(before)
+    assert desc["k/p"]["type"] == "float" and "PID" in desc["k/p"]["description"]
+    assert desc["law"]["choices"] and before["law"] in desc["law"]["choices"]
+    from schemas import RobotInfo, RobotInfoRequest
+    from services.task_cli.session import cli_node
+
+    with cli_node(stack.settings, "test") as node:
+        info = node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10)
+    assert desc["v_max"]["max"] == info.max_speed and desc["w_max"]["max"] == info.max_yaw_rate
 
     got = json.loads(ok(ibvs(stack, "params", "get", "k/p", "v_max", "--json")))
     valid(schemas, "ParamsResponse", got)
