@@ -38,5 +38,10 @@ def command(params_file: str | None, profile: str, settings: BusSettings) -> Non
             raise click.ClickException(
                 f"a controller is already running for robot {settings.robot!r} (its liveliness token "
                 f"{node.keys.alive('controller')} is up): not starting a second one")
-        ControllerService(node, params).run()
+        service = ControllerService(node, params)
+        service.run()
+        if service.outranked_by is not None:
+            raise click.ClickException(
+                f"another controller for robot {settings.robot!r} started first (commander "
+                f"{service.outranked_by}) and commands the robot: this one stopped")
     log.info("controller stopped")

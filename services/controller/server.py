@@ -14,9 +14,10 @@ Clocks: control, PID dt and the goal/acquire/lost timeouts run on the frames' SI
 (stamped with the last frame's stamp and seq); no ``tags`` for ``stale_timeout`` while a goal
 runs -> ABORTED, naming the input that went stale and the service that feeds it.
 
-One commander: the controller declares ``commander/<session id>`` and stamps its ``cmd_vel`` with
-that id; the sim obeys it alone. A second controller refuses to start while ``alive/controller``
-is up (:func:`another_controller`). Speed parameters are capped by the robot's description
+One commander: the controller declares ``commander/<start time>-<session id>`` and stamps its
+``cmd_vel`` with that id; the sim obeys the smallest live id alone. A second controller refuses to
+start while ``alive/controller`` is up (:func:`another_controller`); one that raced past that check
+steps down when it sees a smaller commander id than its own (:attr:`outranked_by`). Speed parameters are capped by the robot's description
 (``robot/info``, :class:`RobotInfo`), and a parameter change during a goal is logged with who asked.
 """
 
@@ -91,6 +92,7 @@ class ControllerService:
         self.robot: RobotInfo | None = None
         self.last_imu_wall: float | None = None
         self.commander: Commander | None = None  # declared by run(), once this is THE controller
+        self.outranked_by: str | None = None  # an earlier controller's commander id: step down
         self.handle: GoalHandle | None = None
         self.last_header: Header | None = None
         self.last_tags_wall = time.monotonic()
@@ -122,6 +124,15 @@ class ControllerService:
         return 1.0 / p["feedback_rate"] if p["feedback_rate"] > 0 else 0.0
 
     # -- callbacks and workers (never touch the servo: hand over under the lock) ----------------
+    def _on_commander_token(self, key: str, alive: bool) -> None:
+        cid = key.rsplit("/", 1)[-1]
+        me = self.commander
+        if alive and me is not None and cid < me.id and self.outranked_by is None:
+            self.outranked_by = cid
+            log.error("another controller for this robot started first (commander %s; this one is %s): "
+                      "the robot obeys it, so this controller stops", cid, me.id)
+            self.tags_sub.wake()
+
     def _on_camera_info(self, info: CameraInfo) -> None:
         with self._lock:
             self._pending_camera = info
@@ -371,8 +382,11 @@ class ControllerService:
         assert self.node.session is not None
         self.commander = Commander(self.node.session, self.node.keys)
         log.info("commander id %s (the robot obeys this controller's cmd_vel only)", self.commander.id)
+        # two controllers started at the same instant both pass the start check: the later one
+        # (larger id) sees the other's token and steps down, as the robot obeys the smaller id
+        self.node.liveliness_subscriber(self.node.keys.commander(), self._on_commander_token)
         self.node.ready()
-        while not self.node.stopped:
+        while not self.node.stopped and self.outranked_by is None:
             try:
                 self._iterate()
             except Exception:  # never die: log, count, go on (the next frame is answered)
@@ -381,5 +395,7 @@ class ControllerService:
                 self.node.wait(0.01)
         h = self.handle
         if h is not None:
-            h.finish(self._result(h, "ABORTED", "controller shutting down", self.last_out,
+            why = ("controller shutting down" if self.outranked_by is None else
+                   f"another controller commands the robot (commander {self.outranked_by}, started first)")
+            h.finish(self._result(h, "ABORTED", why, self.last_out,
                                   self.last_header.stamp if self.last_header else 0.0))

@@ -139,6 +139,18 @@ def test_commander_lock_obeys_the_oldest_live_token_only():
     assert lock.current is None and not lock.allows(twist("b"))
 
 
+def test_commander_lock_obeys_the_earliest_started_whatever_order_tokens_arrive_in():
+    from services.common.bus import commander_id
+
+    early, late = commander_id(1_000, "ffff"), commander_id(2_000, "0000")
+    assert early < late
+    for order in ((early, late), (late, early)):
+        lock = CommanderLock()
+        for cid in order:
+            lock.on_token(f"ibvs/uav/commander/{cid}", True)
+        assert lock.current == early and lock.allows(twist(early)) and not lock.allows(twist(late))
+
+
 def test_wall_timeouts_no_clock_can_wait_are_refused():
     g = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)), timeout_s=1e10)
     assert check_wall_timeout(None, g) == MAX_WALL_TIMEOUT_S  # capped, never an OverflowError

@@ -163,6 +163,44 @@ def test_a_second_controller_refuses_to_start(stack):
     assert rep.status == "SUCCEEDED", rep
 
 
+def test_controllers_started_together_leave_one_and_a_later_one_steps_down():
+    """Two controllers started at the same instant may both pass the start check: exactly one is
+    left (the one that started first, which the robot obeys) and it flies; a controller that sees
+    an earlier commander's token steps down at once, exit 1, with the reason."""
+    from services.common.bus import Commander
+
+    with Stack(StackConfig(mode="lockstep", services=("sim", "detector"))) as st:
+        env = {**os.environ, "IBVS_ENDPOINT": st.endpoint, "IBVS_ROBOT": st.config.robot}
+        procs = [subprocess.Popen(ibvs_cmd("controller"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                  text=True, env=env, cwd=REPO) for _ in range(2)]
+        try:
+            deadline = time.monotonic() + 60
+            while all(p.poll() is None for p in procs) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            gone = [p for p in procs if p.poll() is not None]
+            assert len(gone) == 1, "both controllers still run (or both died)"
+            survivor = next(p for p in procs if p.poll() is None)
+            err = gone[0].stderr.read()  # type: ignore[union-attr]
+            assert gone[0].returncode == 1, err[-1000:]
+            assert "already running" in err or "started first" in err, err[-1000:]
+            with cli_node(st.settings, "t-race") as node:
+                rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
+                assert rep.status == "SUCCEEDED", rep
+                assert survivor.poll() is None
+                # a commander that started before it (smallest id) appears: it steps down
+                earlier = Commander(node.session, node.keys, started_ns=1)
+                try:
+                    assert survivor.wait(10) == 1
+                finally:
+                    earlier.undeclare()
+            err = survivor.stderr.read()  # type: ignore[union-attr]
+            assert "started first" in err and earlier.id in err, err[-1000:]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(10)
+
 def test_params_are_capped_by_the_robot_and_changes_during_a_goal_are_logged(stack):
     with cli_node(stack.settings, "t-params") as node:
         key = node.keys.servo_params
