@@ -49,8 +49,19 @@ def _plot(title: str, paths: list[tuple[str, str]], y_label: str) -> fl.PlotPane
         y_axis_label=y_label))
 
 
-def build_layout(ns: str) -> fl.Layout:
-    """The layout for the channels under ``ns`` (``ibvs/<robot>``)."""
+def _feature_error_series(fb: str, features: str) -> tuple[list[tuple[str, str]], str]:
+    """Plot (a)'s series: e of each feature of the set (names and units from its registration)."""
+    from services.controller.featureset import feature_set
+
+    fs = feature_set(features)
+    series = [(f"{fb}.error.{n}", f"e_{n}" + (f" ({u})" if u not in ("m", "1") else ""))
+              for n, u in zip(fs.names, fs.units, strict=True)]
+    return series, ", ".join(dict.fromkeys("normalized" if u == "1" else u for u in fs.units))
+
+
+def build_layout(ns: str, features: str = "moments") -> fl.Layout:
+    """The layout for the channels under ``ns`` (``ibvs/<robot>``); plot (a) shows the errors of
+    the feature set ``features`` (the goals' ``Goal.features``)."""
     t = lambda suffix: f"{ns}/{suffix}"  # noqa: E731
     fb, cmd, st = t("servo/feedback"), t("cmd_vel"), t("state")
     image = fl.ImagePanel(title="camera (detections green, goal orange)", config=fl.ImageConfig(
@@ -63,8 +74,7 @@ def build_layout(ns: str) -> fl.Layout:
                 t(CALIBRATION): fl.BaseRendererCameraTopicSettings(visible=True, distance=0.5),
                 t(IMAGE_SUFFIX): fl.BaseRendererImageTopicSettings(visible=True)}))
     plots = [
-        _plot("(a) feature errors e = s - s*", [(f"{fb}.error.{f}", f"e_{f}") for f in ("xn", "yn", "an")]
-              + [(f"{fb}.error.theta", "e_theta (rad)")], "m, rad"),
+        _plot(f"(a) feature errors e = s - s* ({features})", *_feature_error_series(fb, features)),
         _plot("(b) error norm", [(f"{fb}.error_norm", "|e| (m)")], "m"),
         _plot("(c) commanded velocity (body FLU)", [(f"{cmd}.linear.{a}", f"v_{a}") for a in "xyz"]
               + [(f"{cmd}.angular.z", "w_z (rad/s)")], "m/s, rad/s"),
@@ -102,9 +112,9 @@ def build_layout(ns: str) -> fl.Layout:
         user_scripts={"attitude": rpy})
 
 
-def layout_json(ns: str) -> str:
+def layout_json(ns: str, features: str = "moments") -> str:
     """The layout as a file (indented, stable: docs/foxglove-layout.json is compared to it)."""
-    return json.dumps(json.loads(build_layout(ns).to_json()), indent=2) + "\n"
+    return json.dumps(json.loads(build_layout(ns, features).to_json()), indent=2) + "\n"
 
 
 if __name__ == "__main__":

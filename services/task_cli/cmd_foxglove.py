@@ -28,8 +28,11 @@ EXIT_NO_ROUTER = 7
 @click.option("--write-layout", "layout_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the Foxglove layout for this robot (camera, 3D, Figure 6.1 plots, parameters, "
                    "services) to this file and exit.")
+@click.option("--features", default="moments", show_default=True,
+              help="With --write-layout: the feature set whose errors plot (a) shows ('moments', 'points').")
 @bus_options
-def command(host: str, port: int, backlog: int, layout_file: Path | None, settings: BusSettings) -> None:
+def command(host: str, port: int, backlog: int, layout_file: Path | None, features: str,
+            settings: BusSettings) -> None:
     """Serve ibvs/<robot> to Foxglove: open ws://HOST:PORT in Foxglove (or Lichtblick).
 
     \b
@@ -40,9 +43,13 @@ def command(host: str, port: int, backlog: int, layout_file: Path | None, settin
     client watches a channel made from it.
     """
     if layout_file is not None:
+        from services.controller.featureset import feature_set_names
         from services.foxglove.layout import layout_json
 
-        layout_file.write_text(layout_json(settings.keys.ns))
+        if features not in feature_set_names():
+            raise click.BadParameter(f"{features!r}: one of {', '.join(feature_set_names())}",
+                                     param_hint="--features")
+        layout_file.write_text(layout_json(settings.keys.ns, features))
         click.echo(f"{layout_file}: Foxglove layout for {settings.keys.ns} (Foxglove: Layouts, Import)")
         return
     from services.foxglove.live import FoxgloveBridge

@@ -177,6 +177,31 @@ def test_layout_file_is_the_generated_one_and_names_real_topics() -> None:
     assert services == {True}
 
 
+@pytest.mark.parametrize("features", ["moments", "points"])
+def test_layout_plot_a_follows_the_goal_feature_set(features: str) -> None:
+    """Plot (a) plots Feedback.error.<name> for each feature of the set, the keys the controller
+    puts in its feedback (its feature set's names)."""
+    from services.controller.featureset import feature_set
+
+    doc = json.loads(build_layout(NS, features).to_json())
+    found: list[str] = []
+
+    def walk(o):  # type: ignore[no-untyped-def]
+        if isinstance(o, dict):
+            v = o.get("value")
+            if isinstance(v, str) and ".error." in v:
+                found.append(v.rsplit(".", 1)[1])
+            for x in o.values():
+                walk(x)
+        elif isinstance(o, list):
+            for x in o:
+                walk(x)
+
+    walk(doc)
+    assert found == list(feature_set(features).names)
+    with pytest.raises(KeyError, match="unknown feature set"):
+        build_layout(NS, "nope")
+
 def test_json_schemas_are_self_contained_and_validate_their_messages() -> None:
     """No $ref/$defs (a reader that does not resolve references sees every field)."""
     import jsonschema
