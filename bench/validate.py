@@ -6,7 +6,9 @@
 Writes docs/validation.md and docs/validation/*.png (the thesis' Figure 6.1/6.2 panels of both
 thesis cases for both profiles, made by `ibvs plot` from recordings of the flights), and the
 feature-set x law comparison of `bench/features.py` (docs/validation/features.json,
-features-*.png; `--features-random 0` leaves the last one as it is).
+features-*.png; `--features-random 0` leaves the last one as it is) and the accuracy-at-range
+sweep of `bench/flight.py --depth-sweep` with both camera models (docs/validation/depth_sweep.json;
+`--sweep-starts 0` leaves the last one, `--sweep-only` re-flies only it).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import features as features_bench  # noqa: E402
+import flight as flight_bench  # noqa: E402
 import loop as loop_bench  # noqa: E402
 
 from services.common.protocol import GoalEvent  # noqa: E402
@@ -82,6 +85,38 @@ def plotted_flights(log) -> list[tuple[str, str, dict, str]]:
 
 def f(v, nd=2, unit=""):
     return "n/a" if v is None else f"{v:.{nd}f}{unit}"
+
+
+SWEEP_SUPERSAMPLES = (1, 2)  # the sim camera: point-sampled (the default), pixel-area integrated
+
+
+def run_sweep(starts: int, log) -> dict:
+    """bench/flight.py's depth sweep with each camera model, side by side in one run."""
+    return {"starts": starts, "runs": [flight_bench.depth_sweep(starts=starts, supersample=s, log=log)
+                                       for s in SWEEP_SUPERSAMPLES]}
+
+
+def sweep_section(sweep: dict) -> str:
+    L = ["## Accuracy at range (depth sweep)\n",
+         f"Goals straight above tag 0 at 0.5-2.5 m, {sweep['starts']} starts per depth (above, below and "
+         "beside the goal, turned up to 120 deg), `default` profile and tolerances, lockstep; the final "
+         "ground-truth position error against the target 0.2 % of the depth + 0.5 mm "
+         "(`python bench/flight.py --depth-sweep --compare-supersample 2`).\n",
+         "| sim camera | " + " | ".join(f"{d} m" for d in sweep["runs"][0]["depths"]) + " | all within |",
+         "|---|" + "---|" * (len(sweep["runs"][0]["depths"]) + 1)]
+    for run in sweep["runs"]:
+        cam = ("point-sampled (default)" if run["supersample"] == 1 else
+               f"`--supersample {run['supersample']}` (pixel area)")
+        cells = [f"{f(r['error_mm_max'])} / {r['target_mm']:.1f} {'ok' if r['ok'] else 'MISSED'}"
+                 for r in run["depths"].values()]
+        L.append(f"| {cam} | " + " | ".join(cells) + f" | {'yes' if run['all_ok'] else 'no'} |")
+    L.append("\nCells: worst flight (mm) / target (mm). A point-sampled camera (GL samples the filtered "
+             "texture at each pixel's centre) locks an axis-aligned tag edge to the pixel grid: the corner "
+             "error swings with the tag's sub-pixel position, up to 0.06 px at yaw 0, which is what the "
+             "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
+             "sensor does, brings that to <= 0.017 px (`services/detector/edges.py`); it costs about "
+             "2.4x the render time (3.7 against 9 ms a frame here), so the default stays point-sampled.\n")
+    return "\n".join(L) + "\n"
 
 
 def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) -> Path:
@@ -167,6 +202,9 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
     comparison = FIG / "features.json"
     if comparison.exists():  # bench/features.py: feature sets x laws
         w(features_bench.section(json.loads(comparison.read_text())))
+    sweep = FIG / "depth_sweep.json"
+    if sweep.exists():  # bench/flight.py --depth-sweep, both camera models
+        w(sweep_section(json.loads(sweep.read_text())))
     w("## Raw figures\n")
     w("```json")
     w(json.dumps({"flights": {k: v for k, v in flights.items() if k != "scenarios"}, "loop": loop}, indent=1))
@@ -182,6 +220,10 @@ def main() -> None:
     ap.add_argument("--loop-seconds", type=float, default=20.0)
     ap.add_argument("--features-random", type=int, default=10,
                     help="random scenarios of the feature-set x law comparison (0: keep the last one)")
+    ap.add_argument("--sweep-starts", type=int, default=3,
+                    help="starts per depth of the accuracy-at-range sweep (0: keep the last one)")
+    ap.add_argument("--sweep-only", action="store_true",
+                    help="re-fly only the depth sweep and rewrite docs/validation.md")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite docs/validation.md from docs/validation/figures.json, flying nothing")
     ap.add_argument("--loop-only", action="store_true",
@@ -194,6 +236,13 @@ def main() -> None:
     if args.report_only:
         data = json.loads(figures.read_text())
         args.random, args.loop_seconds = data["args"]["random"], data["args"]["loop_seconds"]
+        out = write_report(data["flights"], data["loop"], [tuple(p) for p in data["plots"]], args, data["wall_s"])
+        print(f"wrote {out.relative_to(ROOT)}")
+        return
+    if args.sweep_only:
+        data = json.loads(figures.read_text())
+        args.random, args.loop_seconds = data["args"]["random"], data["args"]["loop_seconds"]
+        (FIG / "depth_sweep.json").write_text(json.dumps(run_sweep(max(1, args.sweep_starts), print), indent=1))
         out = write_report(data["flights"], data["loop"], [tuple(p) for p in data["plots"]], args, data["wall_s"])
         print(f"wrote {out.relative_to(ROOT)}")
         return
@@ -221,6 +270,9 @@ def main() -> None:
         if last.exists():  # the hand-written reading of the table survives a re-run
             comparison.setdefault("notes", json.loads(last.read_text()).get("notes", ""))
         last.write_text(json.dumps(comparison, indent=1))
+    if args.sweep_starts > 0:
+        log("accuracy at range (depth sweep, both camera models):")
+        (FIG / "depth_sweep.json").write_text(json.dumps(run_sweep(args.sweep_starts, log), indent=1))
     log("loop benchmark:")
     rows = [loop_bench.run_rate(float(r), args.loop_seconds, log) for r in (30, 60, 100)]
     loop = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}
