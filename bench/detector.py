@@ -216,6 +216,44 @@ def render_frames(noise_sigma: float = 0.0, seed: int = 0) -> list[tuple[float, 
     return out
 
 
+PHASE_YAWS = (0.0, 1.0)  # deg: axis-aligned edges (one sub-pixel phase per side), slightly turned
+PHASE_STEPS = 8  # quarter-pixel steps of the tag in the picture
+
+
+def bench_phase(det: Detector, supersamples: tuple[int, ...] = (1, 2)) -> dict:
+    """Worst |radial corner bias| over the tag's sub-pixel position, per depth and camera model
+    (``CameraConfig.supersample``: 1 = GL's point sampling, 2 = 2x2 points averaged per pixel).
+    The bias table averages 4 offsets per cell; this shows the single-frame swing behind it."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.sim.camera import CameraConfig
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z
+
+    out: dict = {"depths_m": list(BIAS_DEPTHS), "yaws_deg": list(PHASE_YAWS), "steps": PHASE_STEPS,
+                 "worst_px": {}}
+    for ss in supersamples:
+        table = []
+        with Simulator(camera=CameraConfig(supersample=ss)) as sim:
+            corners_w = np.array(sim.world.tag(0).corners_world())
+            for z in BIAS_DEPTHS:
+                row = []
+                for yaw in PHASE_YAWS:
+                    worst = 0.0
+                    for k in range(PHASE_STEPS):
+                        dx = k * 0.25 / sim.cam.fx * z + 0.0003 * k
+                        sim.reset(dx, 0.6 * dx, TAG_TOP_Z + z - sim.camera.mount_z, np.radians(yaw))
+                        img = sim.render()
+                        p, R = sim.body_pose()
+                        d0 = [d for d in det.detect(img) if d.id == 0]
+                        if d0:
+                            b = radial_bias(corners_array(d0[0]), sim.cam.project(corners_w, R, p))
+                            worst = max(worst, abs(b))
+                    row.append(round(worst, 4))
+                table.append(row)
+        out["worst_px"][str(ss)] = table
+    return out
+
+
 def radial_bias(found: np.ndarray, truth: np.ndarray) -> float:
     """Mean of the corner errors along the outward diagonals, px (> 0: the tag looks larger)."""
     ctr = truth.mean(axis=0)
@@ -459,6 +497,7 @@ def main(argv: list[str] | None = None) -> int:
             report["rendered_bias"] = bench_rendered(side, frames)
             report["noise"] = bench_noise(side, noisy[::4], args.repeat)
             report["tracking"] = bench_tracking(frames, args.repeat)
+            report["phase"] = bench_phase(dets["opencv"]) if "opencv" in dets else None
     if not args.no_service and "opencv" in results:
         report["service_real"] = service_real_recall()
     if "targets" in report:
@@ -542,6 +581,15 @@ def print_table(rep: dict) -> None:
             print("    depth " + " ".join(f"{y:>7}" for y in rb["yaws_deg"]))
             for z, row in zip(rb["depths_m"], r["table_px"], strict=True):
                 print(f"    {z:5.1f} " + " ".join("      -" if v is None else f"{v:+7.3f}" for v in row))
+    ph = rep.get("phase")
+    if ph:
+        print(f"\nworst |corner bias| over {ph['steps']} sub-pixel positions (px), opencv, "
+              f"by sim camera (supersample 1 = point-sampled, 2 = pixel area):")
+        heads = [f"S{s} yaw {y:g}" for s in ph["worst_px"] for y in ph["yaws_deg"]]
+        print("    depth " + " ".join(f"{h:>9}" for h in heads))
+        for i, z in enumerate(ph["depths_m"]):
+            cells = [t[i][j] for t in ph["worst_px"].values() for j in range(len(ph["yaws_deg"]))]
+            print(f"    {z:5.1f} " + " ".join(f"{v:>9.3f}" for v in cells))
     nz = rep.get("noise")
     if nz:
         print("noise sigma 0.1 renders: " + ", ".join(
