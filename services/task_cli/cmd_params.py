@@ -9,9 +9,9 @@ import click
 import yaml
 
 from schemas import ParamDescriptor, ParamsRequest, ParamsResponse
-from services.common.bus import BusSettings, CallError
+from services.common.bus import BusSettings
 from services.common.cli_options import bus_options, requester_name
-from services.task_cli.errors import EXIT_REJECTED, EXIT_USAGE, CliError, NoServer
+from services.task_cli.errors import EXIT_REJECTED, EXIT_USAGE, CliError, controller_call
 from services.task_cli.introspect import to_json
 from services.task_cli.session import cli_node
 
@@ -57,15 +57,9 @@ def _fmt(v: object) -> str:
 
 
 def _request(settings: BusSettings, req: ParamsRequest, timeout: float) -> ParamsResponse:
-    with cli_node(settings) as node:
-        try:
-            return node.call(node.keys.servo_params, req, ParamsResponse, timeout=timeout)
-        except CallError as exc:
-            if exc.no_server:
-                raise NoServer(f"no reply on {node.keys.servo_params}: "
-                               "is `ibvs controller` running?") from None
-            # the controller's reason; nothing was changed (a set is validated whole)
-            raise CliError(f"{node.keys.servo_params}: {exc.reason}", EXIT_REJECTED) from None
+    # an error reply is the controller's reason; nothing was changed (a set is validated whole)
+    with cli_node(settings) as node, controller_call(node.keys.servo_params, EXIT_REJECTED):
+        return node.call(node.keys.servo_params, req, ParamsResponse, timeout=timeout)
 
 
 @click.command("params", epilog="Exit codes: 0 done, 2 usage error, 3 the controller rejected the set "

@@ -39,6 +39,7 @@ from services.task_cli.errors import (
     STATUS_EXIT,
     CliError,
     NoServer,
+    controller_call,
 )
 from services.task_cli.session import cli_node
 
@@ -326,13 +327,8 @@ def cancel(goal_id: str | None, as_json: bool, settings: BusSettings) -> None:
     """Cancel the active goal (it ends CANCELED, the robot stops)."""
     with cli_node(settings) as node:
         assert node.session is not None
-        try:
+        with controller_call(node.keys.servo_cancel):
             resp = ActionClient(node.session, node.keys).cancel(goal_id)
-        except CallError as exc:
-            if exc.no_server:
-                raise NoServer(f"no reply on {node.keys.servo_cancel}: "
-                               "is `ibvs controller` running?") from None
-            raise CliError(f"{node.keys.servo_cancel}: {exc}") from None
     if as_json:
         click.echo(resp.model_dump_json())
     if not resp.ok:
@@ -351,13 +347,8 @@ def status(as_json: bool, goal_id: str | None, settings: BusSettings) -> None:
         raise CliError("--goal-id: expected a goal id (1-64 characters)", EXIT_USAGE)
     with cli_node(settings) as node:
         assert node.session is not None
-        try:
+        with controller_call(node.keys.servo_status):
             st = ActionClient(node.session, node.keys).status(goal_id=goal_id)
-        except CallError as exc:
-            if exc.no_server:
-                raise NoServer(f"no reply on {node.keys.servo_status}: "
-                               "is `ibvs controller` running?") from None
-            raise CliError(f"{node.keys.servo_status}: {exc}") from None
     if as_json:
         click.echo(st.model_dump_json())
         return

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import click
+
+from services.common.bus import CallError
 
 EXIT_SUCCEEDED = 0
 EXIT_USAGE = 2
@@ -50,3 +55,15 @@ class NoServer(CliError):
         if NO_SERVER_HINT not in message:
             message = f"{message} ({NO_SERVER_HINT})"
         super().__init__(message, EXIT_NO_SERVER)
+
+
+@contextmanager
+def controller_call(key: str, exit_code: int = 1) -> Iterator[None]:
+    """A query to the controller's ``key``: no reply -> :class:`NoServer` (exit 7, the hint); an
+    error reply -> :class:`CliError` with the controller's reason and ``exit_code``."""
+    try:
+        yield
+    except CallError as exc:
+        if exc.no_server:
+            raise NoServer(f"no reply on {key}: is `ibvs controller` running?") from None
+        raise CliError(f"{key}: {exc.reason}", exit_code) from None
