@@ -50,7 +50,7 @@ from services.detector.reference import (  # noqa: E402
     read_swarmathon,
     read_visp_detections,
 )
-from services.detector.synthetic import match, random_scene, tag_free_scene  # noqa: E402
+from services.detector.synthetic import match, radial_bias, random_scene, tag_free_scene  # noqa: E402
 
 REALDATA = REPO.parent / "shared" / "realdata"
 TARGET_FPS = 200.0
@@ -252,13 +252,6 @@ def bench_phase(det: Detector, supersamples: tuple[int, ...] = (1, 2)) -> dict:
                 table.append(row)
         out["worst_px"][str(ss)] = table
     return out
-
-
-def radial_bias(found: np.ndarray, truth: np.ndarray) -> float:
-    """Mean of the corner errors along the outward diagonals, px (> 0: the tag looks larger)."""
-    ctr = truth.mean(axis=0)
-    out = (truth - ctr) / np.linalg.norm(truth - ctr, axis=1)[:, None]
-    return float(((found - truth) * out).sum(axis=1).mean())
 
 
 def bench_rendered(dets: dict[str, Detector], frames: list) -> dict:

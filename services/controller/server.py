@@ -17,8 +17,9 @@ runs -> ABORTED, naming the input that went stale and the service that feeds it.
 One commander: the controller declares ``commander/<start time>-<session id>`` and stamps its
 ``cmd_vel`` with that id; the sim obeys the smallest live id alone. A second controller refuses to
 start while ``alive/controller`` is up (:func:`another_controller`); one that raced past that check
-steps down when it sees a smaller commander id than its own (:attr:`outranked_by`). Speed parameters are capped by the robot's description
-(``robot/info``, :class:`RobotInfo`), and a parameter change during a goal is logged with who asked.
+steps down when it sees a smaller commander id than its own (:attr:`outranked_by`). Speed
+parameters are capped by the robot's description (``robot/info``, :class:`RobotInfo`), and a
+parameter change during a goal is logged with who asked.
 """
 
 from __future__ import annotations

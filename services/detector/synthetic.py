@@ -166,6 +166,14 @@ def tag_free_scene(rng: np.random.Generator, kind: str, *, width: int = 640, hei
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+def radial_bias(found: np.ndarray, truth: np.ndarray) -> float:
+    """Mean of the corner errors (4, 2) along the outward diagonals, px (> 0: the tag looks larger
+    than it is: a depth read too near)."""
+    ctr = truth.mean(axis=0)
+    out = (truth - ctr) / np.linalg.norm(truth - ctr, axis=1)[:, None]
+    return float(((found - truth) * out).sum(axis=1).mean())
+
+
 def match(truth: list[TruthTag], found: list, max_dist: float = 10.0) -> tuple[int, list[float], int]:
     """(matched, per-corner errors of the matched tags in px, false detections). A detection
     matches a truth tag with the same id whose centre is within ``max_dist`` px + a third of its size."""

@@ -34,7 +34,7 @@ class CameraConfig:
     # real sensor's pixel integrates the light over its area. 1 = point-sampled (GL's default):
     # an edge's rendered profile is then aliased and axis-aligned tag edges lock to the pixel
     # grid (corner error up to +-0.06 px at yaw 0, depending on the sub-pixel position); 2 cuts
-    # that to <= 0.017 px at about 4x the render time (see docs/validation.md, depth sweep).
+    # that to <= 0.017 px for ~2.4x the render time (9 against 3.7 ms at 640x480; docs/validation.md).
     supersample: int = 1
 
     def __post_init__(self) -> None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from services.detector.detect import Detector, corners_array, tag_yaw
+from services.detector.synthetic import radial_bias
 
 cv2.setNumThreads(1)
 
@@ -49,12 +50,6 @@ def test_sim_frames_corners_match_the_projection(sim, pose) -> None:
         assert abs(dyaw) < math.radians(0.5)
 
 
-def _radial_bias(found: np.ndarray, truth: np.ndarray) -> float:
-    ctr = truth.mean(axis=0)
-    out = (truth - ctr) / np.linalg.norm(truth - ctr, axis=1)[:, None]
-    return float(((found - truth) * out).sum(axis=1).mean())
-
-
 def test_no_corner_bias_on_rendered_frames_at_any_depth(sim) -> None:
     """Issue 16: the tag neither grows nor shrinks in the detector's eyes, 0.5 to 2.5 m, axis-aligned
     (pixel locking) and turned (blur reaching the margin); measured max |cell| 0.014 px (the former
@@ -72,7 +67,7 @@ def test_no_corner_bias_on_rendered_frames_at_any_depth(sim) -> None:
                 p, R = sim.body_pose()
                 (d,) = [d for d in det.detect(img) if d.id == 0]
                 truth = sim.cam.project(np.array(sim.world.tag(0).corners_world()), R, p)
-                b.append(_radial_bias(corners_array(d), truth))
+                b.append(radial_bias(corners_array(d), truth))
             cells.append(float(np.mean(b)))
     assert max(abs(c) for c in cells) < 0.03, cells
     assert abs(float(np.mean(cells))) < 0.02, cells

@@ -37,18 +37,12 @@ def test_gray_renderer_matches_mujoco_renderer(pose) -> None:
         sim.close()
 
 
-def _radial_bias_px(found: np.ndarray, truth: np.ndarray) -> float:
-    """Mean corner error along the outward diagonals, px (> 0: the tag looks larger)."""
-    ctr = truth.mean(axis=0)
-    out = (truth - ctr) / np.linalg.norm(truth - ctr, axis=1)[:, None]
-    return float(((found - truth) * out).sum(axis=1).mean())
-
-
 def test_supersampled_camera_integrates_pixels_and_unlocks_axis_aligned_edges() -> None:
     """--supersample 2: the same picture geometry (size, intrinsics) from 2x2 points per pixel.
     A point-sampled edge of an axis-aligned tag locks to the pixel grid (the corner error swings
     with the sub-pixel position); pixel-area integration takes that away."""
     from services.detector.detect import Detector, corners_array
+    from services.detector.synthetic import radial_bias
     from services.sim.camera import CameraConfig
     from services.sim.simulator import Simulator
     from services.sim.world import TAG_TOP_Z
@@ -72,7 +66,7 @@ def test_supersampled_camera_integrates_pixels_and_unlocks_axis_aligned_edges() 
                 truth = sim.cam.project(corners_w, r, p)
                 d0 = [d for d in det.detect(img) if d.id == 0]
                 assert d0, f"supersample {s}: tag 0 not found at step {k}"
-                errs.append(_radial_bias_px(corners_array(d0[0]), truth))
+                errs.append(radial_bias(corners_array(d0[0]), truth))
             worst[s] = max(abs(e) for e in errs)
     assert infos[1] == infos[2]  # what the controller is told does not change
     assert worst[2] <= 0.025, worst
