@@ -121,8 +121,20 @@ class Image(Msg):
         return self
 
 
+DistortionModel = Literal["plumb_bob", "rational_polynomial", "equidistant"]
+# Coefficients per lens model, named and ordered as ROS' sensor_msgs/CameraInfo and OpenCV take
+# them: plumb_bob = k1, k2, p1, p2[, k3] (cv2.projectPoints), rational_polynomial = k1, k2, p1, p2,
+# k3, k4, k5, k6 (the same with a rational radial term), equidistant = k1, k2, k3, k4 of the
+# fisheye angle theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8) (cv2.fisheye). An empty list
+# means no distortion with any model.
+DISTORTION_COEFFS: dict[str, tuple[int, ...]] = {
+    "plumb_bob": (4, 5), "rational_polynomial": (8,), "equidistant": (4,)}
+
+
 class CameraInfo(Msg):
-    """Pinhole intrinsics (OpenCV pixel-centre convention) and the camera mount on the body."""
+    """Intrinsics (OpenCV pixel-centre convention), the lens distortion and the camera mount on the
+    body. Pixels on the wire (images, tag corners) are RAW: as the distorted lens saw them; the
+    controller undistorts the points it uses."""
 
     header: Header
     width: int = Field(gt=0, description="pixels")
@@ -131,10 +143,22 @@ class CameraInfo(Msg):
     fy: Positive = Field(description="focal length, pixels")
     cx: Finite = Field(description="principal point column, pixels")
     cy: Finite = Field(description="principal point row, pixels")
-    distortion: list[Finite] = Field(default_factory=lambda: [0.0] * 5, max_length=14,
-                                     description="OpenCV plumb-bob k1, k2, p1, p2, k3 (zeros for the sim)")
+    distortion_model: DistortionModel = Field(default="plumb_bob", description=(
+        "lens model as ROS/OpenCV name it: plumb_bob, rational_polynomial or equidistant (fisheye)"))
+    distortion: list[Finite] = Field(default_factory=lambda: [0.0] * 5, max_length=14, description=(
+        "the model's coefficients: plumb_bob k1, k2, p1, p2[, k3]; rational_polynomial k1, k2, p1, "
+        "p2, k3..k6; equidistant k1..k4; empty or zeros = none"))
     mount: Pose = Field(description="pose of the camera optical frame in the body (FLU) frame")
     rate_hz: Positive = Field(default=30.0, description="nominal frame rate, Hz")
+
+    @model_validator(mode="after")
+    def _coefficient_count(self) -> CameraInfo:
+        counts = DISTORTION_COEFFS[self.distortion_model]
+        n = len(self.distortion)
+        if n and n not in counts:
+            raise ValueError(f"distortion model {self.distortion_model} takes "
+                             f"{' or '.join(map(str, counts))} coefficients, got {n}")
+        return self
 
 
 class Imu(Msg):
