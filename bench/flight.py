@@ -4,6 +4,7 @@
     python bench/flight.py --random 10 --json
     python bench/flight.py --only large --extras   # + noise/gusts, + v_max 1.0 with/without compensation
     python bench/flight.py --depth-sweep --compare-supersample 2   # accuracy at 0.5-2.5 m, camera models
+    python bench/flight.py --distortion-compare --random 10   # pinhole | lens | lens ignored
 
 Every figure is in simulation seconds (lockstep), measured on ground truth (the sim's `state`):
 settling = from goal acceptance until the camera stays within 1 cm and 0.5 deg of the goal.
@@ -94,16 +95,18 @@ class Row:
 
 def run_profile(profile: str, scenarios: list[tuple[Scenario, bool]], *, variant: str = "",
                 sim_args: tuple[str, ...] = (), params: dict | None = None, timeout_s: float = 60.0,
-                goal_overrides: dict | None = None, log=print) -> list[Row]:
+                goal_overrides: dict | None = None, controller_args: tuple[str, ...] = (),
+                hold_s: float = 1.0, log=print) -> list[Row]:
     rows = []
-    cfg = StackConfig(mode="lockstep", profile=profile, sim_args=sim_args, log_level="WARNING")
+    cfg = StackConfig(mode="lockstep", profile=profile, sim_args=sim_args, log_level="WARNING",
+                      controller_args=controller_args)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         if params:
             r = node.call(node.keys.servo_params, ParamsRequest(set=params), ParamsResponse)
             if not r.ok:
                 raise SystemExit(f"params rejected: {r.message}")
         for sc, second in scenarios:
-            rep = fly(node, sc, goal=sc.goal(timeout_s=timeout_s, **(goal_overrides or {})))
+            rep = fly(node, sc, goal=sc.goal(timeout_s=timeout_s, **(goal_overrides or {})), hold_s=hold_s)
             rows.append(Row(profile, variant, second, rep))
             log(f"  {profile:<8} {variant:<14} {sc.name:<7} {rep.status:<10} settle "
                 f"{_f(rep.settling_time_s)} s  done {rep.duration_s:6.2f} s  err "
@@ -135,6 +138,97 @@ def summarize(rows: list[Row]) -> dict:
     }
 
 
+# -- issue 21: a distorted lens, side by side with the pinhole camera --------------------------------
+# A wide-angle lens: k1 = -0.3 (barrel), k2 = 0.09 keeps the radial map monotonic over the whole
+# 640x480 / 100 deg image (with k2 = 0 it folds over at r = 1.05, inside the image's r = 1.49).
+DEFAULT_DISTORTION = "plumb_bob:-0.3,0.09,0,0,0"
+AT_REST_S = 2.0  # sim s after the result: the error where the robot comes to rest
+
+
+def error_after(rep: FlightReport, after_s: float) -> float | None:
+    """Ground-truth position error (mm) ``after_s`` sim seconds after the result (None: no result
+    or the ground truth does not reach that far)."""
+    if rep.status != "SUCCEEDED" or not rep.errors:
+        return None
+    t = rep.errors[0].stamp + rep.duration_s + after_s
+    if rep.errors[-1].stamp < t - 0.05:
+        return None
+    return 1000.0 * min(rep.errors, key=lambda e: abs(e.stamp - t)).position_m
+
+
+def distortion_variants(distortion: str) -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
+    """(name, sim args, controller args): the pinhole camera, the lens undistorted by the
+    controller, the lens the controller ignores (takes for a pinhole)."""
+    lens = ("--distortion", distortion)
+    return [("pinhole", (), ()), ("lens", lens, ()), ("lens-ignored", lens, ("--ignore-distortion",))]
+
+
+def distortion_compare(profile: str, scenarios: list[tuple[Scenario, bool]], distortion: str,
+                       log=print) -> dict:
+    out: dict = {"profile": profile, "distortion": distortion, "at_rest_after_s": AT_REST_S, "variants": {}}
+    for name, sim_args, ctl_args in distortion_variants(distortion):
+        log(f"{name}: sim {' '.join(sim_args) or '(pinhole)'} controller {' '.join(ctl_args) or '(default)'}")
+        rows = run_profile(profile, scenarios, variant=name, sim_args=sim_args, controller_args=ctl_args,
+                           hold_s=AT_REST_S + 0.2, log=log)
+        flights = [{"scenario": r.rep.scenario, "status": r.rep.status,
+                    "settling_time_s": r.rep.settling_time_s, "duration_s": r.rep.duration_s,
+                    "error_mm": r.rep.final_position_error_mm,
+                    "yaw_error_deg": r.rep.final_yaw_error_deg,
+                    "at_rest_error_mm": error_after(r.rep, AT_REST_S)} for r in rows]
+        rand = [f for f in flights if f["scenario"].startswith("rand")]
+        ok = [f for f in rand if f["status"] == "SUCCEEDED"]
+
+        def stat(key: str, fn, fs=ok):
+            xs = [f[key] for f in fs if f[key] is not None]
+            return fn(xs) if xs else None
+        out["variants"][name] = {
+            "sim_args": list(sim_args), "controller_args": list(ctl_args),
+            "thesis_cases": {f["scenario"]: f for f in flights if f["scenario"] in THESIS_SCENARIOS},
+            "random": {"n": len(rand), "succeeded": len(ok),
+                       "error_mm_median": stat("error_mm", statistics.median),
+                       "error_mm_max": stat("error_mm", max),
+                       "at_rest_error_mm_median": stat("at_rest_error_mm", statistics.median),
+                       "at_rest_error_mm_max": stat("at_rest_error_mm", max),
+                       "settling_median_s": stat("settling_time_s", statistics.median),
+                       "failures": [f"{f['scenario']}: {f['status']}" for f in rand
+                                    if f["status"] != "SUCCEEDED"]},
+            "flights": flights}
+    return out
+
+
+def _cell(x, nd: int = 2) -> str:
+    return "n/a" if x is None else (x if isinstance(x, str) else f"{x:.{nd}f}")
+
+
+def print_distortion_table(res: dict) -> None:
+    """One column per camera variant, one row per figure."""
+    v = res["variants"]
+    names = list(v)
+    print(f"\ndistortion {res['distortion']}, profile {res['profile']} (sim s, ground truth; at rest = "
+          f"{res['at_rest_after_s']:g} s after the result):")
+    print(f"  {'':<30}" + "".join(f"{n:>16}" for n in names))
+
+    def row(label: str, get, nd: int = 2) -> None:
+        print(f"  {label:<30}" + "".join(f"{_cell(get(v[n]), nd):>16}" for n in names))
+    for c in v[names[0]]["thesis_cases"]:
+        row(f"{c}: status", lambda d, c=c: d["thesis_cases"][c]["status"])
+        row(f"{c}: settling s", lambda d, c=c: d["thesis_cases"][c]["settling_time_s"])
+        row(f"{c}: error at result mm", lambda d, c=c: d["thesis_cases"][c]["error_mm"])
+        row(f"{c}: error at rest mm", lambda d, c=c: d["thesis_cases"][c]["at_rest_error_mm"])
+        row(f"{c}: yaw error deg", lambda d, c=c: d["thesis_cases"][c]["yaw_error_deg"], 3)
+    if v[names[0]]["random"]["n"]:
+        row("random: succeeded", lambda d: f"{d['random']['succeeded']}/{d['random']['n']}")
+        for key, label in (("error_mm_median", "error at result median mm"),
+                           ("error_mm_max", "error at result max mm"),
+                           ("at_rest_error_mm_median", "error at rest median mm"),
+                           ("at_rest_error_mm_max", "error at rest max mm"),
+                           ("settling_median_s", "settling median s")):
+            row(f"random: {label}", lambda d, key=key: d["random"][key])
+        for n in names:
+            for f in v[n]["random"]["failures"]:
+                print(f"      {n}: {f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--random", type=int, default=50, help="number of random scenarios (default 50)")
@@ -152,6 +246,12 @@ def main() -> None:
                          "(default %(default)s: what gusts of sigma 0.2 m/s allow)")
     ap.add_argument("--disturbance", default=" ".join(DISTURBED_SIM_ARGS),
                     help="sim arguments of the disturbed set (default: %(default)s)")
+    ap.add_argument("--distortion-compare", action="store_true",
+                    help="fly the thesis cases (or --only) and the random set with the pinhole camera, "
+                         "the --distortion lens, and that lens ignored by the controller, side by side "
+                         "(first of --profiles)")
+    ap.add_argument("--distortion", default=DEFAULT_DISTORTION,
+                    help="the lens of --distortion-compare (ibvs sim --distortion; default %(default)s)")
     ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
     args = ap.parse_args()
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
@@ -170,6 +270,15 @@ def main() -> None:
         pass
     rand = [] if args.only else random_scenarios(args.random, args.seed, tags)
     profiles = [p for p in args.profiles.split(",") if p]
+    if args.distortion_compare:
+        res = distortion_compare(profiles[0], thesis + rand, args.distortion, log=log)
+        res["wall_s"] = time.monotonic() - t0
+        if args.json:
+            print(json.dumps(res))
+        else:
+            print_distortion_table(res)
+            print(f"  ({res['wall_s']:.0f} s wall)")
+        return
     rows: list[Row] = []
     for prof in profiles:
         log(f"profile {prof}:")

@@ -73,7 +73,8 @@ class Lens:
     def __post_init__(self) -> None:
         counts = DISTORTION_COEFFS.get(self.model)
         if counts is None:
-            raise ValueError(f"unknown distortion model {self.model!r} (known: {', '.join(DISTORTION_COEFFS)})")
+            raise ValueError(f"unknown distortion model {self.model!r} "
+                             f"(known: {', '.join(DISTORTION_COEFFS)})")
         if self.coeffs and len(self.coeffs) not in counts:
             raise ValueError(f"distortion model {self.model} takes {' or '.join(map(str, counts))} "
                              f"coefficients, got {len(self.coeffs)}")
@@ -160,3 +161,22 @@ class Lens:
         projection of the lens (for the sim, the goal's corners shown to clients, tests)."""
         d = self.distort_normalized(xy)
         return np.column_stack([self.fx * d[:, 0] + self.cx, self.fy * d[:, 1] + self.cy])
+
+    def problem(self, width: int, height: int) -> str | None:
+        """Why this lens is no usable camera model over a ``width`` x ``height`` image (None when
+        it is): the model must be invertible there, or undistorted points mean nothing. Checked
+        on the border and the diagonals (a fold shows as a round trip that does not come back)."""
+        if self.is_pinhole:
+            return None
+        t = np.linspace(0.0, 1.0, 33)
+        w, h = width - 1.0, height - 1.0
+        z = np.zeros_like(t)
+        pts = np.concatenate([np.column_stack([t * w, z]), np.column_stack([t * w, z + h]),
+                              np.column_stack([z, t * h]), np.column_stack([z + w, t * h]),
+                              np.column_stack([t * w, t * h]), np.column_stack([t * w, (1 - t) * h])])
+        with np.errstate(all="ignore"):
+            err = float(np.abs(self.distort(self.undistort(pts)) - pts).max())
+        if not np.isfinite(err) or err > 1e-3:
+            return (f"distortion {self.model} {list(self.coeffs)} is not invertible over the "
+                    f"{width}x{height} image (round trip off by {err:.3g} px): not a lens model")
+        return None

@@ -20,8 +20,11 @@ log = logging.getLogger("ibvs.controller")
 @click.option("--profile", default="default", show_default=True,
               help="Built-in parameter profile: default (tuned, thesis caps), thesis (the thesis' "
                    "values) or fast (1 m/s).")
+@click.option("--ignore-distortion", is_flag=True, default=False,
+              help="Take the camera for a pinhole whatever camera/info says about its lens (for "
+                   "side-by-side comparisons: wrong for a real lens).")
 @bus_options
-def command(params_file: str | None, profile: str, settings: BusSettings) -> None:
+def command(params_file: str | None, profile: str, ignore_distortion: bool, settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
 
     Environment overrides: IBVS_CTRL_<KEY> (key upper-cased, '/' -> '_'), e.g. IBVS_CTRL_K_P=1.2.
@@ -38,7 +41,7 @@ def command(params_file: str | None, profile: str, settings: BusSettings) -> Non
             raise click.ClickException(
                 f"a controller is already running for robot {settings.robot!r} (its liveliness token "
                 f"{node.keys.alive('controller')} is up): not starting a second one")
-        service = ControllerService(node, params)
+        service = ControllerService(node, params, ignore_distortion=ignore_distortion)
         service.run()
         if service.outranked_by is not None:
             raise click.ClickException(

@@ -81,9 +81,10 @@ def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list
 
 
 class ControllerService:
-    def __init__(self, node: Node, params: Params) -> None:
+    def __init__(self, node: Node, params: Params, *, ignore_distortion: bool = False) -> None:
         self.node = node
         self.params = params
+        self.ignore_distortion = ignore_distortion  # take the lens for a pinhole (comparisons)
         self.servo = Servo(params)
         self.imu = ImuBuffer()
         self._lock = threading.Lock()
@@ -204,10 +205,13 @@ class ControllerService:
             self._warn.warning("ignoring camera/info (#%d): %s", self.bad_camera_info, why)
             info = None
         if info is not None:
-            cam = ControllerCamera.from_info(info)
+            cam = ControllerCamera.from_info(info, ignore_distortion=self.ignore_distortion)
             if cam != self.servo.camera:
-                log.info("camera: %dx%d fx=%.2f fy=%.2f cx=%.2f cy=%.2f mount t=%s", cam.width, cam.height,
-                         cam.fx, cam.fy, cam.cx, cam.cy, cam.t_body_cam)
+                lens = (f"{cam.distortion_model} {list(cam.distortion)}" if cam.distorted else
+                        "pinhole" + (f" (IGNORING {info.distortion_model} {list(info.distortion)})"
+                                     if self.ignore_distortion and any(info.distortion) else ""))
+                log.info("camera: %dx%d fx=%.2f fy=%.2f cx=%.2f cy=%.2f lens %s mount t=%s", cam.width,
+                         cam.height, cam.fx, cam.fy, cam.cx, cam.cy, lens, cam.t_body_cam)
                 self.servo.set_camera(cam)
         if params is not None:
             if self.robot is not None:  # a set made before the description came: capped too

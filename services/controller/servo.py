@@ -91,9 +91,9 @@ def select_detection(dets: Sequence[TagDetection], tag_id: int, family: str) -> 
 
 def measure(det: TagDetection, camera: ControllerCamera, leveling: LevelingRotation,
             a_star: float, z_star: float) -> tuple[FeatureVector, Moments, list[Point]]:
-    """F2 (+ attitude compensation): normalized, levelled corners -> s."""
-    cx, cy, fx, fy = camera.cx, camera.cy, camera.fx, camera.fy
-    pts = [((c.u - cx) / fx, (c.v - cy) / fy) for c in det.corners]
+    """F2 (+ attitude compensation): raw pixel corners -> undistorted normalized (the camera's lens
+    model, the one place detections enter the features), levelled -> s. ``pts`` feed every set."""
+    pts = camera.normalize_points(det.corners)
     if leveling is not NO_TILT:
         pts = level_points(pts, leveling.R_v_c)
     s, m = current_features(pts, a_star, z_star)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import TAG_FAMILIES, TagDetection
+from services.common.lens import Lens
 from services.detector import backends
 from services.detector.backends.opencv import DEFAULT_THRESH_WINDOWS, OPENCV_THRESH_WINDOWS, opencv_params
 from services.detector.backends.pupil import PUPIL_FAMILIES, _pupil_detector, pupil_available
@@ -87,11 +88,20 @@ class Detector:
         if self.family not in TAG_FAMILIES:
             raise ValueError(f"family {self.family!r}: one of {', '.join(TAG_FAMILIES)}")
         self._backend = backends.create(self.backend, self)
+        self.lens: Lens | None = None
 
     @property
     def edge_fallbacks(self) -> int:
         """Tags whose edge fit failed (opencv backend; SUBPIX used instead)."""
         return int(getattr(self._backend, "edge_fallbacks", 0))
+
+    def set_lens(self, lens: Lens | None) -> None:
+        """The camera's lens (None or a pinhole: none). The opencv backend's edge fit then fits
+        the sides where they are straight, in the undistorted image; corners stay raw pixels.
+        The pupil backend fits in the raw image (its own refinement): it ignores the lens."""
+        self.lens = None if lens is None or lens.is_pinhole else lens
+        if hasattr(self._backend, "lens"):
+            self._backend.lens = self.lens
 
     @property
     def supports_roi(self) -> bool:

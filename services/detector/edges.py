@@ -43,6 +43,8 @@ import functools
 import cv2
 import numpy as np
 
+from services.common.lens import Lens
+
 _EDGE_STEP = 0.25  # px between samples along the normal
 _EDGE_T = (0.12, 0.88)  # part of each side sampled (away from the corners)
 _EDGE_K = (6, 20)  # samples per side: min, max (about one per 2 px of side)
@@ -123,11 +125,14 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
-                      max_move_cells: float = 0.5) -> np.ndarray | None:
+                      max_move_cells: float = 0.5, lens: Lens | None = None) -> np.ndarray | None:
     """Corners of the black square from its four edges (see the module docstring).
 
     ``corners``: (4, 2) cyclic quad, OpenCV pixel centres; ``cells``: black-square width in cells
-    (the profiles stay within 0.9 cell of the side). Returns the refined (4, 2) corners, or None
+    (the profiles stay within 0.9 cell of the side). ``lens`` (a distorted camera): the sides are
+    straight only in the undistorted image, so the edge points are undistorted (to the pinhole
+    pixels of the same intrinsics) before the line fit and the intersections distorted back: the
+    corners stay raw pixels. Returns the refined (4, 2) corners, or None
     when the fit is unusable (the caller falls back), including a fit that moves a corner by more
     than ``max_move_cells`` cells (and 1.5 px): it latched onto something else."""
     c = np.asarray(corners, dtype=np.float64)
@@ -168,6 +173,8 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     if ((W != 0).sum(axis=1) < 3).any():  # fewer than 3 edge points on a side
         return None
     E = P + s0[..., None] * n[:, None, :]
+    if lens is not None:  # fit in the undistorted image, where the sides are straight lines
+        E = lens.pinhole().distort(lens.undistort(E.reshape(-1, 2))).reshape(E.shape)
     mu, nrm = _weighted_lines(E, W)
     # one outlier pass: drop edge points far from their side's line, refit
     res = np.abs(((E - mu[:, None, :]) * nrm[:, None, :]).sum(axis=2))
@@ -187,6 +194,8 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     out = np.empty((4, 2))
     np.divide(b1 * n2[:, 1] - b2 * n1[:, 1], det, out=out[:, 0])
     np.divide(n1[:, 0] * b2 - n2[:, 0] * b1, det, out=out[:, 1])
+    if lens is not None:
+        out = lens.distort(lens.pinhole().undistort(out))
     if np.abs(out - c).max() > max(1.5, max_move_cells * cell):
         return None
     return out

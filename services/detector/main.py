@@ -6,19 +6,25 @@ call without zenoh. Frames are searched through a :class:`~services.detector.tra
 one is being detected replaces the waiting one (never a queue behind a slow detection); the
 frames replaced so far go out as ``skipped_frames``.
 Bad frames are dropped, counted and logged; the service never dies of one.
+
+``camera/info`` (subscribed, and queried once at start for late joining) gives the lens: a
+distorted camera's tag sides are fitted in the undistorted image (:meth:`Detector.set_lens`);
+the corners published stay raw pixels.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from schemas import Image, TagDetections
-from services.common.bus import BusSettings, Node, RateLimitedLog
+from schemas import CameraInfo, Image, TagDetections
+from services.common.bus import BusSettings, CallError, Node, RateLimitedLog
+from services.common.lens import Lens
 from services.detector.detect import Backend, BadImage, Detector
 from services.detector.tracking import TagTracker
 
@@ -62,6 +68,38 @@ class Stats:
     processed: int = 0
     bad: int = 0
     failed: int = 0
+    bad_info: int = 0
+
+
+def lens_of(info: CameraInfo) -> Lens | None:
+    """The lens the edge fit needs (None: a pinhole camera). Raises ValueError for a lens model
+    that is not invertible over the image."""
+    lens = Lens.from_info(info)
+    if lens.is_pinhole:
+        return None
+    why = lens.problem(info.width, info.height)
+    if why is not None:
+        raise ValueError(why)
+    return lens
+
+
+class _LatestInfo:
+    """The newest ``camera/info``, from the subscriber's thread or the start-up query."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._info: CameraInfo | None = None
+        self.seen = threading.Event()
+
+    def put(self, info: CameraInfo) -> None:
+        with self._lock:
+            self._info = info
+        self.seen.set()
+
+    def take(self) -> CameraInfo | None:
+        with self._lock:
+            info, self._info = self._info, None
+        return info
 
 
 def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "opencv", threads: int = 1,
@@ -76,11 +114,39 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
     with Node("detector", settings) as node:
         frames = node.subscriber(node.keys.camera_image, Image, latest_only=True)
         tags = node.publisher(node.keys.tags, TagDetections, reliable=True)
+        infos = _LatestInfo()
+        node.subscriber(node.keys.camera_info, CameraInfo, on_message=infos.put)
+
+        def fetch_info() -> None:  # late joining: the sim published its first info before we came
+            while not node.stopped and not infos.seen.is_set():
+                try:
+                    infos.put(node.call(node.keys.camera_info, None, CameraInfo, timeout=1.0))
+                except CallError:
+                    node.wait(0.5)
+                except Exception:
+                    log.exception("camera/info query failed")
+                    node.wait(1.0)
+
+        threading.Thread(target=fetch_info, name="camera-info", daemon=True).start()
+        lens: Lens | None = None
         log.info("detecting %s tags (%s backend, %d thread(s)) on %s -> %s", family, backend, threads,
                  frames.key, tags.key)
         node.ready()
         last_stats = time.monotonic()
         while not node.stopped:
+            info = infos.take()
+            if info is not None:
+                try:
+                    new = lens_of(info)
+                except ValueError as exc:
+                    stats.bad_info += 1
+                    warn.warning("ignoring camera/info (#%d): %s", stats.bad_info, exc)
+                else:
+                    if new != lens:
+                        lens = new
+                        detector.set_lens(lens)
+                        log.info("lens: %s", "pinhole" if lens is None else
+                                 f"{lens.model} {list(lens.coeffs)} (sides fitted undistorted)")
             msg = frames.recv(timeout=0.2)
             if msg is not None:
                 try:

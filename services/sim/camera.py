@@ -5,6 +5,12 @@ The MJCF camera looks down with image-up = body +x (forward) and image-right = b
 optical frame (x right, y down, z forward) is ``R_body_opt = R_body_mjcam @ diag(1, -1, -1)``.
 Intrinsics (OpenCV pixel-centre convention): ``fx = fy = (H/2) / tan(fovy/2)``,
 ``cx = W/2 - 0.5``, ``cy = H/2 - 0.5``.
+
+A distorted lens (``CameraConfig.distortion``): GL renders a wider pinhole image with the same
+focal length (``render_size``, ``render_fovy_deg``: the undistorted extent of the distorted
+image's border, plus a 2 px margin, so the distorted image has no black borders), and
+:mod:`services.sim.distortion` remaps it to the W x H image the lens makes. ``--fov`` stays the
+pinhole field of view of the lens' focal length, f = (W/2) / tan(fov/2); a barrel lens sees more.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import mujoco
 import numpy as np
 
 from schemas import CameraInfo, Header, Pose, Quaternion, Vector3
+from services.common.lens import Lens
 
 CAMERA_NAME = "downward"
 
@@ -36,8 +43,12 @@ class CameraConfig:
     # grid (corner error up to +-0.06 px at yaw 0, depending on the sub-pixel position); 2 cuts
     # that to <= 0.017 px for ~2.4x the render time (9 against 3.7 ms at 640x480; docs/validation.md).
     supersample: int = 1
+    # The lens (schemas.CameraInfo.distortion_model and its coefficients); () = a pinhole camera.
+    distortion_model: str = "plumb_bob"
+    distortion: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        self.lens()  # a clear error for a wrong model or count, before anything is built
         if not (1 <= self.supersample <= 4):
             raise ValueError(f"supersample {self.supersample}: must be 1..4")
         if not (8 <= self.width <= 8192 and 8 <= self.height <= 8192):
@@ -56,6 +67,52 @@ class CameraConfig:
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
+
+    @property
+    def focal_px(self) -> float:
+        """fx = fy of the lens, pixels (the pinhole focal length of ``fov_deg``)."""
+        return (self.width / 2) / math.tan(math.radians(self.fov_deg) / 2)
+
+    def lens(self) -> Lens:
+        """The published camera model (intrinsics as :class:`SimCamera` derives them)."""
+        coeffs = tuple(float(c) for c in self.distortion) if any(self.distortion) else ()
+        return Lens(self.focal_px, self.focal_px, self.width / 2 - 0.5, self.height / 2 - 0.5,
+                    self.distortion_model, coeffs)
+
+    @property
+    def render_size(self) -> tuple[int, int]:
+        """(width, height) of the pinhole image GL renders (before supersampling): the camera's
+        own without distortion; with it, wide enough to cover the distorted image (even sizes, so
+        the principal point stays at the centre)."""
+        return _render_extent(self)[:2]
+
+    @property
+    def render_fovy_deg(self) -> float:
+        return _render_extent(self)[2]
+
+
+def _render_extent(cfg: CameraConfig) -> tuple[int, int, float]:
+    lens = cfg.lens()
+    if lens.is_pinhole:
+        return cfg.width, cfg.height, cfg.fovy_deg
+    t = np.linspace(-0.5, 1.0, 200)  # border of the image, edges of the outer pixels
+    w, h = cfg.width - 0.5, cfg.height - 0.5
+    border = np.concatenate([np.column_stack([t * w, np.full_like(t, -0.5)]),
+                             np.column_stack([t * w, np.full_like(t, h)]),
+                             np.column_stack([np.full_like(t, -0.5), t * h]),
+                             np.column_stack([np.full_like(t, w), t * h])])
+    why = lens.problem(cfg.width, cfg.height)
+    if why is not None:
+        raise ValueError(why)
+    xy = lens.undistort(border)
+    f = lens.fx
+    half_w = math.ceil(f * float(np.abs(xy[:, 0]).max()) + 2.0)  # +2 px: bilinear taps stay inside
+    half_h = math.ceil(f * float(np.abs(xy[:, 1]).max()) + 2.0)
+    fovy = math.degrees(2 * math.atan(half_h / f))
+    if fovy > 170.0 or 2 * math.degrees(math.atan(half_w / f)) > 170.0:
+        raise ValueError(f"distortion {cfg.distortion_model} {list(cfg.distortion)}: the lens sees more "
+                         f"than 170 deg, which no pinhole render can cover")
+    return 2 * half_w, 2 * half_h, fovy
 
 
 def quat_wxyz_to_mat(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
@@ -88,6 +145,8 @@ class SimCamera:
     t_body_cam: tuple[float, float, float]  # optical centre in the body frame, m
     r_body_opt: tuple[tuple[float, float, float], ...]  # optical axes (columns) in the body frame
     rate_hz: float
+    distortion_model: str = "plumb_bob"
+    distortion: tuple[float, ...] = ()  # () = pinhole
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, cfg: CameraConfig, name: str = CAMERA_NAME) -> SimCamera:
@@ -95,14 +154,18 @@ class SimCamera:
         if cid < 0:
             raise ValueError(f"no camera {name!r} in the model")
         fovy = math.radians(float(model.cam_fovy[cid]))
-        f = (cfg.height / 2) / math.tan(fovy / 2)
+        f = (cfg.render_size[1] / 2) / math.tan(fovy / 2)  # the render's = the lens' focal length
         r_body_mjcam = quat_wxyz_to_mat(model.cam_quat[cid])
         r_body_opt = r_body_mjcam @ OPT_FROM_MJCAM
         return cls(width=cfg.width, height=cfg.height, fx=f, fy=f, cx=cfg.width / 2 - 0.5,
                    cy=cfg.height / 2 - 0.5,
                    t_body_cam=tuple(float(v) for v in model.cam_pos[cid]),  # type: ignore[arg-type]
                    r_body_opt=tuple(tuple(float(v) for v in row) for row in r_body_opt),
-                   rate_hz=cfg.rate_hz)
+                   rate_hz=cfg.rate_hz, distortion_model=cfg.distortion_model, distortion=cfg.lens().coeffs)
+
+    @property
+    def lens(self) -> Lens:
+        return Lens(self.fx, self.fy, self.cx, self.cy, self.distortion_model, self.distortion)
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802 - the usual name
@@ -119,12 +182,16 @@ class SimCamera:
     def camera_info(self, stamp: float = 0.0, seq: int = 0) -> CameraInfo:
         return CameraInfo(header=Header(stamp=stamp, seq=seq, frame_id="camera_optical"),
                           width=self.width, height=self.height, fx=self.fx, fy=self.fy, cx=self.cx,
-                          cy=self.cy, distortion=[0.0] * 5, mount=self.mount(), rate_hz=self.rate_hz)
+                          cy=self.cy, distortion_model=self.distortion_model,  # type: ignore[arg-type]
+                          distortion=list(self.distortion) or [0.0] * 5, mount=self.mount(),
+                          rate_hz=self.rate_hz)
 
     def project(self, p_world: np.ndarray, r_world_body: np.ndarray, p_world_body: np.ndarray) -> np.ndarray:
-        """Pinhole projection of world points (N x 3) to pixels (N x 2) for a body pose."""
+        """Projection of world points (N x 3) to raw pixels (N x 2) for a body pose, through the lens."""
         r_world_opt = r_world_body @ self.R_body_opt
         p_world_cam = p_world_body + r_world_body @ np.array(self.t_body_cam)
         p_opt = (np.asarray(p_world, dtype=float) - p_world_cam) @ r_world_opt  # = R^T (p - t)
         uv = p_opt[:, :2] / p_opt[:, 2:3]
+        if self.distortion:
+            return self.lens.distort(uv)
         return np.column_stack([self.fx * uv[:, 0] + self.cx, self.fy * uv[:, 1] + self.cy])

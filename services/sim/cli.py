@@ -57,6 +57,10 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
               help="Render SxS points per pixel and average them (a sensor pixel's area "
                    "integration: unbiased corners on axis-aligned tags; ~S^2 render time).")
+@click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
+              help="A distorted lens, published in camera/info: plumb_bob:k1,k2,p1,p2[,k3], "
+                   "rational_polynomial:k1,k2,p1,p2,k3,k4,k5,k6 or equidistant:k1,k2,k3,k4 (fisheye), "
+                   "e.g. plumb_bob:-0.3,0.09,0,0,0. GL renders a wider pinhole image, remapped per frame.")
 @click.option("--start", default="0,0,1,0", show_default=True, metavar="X,Y,Z,YAW_DEG",
               help="Initial body pose (m, world; yaw deg).")
 @click.option("--noise", type=float, default=0.0, show_default=True,
@@ -74,10 +78,12 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
 @bus_options
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
-        supersample: int, start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...],
+        supersample: int, distortion: str | None, start: str, noise: float, wind: str, gust: float,
+        hide: tuple[str, ...],
         lockstep_timeout: float, stats_period: float, seed: int, settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
+    from services.common.lens import parse_distortion
     from services.sim.camera import CameraConfig
     from services.sim.disturbances import Disturbances, Wind
     from services.sim.service import LoopConfig, run_service
@@ -93,8 +99,9 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         raise click.BadParameter("--lockstep-timeout must be > 0")
     try:
         world = load_world(world_file)
+        lens_model, coeffs = parse_distortion(distortion) if distortion else ("plumb_bob", ())
         camera = CameraConfig(width=width, height=height, fov_deg=fov_deg, rate_hz=camera_rate,
-                              supersample=supersample)
+                              supersample=supersample, distortion_model=lens_model, distortion=coeffs)
         dist = Disturbances(wind=Wind(velocity=(wv[0], wv[1], wv[2] if len(wv) > 2 else 0.0),
                                       gust_sigma=gust),
                             camera_noise_sigma=noise, hide=tuple(parse_hide(h) for h in hide))

@@ -89,8 +89,9 @@ def build_mjcf(world: World, camera: CameraConfig, quad: QuadParams, timestep: f
                       f'gear="0 0 1 0 0 {_f(s * quad.drag_torque_coef)}" '
                       f'ctrlrange="0 {_f(quad.rotor_max_thrust)}"/>')
     ix, iy, iz = quad.inertia
-    off_w = max(camera.width * camera.supersample, 640)  # the GL buffer: supersampled size
-    off_h = max(camera.height * camera.supersample, 480)
+    render_w, render_h = camera.render_size  # a distorted lens renders a wider pinhole image
+    off_w = max(render_w * camera.supersample, 640)  # the GL buffer: supersampled size
+    off_h = max(render_h * camera.supersample, 480)
     return f"""<mujoco model="aerial_ibvs">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{_f(timestep)}"/>
@@ -118,7 +119,7 @@ def build_mjcf(world: World, camera: CameraConfig, quad: QuadParams, timestep: f
       {chr(10).join('      ' + a for a in rotors).strip()}
       <site name="imu" pos="0 0 0" size="0.01"/>
       <camera name="{CAMERA_NAME}" pos="0 0 {_f(camera.mount_z)}" xyaxes="0 -1 0 1 0 0"
-              fovy="{_f(camera.fovy_deg)}"/>
+              fovy="{_f(camera.render_fovy_deg)}"/>
     </body>
   </worldbody>
   <actuator>

@@ -12,6 +12,9 @@ integer factor is the exact block mean): the pixel integrates over its area like
 optical centre stays put: output pixel i covers fine pixels S*i .. S*i + S - 1, whose mean centre
 is S*i + (S - 1) / 2, the fine-grid point of output coordinate i under the pixel-centre
 convention (fine = S * (i + 0.5) - 0.5).
+
+``lens_maps`` (:class:`services.sim.distortion.LensMaps`): the rendered pinhole image is flipped,
+then remapped to the distorted camera's image (which does the block mean itself when S > 1).
 """
 
 from __future__ import annotations
@@ -20,16 +23,19 @@ import cv2
 import mujoco
 import numpy as np
 
+from services.sim.distortion import LensMaps
+
 
 class GrayRenderer:
     """``update(data, camera_id, option)``, then edit :attr:`scene` if needed, then ``render()``.
     The GL context is bound to the creating thread."""
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000, *,
-                 supersample: int = 1) -> None:
+                 supersample: int = 1, lens_maps: LensMaps | None = None) -> None:
         if supersample < 1:
             raise ValueError(f"supersample {supersample}: must be >= 1")
         self.out_size = (width, height)
+        self.lens_maps = lens_maps
         self.supersample = supersample
         width, height = width * supersample, height * supersample  # what GL renders
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
@@ -72,6 +78,8 @@ class GrayRenderer:
         gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 1)
         gl.glReadPixels(0, 0, self.width, self.height, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, self._rgba)
         cv2.cvtColor(self._rgba, cv2.COLOR_RGBA2GRAY, dst=self._gray)
+        if self.lens_maps is not None:
+            return self.lens_maps.apply(cv2.flip(self._gray, 0))
         if self.supersample > 1:  # the block means, then the flip (both exact, in either order)
             return cv2.flip(cv2.resize(self._gray, self.out_size, interpolation=cv2.INTER_AREA), 0)
         return cv2.flip(self._gray, 0)  # GL's row 0 is the bottom

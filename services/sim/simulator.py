@@ -41,6 +41,7 @@ from schemas import (
 )
 from services.sim.camera import CameraConfig, SimCamera, mat_to_quat_xyzw
 from services.sim.control import GRAVITY, Controller, ControllerGains
+from services.sim.distortion import LensMaps
 from services.sim.disturbances import Disturbances, Gusts, add_noise
 from services.sim.model import (
     BODY_NAME,
@@ -165,8 +166,13 @@ class Simulator:
         self._scene_opt.geomgroup[ROBOT_GEOM_GROUP] = 0  # the camera does not see the airframe
         self._scene_opt.sitegroup[:] = 0  # nor the sites (markers; ~0.1 ms per frame to draw)
         if render:
-            self._renderer = GrayRenderer(self.model, self.camera.height, self.camera.width,
-                                         supersample=self.camera.supersample)
+            rw, rh = self.camera.render_size
+            maps = None
+            if self.cam.distortion:  # the lens: remap the wider pinhole render (services.sim.distortion)
+                maps = LensMaps(self.cam.lens, (self.camera.width, self.camera.height), (rw, rh),
+                                self.camera.supersample)
+            self._renderer = GrayRenderer(self.model, rh, rw, supersample=self.camera.supersample,
+                                         lens_maps=maps)
         self._wind_on = self.disturbances.wind.enabled
         # episode state
         self.episode = -1

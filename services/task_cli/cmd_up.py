@@ -52,10 +52,12 @@ from services.task_cli.stack import Stack, StackConfig, StackError
 @click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
               help="The sim camera integrates each pixel over SxS points (`ibvs sim --supersample`): "
                    "2 removes the pixel locking of axis-aligned tags for ~2.4x the render time.")
+@click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
+              help="The sim camera's lens (`ibvs sim --distortion`), e.g. plumb_bob:-0.3,0.09,0,0,0.")
 def command(mode: str, world: Path | None, params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
             secrets: Path | None, link: str | None, join: str | None, robots: int,
-            zenoh_config: Path | None, supersample: int) -> None:
+            zenoh_config: Path | None, supersample: int, distortion: str | None) -> None:
     """Start router + sim + detector + controller; Ctrl-C or SIGTERM stops them all."""
     setup_logging(log_level, "up")
     if role is not None and secrets is None:
@@ -68,6 +70,13 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
         from services.task_cli.cmd_sim_tools import parse_pose4
 
         parse_pose4(start)  # fail early, with one line
+    if distortion is not None:
+        from services.common.lens import parse_distortion
+
+        try:
+            parse_distortion(distortion)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--distortion") from None
     if log_dir is None:
         log_dir = default_log_dir()
     stop = threading.Event()
@@ -77,7 +86,8 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
                               profile=profile, start=start, log_dir=log_dir, log_level=log_level,
                               role=role, secrets=secrets, link=link, start_router=join is None,
                               robots=robots, zenoh_config=zenoh_config,
-                              sim_args=("--supersample", str(supersample)) if supersample > 1 else ()))
+                              sim_args=(("--supersample", str(supersample)) if supersample > 1 else ())
+                              + (("--distortion", distortion) if distortion else ())))
     code = 0
     try:
         stack.start()

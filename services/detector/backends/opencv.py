@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from schemas import TagDetection
+from services.common.lens import Lens
 from services.detector.backends import register
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
 from services.detector.decode import decode_quad, looks_like_a_tag
@@ -95,6 +96,7 @@ class OpenCVBackend:
         self.denoise = denoise
         self.denoised = 0  # frames searched on the blurred copy
         self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
+        self.lens: Lens | None = None  # a distorted camera: the edge fit's sides are straight undistorted
         dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[family])
         self._dict = dic
         # Decimated search: SUBPIX on the small image (cheap) gets the corners within a pixel
@@ -194,10 +196,11 @@ class OpenCVBackend:
         """The edge fit; if it refuses (corners 2-3 px off: a small tag's polygon approximation,
         or quads found on the blurred copy of a noisy frame), a first fit may move them by up to a
         cell and a second one must confirm the square."""
-        fitted = refine_quad_edges(gray, quad, self._cells)
+        lens = self.lens
+        fitted = refine_quad_edges(gray, quad, self._cells, lens=lens)
         if fitted is None:
-            first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0)
-            fitted = None if first is None else refine_quad_edges(gray, first, self._cells)
+            first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0, lens=lens)
+            fitted = None if first is None else refine_quad_edges(gray, first, self._cells, lens=lens)
         return fitted
 
     def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
