@@ -16,9 +16,10 @@ Models (:data:`schemas.messages.DISTORTION_COEFFS` gives the coefficient counts)
   theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), (x_d, y_d) = theta_d / r (x, y).
 
 Undistortion has no closed form: OpenCV iterates. ``cv2.undistortPoints`` runs a fixed 5
-iterations by default, which leaves pixels of error in the corners of a k1 = -0.3 lens; here it
-runs up to :data:`UNDISTORT_ITERATIONS` with an epsilon of 1e-12 (still 1.6e-4 px off in the
-corners of a k1 = -0.3, k2 = 0.09 lens: the fixed point converges slowly there), then Newton
+iterations by default, which leaves 194 px of error in the corner of a k1 = -0.3, k2 = 0.09 lens
+on the sim's 640x480 / 100 deg camera; here it runs up to :data:`UNDISTORT_ITERATIONS` with an
+epsilon of 1e-12 (still 2.9e-4 px off near the left and right edges: the fixed point converges
+slowly there), then Newton
 steps on the forward model take the round trip distort(undistort(p)) below 1e-9 px over the
 whole 640x480 image (plumb_bob, rational_polynomial and equidistant lenses:
 tests/common/test_lens.py). A lens whose model folds over inside the image (no inverse) is not
@@ -113,23 +114,29 @@ class Lens:
 
     def _newton(self, xy: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Polish OpenCV's answer with Newton steps on distort_normalized(xy) = target: OpenCV's
-        fixed-point iteration converges slowly at the corners of a strong lens (1.6e-4 px left
+        fixed-point iteration converges slowly near the border of a strong lens (2.9e-4 px left
         after 200 iterations at k1 = -0.3, k2 = 0.09); two or three Newton steps reach 1e-12 px.
         Jacobian by forward differences (step 1e-7: it only slows convergence, not the result)."""
         h = 1e-7
-        for _ in range(NEWTON_STEPS):
-            d = self.distort_normalized(xy)
-            r = d - target
-            if float(np.max(np.abs(r), initial=0.0)) * max(self.fx, self.fy) < 1e-12:  # px
+        f = max(self.fx, self.fy)
+        xy = xy.copy()
+        todo = np.flatnonzero(np.abs(self.distort_normalized(xy) - target).max(axis=1) * f > 1e-12)
+        for _ in range(NEWTON_STEPS):  # only on the points OpenCV left unconverged (a few %)
+            if todo.size == 0:
                 break
-            jx = (self.distort_normalized(xy + (h, 0.0)) - d) / h  # d(xd, yd)/dx
-            jy = (self.distort_normalized(xy + (0.0, h)) - d) / h  # d(xd, yd)/dy
+            p, tgt = xy[todo], target[todo]
+            d = self.distort_normalized(p)
+            r = d - tgt
+            jx = (self.distort_normalized(p + (h, 0.0)) - d) / h  # d(xd, yd)/dx
+            jy = (self.distort_normalized(p + (0.0, h)) - d) / h  # d(xd, yd)/dy
             det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
             ok = np.abs(det) > 1e-12  # a folded lens (no inverse there): keep OpenCV's answer
             det = np.where(ok, det, 1.0)
             dx = (jy[:, 1] * r[:, 0] - jy[:, 0] * r[:, 1]) / det
             dy = (-jx[:, 1] * r[:, 0] + jx[:, 0] * r[:, 1]) / det
-            xy = xy - np.column_stack([np.where(ok, dx, 0.0), np.where(ok, dy, 0.0)])
+            p = p - np.column_stack([np.where(ok, dx, 0.0), np.where(ok, dy, 0.0)])
+            xy[todo] = p
+            todo = todo[ok & (np.abs(self.distort_normalized(p) - tgt).max(axis=1) * f > 1e-12)]
         return xy
 
     def distort_normalized(self, xy: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:

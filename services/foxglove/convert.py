@@ -191,11 +191,13 @@ def raw_image(img: Image) -> fm.RawImage:
 
 
 def camera_calibration(info: CameraInfo) -> fm.CameraCalibration:
-    """Pinhole K, P and plumb-bob D (OpenCV convention, as ``CameraInfo``); R = identity (mono)."""
+    """Pinhole K, P and the lens' D with its model's ROS name (``CameraInfo.distortion_model``:
+    Foxglove draws plumb_bob and rational_polynomial); R = identity (mono)."""
     fx, fy, cx, cy = info.fx, info.fy, info.cx, info.cy
     return fm.CameraCalibration(
         timestamp=timestamp(info.header.stamp), frame_id=info.header.frame_id or CAMERA_FRAME,
-        width=info.width, height=info.height, distortion_model="plumb_bob", D=list(info.distortion),
+        width=info.width, height=info.height, distortion_model=info.distortion_model,
+        D=list(info.distortion),
         K=[fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0], R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         P=[fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0])
 

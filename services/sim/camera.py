@@ -15,6 +15,7 @@ pinhole field of view of the lens' focal length, f = (W/2) / tan(fov/2); a barre
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -48,7 +49,9 @@ class CameraConfig:
     distortion: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        self.lens()  # a clear error for a wrong model or count, before anything is built
+        why = self.lens().problem(self.width, self.height)  # also: a wrong model or count
+        if why is not None:  # before anything is built
+            raise ValueError(why)
         if not (1 <= self.supersample <= 4):
             raise ValueError(f"supersample {self.supersample}: must be 1..4")
         if not (8 <= self.width <= 8192 and 8 <= self.height <= 8192):
@@ -91,6 +94,7 @@ class CameraConfig:
         return _render_extent(self)[2]
 
 
+@functools.cache  # a frozen config: computed once (undistorts the border)
 def _render_extent(cfg: CameraConfig) -> tuple[int, int, float]:
     lens = cfg.lens()
     if lens.is_pinhole:
