@@ -229,6 +229,45 @@ def print_distortion_table(res: dict) -> None:
                 print(f"      {n}: {f}")
 
 
+def distortion_markdown(res: dict) -> str:
+    """docs/validation.md's section (bench/validate.py) from :func:`distortion_compare`'s result."""
+    v = res["variants"]
+    names = list(v)
+    heads = {"pinhole": "pinhole camera", "lens": "lens, undistorted (default)",
+             "lens-ignored": "lens, `--ignore-distortion`"}
+    L = ["## A wide-angle lens (distortion)\n",
+         f"The same lockstep flights with three cameras, `{res['profile']}` profile and tolerances: the "
+         f"sim's pinhole camera; the lens `{res['distortion']}` (`ibvs sim --distortion`: barrel, k1 = -0.3, "
+         "the image corners 0.2 rad of field wider than the pinhole's) with the controller undistorting "
+         "the corners; the same lens with `ibvs controller --ignore-distortion` (it takes the lens for "
+         "a pinhole). The detector fits the tag sides in the undistorted image in both lens columns; "
+         "its corners stay raw pixels. Errors are ground truth (mm), at the result and "
+         f"{res['at_rest_after_s']:g} s later (at rest: the robot hovers on zero commands) "
+         f"(`python bench/flight.py --distortion-compare --random {v[names[0]]['random']['n']} "
+         f"--profiles {res['profile']}`).\n",
+         "| | " + " | ".join(heads.get(n, n) for n in names) + " |",
+         "|---|" + "---|" * len(names)]
+
+    def row(label: str, get, nd: int = 2) -> None:
+        L.append(f"| {label} | " + " | ".join(_cell(get(v[n]), nd) for n in names) + " |")
+    for c in v[names[0]]["thesis_cases"]:
+        row(f"{c}: status", lambda d, c=c: d["thesis_cases"][c]["status"])
+        row(f"{c}: settling (s)", lambda d, c=c: d["thesis_cases"][c]["settling_time_s"])
+        row(f"{c}: error at result (mm)", lambda d, c=c: d["thesis_cases"][c]["error_mm"])
+        row(f"{c}: error at rest (mm)", lambda d, c=c: d["thesis_cases"][c]["at_rest_error_mm"])
+    if v[names[0]]["random"]["n"]:
+        row("random: succeeded", lambda d: f"{d['random']['succeeded']}/{d['random']['n']}")
+        row("random: error at result, median / max (mm)",
+            lambda d: f"{_cell(d['random']['error_mm_median'])} / {_cell(d['random']['error_mm_max'])}")
+        row("random: error at rest, median / max (mm)",
+            lambda d: f"{_cell(d['random']['at_rest_error_mm_median'])} / "
+                      f"{_cell(d['random']['at_rest_error_mm_max'])}")
+        row("random: settling median (s)", lambda d: d["random"]["settling_median_s"])
+    if res.get("notes"):
+        L.append("\n" + res["notes"])
+    return "\n".join(L) + "\n\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--random", type=int, default=50, help="number of random scenarios (default 50)")

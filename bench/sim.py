@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/sim.py            # a table
     .venv/bin/python bench/sim.py --json     # one JSON object
+    .venv/bin/python bench/sim.py --distortion plumb_bob:-0.3,0.09,0,0,0 --distortion-only
+                                             # a distorted lens: wider render + remap per frame
 
 Lockstep is measured twice: in-process (``Simulator.step_to_next_frame``, no bus) and as the real
 ``ibvs sim --mode lockstep`` process behind a router, answered at once by an in-process responder
@@ -16,6 +18,7 @@ import argparse
 import json
 import logging
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -63,6 +66,48 @@ def bench_render(width: int, height: int, frames: int) -> dict:
             sim.step_to_next_frame()
         t_frame = time.perf_counter() - t0
     return {"render_fps": frames / t_render, "sim_frames_per_s": frames / t_frame}
+
+
+def _median_ms(fn, frames: int) -> float:
+    ts = []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(ts)
+
+
+def bench_distortion(spec: str, frames: int) -> dict:
+    """The distorted camera (``ibvs sim --distortion``) against the pinhole one at 640x480: median
+    ms per rendered frame, the remap alone (``LensMaps.apply`` on the GL render), the maps' build."""
+    from services.common.lens import parse_distortion
+
+    model, coeffs = parse_distortion(spec)
+    out: dict = {"distortion": spec}
+    with Simulator() as sim:
+        sim.reset(-0.2, 0.2, 1.4, 0.17)
+        for _ in range(5):
+            sim.render()
+        out["pinhole_render_ms"] = _median_ms(sim.render, frames)
+    t0 = time.perf_counter()
+    cfg = CameraConfig(distortion_model=model, distortion=coeffs)
+    with Simulator(camera=cfg) as sim:
+        out["lens_setup_s"] = time.perf_counter() - t0  # model, GL context and the maps
+        out["render_size"] = list(cfg.render_size)
+        sim.reset(-0.2, 0.2, 1.4, 0.17)
+        for _ in range(5):
+            sim.render()
+        out["lens_render_ms"] = _median_ms(sim.render, frames)  # GL (wider) + remap
+        r = sim._renderer
+        assert r is not None and r.lens_maps is not None
+        maps = r.lens_maps
+        r.lens_maps = None  # the GL render alone (flipped: what the remap takes), then the remap on it
+        gray = r.render()
+        out["lens_gl_only_ms"] = _median_ms(r.render, frames)
+        r.lens_maps = maps
+        out["remap_ms"] = _median_ms(lambda: maps.apply(gray), frames)
+    out["lens_over_pinhole"] = out["lens_render_ms"] / out["pinhole_render_ms"]
+    return out
 
 
 def start_router() -> tuple[subprocess.Popen, str]:
@@ -129,9 +174,27 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--frames", type=int, default=200, help="frames per render measurement")
     ap.add_argument("--no-bus", action="store_true", help="skip the lockstep measurement over the bus")
+    ap.add_argument("--distortion", metavar="MODEL:K1,...", default=None,
+                    help="also measure a distorted camera (ibvs sim --distortion): render + remap per frame")
+    ap.add_argument("--distortion-only", action="store_true", help="only the --distortion measurement")
     args = ap.parse_args()
     logging.getLogger("ibvs.sim").setLevel(logging.ERROR)  # the watchdog of an idle sim is expected
     out: dict = {}
+    if args.distortion:
+        out["distortion"] = bench_distortion(args.distortion, args.frames)
+        if args.distortion_only:
+            d = out["distortion"]
+            if args.json:
+                print(json.dumps(out))
+                return
+            print(f"distorted camera {d['distortion']} at 640x480 (GL renders {d['render_size'][0]}x"
+                  f"{d['render_size'][1]}), median ms per frame over {args.frames}:")
+            print(f"  pinhole render         {d['pinhole_render_ms']:.2f} ms")
+            print(f"  lens render (GL+remap) {d['lens_render_ms']:.2f} ms  ({d['lens_over_pinhole']:.2f}x)")
+            print(f"    GL render alone      {d['lens_gl_only_ms']:.2f} ms")
+            print(f"    remap alone          {d['remap_ms']:.2f} ms")
+            print(f"  setup (model, GL, maps) {d['lens_setup_s']:.2f} s")
+            return
     out.update(bench_physics(2.0))
     for w, h in SIZES:
         r = bench_render(w, h, args.frames if w < 1280 else max(20, args.frames // 4))
@@ -154,6 +217,10 @@ def main() -> None:
     for w, h in SIZES:
         rows.append((f"in-process frames/s {w}x{h} (physics+render+msgs)",
                      f"{out[f'lockstep_inprocess_fps_{w}x{h}']:.0f}", ""))
+    if "distortion" in out:
+        d = out["distortion"]
+        rows.append((f"render ms/frame 640x480, lens {d['distortion']}", f"{d['lens_render_ms']:.2f}",
+                     f"pinhole {d['pinhole_render_ms']:.2f} ms, remap alone {d['remap_ms']:.2f} ms"))
     if "lockstep_bus_fps" in out:
         rows.append(("lockstep frames/s over the bus, 640x480, instant answer",
                      f"{out['lockstep_bus_fps']:.0f}",

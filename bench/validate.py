@@ -8,7 +8,9 @@ thesis cases for both profiles, made by `ibvs plot` from recordings of the fligh
 feature-set x law comparison of `bench/features.py` (docs/validation/features.json,
 features-*.png; `--features-random 0` leaves the last one as it is) and the accuracy-at-range
 sweep of `bench/flight.py --depth-sweep` with both camera models (docs/validation/depth_sweep.json;
-`--sweep-starts 0` leaves the last one, `--sweep-only` re-flies only it).
+`--sweep-starts 0` leaves the last one, `--sweep-only` re-flies only it), and the wide-angle
+lens comparison of `bench/flight.py --distortion-compare` (docs/validation/distortion.json;
+`--distortion-random 0` leaves the last one, `--distortion-only` re-flies only it).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import flight as flight_bench  # noqa: E402
 import loop as loop_bench  # noqa: E402
 
 from services.common.protocol import GoalEvent  # noqa: E402
+from services.sim.world import load_world  # noqa: E402
 from services.task_cli.flight import THESIS_SCENARIOS, fly  # noqa: E402
 from services.task_cli.plot import plot_recording  # noqa: E402
 from services.task_cli.record import Recorder, read_recording  # noqa: E402
@@ -94,6 +97,19 @@ def run_sweep(starts: int, log) -> dict:
     """bench/flight.py's depth sweep with each camera model, side by side in one run."""
     return {"starts": starts, "runs": [flight_bench.depth_sweep(starts=starts, supersample=s, log=log)
                                        for s in SWEEP_SUPERSAMPLES]}
+
+
+def run_distortion(n_random: int, log) -> None:
+    """bench/flight.py --distortion-compare on the thesis cases + ``n_random`` random scenarios,
+    into docs/validation/distortion.json (its hand-written notes survive a re-run)."""
+    thesis = [(THESIS_SCENARIOS["large"], False), (THESIS_SCENARIOS["small"], False)]
+    tags = {t.id: (t.x, t.y) for t in load_world(None).tags}
+    res = flight_bench.distortion_compare("default", thesis + flight_bench.random_scenarios(n_random, 1, tags),
+                                          flight_bench.DEFAULT_DISTORTION, log=log)
+    last = FIG / "distortion.json"
+    if last.exists():
+        res.setdefault("notes", json.loads(last.read_text()).get("notes", ""))
+    last.write_text(json.dumps(res, indent=1))
 
 
 def sweep_section(sweep: dict) -> str:
@@ -205,6 +221,9 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
     sweep = FIG / "depth_sweep.json"
     if sweep.exists():  # bench/flight.py --depth-sweep, both camera models
         w(sweep_section(json.loads(sweep.read_text())))
+    lens = FIG / "distortion.json"
+    if lens.exists():  # bench/flight.py --distortion-compare: pinhole | lens | lens ignored
+        w(flight_bench.distortion_markdown(json.loads(lens.read_text())))
     w("## Raw figures\n")
     w("```json")
     w(json.dumps({"flights": {k: v for k, v in flights.items() if k != "scenarios"}, "loop": loop}, indent=1))
@@ -224,6 +243,11 @@ def main() -> None:
                     help="starts per depth of the accuracy-at-range sweep (0: keep the last one)")
     ap.add_argument("--sweep-only", action="store_true",
                     help="re-fly only the depth sweep and rewrite docs/validation.md")
+    ap.add_argument("--distortion-random", type=int, default=10,
+                    help="random scenarios of the lens comparison (bench/flight.py --distortion-compare; "
+                         "0: keep the last one)")
+    ap.add_argument("--distortion-only", action="store_true",
+                    help="re-fly only the lens comparison and rewrite docs/validation.md")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite docs/validation.md from docs/validation/figures.json, flying nothing")
     ap.add_argument("--loop-only", action="store_true",
@@ -243,6 +267,13 @@ def main() -> None:
         data = json.loads(figures.read_text())
         args.random, args.loop_seconds = data["args"]["random"], data["args"]["loop_seconds"]
         (FIG / "depth_sweep.json").write_text(json.dumps(run_sweep(max(1, args.sweep_starts), print), indent=1))
+        out = write_report(data["flights"], data["loop"], [tuple(p) for p in data["plots"]], args, data["wall_s"])
+        print(f"wrote {out.relative_to(ROOT)}")
+        return
+    if args.distortion_only:
+        data = json.loads(figures.read_text())
+        args.random, args.loop_seconds = data["args"]["random"], data["args"]["loop_seconds"]
+        run_distortion(max(1, args.distortion_random), print)
         out = write_report(data["flights"], data["loop"], [tuple(p) for p in data["plots"]], args, data["wall_s"])
         print(f"wrote {out.relative_to(ROOT)}")
         return
@@ -273,6 +304,9 @@ def main() -> None:
     if args.sweep_starts > 0:
         log("accuracy at range (depth sweep, both camera models):")
         (FIG / "depth_sweep.json").write_text(json.dumps(run_sweep(args.sweep_starts, log), indent=1))
+    if args.distortion_random > 0:
+        log("a wide-angle lens (pinhole | lens | lens ignored):")
+        run_distortion(args.distortion_random, log)
     log("loop benchmark:")
     rows = [loop_bench.run_rate(float(r), args.loop_seconds, log) for r in (30, 60, 100)]
     loop = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}

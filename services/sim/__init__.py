@@ -27,9 +27,11 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
 
 ``services.sim.camera``
     ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035,
-    supersample=1)`` (``supersample`` S: each pixel the mean of S x S rendered points, a sensor's
-    area integration; 1 is GL's point sampling);
-    ``SimCamera.from_model(model, cfg)``: intrinsics and mount read back from the compiled model.
+    supersample=1, distortion_model="plumb_bob", distortion=())`` (``supersample`` S: each pixel
+    the mean of S x S rendered points, a sensor's area integration; 1 is GL's point sampling;
+    ``distortion``: a lens, rendered as a wider pinhole image remapped by
+    ``services.sim.distortion.LensMaps``, published in ``camera/info``);
+    ``SimCamera.from_model(model, cfg)``: intrinsics, lens and mount read back from the compiled model.
 ``services.sim.world``
     ``load_world(path=None) -> World`` (None = the packaged ``default_world.yaml``: tag 0 at the
     origin, tag 18 at (0.9, 0.45) yaw 30 deg), ``parse_world(dict)``, ``WorldError`` (names the
