@@ -185,6 +185,7 @@ def distortion_compare(profile: str, scenarios: list[tuple[Scenario, bool]], dis
             "sim_args": list(sim_args), "controller_args": list(ctl_args),
             "thesis_cases": {f["scenario"]: f for f in flights if f["scenario"] in THESIS_SCENARIOS},
             "random": {"n": len(rand), "succeeded": len(ok),
+                       "settled": sum(f["settling_time_s"] is not None for f in rand),
                        "error_mm_median": stat("error_mm", statistics.median),
                        "error_mm_max": stat("error_mm", max),
                        "at_rest_error_mm_median": stat("at_rest_error_mm", statistics.median),
@@ -222,7 +223,7 @@ def print_distortion_table(res: dict) -> None:
                            ("error_mm_max", "error at result max mm"),
                            ("at_rest_error_mm_median", "error at rest median mm"),
                            ("at_rest_error_mm_max", "error at rest max mm"),
-                           ("settling_median_s", "settling median s")):
+                           ("settled", "settled within 1 cm"), ("settling_median_s", "settling median s")):
             row(f"random: {label}", lambda d, key=key: d["random"][key])
         for n in names:
             for f in v[n]["random"]["failures"]:
@@ -262,7 +263,8 @@ def distortion_markdown(res: dict) -> str:
         row("random: error at rest, median / max (mm)",
             lambda d: f"{_cell(d['random']['at_rest_error_mm_median'])} / "
                       f"{_cell(d['random']['at_rest_error_mm_max'])}")
-        row("random: settling median (s)", lambda d: d["random"]["settling_median_s"])
+        row("random: settled within 1 cm / settling median (s)",
+            lambda d: f"{d['random'].get('settled', 'n/a')} / {_cell(d['random']['settling_median_s'])}")
     if res.get("notes"):
         L.append("\n" + res["notes"])
     return "\n".join(L) + "\n\n"

@@ -110,4 +110,3 @@ class ControllerCamera:
         """True when pixel (u, v) lies in the image, at least ``margin_px`` from every border."""
         return (margin_px - 0.5 <= u <= self.width - 0.5 - margin_px
                 and margin_px - 0.5 <= v <= self.height - 0.5 - margin_px)
-
