@@ -104,7 +104,7 @@ services:
       MUJOCO_GL: ${IBVS_MUJOCO_GL:-egl}
     healthcheck:
       <<: *health
-      test: ["CMD", "ibvs", "health", "sim", "--timeout", "10"]
+      test: ["CMD", "ibvs", "health", "robot", "--timeout", "10"]
 
   detector:
     <<: *service

@@ -97,7 +97,7 @@ def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False) 
 
 
 def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
-    cfg = StackConfig(robots=n, robot="fleet", mode="realtime", sim_args=("--camera-rate", str(rate)),
+    cfg = StackConfig(robots=n, robot="fleet", mode="realtime", driver_args=("--camera-rate", str(rate)),
                       log_level="WARNING", **extra)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench", wait_s=10) as node:
         robots = stack.robot_names
@@ -107,7 +107,7 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
         time.sleep(1.0)  # settle after the resets
 
         def diag(robot: str) -> Diagnostics:
-            return node.call(Keys(robot).diag("sim"), DiagnosticsRequest(), Diagnostics, timeout=10)
+            return node.call(Keys(robot).diag("robot"), DiagnosticsRequest(), Diagnostics, timeout=10)
 
         d0 = {r: diag(r) for r in robots}
         pids = [c.proc.pid for c in stack.children]

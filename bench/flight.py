@@ -93,10 +93,10 @@ class Row:
 
 
 def run_profile(profile: str, scenarios: list[tuple[Scenario, bool]], *, variant: str = "",
-                sim_args: tuple[str, ...] = (), params: dict | None = None, timeout_s: float = 60.0,
+                driver_args: tuple[str, ...] = (), params: dict | None = None, timeout_s: float = 60.0,
                 goal_overrides: dict | None = None, log=print) -> list[Row]:
     rows = []
-    cfg = StackConfig(mode="lockstep", profile=profile, sim_args=sim_args, log_level="WARNING")
+    cfg = StackConfig(mode="lockstep", profile=profile, driver_args=driver_args, log_level="WARNING")
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         if params:
             r = node.call(node.keys.servo_params, ParamsRequest(set=params), ParamsResponse)
@@ -195,7 +195,7 @@ def main() -> None:
             dist_args = tuple(args.disturbance.split())
             tol = {"tolerance_translation": args.disturbed_tolerance} if args.disturbed_tolerance > 0 else {}
             log(f"default profile, disturbed ({' '.join(dist_args)}; goal {tol or 'default tolerances'}):")
-            noisy = run_profile("default", rand, variant="noise+gust", sim_args=dist_args,
+            noisy = run_profile("default", rand, variant="noise+gust", driver_args=dist_args,
                                 goal_overrides=tol, log=log)
             extras["noise_gust_random"] = {"sim_args": " ".join(dist_args), "goal": tol, **summarize(noisy)}
         log("fast profile (v_max 1.0 m/s), attitude compensation on / off:")
@@ -264,7 +264,7 @@ def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tup
     rows = []
     overrides = {"tolerance_translation": tolerance_m} if tolerance_m > 0 else {}
     cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING",
-                      sim_args=("--supersample", str(supersample)) if supersample > 1 else ())
+                      driver_args=("--supersample", str(supersample)) if supersample > 1 else ())
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         for sc, _ in sweep_scenarios(depths, starts):
             rep = fly(node, sc, goal=sc.goal(timeout_s=60.0, **overrides))

@@ -67,7 +67,7 @@ def goals_forever(node, stop: threading.Event) -> list[str]:
 
 def run_rate(rate: float, seconds: float, log, supersample: int = 1) -> dict:
     cfg = StackConfig(mode="realtime", log_level="WARNING",
-                      sim_args=("--camera-rate", str(rate), "--supersample", str(supersample)))
+                      driver_args=("--camera-rate", str(rate), "--supersample", str(supersample)))
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         r = node.call(node.keys.sim_reset, ResetRequest(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18)),
                       ResetResponse, timeout=10)
@@ -77,10 +77,10 @@ def run_rate(rate: float, seconds: float, log, supersample: int = 1) -> dict:
         t = threading.Thread(target=lambda: results.extend(goals_forever(node, stop)), daemon=True)
         t.start()
         time.sleep(2.0)  # warm-up: first goal accepted, pipeline busy
-        s0, d0 = diag(node, "sim"), diag(node, "detector")
+        s0, d0 = diag(node, "robot"), diag(node, "detector")
         t0 = time.monotonic()
         time.sleep(seconds)
-        s1, d1 = diag(node, "sim"), diag(node, "detector")
+        s1, d1 = diag(node, "robot"), diag(node, "detector")
         wall = time.monotonic() - t0
         stop.set()
         t.join(15)

@@ -26,7 +26,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from schemas import Header, Image, Twist, Vector3  # noqa: E402
-from services.common.bus import BusSettings, Commander, Node, wait_for_liveliness  # noqa: E402
+from services.common.bus import BusSettings, Node, wait_for_liveliness  # noqa: E402
+from services.robot.commander import Commander  # noqa: E402
 from services.sim.camera import CameraConfig  # noqa: E402
 from services.sim.simulator import Simulator  # noqa: E402
 
@@ -99,7 +100,7 @@ def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480) -> dict
                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         with Node("bench", settings, liveliness=False, handle_signals=False, wait_s=10) as node:
-            if not wait_for_liveliness(node.session, node.keys.alive("sim"), 60):
+            if not wait_for_liveliness(node.session, node.keys.alive("robot"), 60):
                 raise RuntimeError("sim did not come up")
             sub = node.subscriber(node.keys.camera_image, Image, depth=8)
             pub = node.publisher(node.keys.cmd_vel, Twist)

@@ -181,7 +181,7 @@ def window(kind: str, seconds: float, ctx, url: str, node, probe: LatencyProbe, 
         client = subprocess.Popen([sys.executable, __file__, "--ws-client", url, "--seconds", str(seconds)],
                                   stdout=subprocess.PIPE, text=True)
         assert client.stdout is not None and client.stdout.readline().strip() == "ready"
-    s0 = diag(node, "sim")
+    s0 = diag(node, "robot")
     c0, b0, t0 = cpu_s(view_pid), tree_cpu(marker), time.monotonic()
     f0 = page.evaluate("window.ibvsView.frames") if page else 0
     probe.start()
@@ -190,7 +190,7 @@ def window(kind: str, seconds: float, ctx, url: str, node, probe: LatencyProbe, 
     wall = time.monotonic() - t0
     c1, b1 = cpu_s(view_pid), tree_cpu(marker)
     f1 = page.evaluate("window.ibvsView.frames") if page else 0
-    s1 = diag(node, "sim")
+    s1 = diag(node, "robot")
     fps = (f1 - f0) / wall if page else None
     if page is not None:
         page.close()

@@ -7,7 +7,17 @@ True
 """
 
 from schemas.codec import DecodeError, decode, encode
-from schemas.keys import DEFAULT_ROBOT, SERVICES, Keys
+from schemas.keys import (
+    DEFAULT_ROBOT,
+    PARTS,
+    PIPELINE,
+    ROBOT,
+    ROBOT_ROLES,
+    SERVICES,
+    Keys,
+    parts_alive,
+    role_tokens,
+)
 from schemas.messages import *  # noqa: F403
 from schemas.messages import (
     ALL_MESSAGES,
@@ -19,6 +29,8 @@ from schemas.messages import (
     tag_id_range,
 )
 
-__all__ = ["DecodeError", "decode", "encode", "Keys", "DEFAULT_ROBOT", "SERVICES", "ALL_MESSAGES",
+__all__ = ["DecodeError", "decode", "encode", "Keys", "DEFAULT_ROBOT", "SERVICES", "PARTS", "PIPELINE",
+           "ROBOT",
+           "ROBOT_ROLES", "parts_alive", "role_tokens", "ALL_MESSAGES",
            "TAG_FAMILIES", "TAG_FAMILY_IDS", "TEXT_MAX", "clip", "quat_norm", "tag_id_range"] + [
                m.__name__ for m in ALL_MESSAGES]

@@ -8,7 +8,31 @@ from dataclasses import dataclass
 DEFAULT_ROBOT = "uav"
 _ROBOT_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 
-SERVICES = ("sim", "detector", "controller")
+# The parts of a stack, by role (docs/robot.md). A robot is a camera (camera/image, camera/info)
+# and a vehicle (imu, robot/info; obeys cmd_vel): two processes (a camera driver and an autopilot
+# driver) declare alive/camera and alive/vehicle, one process doing both (the sim) alive/robot.
+ROBOT = "robot"
+ROBOT_ROLES = ("camera", "vehicle")
+PIPELINE = ("detector", "controller")
+PARTS = (*ROBOT_ROLES, *PIPELINE)  # what a whole stack has, each by one token or another
+# Every service name that declares alive/<name> and serves diag/<name>; tools, the view and
+# Foxglove add their own tokens (alive/view, alive/foxglove) but serve no diag.
+SERVICES = (ROBOT, *ROBOT_ROLES, *PIPELINE)
+
+
+def role_tokens(part: str) -> tuple[str, ...]:
+    """The services whose liveliness token means ``part`` is up: ``('camera', 'robot')`` for a
+    robot role, ``(part,)`` for the pipeline's services."""
+    if part in ROBOT_ROLES:
+        return (part, ROBOT)
+    if part in PIPELINE or part == ROBOT:
+        return (part,)
+    raise ValueError(f"unknown part {part!r}: expected one of {', '.join(PARTS)}")
+
+
+def parts_alive(alive: set[str] | frozenset[str]) -> dict[str, bool]:
+    """``{part: up}`` for every part of :data:`PARTS`, from the set of live service tokens."""
+    return {p: any(t in alive for t in role_tokens(p)) for p in PARTS}
 
 
 @dataclass(frozen=True)
@@ -53,7 +77,7 @@ class Keys:
         return self._k(f"diag/{service}")
 
     def alive(self, service: str) -> str:
-        """Liveliness token of a service."""
+        """Liveliness token of a service or role (``alive/robot``, ``alive/camera``, ``alive/detector``)."""
         return self._k(f"alive/{service}")
 
     def commander(self, commander_id: str = "*") -> str:

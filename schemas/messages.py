@@ -59,7 +59,7 @@ def tag_id_range(family: str) -> tuple[int, int]:
 
 
 class Header(Msg):
-    stamp: NonNeg = Field(description="simulation time of the data, seconds")
+    stamp: NonNeg = Field(description="time of the data, seconds, robot clock (RobotInfo.clock)")
     seq: int = Field(ge=0, description="sequence number; for camera-derived messages the camera frame's seq")
     frame_id: Name = Field(default="", description="frame of the data ('camera_optical', 'body', 'world')")
 
@@ -479,14 +479,30 @@ class RobotInfoRequest(Msg):
     """Empty request of the ``robot/info`` queryable."""
 
 
+Capability = Literal["state", "reset", "world", "lockstep"]
+Clock = Literal["sim", "monotonic", "wall"]
+
+
 class RobotInfo(Msg):
-    """What the platform can do safely: served by whatever drives the robot (the sim, or a real
-    robot's driver) on ``robot/info``. The controller caps its speed parameters by it: no
-    ``servo/params`` set can pass these limits."""
+    """What the vehicle is and can do safely: served and published by whatever drives it (the sim,
+    or a real vehicle's driver) on ``robot/info`` (docs/robot.md). The controller caps its speed
+    parameters by it: no ``servo/params`` set can pass these limits, and the vehicle rejects
+    commands beyond them."""
 
     name: Name = Field(default="", description="platform name")
     max_speed: Positive = Field(description="norm of the linear velocity command, m/s (body FLU)")
     max_yaw_rate: Positive = Field(description="|yaw rate command|, rad/s")
+    kind: Name = Field(default="sim", description=(
+        "the driver's kind: 'sim', 'mavlink', 'ros2', ... (which implementation of the contract)"))
+    clock: Clock = Field(default="sim", description=(
+        "the clock of every header.stamp of this robot: 'sim' (simulation time), 'monotonic' (the "
+        "companion computer's CLOCK_MONOTONIC) or 'wall' (its CLOCK_REALTIME), seconds"))
+    provides: list[Capability] = Field(default_factory=lambda: ["state", "reset", "world", "lockstep"],
+                                       max_length=8, description=(
+        "optional parts of the contract this robot offers: 'state' (ground truth), 'reset' "
+        "(sim/reset), 'world' (sim/world), 'lockstep' (one frame per answered command)"))
+    watchdog_s: Positive = Field(default=0.5, description=(
+        "the vehicle stops (hovers) when no valid cmd_vel came for this long, seconds of its clock"))
 
 
 class DiagnosticsRequest(Msg):

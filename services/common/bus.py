@@ -639,36 +639,6 @@ class LivelinessWatch:
             pass
 
 
-def commander_id(started_ns: int, zid: str) -> str:
-    """``<start, ns since the epoch, 20 digits>-<zenoh session id>``: ids sort by start time (then
-    session), so the robot and every controller agree which one is the earliest."""
-    return f"{started_ns:020d}-{zid}"
-
-
-class Commander:
-    """This session as the robot's commander: declares the liveliness token
-    ``commander/<id>`` (:func:`commander_id`: start time and session id) and stamps every Twist it
-    sends with that id (:attr:`Twist.commander`). The robot (sim or a real driver) obeys the live
-    commander with the smallest id, the earliest started, and rejects every other source; a
-    controller that sees an earlier one steps down (see docs/protocol.md, "Who commands the
-    robot")."""
-
-    def __init__(self, session: zenoh.Session, keys: Keys, started_ns: int | None = None) -> None:
-        self.id = commander_id(time.time_ns() if started_ns is None else started_ns, str(session.zid()))
-        self.key = keys.commander(self.id)
-        self._token = session.liveliness().declare_token(self.key)  # kept: undeclared when collected
-
-    def stamp(self, twist: M) -> M:
-        """``twist`` carrying this commander's id."""
-        return twist.model_copy(update={"commander": self.id})
-
-    def undeclare(self) -> None:
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
-
-
 class CallError(RuntimeError):
     """A query got an error reply (``reason`` is the server's text) or no reply at all."""
 

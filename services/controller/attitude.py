@@ -19,8 +19,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from services.common.geometry import IDENTITY, Mat3, matmul, quat_to_matrix, rot_z, transpose, yaw_of
+
 from .camera import Point
-from .geometry import IDENTITY, Mat3, matmul, quat_to_matrix, rot_z, transpose, yaw_of
 
 
 @dataclass(frozen=True, slots=True)

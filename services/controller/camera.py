@@ -8,8 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from schemas import CameraInfo
-
-from .geometry import Mat3, Vec3, quat_to_matrix
+from services.common.geometry import Mat3, Vec3, quat_to_matrix
 
 Point = tuple[float, float]
 

@@ -20,8 +20,12 @@ log = logging.getLogger("ibvs.controller")
 @click.option("--profile", default="default", show_default=True,
               help="Built-in parameter profile: default (tuned, thesis caps), thesis (the thesis' "
                    "values) or fast (1 m/s).")
+@click.option("--dry-run", is_flag=True,
+              help="Servo goals open loop without a vehicle (a camera alone, `ibvs replay`): cmd_vel is "
+                   "published, nothing obeys it. Without it, a goal whose vehicle sends no imu while "
+                   "tags arrive is ABORTED after stale_timeout, naming the vehicle.")
 @bus_options
-def command(params_file: str | None, profile: str, settings: BusSettings) -> None:
+def command(params_file: str | None, profile: str, dry_run: bool, settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
 
     Environment overrides: IBVS_CTRL_<KEY> (key upper-cased, '/' -> '_'), e.g. IBVS_CTRL_K_P=1.2.
@@ -38,7 +42,9 @@ def command(params_file: str | None, profile: str, settings: BusSettings) -> Non
             raise click.ClickException(
                 f"a controller is already running for robot {settings.robot!r} (its liveliness token "
                 f"{node.keys.alive('controller')} is up): not starting a second one")
-        service = ControllerService(node, params)
+        service = ControllerService(node, params, dry_run=dry_run)
+        if dry_run:
+            log.warning("dry run: goals servo open loop; no vehicle needs to obey cmd_vel")
         service.run()
         if service.outranked_by is not None:
             raise click.ClickException(

@@ -15,9 +15,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from services.common.geometry import Mat3, Vec3, wrap_pi
+
 from .camera import ControllerCamera, Point
 from .featureset import Feature, FeatureSet, GoalRef, Row6, TagView, register_feature_set
-from .geometry import Mat3, Vec3, wrap_pi
 from .tagimage import Moments, corners_in_camera, polygon_moments, project_tag, tag_corners, tag_yaw
 
 __all__ = ["MOMENTS", "DesiredFeatures", "FeatureVector", "Moments", "current_features",

@@ -20,7 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .geometry import Mat3, Vec3, cross, matvec, transpose, wrap_pi
+from services.common.geometry import Mat3, Vec3, cross, matvec, transpose, wrap_pi
+
 from .laws import register_law
 from .params import SPECS
 from .pid import PID, AdaptiveGain, ConstantGain

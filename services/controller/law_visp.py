@@ -24,8 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from services.common.geometry import Mat3, Vec3, matvec, transpose
+
 from .featureset import Row6
-from .geometry import Mat3, Vec3, matvec, transpose
 from .law import Command, Gains, gain_schedule, saturate
 from .laws import Interaction, register_law
 

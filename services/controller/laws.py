@@ -16,8 +16,9 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
+from services.common.geometry import Mat3, Vec3
+
 from .featureset import Row6
-from .geometry import Mat3, Vec3
 
 if TYPE_CHECKING:
     from .law import Command

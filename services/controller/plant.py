@@ -17,8 +17,8 @@ import random
 from dataclasses import dataclass, field
 
 from schemas import CameraInfo, Header, Imu, Point2, Pose, Quaternion, TagDetection, TagDetections, Vector3
-
-from .geometry import (
+from services.common.frames import R_WORLD_TAG0_F
+from services.common.geometry import (
     Mat3,
     Vec3,
     matmul,
@@ -35,7 +35,7 @@ G = 9.81
 # optical x = image right = body -y, optical y = image down = body -x, optical z = body -z
 R_BODY_CAM_DOWN: Mat3 = ((0.0, -1.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
 # tag x = right of the print, y = toward its bottom, z = into the ground; yaw 0: top toward +x
-R_WORLD_TAG0: Mat3 = ((0.0, -1.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+R_WORLD_TAG0: Mat3 = R_WORLD_TAG0_F
 
 
 def camera_info(width: int = 640, height: int = 480, hfov_deg: float = 100.0,

@@ -43,14 +43,15 @@ from schemas import (
     Twist,
     clip,
 )
-from services.common.bus import CallError, Commander, Node, RateLimitedLog, ServeError
+from services.common.bus import CallError, Node, RateLimitedLog, ServeError
 from services.common.protocol import ActionServer, GoalHandle
+from services.robot.commander import Commander
 
 from .camera import ControllerCamera
 from .imu_buffer import ImuBuffer
 from .params import ParamError, Params
 from .servo import Servo, StepOutput
-from .stale import stale_reason
+from .stale import stale_reason, vehicle_reason
 from .validation import GoalInvalid, validate_goal
 
 log = logging.getLogger("ibvs.controller")
@@ -81,9 +82,13 @@ def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list
 
 
 class ControllerService:
-    def __init__(self, node: Node, params: Params) -> None:
+    """``dry_run``: goals servo open loop without a vehicle (a camera alone, a replay); otherwise a
+    goal whose vehicle sends no imu while tags arrive is ABORTED after ``stale_timeout``, naming it."""
+
+    def __init__(self, node: Node, params: Params, *, dry_run: bool = False) -> None:
         self.node = node
         self.params = params
+        self.dry_run = dry_run
         self.servo = Servo(params)
         self.imu = ImuBuffer()
         self._lock = threading.Lock()
@@ -355,17 +360,51 @@ class ControllerService:
     def _stale_message(self, now: float, since: float) -> str:
         """Which input went stale and which service feeds it (tokens asked once, at the abort)."""
         imu_age = None if self.last_imu_wall is None else now - self.last_imu_wall
-        alive = {}
-        for svc in ("sim", "detector"):
+        tokens: dict[str, bool | None] = {}
+        for svc in ("robot", "camera", "vehicle", "detector"):
             try:
-                alive[svc] = any(r.ok is not None for r in self.node.session.liveliness().get(
+                tokens[svc] = any(r.ok is not None for r in self.node.session.liveliness().get(
                     self.node.keys.alive(svc), timeout=0.3))
             except Exception:  # no answer: unknown
-                alive[svc] = None
-        return stale_reason(since, imu_age, self.params["stale_timeout"], sim_alive=alive["sim"],
-                            detector_alive=alive["detector"])
+                tokens[svc] = None
+        robot = tokens["robot"]
+        alive = {p: (None if tokens[p] is None and robot is None else bool(tokens[p] or robot))
+                 for p in ("camera", "vehicle")}
+        alive["detector"] = tokens["detector"]
+        # one process when alive/robot is up, or when neither role has its own token (a sim gone)
+        one_process = None if robot is None else (robot or not (tokens["camera"] or tokens["vehicle"]))
+        return stale_reason(since, imu_age, self.params["stale_timeout"], alive=alive,
+                            one_process=one_process)
+
+    def _vehicle_watch(self) -> None:
+        """Tags arrive but the vehicle is silent (no imu for stale_timeout since the goal began or
+        the last imu): nothing would move the robot, so the goal ends ABORTED naming the vehicle.
+        Tags stale too is :meth:`_watchdog`'s case (the robot or the detector stopped)."""
+        h = self.handle
+        if h is None or self.dry_run:
+            return
+        now = time.monotonic()
+        timeout = self.params["stale_timeout"]
+        if now - max(self.goal_wall, self.last_imu_wall or 0.0) <= timeout:
+            return
+        if now - self.last_tags_wall >= self.params["stale_zero_s"]:
+            return
+        vehicle: bool | None = None
+        try:
+            vehicle = any(r.ok is not None for svc in ("vehicle", "robot")
+                          for r in self.node.session.liveliness().get(self.node.keys.alive(svc), timeout=0.3))
+        except Exception:  # no answer: unknown
+            pass
+        age = None if self.last_imu_wall is None else now - self.last_imu_wall
+        msg = vehicle_reason(age, timeout, vehicle_alive=vehicle)
+        log.warning("goal %s ABORTED: %s", h.goal_id, msg)
+        h.finish(self._result(h, "ABORTED", msg, self.last_out,
+                              self.last_header.stamp if self.last_header else 0.0))
+        self.handle = None
+        self.servo.stop()
 
     def _iterate(self) -> None:
+        self._vehicle_watch()
         self._apply_pending()
         self._poll_goals()
         msg = self.tags_sub.recv(timeout=0.05)

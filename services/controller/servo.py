@@ -30,12 +30,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from schemas import Header, Imu, TagDetection, TagDetections, Twist, Vector3
+from services.common.geometry import matvec, transpose
 
 from .attitude import NO_TILT, LevelingRotation, level_points, leveling_rotation
 from .camera import ControllerCamera, Point
 from .features import MOMENTS, FeatureVector, Moments, current_features, error
 from .featureset import TagView, current_view
-from .geometry import matvec, transpose
 from .law import ZERO_COMMAND, Command, saturate, twist_cam_to_body
 from .laws import Law, make_law
 from .params import Params

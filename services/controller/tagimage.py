@@ -18,8 +18,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from services.common.geometry import Mat3, Vec3, matvec
+
 from .camera import Point
-from .geometry import Mat3, Vec3, matvec
 
 
 @dataclass(frozen=True, slots=True)

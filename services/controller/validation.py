@@ -11,11 +11,11 @@ import math
 from dataclasses import dataclass
 
 from schemas import TAG_FAMILIES, Goal, clip, tag_id_range
+from services.common.geometry import Mat3, Vec3, quat_to_matrix
 
 from .camera import ControllerCamera
 from .features import DesiredFeatures, desired_features
 from .featureset import FeatureSet, GoalRef, Row6, TagView, desired_view, feature_set
-from .geometry import Mat3, Vec3, quat_to_matrix
 from .laws import check_pair
 from .params import Params
 

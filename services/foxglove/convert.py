@@ -48,8 +48,8 @@ from schemas.messages import (
     TagDetections,
     WorldInfo,
 )
-from services.controller.geometry import matrix_to_quat
-from services.task_cli.metrics import quat_to_R, tag_pose_world
+from services.common.frames import quat_to_R, tag_pose_world
+from services.common.geometry import matrix_to_quat
 
 WORLD_FRAME = "world"
 BODY_FRAME = "body"

@@ -38,6 +38,7 @@ from foxglove.websocket import Capability, ChannelView, Client, ServiceRequest
 from pydantic import BaseModel, Field, ValidationError
 
 from schemas import (
+    SERVICES,
     CameraInfo,
     CameraInfoRequest,
     CancelResponse,
@@ -70,7 +71,7 @@ POLLED: dict[str, tuple[BaseModel, type[BaseModel], float]] = {
     "sim/world": (WorldRequest(), WorldInfo, 5.0),
     "servo/status": (StatusRequest(), ServoStatus, 1.0),
     "camera/info": (CameraInfoRequest(), CameraInfo, 1e9),  # once: it is also streamed
-    **{f"diag/{s}": (DiagnosticsRequest(), Diagnostics, 2.0) for s in ("sim", "detector", "controller")},
+    **{f"diag/{s}": (DiagnosticsRequest(), Diagnostics, 2.0) for s in SERVICES},
 }
 QUEUE_MAX = 2000  # non-image samples waiting for conversion (oldest dropped beyond)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from schemas import ROBOT
 from services.common.bus import BusError, BusSettings, Node
 from services.common.cli_options import bus_options
 
@@ -107,7 +108,7 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
     except ValueError as exc:
         raise click.ClickException(str(exc)) from None
     try:
-        with Node("sim", settings) as node:
+        with Node(ROBOT, settings) as node:
             cfg = LoopConfig(mode=mode, lockstep_timeout_s=lockstep_timeout,  # type: ignore[arg-type]
                              stats_period_s=max(0.1, stats_period))
             run_service(sim, node, cfg)

@@ -1,9 +1,12 @@
 """The bus around :class:`~services.sim.simulator.Simulator`: realtime and lockstep loops.
 
-Publishes ``camera/image`` (DROP), ``camera/info`` and ``robot/info`` (at start and every second,
-also served), ``imu`` (>= 100 Hz plus one at every frame's exact stamp), ``state`` (>= 50 Hz);
-subscribes ``cmd_vel`` from ONE commander (:mod:`services.sim.commander`: every other source is
-counted as ``foreign`` and logged, never applied); serves ``sim/world`` and ``sim/reset``. For
+The sim is one implementation of the robot contract (docs/robot.md), both roles in one process
+(token ``alive/robot``): its camera and vehicle halves are :class:`CameraContract` and
+:class:`VehicleContract` (services/robot/contract.py), like every driver's. Publishes
+``camera/image`` (DROP), ``camera/info`` and ``robot/info`` (at start and every second, also
+served), ``imu`` (>= 100 Hz plus one at every frame's exact stamp), ``state`` (>= 50 Hz; ground
+truth, which only a simulator has); subscribes ``cmd_vel`` from ONE commander (every other source
+is counted as ``foreign`` and logged, never applied); serves ``sim/world`` and ``sim/reset``. For
 each frame the imu and state at its stamp are published BEFORE the image, so a consumer of the
 image already has the attitude.
 
@@ -29,23 +32,18 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from schemas import (
-    CameraInfo,
-    CameraInfoRequest,
-    Image,
     Imu,
     ResetRequest,
     ResetResponse,
     ResumeRequest,
-    RobotInfo,
-    RobotInfoRequest,
     State,
     Twist,
     WorldInfo,
     WorldRequest,
 )
 from services.common.bus import Node, RateLimitedLog, ServeError
-from services.sim.commander import CommanderLock
-from services.sim.simulator import ROBOT_INFO, Frame, Simulator, check_command, check_pose
+from services.robot.contract import CameraContract, VehicleContract
+from services.sim.simulator import ROBOT_INFO, Frame, Simulator, check_pose
 
 log = logging.getLogger("ibvs.sim")
 
@@ -166,23 +164,23 @@ class SimService:
         self.stats = LoopStats()
         self.inbox = Inbox()
         k = node.keys
+        # The robot contract's two halves (services/robot/contract.py): the camera publishes frames
+        # and camera/info, the vehicle takes cmd_vel from its commander within robot/info's ceiling.
         # Realtime: frames are DROP (the newest frame matters). Lockstep: BLOCK, since a frame lost
         # under load would stall the loop for the lockstep timeout and break bit-reproducibility.
-        self.pub_image = node.publisher(k.camera_image, Image, reliable=cfg.mode == "lockstep")
-        self.pub_info = node.publisher(k.camera_info, CameraInfo)
+        self.camera = CameraContract(node, sim.camera_info, reliable=cfg.mode == "lockstep",
+                                     info_period_s=cfg.info_period_s)
+        self.vehicle = VehicleContract(node, ROBOT_INFO, on_command=self.inbox.on_command,
+                                       info_period_s=cfg.info_period_s)
+        self.pub_image = self.camera.pub_image
+        self.sub_cmd = self.vehicle.sub_cmd
+        self.commander = self.vehicle.lock
         # imu and state are queued for zenoh's sender thread (not express): the loop does not wait
         # for a socket write per sample; they still leave before the frame that follows them
         self.pub_imu = node.publisher(k.imu, Imu, express=False)
         self.pub_state = node.publisher(k.state, State, express=False)
-        self.pub_robot = node.publisher(k.robot_info, RobotInfo)
-        self.sub_cmd = node.subscriber(k.cmd_vel, Twist, on_message=self.inbox.on_command)
-        self.commander = CommanderLock()
-        node.liveliness_subscriber(k.commander(), self.commander.on_token)
         self._world = sim.world_info()
-        self._info = sim.camera_info()
         node.serve(k.sim_world, WorldRequest, self._serve_world)
-        node.serve(k.camera_info, CameraInfoRequest, self._serve_info)
-        node.serve(k.robot_info, RobotInfoRequest, lambda _r: ROBOT_INFO)
         node.serve(k.sim_reset, ResetRequest, self._serve_reset)
         node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
         self._held: Frame | None = None  # the first frame of a paused episode, until sim/resume
@@ -190,16 +188,13 @@ class SimService:
         self._episode_first_seq = 0
         self._last_answered = -1  # highest frame seq that got its command
         self._miss_log = RateLimitedLog(log, 5.0)
-        self._reject_log = RateLimitedLog(log, 2.0)
-        self._foreign_log = RateLimitedLog(log, 2.0)
         self._register_counters()
-        self._next_info = 0.0
         self._next_stats = time.monotonic() + cfg.stats_period_s
         self._stats_t = time.monotonic()
         self._stats_frames = 0
 
     def _register_counters(self) -> None:
-        """Expose the loop counters on ``diag/sim`` (when the Node offers service counters)."""
+        """Expose the loop counters on ``diag/robot`` (when the Node offers service counters)."""
         counters = getattr(self.node, "counters", None)
         if not isinstance(counters, dict):
             return
@@ -233,9 +228,6 @@ class SimService:
     # -- queryables (worker threads) --------------------------------------------------------------
     def _serve_world(self, _req: WorldRequest) -> WorldInfo:
         return self._world
-
-    def _serve_info(self, _req: CameraInfoRequest) -> CameraInfo:
-        return self._info
 
     def _serve_reset(self, req: ResetRequest) -> ResetResponse:
         why = check_pose(req.x, req.y, req.z, req.yaw)
@@ -274,10 +266,8 @@ class SimService:
 
     def _periodic(self) -> None:
         now = time.monotonic()
-        if now >= self._next_info:
-            self._next_info = now + self.cfg.info_period_s
-            self.pub_info.put(self.sim.camera_info())
-            self.pub_robot.put(ROBOT_INFO)
+        self.camera.periodic(now)
+        self.vehicle.periodic(now)
         if now >= self._next_stats:
             self._next_stats = now + self.cfg.stats_period_s
             self.log_stats(now)
@@ -301,22 +291,15 @@ class SimService:
         """The queued commands of the commander; every other source's are counted and dropped."""
         out = []
         for wall, cmd in self.inbox.take_commands():
-            if self.commander.allows(cmd):
+            if self.vehicle.from_commander(cmd):
                 out.append((wall, cmd))
-                continue
-            self.stats.foreign += 1
-            self._foreign_log.warning(
-                "cmd_vel seq %d from %r rejected: the robot obeys commander %s only (%d rejected)",
-                cmd.header.seq, cmd.commander or "an unidentified sender",
-                self.commander.current or "(none: no controller holds a commander token)",
-                self.stats.foreign)
+            else:
+                self.stats.foreign += 1
         return out
 
     def _accept(self, cmd: Twist) -> bool:
-        why = check_command(cmd)
-        if why is not None:
+        if not self.vehicle.within_ceiling(cmd):
             self.stats.rejected += 1
-            self._reject_log.warning("cmd_vel seq %d rejected: %s", cmd.header.seq, why)
             return False
         return self.sim.command(cmd)
 
@@ -356,8 +339,8 @@ class SimService:
                  "world tags %s", self.cfg.mode, self.sim.camera.width, self.sim.camera.height,
                  self.sim.camera.rate_hz, self.sim.dt, self.sim.steps_per_frame,
                  [t.id for t in self.sim.world.tags])
-        self.pub_info.put(self.sim.camera_info())
-        self._next_info = time.monotonic() + self.cfg.info_period_s
+        self.camera.periodic()
+        self.vehicle.periodic()
         self.node.ready()
         fr = self.sim.frame()
         self._episode_first_seq = fr.seq

@@ -39,6 +39,8 @@ from schemas import (
     Vector3,
     WorldInfo,
 )
+from services.robot.contract import CommandWatchdog
+from services.robot.contract import check_command as contract_check
 from services.sim.camera import CameraConfig, SimCamera, mat_to_quat_xyzw
 from services.sim.control import GRAVITY, Controller, ControllerGains
 from services.sim.disturbances import Disturbances, Gusts, add_noise
@@ -58,10 +60,12 @@ log = logging.getLogger("ibvs.sim")
 # The robot's description: what the platform can do safely, stated once. Served on robot/info
 # (RobotInfo) for the controller, which caps its speed parameters by it; commands beyond it are
 # rejected here. 2 m/s is twice the fastest profile (1 m/s); 3.14 rad/s is hector's yaw-rate limit.
-ROBOT_INFO = RobotInfo(name="sim-quadrotor (hector-like, 1.5 kg)", max_speed=2.0, max_yaw_rate=3.14)
+WATCHDOG_S = 0.5  # sim seconds without a valid command -> hover
+ROBOT_INFO = RobotInfo(name="sim-quadrotor (hector-like, 1.5 kg)", max_speed=2.0, max_yaw_rate=3.14,
+                       kind="sim", clock="sim", provides=["state", "reset", "world", "lockstep"],
+                       watchdog_s=WATCHDOG_S)
 MAX_SPEED = ROBOT_INFO.max_speed  # m/s, norm of the linear command
 MAX_YAW_RATE = ROBOT_INFO.max_yaw_rate  # rad/s
-WATCHDOG_S = 0.5  # sim seconds without a valid command -> hover
 # Reset bounds: the body must be above ground and over the 120 m ground plane.
 RESET_Z_MIN = 0.05
 RESET_Z_MAX = 50.0
@@ -99,14 +103,9 @@ class Frame:
 
 
 def check_command(cmd: Twist) -> str | None:
-    """Why a (decoded, hence finite) command is unacceptable, or None."""
-    v = cmd.linear
-    speed = math.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
-    if speed > MAX_SPEED:
-        return f"linear speed {speed:.3g} m/s exceeds {MAX_SPEED} m/s"
-    if abs(cmd.angular.z) > MAX_YAW_RATE:
-        return f"yaw rate {cmd.angular.z:.3g} rad/s exceeds {MAX_YAW_RATE} rad/s"
-    return None
+    """Why a (decoded, hence finite) command is beyond the sim's ceiling, or None (the contract's
+    one check, :func:`services.robot.contract.check_command`, with :data:`ROBOT_INFO`)."""
+    return contract_check(cmd, ROBOT_INFO)
 
 
 def check_pose(x: float, y: float, z: float, yaw: float) -> str | None:
@@ -176,8 +175,7 @@ class Simulator:
         self._t0 = 0.0
         self._n = 0
         self._cmd = (0.0, 0.0, 0.0, 0.0)
-        self._last_cmd_t = 0.0
-        self._watchdog = False
+        self._watchdog = CommandWatchdog(WATCHDOG_S)  # in sim time: lockstep stays bit-reproducible
         self.reset(*start, _first=True)
 
     # -- clock ------------------------------------------------------------------------------------
@@ -201,7 +199,7 @@ class Simulator:
 
     @property
     def watchdog_active(self) -> bool:
-        return self._watchdog
+        return self._watchdog.tripped
 
     # -- episode ----------------------------------------------------------------------------------
     def reset(self, x: float, y: float, z: float, yaw: float = 0.0, *, _first: bool = False) -> float:
@@ -224,8 +222,7 @@ class Simulator:
         mujoco.mj_forward(m, d)
         self.controller.reset()
         self._cmd = (0.0, 0.0, 0.0, 0.0)
-        self._last_cmd_t = self.time
-        self._watchdog = False
+        self._watchdog.reset(self.time)
         self._watchdog_logged = False
         self._gusts = Gusts(self.disturbances.wind, self.seed)
         self._noise_rng = np.random.default_rng(self.seed)
@@ -242,29 +239,27 @@ class Simulator:
             log.debug("command rejected: %s", why)
             return False
         self._cmd = (cmd.linear.x, cmd.linear.y, cmd.linear.z, cmd.angular.z)
-        self._last_cmd_t = self.time
-        if self._watchdog:
+        if self._watchdog.feed(self.time):
             log.info("command received: watchdog released at t=%.3f", self.time)
-        self._watchdog = False
         self.stats.commands_accepted += 1
         return True
 
     @property
     def current_command(self) -> tuple[float, float, float, float]:
         """(vx, vy, vz, wz) body FLU actually tracked (zero while the watchdog holds)."""
-        return (0.0, 0.0, 0.0, 0.0) if self._watchdog else self._cmd
+        return (0.0, 0.0, 0.0, 0.0) if self._watchdog.tripped else self._cmd
 
     # -- physics ----------------------------------------------------------------------------------
     def _physics_step(self) -> None:
         m, d = self.model, self.data
-        if not self._watchdog and self.time - self._last_cmd_t > WATCHDOG_S + 1e-9:
-            self._watchdog = True
+        was = self._watchdog.tripped
+        if self._watchdog.expired(self.time) and not was:
             self.stats.watchdog_trips += 1
             if not self._watchdog_logged:
                 self._watchdog_logged = True
                 log.warning("watchdog: no valid cmd_vel for %.1f s (t=%.3f, episode %d): hovering",
                             WATCHDOG_S, self.time, self.episode)
-        vx, vy, vz, wz = (0.0, 0.0, 0.0, 0.0) if self._watchdog else self._cmd
+        vx, vy, vz, wz = (0.0, 0.0, 0.0, 0.0) if self._watchdog.tripped else self._cmd
         qp = d.qpos.tolist()
         qv = d.qvel.tolist()
         f = self.controller.update((vx, vy, vz), wz, (qp[3], qp[4], qp[5], qp[6]),

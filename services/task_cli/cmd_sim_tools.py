@@ -1,4 +1,7 @@
-"""``ibvs reset``, ``ibvs state``, ``ibvs world``: the simulator's services from the shell."""
+"""``ibvs reset``, ``ibvs state``, ``ibvs world``: the simulator's services from the shell.
+
+Only a simulated robot has them (``RobotInfo.provides``); on a real one each says so and exits 1
+instead of waiting (docs/robot.md)."""
 
 from __future__ import annotations
 
@@ -11,6 +14,20 @@ from services.common.bus import BusSettings, CallError
 from services.common.cli_options import bus_options
 from services.task_cli.errors import EXIT_USAGE, CliError, NoServer
 from services.task_cli.session import cli_node
+
+
+def missing(node, capability: str, what: str) -> CliError:
+    """The error for ``what`` unanswered: the robot lacks ``capability`` (exit 1, the reason), or
+    nothing serves it (exit 7, the hint)."""
+    from services.robot.capabilities import capability_gap, query_robot_info
+
+    info = query_robot_info(node.session, node.keys, timeout=1.0)
+    if info is not None:
+        gap = capability_gap(info, capability)
+        if gap is not None:
+            return CliError(gap, 1)
+    return NoServer(f"{what}: is `ibvs sim` running?" + ("" if info is not None else
+                    " (no vehicle answers robot/info either)"))
 
 
 def parse_pose4(text: str) -> tuple[float, float, float, float]:
@@ -39,7 +56,7 @@ def reset_command(pose: str, settings: BusSettings) -> None:
             r = node.call(node.keys.sim_reset, req, ResetResponse, timeout=10)
         except CallError as exc:
             if exc.no_server:
-                raise NoServer(f"no reply on {node.keys.sim_reset}: is `ibvs sim` running?") from None
+                raise missing(node, "reset", f"no reply on {node.keys.sim_reset}") from None
             raise CliError(str(exc)) from None
     if not r.ok:
         raise CliError(f"reset refused: {r.message}", 1)
@@ -56,13 +73,13 @@ def state_command(as_json: bool, timeout: float, settings: BusSettings) -> None:
     with cli_node(settings) as node:
         sub = node.subscriber(node.keys.state, State, latest_only=True)
         st = sub.recv(timeout=timeout)
-    if st is None:
-        raise NoServer(f"no state on {node.keys.state} within {timeout:g} s: is `ibvs sim` running?")
+        if st is None:
+            raise missing(node, "state", f"no state on {node.keys.state} within {timeout:g} s")
     if as_json:
         click.echo(st.model_dump_json())
         return
     p, c = st.body.position, st.camera.position
-    from services.task_cli.metrics import rpy_deg
+    from services.common.frames import rpy_deg
 
     r, pi, y = rpy_deg(st.body.orientation)
     v = st.linear_velocity
@@ -81,7 +98,7 @@ def world_command(as_json: bool, settings: BusSettings) -> None:
             w = node.call(node.keys.sim_world, WorldRequest(), WorldInfo)
         except CallError as exc:
             if exc.no_server:
-                raise NoServer(f"no reply on {node.keys.sim_world}: is `ibvs sim` running?") from None
+                raise missing(node, "world", f"no reply on {node.keys.sim_world}") from None
             raise CliError(f"{node.keys.sim_world}: {exc}") from None
     if as_json:
         click.echo(w.model_dump_json())

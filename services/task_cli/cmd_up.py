@@ -1,4 +1,9 @@
-"""``ibvs up``: the whole stack on this machine, supervised, stopped by one Ctrl-C."""
+"""``ibvs up``: the whole stack on this machine, supervised, stopped by one Ctrl-C.
+
+``--driver`` picks the robot (services/robot/drivers.py: the sim by default, or a real camera,
+...); options ``ibvs up`` does not know itself go to that driver (``ibvs up --driver camera
+--source clip.mp4 --calibration cam.yaml``). ``--services`` starts a subset, e.g. the detector and
+the controller against a robot started elsewhere."""
 
 from __future__ import annotations
 
@@ -17,7 +22,35 @@ from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
 
 
-@click.command("up")
+def _driver_names() -> list[str]:
+    from services.robot.drivers import drivers
+
+    return sorted(drivers())
+
+
+def _driver_help() -> str:
+    from services.robot.drivers import drivers
+
+    return "The robot: " + "; ".join(f"{d.name}: {d.summary}" for d in drivers().values()) + "."
+
+
+def parse_services(text: str) -> tuple[str, ...]:
+    """``robot,detector,controller`` (any subset, in the stack's order)."""
+    from services.task_cli.stack import SERVICES
+
+    names = tuple(p.strip() for p in text.split(",") if p.strip())
+    bad = [n for n in names if n not in SERVICES]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or text!r}: expected a comma-separated subset of "
+                                 f"{', '.join(SERVICES)}", param_hint="--services")
+    return tuple(s for s in SERVICES if s in names)
+
+
+@click.command("up", context_settings={"ignore_unknown_options": True})
+@click.option("--driver", type=click.Choice(_driver_names()), default="sim", show_default=True,
+              help=_driver_help())
+@click.option("--services", "services", default="robot,detector,controller", show_default=True,
+              help="Which to start: a subset, e.g. detector,controller against a robot started elsewhere.")
 @click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
               help="Simulator clock: paced to the wall clock, or one frame per answered command.")
 @click.option("--world", type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -27,7 +60,8 @@ from services.task_cli.stack import Stack, StackConfig, StackError
 @click.option("--profile", type=click.Choice(profile_names()), default=None,
               help="Controller parameter profile.")
 @click.option("--start", "start", metavar="X,Y,Z,YAW_DEG", help="Robot start pose in the world.")
-@click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True)
+@click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True,
+              help="Robot namespace: keys live under ibvs/<robot> (which robot: --driver).")
 @click.option("--endpoint", envvar=ENV_ENDPOINT, default=DEFAULT_ENDPOINT, show_default=True,
               help="Where the router listens (port 0: any free port).")
 @click.option("--log-dir", type=click.Path(file_okay=False, path_type=Path),
@@ -52,12 +86,20 @@ from services.task_cli.stack import Stack, StackConfig, StackError
 @click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
               help="The sim camera integrates each pixel over SxS points (`ibvs sim --supersample`): "
                    "2 removes the pixel locking of axis-aligned tags for ~2.4x the render time.")
-def command(mode: str, world: Path | None, params: Path | None, profile: str | None, start: str | None,
+@click.option("--dry-run", is_flag=True,
+              help="The controller servos goals open loop without a vehicle (`ibvs controller --dry-run`).")
+@click.argument("driver_args", nargs=-1, type=click.UNPROCESSED)
+def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str, world: Path | None,
+            params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
             secrets: Path | None, link: str | None, join: str | None, robots: int,
-            zenoh_config: Path | None, supersample: int) -> None:
-    """Start router + sim + detector + controller; Ctrl-C or SIGTERM stops them all."""
+            zenoh_config: Path | None, supersample: int, dry_run: bool) -> None:
+    """Start router + robot + detector + controller; Ctrl-C or SIGTERM stops them all.
+
+    Options not listed here go to the robot's driver (e.g. `--source`, `--calibration` of
+    `--driver camera`; see `ibvs <driver> --help`)."""
     setup_logging(log_level, "up")
+    parts = parse_services(services)
     if role is not None and secrets is None:
         raise click.UsageError(f"--role {role} needs --secrets DIR/{role} (make them with `ibvs certs`)")
     if role == "ground" and join is not None:
@@ -76,8 +118,10 @@ def command(mode: str, world: Path | None, params: Path | None, profile: str | N
     stack = Stack(StackConfig(endpoint=join or endpoint, robot=robot, mode=mode, world=world, params=params,
                               profile=profile, start=start, log_dir=log_dir, log_level=log_level,
                               role=role, secrets=secrets, link=link, start_router=join is None,
-                              robots=robots, zenoh_config=zenoh_config,
-                              sim_args=("--supersample", str(supersample)) if supersample > 1 else ()))
+                              robots=robots, zenoh_config=zenoh_config, driver=driver, services=parts,
+                              controller_args=("--dry-run",) if dry_run else (),
+                              driver_args=(("--supersample", str(supersample)) if supersample > 1 else ())
+                              + tuple(driver_args)))
     code = 0
     try:
         stack.start()
@@ -111,7 +155,8 @@ def ready_line(stack: Stack, mode: str) -> str:
     if not stack.service_names:
         return f"ready: {router}; tools attach here. logs in {stack.log_dir}. Ctrl-C stops it."
     robots = ", ".join(stack.robot_names)
-    return (f"ready: {router}; sim ({mode}), detector, controller alive (robot{'s' if c.robots > 1 else ''} "
+    names = [f"{c.driver} robot ({mode})" if s == "robot" else s for s in stack.service_names]
+    return (f"ready: {router}; {', '.join(names)} alive (robot{'s' if c.robots > 1 else ''} "
             f"{robots}); logs in {stack.log_dir}. Ctrl-C stops all.")
 
 

@@ -29,6 +29,7 @@ from schemas import (
     WorldInfo,
     WorldRequest,
 )
+from services.common import frames
 from services.common.bus import Node
 from services.common.protocol import ActionClient, GoalEvent
 from services.task_cli import metrics
@@ -94,7 +95,7 @@ class FlightReport:
 
 
 def _tilt_deg(q: Quaternion) -> float:
-    r, p, _ = metrics.rpy_deg(q)
+    r, p, _ = frames.rpy_deg(q)
     return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(math.radians(r)) * math.cos(math.radians(p))))))
 
 
@@ -195,7 +196,7 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
            info: CameraInfo | None) -> None:
     """The ground-truth figures of the flight since acceptance (``flown``)."""
     assert ep.t_accept is not None
-    desired = metrics.desired_camera_pose_world(tag, goal.pose)
+    desired = frames.desired_camera_pose_world(tag, goal.pose)
     errors = [metrics.camera_error(s, desired) for s in flown]
     rep.errors = errors
     if not errors:

@@ -60,15 +60,23 @@ def resolve_key(keys: Keys, rel: str) -> KeySpec:
     return KeySpec(rel, f"{keys.ns}/{rel}", topic_models().get(rel))
 
 
-# Who publishes or serves what (for "is `ibvs <service>` running?").
-OWNER = {"camera/image": "sim", "camera/info": "sim", "imu": "sim", "state": "sim", "sim/world": "sim",
-         "sim/reset": "sim", "sim/resume": "sim", "tags": "detector", "cmd_vel": "controller",
-         "servo/feedback": "controller", "servo/result": "controller", "servo/status": "controller",
-         "servo/params": "controller", "servo/goal": "controller", "servo/cancel": "controller"}
+# Who publishes or serves what, by role (docs/robot.md), for "is it running?" hints.
+OWNER = {"camera/image": "camera", "camera/info": "camera", "imu": "vehicle", "robot/info": "vehicle",
+         "state": "simulator", "sim/world": "simulator", "sim/reset": "simulator", "sim/resume": "simulator",
+         "tags": "detector", "cmd_vel": "controller", "servo/feedback": "controller",
+         "servo/result": "controller", "servo/status": "controller", "servo/params": "controller",
+         "servo/goal": "controller", "servo/cancel": "controller"}
+ROLE_HINT = {
+    "camera": "is the robot's camera running (`ibvs sim`, or a camera driver such as `ibvs camera`)?",
+    "vehicle": "is the robot's vehicle running (`ibvs sim`, or a vehicle driver)?",
+    "simulator": "is `ibvs sim` running? (only a simulated robot has ground truth, reset and a world)",
+}
 
 
 def owner_hint(rel: str) -> str:
     svc = OWNER.get(rel) or (rel.split("/", 1)[1] if rel.startswith("diag/") else None)
+    if svc in ROLE_HINT:
+        return ROLE_HINT[svc]
     return f"is `ibvs {svc}` running?" if svc else "does anything publish it?"
 
 
@@ -169,7 +177,7 @@ def _comment(desc: str | None) -> str:
 
 def render(msg: BaseModel, indent: int = 0) -> list[str]:
     """YAML-like lines, each number with its unit: the schema's field description follows as a
-    comment (``stamp: 12.4  # simulation time of the data, seconds``)."""
+    comment (``stamp: 12.4  # time of the data, seconds, robot clock (RobotInfo.clock)``)."""
     pad = " " * indent
     out: list[str] = []
     for name, info in type(msg).model_fields.items():

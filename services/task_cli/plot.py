@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from schemas.messages import Feedback, Goal, Result, TagInfo
-from services.task_cli import metrics
+from services.common import frames
 from services.task_cli.record import ACCEPTED_SUFFIX, Recording
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ class GoalRun:
     def desired(self) -> tuple[np.ndarray, np.ndarray] | None:
         if self.goal is None or self.tag is None:
             return None
-        return metrics.desired_camera_pose_world(self.tag, self.goal.pose)
+        return frames.desired_camera_pose_world(self.tag, self.goal.pose)
 
 
 def _first_stamp(rec: Recording) -> float:
@@ -139,7 +139,7 @@ def _title(rec: Recording, run: GoalRun, title: str | None) -> str:
     parts = []
     if run.goal is not None:
         g = run.goal
-        _, _, yaw = metrics.rpy_deg(g.pose.orientation)
+        _, _, yaw = frames.rpy_deg(g.pose.orientation)
         p = g.pose.position
         parts.append(f"goal: tag {g.tag_id} at ({p.x:.2f}, {p.y:.2f}, {p.z:.2f}) m, yaw {yaw:.0f}°")
     elif run.goal_id:
@@ -276,7 +276,7 @@ def _plot_achieved_velocity(ax: Any, states: list[Any], run: GoalRun) -> list[st
         _no_data(ax, "ground-truth state")
         return []
     t = np.array([s.header.stamp for s in states]) - run.t0
-    vb = np.array([metrics.quat_to_R(s.body.orientation).T @ np.array(s.linear_velocity.as_list())
+    vb = np.array([frames.quat_to_R(s.body.orientation).T @ np.array(s.linear_velocity.as_list())
                    for s in states])
     for i, (lab, c) in enumerate(zip(("$v_x$", "$v_y$", "$v_z$"), COLORS[:3], strict=True)):
         ax.plot(t, vb[:, i], color=c, lw=1.2, label=lab + " [m/s]")
@@ -294,7 +294,7 @@ def _plot_attitude(ax: Any, rec: Recording, states: list[Any], run: GoalRun) -> 
         _no_data(ax, "attitude")
         return []
     t = np.array([a[0] for a in att]) - run.t0
-    rpy = np.array([metrics.rpy_deg(a[1]) for a in att])
+    rpy = np.array([frames.rpy_deg(a[1]) for a in att])
     rpy[:, 2] = np.degrees(np.unwrap(np.radians(rpy[:, 2])))  # no ±180° jumps
     for i, (lab, c) in enumerate(zip((r"roll $\phi$", r"pitch $\theta$", r"yaw $\psi$"),
                                      (COLORS[0], COLORS[1], COLORS[3]), strict=True)):
@@ -357,7 +357,7 @@ def plot_recording(rec: Recording, out_png: str | Path, title: str | None = None
 def _desired_yaw_deg(R_world_cam_des: np.ndarray, state: Any) -> float:
     """Desired body yaw (deg) from the desired camera orientation, through the camera mount seen
     in the ground truth (body -> camera is fixed)."""
-    R_wb = metrics.quat_to_R(state.body.orientation)
-    R_bc = R_wb.T @ metrics.quat_to_R(state.camera.orientation)
+    R_wb = frames.quat_to_R(state.body.orientation)
+    R_bc = R_wb.T @ frames.quat_to_R(state.camera.orientation)
     R_wb_des = R_world_cam_des @ R_bc.T
     return math.degrees(math.atan2(R_wb_des[1, 0], R_wb_des[0, 0]))

@@ -1,4 +1,7 @@
-"""The embedded stack: router + sim + detector + controller as supervised subprocesses.
+"""The embedded stack: router + robot + detector + controller as supervised subprocesses.
+
+The robot is whatever driver :mod:`services.robot.drivers` names (``StackConfig.driver``; the
+sim by default): one or more processes, each ready when its role's token is up.
 
 Used by ``ibvs up``, ``ibvs demo``, the flight tests and the benchmarks. Children are started
 with ``subprocess`` (forking after ``zenoh.open()`` hangs), each in its own session with a
@@ -21,12 +24,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from schemas import Keys
+from schemas import PIPELINE, ROBOT, Keys
 from services.common.bus import DEFAULT_ENDPOINT, BusSettings, Node, wait_for_liveliness
+from services.robot import drivers
 
 log = logging.getLogger("ibvs.stack")
 
-SERVICES = ("sim", "detector", "controller")
+# What a stack starts: the robot (its driver's processes), then the pipeline's services.
+SERVICES = (ROBOT, *PIPELINE)
 
 
 class StackError(RuntimeError):
@@ -50,10 +55,11 @@ class StackConfig:
     params: Path | None = None
     profile: str | None = None
     start: str | None = None  # "X,Y,Z,YAW_DEG"
-    sim_args: Sequence[str] = ()
+    driver: str = "sim"  # the robot (services/robot/drivers.py): sim, camera, ...
+    driver_args: Sequence[str] = ()  # extra arguments of the robot's driver
     detector_args: Sequence[str] = ()
     controller_args: Sequence[str] = ()
-    services: Sequence[str] = SERVICES
+    services: Sequence[str] = SERVICES  # a subset: e.g. ("detector", "controller") for a robot run elsewhere
     start_router: bool = True
     log_dir: Path | None = None
     log_level: str = "INFO"
@@ -184,16 +190,19 @@ class Stack:
                         f"tags:\n  - {{id: {i}, family: 36h11, size: 0.20, x: 0.0, y: 0.0, yaw_deg: 0.0}}\n")
         return path
 
+    def robot_children(self, robot: str) -> list[drivers.Child]:
+        """The robot's processes for namespace ``robot``, from its driver."""
+        c = self.config
+        drv = drivers.get(c.driver)
+        if c.mode not in drv.modes:
+            raise StackError(f"the {drv.name} robot cannot run in {c.mode} mode "
+                             f"(it runs: {', '.join(drv.modes)})")
+        world = c.world or self.fleet_world(robot)
+        return drv.children(drivers.Launch(robot=robot, mode=c.mode, world=world, start=c.start,
+                                           args=tuple(c.driver_args)))
+
     def service_args(self, name: str, robot: str | None = None) -> list[str]:
         c = self.config
-        if name == "sim":
-            args = ["sim", "--mode", c.mode]
-            world = c.world or (self.fleet_world(robot) if robot is not None else None)
-            if world:
-                args += ["--world", str(world)]
-            if c.start:
-                args += ["--start", c.start]
-            return args + list(c.sim_args)
         if name == "detector":
             return ["detector", *c.detector_args]
         if name == "controller":
@@ -205,17 +214,29 @@ class Stack:
             return args + list(c.controller_args)
         raise ValueError(f"unknown service {name!r}")
 
-    def start(self) -> Stack:
-        if self.config.start_router:
-            self._start_router()
+    def plan(self) -> list[tuple[str, list[str], str, str]]:
+        """(child name, ibvs argv, robot namespace, ready token) of every process to start."""
+        out = []
         for robot in self.robot_names:
             for name in self.service_names:
-                self._spawn(self.child_name(name, robot), self.service_args(name, robot), robot)
+                if name == ROBOT:
+                    out += [(self.child_name(ch.name, robot), ch.argv, robot, ch.token)
+                            for ch in self.robot_children(robot)]
+                else:
+                    out.append((self.child_name(name, robot), self.service_args(name, robot), robot, name))
+        return out
+
+    def start(self) -> Stack:
+        plan = self.plan()  # a bad driver or mode fails before anything starts
+        if self.config.start_router:
+            self._start_router()
+        for name, argv, robot, _token in plan:
+            self._spawn(name, argv, robot)
         return self
 
     def wait_ready(self, timeout: float = 60.0) -> None:
         """Block until every service's liveliness token is up; StackError if one dies."""
-        pending = [(r, s) for r in self.robot_names for s in self.service_names]
+        pending = [(robot, token) for _name, _argv, robot, token in self.plan()]
         if not pending:
             return
         with Node("stack", self.settings, liveliness=False, handle_signals=False, wait_s=timeout) as node:
@@ -230,7 +251,7 @@ class Stack:
                     pending.pop(0)
                 elif time.monotonic() > deadline:
                     logs = "\n".join(f"--- {c.name}\n{c.tail(10)}" for c in self.children)
-                    names = ", ".join(self.child_name(s, r) for r, s in pending)
+                    names = ", ".join(f"alive/{t} of {r}" for r, t in pending)
                     raise StackError(f"not ready after {timeout:g} s: {names}\n{logs}")
 
     # -- supervise -------------------------------------------------------------------------------
@@ -252,9 +273,10 @@ class Stack:
     def restart(self, name: str) -> Child:
         """Start a service again (fault tests: detector killed, then back)."""
         self.children = [c for c in self.children if c.name != name or c.proc.poll() is None]
-        service, _, robot = name.partition(".")
-        robot = robot or self.robot_names[0]
-        return self._spawn(name, self.service_args(service, robot), robot)
+        for child, argv, robot, _token in self.plan():
+            if child == name:
+                return self._spawn(name, argv, robot)
+        raise KeyError(name)
 
     def stop(self, timeout: float = 5.0) -> dict[str, int | None]:
         """SIGTERM services (reverse start order), then the router; SIGKILL stragglers."""

@@ -28,7 +28,6 @@ import cv2
 import numpy as np
 
 from schemas import (
-    SERVICES,
     Feedback,
     Image,
     ParamsRequest,
@@ -38,6 +37,7 @@ from schemas import (
     ServoStatus,
     State,
     TagDetections,
+    parts_alive,
 )
 from services.common.bus import BusError, BusSettings, CallError, Node, TypedSubscriber, call
 from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
@@ -99,6 +99,8 @@ class Bridge:
         self._finished: deque[str] = deque(maxlen=64)  # goal ids with a result: late feedback ignored
         self._need_status = False
         self._last_state_wall = 0.0
+        self._vehicle_seen = False  # robot/info is asked again when the vehicle comes or goes
+        self._robot_info = None
         self._stack: dict | None = None
 
     # -- lifecycle --------------------------------------------------------------------------------
@@ -248,10 +250,26 @@ class Bridge:
 
     # -- polling (supervisor thread) --------------------------------------------------------------
     def _stack_slot(self, router: bool, alive: set[str]) -> dict:
-        missing = [s for s in SERVICES if s not in alive]
-        return {"router": router, "services": {s: s in alive for s in SERVICES}, "missing": missing,
-                "up": router and not missing, "endpoint": self.settings.endpoint,
-                "robot": self.settings.robot}
+        parts = parts_alive(alive)  # by role: the sim's alive/robot is both camera and vehicle
+        missing = [p for p, up in parts.items() if not up]
+        # a robot without a vehicle (a camera on a desk, a replay) still shows and servos open loop
+        return {"router": router, "services": parts, "missing": missing,
+                "up": router and not [p for p in missing if p != "vehicle"],
+                "endpoint": self.settings.endpoint, "robot": self.settings.robot}
+
+    def _capabilities(self, slot: dict) -> tuple[bool, bool, str]:
+        """(has ground truth, can be reset, driver kind) from robot/info, asked again only when the
+        vehicle comes or goes; a robot without a vehicle has neither (a camera alone, a replay)."""
+        vehicle = bool(slot["services"].get("vehicle"))
+        if vehicle != self._vehicle_seen or (vehicle and self._robot_info is None):
+            from services.robot.capabilities import query_robot_info
+
+            self._vehicle_seen = vehicle
+            self._robot_info = query_robot_info(self.session, self.keys, timeout=0.5) if vehicle else None
+        info = self._robot_info
+        if info is None:
+            return False, False, ""
+        return "state" in info.provides, "reset" in info.provides, info.kind
 
     def _poll(self) -> None:
         s = self.session
@@ -270,6 +288,7 @@ class Bridge:
             except Exception:
                 log.debug("liveliness poll failed", exc_info=True)
         slot = self._stack_slot(router, alive)
+        slot["ground_truth"], slot["resettable"], slot["kind"] = self._capabilities(slot)
         if slot != self._stack:
             was_up = bool(self._stack and self._stack["up"])
             self._stack = slot
@@ -375,6 +394,10 @@ class Bridge:
         return f"canceled goal {resp.goal_id}"
 
     def reset(self, form: Mapping[str, object]) -> str:
+        if self._stack and not self._stack.get("resettable", True):
+            from services.robot.capabilities import capability_gap
+
+            raise FormError(capability_gap(self._robot_info, "reset") or "this robot cannot be reset")
         req = reset_from_form(form)
         s = self._session_or_error()
         try:

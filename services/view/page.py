@@ -22,7 +22,7 @@ import json
 import struct
 
 from schemas import Feedback, Result, State, TagDetections
-from services.task_cli.metrics import rpy_deg
+from services.common.frames import rpy_deg
 
 
 def tags_slot(msg: TagDetections) -> dict:

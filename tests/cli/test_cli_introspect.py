@@ -73,7 +73,7 @@ def test_keys_text_and_json(stack, schemas):
         line = next(ln for ln in out.splitlines() if ln.split()[:1] == [key])
         assert model in line and " Hz" in line and line.rstrip().endswith(" s"), line
     assert "servo/goal" in out and "served by controller" in out
-    assert "services up (alive/<service>): controller, detector, sim" in out
+    assert "services up (alive/<service>): controller, detector, robot" in out
 
     entries = json.loads(ok(ibvs(stack, "keys", "--json", "--duration", "2")))
     assert isinstance(entries, list)
@@ -83,9 +83,9 @@ def test_keys_text_and_json(stack, schemas):
     assert streams["tags"]["type"] == "TagDetections" and streams["tags"]["rate_hz"] > 0
     assert streams["camera/image"]["last_stamp"] > 0
     queryables = {e["key"]: e["service"] for e in entries if e["kind"] == "queryable"}
-    assert queryables["servo/params"] == "controller" and queryables["sim/reset"] == "sim"
+    assert queryables["servo/params"] == "controller" and queryables["sim/reset"] == "robot"
     assert queryables["servo/goal"] == "controller" and queryables["diag/detector"] == "detector"
-    assert {e["service"] for e in entries if e["kind"] == "liveliness"} == {"sim", "detector", "controller"}
+    assert {e["service"] for e in entries if e["kind"] == "liveliness"} == {"robot", "detector", "controller"}
 
 
 # -- echo ----------------------------------------------------------------------------------------
@@ -94,7 +94,7 @@ def test_keys_text_and_json(stack, schemas):
 @pytest.mark.parametrize("key,model", [
     ("tags", "TagDetections"), ("camera/info", "CameraInfo"), ("state", "State"), ("imu", "Imu"),
     ("cmd_vel", "Twist"), ("camera/image", "Image"), ("servo/status", "ServoStatus"),
-    ("sim/world", "WorldInfo"), ("diag/sim", "Diagnostics"), ("servo/params", "ParamsResponse"),
+    ("sim/world", "WorldInfo"), ("diag/robot", "Diagnostics"), ("servo/params", "ParamsResponse"),
 ])
 def test_echo_json_is_the_wire_model(stack, schemas, key, model):
     lines = ok(ibvs(stack, "echo", key, "-n", "2", "--json", "--period", "0.1")).splitlines()
@@ -105,7 +105,7 @@ def test_echo_json_is_the_wire_model(stack, schemas, key, model):
 
 def test_echo_text_units_and_image_summary(stack):
     out = ok(ibvs(stack, "echo", "state", "--once"))
-    assert "stamp: " in out and "# simulation time of the data, seconds" in out
+    assert "stamp: " in out and "# time of the data, seconds, robot clock" in out
     assert "linear_velocity: {x: " in out and "m/s" in out
     assert "---" not in out  # one message
     out = ok(ibvs(stack, "echo", "camera/image", "-n", "3"))
@@ -183,18 +183,18 @@ def test_params_list_get_set_and_invalid_set(stack, schemas):
 
 def test_diag_text_and_json(stack, schemas):
     out = ok(ibvs(stack, "diag"))
-    for svc in ("sim", "detector", "controller"):
+    for svc in ("robot", "detector", "controller"):
         assert f"{svc}: up " in out
     assert "received" in out and "malformed" in out and "dropped" in out
     assert "latency_ms_p50" in out and " ms" in out  # the sim's own counters, with their unit
     lines = ok(ibvs(stack, "diag", "--json")).splitlines()
     diags = [valid(schemas, "Diagnostics", json.loads(ln)) for ln in lines]
-    assert [d["service"] for d in diags] == ["controller", "detector", "sim"]
+    assert [d["service"] for d in diags] == ["controller", "detector", "robot"]
     det = next(d for d in diags if d["service"] == "detector")
     assert any(c["key"].endswith("/camera/image") and c["kind"] == "sub" and c["received"] > 0
                for c in det["channels"])
-    one = ok(ibvs(stack, "diag", "sim", "--json")).splitlines()
-    assert len(one) == 1 and json.loads(one[0])["service"] == "sim"
+    one = ok(ibvs(stack, "diag", "robot", "--json")).splitlines()
+    assert len(one) == 1 and json.loads(one[0])["service"] == "robot"
 
 
 # -- the other --json outputs: the wire models ---------------------------------------------------
@@ -382,7 +382,7 @@ def test_up_from_a_folder_with_its_own_schemas_and_services(tmp_path, schemas):
         r = subprocess.run(ibvs_cmd("diag", "--json"), capture_output=True, text=True, env=env, cwd=REPO,
                            timeout=60)
         services = [json.loads(ln)["service"] for ln in r.stdout.splitlines()]
-        assert services == ["controller", "detector", "sim"], r.stderr
+        assert services == ["controller", "detector", "robot"], r.stderr
     finally:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)

@@ -15,6 +15,7 @@ import pytest
 from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import Pose, Quaternion, State, Vector3, WorldInfo, WorldRequest
+from services.common import frames
 from services.task_cli import metrics
 from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
@@ -37,7 +38,7 @@ def camera_error(stack: Stack, tag_id: int, pose: Pose) -> metrics.PoseError:
         st = node.subscriber(node.keys.state, State, latest_only=True).recv(timeout=5)
     assert st is not None
     tag = next(t for t in world.tags if t.id == tag_id)
-    return metrics.camera_error(st, metrics.desired_camera_pose_world(tag, pose))
+    return metrics.camera_error(st, frames.desired_camera_pose_world(tag, pose))
 
 
 @pytest.mark.parametrize("scenario,start", [("large", "-0.9,-0.5,2.0,18"), ("small", "-0.2,0.2,1.4,10")])

@@ -27,7 +27,7 @@ def _state() -> State:
 
 def test_human_gives_every_number_its_unit_from_the_schema():
     text = human(_state())
-    assert "stamp: 1.25  # simulation time of the data, seconds" in text
+    assert "stamp: 1.25  # time of the data, seconds, robot clock (RobotInfo.clock)" in text
     assert "linear_velocity: {x: 0.1, y: 0, z: 0}  # body velocity in the world frame, m/s" in text
     assert "  position: {x: 0.5, y: 0, z: 1}  # m, in the parent frame" in text
 

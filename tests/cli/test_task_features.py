@@ -7,7 +7,8 @@ import pytest
 from click.testing import CliRunner
 
 from schemas import CameraInfo, Feedback, Header, Pose, Quaternion, State, TagInfo, Twist, Vector3
-from services.controller.geometry import matrix_to_quat
+from services.common import frames
+from services.common.geometry import matrix_to_quat
 from services.task_cli import metrics
 from services.task_cli.cli import main as ibvs_main
 from services.task_cli.cmd_task import _fmt_fb, build_goal
@@ -41,7 +42,7 @@ def test_feedback_line_names_each_feature_with_its_unit():
 
 
 def test_path_length_and_border_margin():
-    t_des, R_des = metrics.desired_camera_pose_world(TAG, Pose(position=Vector3(z=1.0)))
+    t_des, R_des = frames.desired_camera_pose_world(TAG, Pose(position=Vector3(z=1.0)))
     q = matrix_to_quat(tuple(map(tuple, R_des)))
 
     def state(p):

@@ -32,7 +32,7 @@ from services.controller.params import ParamError, Params
 from services.controller.plant import camera_info
 from services.controller.stale import stale_reason
 from services.controller.validation import GoalInvalid, validate_goal
-from services.sim.commander import CommanderLock
+from services.robot.commander import CommanderLock
 from services.sim.simulator import ROBOT_INFO
 
 CAM = ControllerCamera.from_info(camera_info())
@@ -115,11 +115,21 @@ def test_speed_parameters_have_the_robots_ceiling():
 
 def test_stale_input_names_the_input_and_its_service():
     sim_dead = stale_reason(5.0, 5.1, 5.0)
-    assert "imu" in sim_dead and "camera/image" in sim_dead and "is the sim running" in sim_dead
-    assert "is the sim running" in stale_reason(5.0, None, 5.0)
-    assert "alive/sim" in stale_reason(5.0, 0.1, 5.0, sim_alive=False)
+    assert "imu" in sim_dead and "camera/image" in sim_dead and "is the robot running" in sim_dead
+    assert "is the robot running" in stale_reason(5.0, None, 5.0)
+    gone = {"camera": False, "vehicle": False}
+    assert "alive/robot" in stale_reason(5.0, 0.1, 5.0, alive=gone, one_process=True)
     det_dead = stale_reason(5.0, 0.05, 5.0)
-    assert "tags" in det_dead and "is the detector running" in det_dead and "sim running" not in det_dead
+    assert "tags" in det_dead and "is the detector running" in det_dead and "robot running" not in det_dead
+    # a robot of two processes (camera driver + vehicle driver): the part that is gone is named
+    cam_gone = stale_reason(5.0, 0.05, 5.0, alive={"camera": False, "vehicle": True}, one_process=False)
+    assert "alive/camera" in cam_gone and "camera driver" in cam_gone
+    desk = stale_reason(5.0, None, 5.0, alive={"camera": True, "vehicle": False, "detector": True},
+                        one_process=False)
+    assert "alive/vehicle is gone" in desk and "robot running" not in desk
+    det_gone = stale_reason(5.0, None, 5.0, alive={"camera": True, "vehicle": False, "detector": False},
+                            one_process=False)
+    assert "alive/detector" in det_gone
 
 
 def twist(commander: str) -> Twist:
@@ -140,7 +150,7 @@ def test_commander_lock_obeys_the_oldest_live_token_only():
 
 
 def test_commander_lock_obeys_the_earliest_started_whatever_order_tokens_arrive_in():
-    from services.common.bus import commander_id
+    from services.robot.commander import commander_id
 
     early, late = commander_id(1_000, "ffff"), commander_id(2_000, "0000")
     assert early < late

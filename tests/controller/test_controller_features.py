@@ -7,18 +7,7 @@ import random
 
 import pytest
 
-from services.controller.attitude import level_points, leveling_rotation
-from services.controller.camera import ControllerCamera
-from services.controller.features import (
-    current_features,
-    desired_features,
-    error,
-    interaction_matrix,
-    polygon_moments,
-    project_tag,
-    tag_yaw,
-)
-from services.controller.geometry import (
+from services.common.geometry import (
     IDENTITY,
     matmul,
     matrix_to_quat,
@@ -29,6 +18,17 @@ from services.controller.geometry import (
     rot_z,
     transpose,
     wrap_pi,
+)
+from services.controller.attitude import level_points, leveling_rotation
+from services.controller.camera import ControllerCamera
+from services.controller.features import (
+    current_features,
+    desired_features,
+    error,
+    interaction_matrix,
+    polygon_moments,
+    project_tag,
+    tag_yaw,
 )
 from services.controller.plant import R_BODY_CAM_DOWN, camera_info
 

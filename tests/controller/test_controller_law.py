@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from services.controller.geometry import IDENTITY, matrix_to_quat
+from services.common.geometry import IDENTITY, matrix_to_quat
 from services.controller.law import ControlLaw, Gains, saturate, twist_cam_to_body
 from services.controller.params import SPECS, THESIS_KEYS, ParamError, Params, env_name, load_file
 from services.controller.pid import PID, AdaptiveGain
@@ -123,7 +123,7 @@ def test_law_saturates_and_does_not_wind_up():
 
 
 def test_law_tilt_rotates_level_command_into_body():
-    from services.controller.geometry import rot_y
+    from services.common.geometry import rot_y
 
     g = Gains(kp=1.0, ki=0.0, kd=0.0, use_adapt_lambda=False, lambda_=1.0, v_max=10, w_max=10)
     R_tilt = rot_y(0.2)

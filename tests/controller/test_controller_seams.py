@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from schemas import Goal, Pose, Quaternion, Vector3
+from services.common.geometry import IDENTITY, matmul, matvec, rot_x, rot_y, rot_z, transpose, wrap_pi
 from services.controller.camera import ControllerCamera
 from services.controller.features import MOMENTS, desired_features, interaction_matrix
 from services.controller.featureset import (
@@ -21,7 +22,6 @@ from services.controller.featureset import (
     feature_set,
     feature_set_names,
 )
-from services.controller.geometry import IDENTITY, matmul, matvec, rot_x, rot_y, rot_z, transpose, wrap_pi
 from services.controller.law import GAIN_KEYS, ControlLaw, Gains
 from services.controller.law_visp import E_J_E, VispLaw, c_V_e
 from services.controller.laws import law_names, make_law

@@ -713,7 +713,7 @@ def test_health_of_a_running_service_and_of_one_gone(settings, spawn, node) -> N
     spawn.wait_alive(node, "detector")
     r = health(settings, "detector")
     assert r.returncode == 0 and r.stdout.startswith("healthy: detector: alive"), r
-    r = health(settings, "sim", timeout=1.0)  # another service's token does not count
+    r = health(settings, "robot", timeout=1.0)  # another service's token does not count
     assert r.returncode == 1, r
     proc.terminate()
     proc.wait(10)

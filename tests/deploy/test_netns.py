@@ -225,7 +225,7 @@ from schemas import Diagnostics, DiagnosticsRequest
 from services.common.bus import BusSettings, Node
 with Node("t", BusSettings(endpoint=sys.argv[1], config_file=sys.argv[2]), liveliness=False,
           handle_signals=False, wait_s=10) as n:
-    print(json.dumps(n.call(n.keys.diag("sim"), DiagnosticsRequest(), Diagnostics, timeout=10).counters))
+    print(json.dumps(n.call(n.keys.diag("robot"), DiagnosticsRequest(), Diagnostics, timeout=10).counters))
 """
 
 

@@ -28,7 +28,8 @@ from schemas import (
     Vector3,
     WorldInfo,
 )
-from services.controller.geometry import matrix_to_quat
+from services.common import frames
+from services.common.geometry import matrix_to_quat
 from services.foxglove.convert import (
     ANNOTATIONS,
     CALIBRATION,
@@ -40,7 +41,6 @@ from services.foxglove.convert import (
     to_wire,
 )
 from services.foxglove.layout import ATTITUDE_TOPIC, build_layout, layout_json
-from services.task_cli import metrics
 
 NS = "ibvs/uav"
 DOCS = Path(__file__).resolve().parents[2] / "docs"
@@ -110,7 +110,7 @@ def test_transforms_compose_to_the_ground_truth_camera() -> None:
     c = Converter(NS)
     tag = TagInfo(id=4, size=0.2, position=Vector3(x=0.5, y=-0.2), yaw=0.3)
     c.convert("sim/world", WorldInfo(tags=[tag]))
-    R_wb = metrics.Rz(0.4) @ np.array([[1, 0, 0], [0, math.cos(0.1), -math.sin(0.1)], [0, math.sin(0.1),
+    R_wb = frames.Rz(0.4) @ np.array([[1, 0, 0], [0, math.cos(0.1), -math.sin(0.1)], [0, math.sin(0.1),
                                                                                      math.cos(0.1)]])
     R_bc = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
     p_wb, p_bc = np.array([0.3, 0.1, 1.5]), np.array([0.0, 0.0, -0.05])
@@ -123,13 +123,13 @@ def test_transforms_compose_to_the_ground_truth_camera() -> None:
     tfs = {(t.parent_frame_id, t.child_frame_id): t for t in _decode(outs[TF]).transforms}
     bc = tfs[("body", "camera_optical")]
     assert [bc.translation.x, bc.translation.y, bc.translation.z] == pytest.approx(p_bc.tolist(), abs=1e-12)
-    R = metrics.quat_to_R([bc.rotation.x, bc.rotation.y, bc.rotation.z, bc.rotation.w])
+    R = frames.quat_to_R([bc.rotation.x, bc.rotation.y, bc.rotation.z, bc.rotation.w])
     assert R == pytest.approx(R_bc, abs=1e-12)
     wo = tfs[("world", "tag_4")]
-    t_wo, R_wo = metrics.tag_pose_world(tag)
+    t_wo, R_wo = frames.tag_pose_world(tag)
     assert [wo.translation.x, wo.translation.y] == pytest.approx(t_wo[:2].tolist())
     q = wo.rotation
-    assert metrics.quat_to_R([q.x, q.y, q.z, q.w]) == pytest.approx(R_wo)
+    assert frames.quat_to_R([q.x, q.y, q.z, q.w]) == pytest.approx(R_wo)
     scene = _decode(outs[SCENE])  # the first state: a scene with the tag and the robot
     ids = {e.id for e in scene.entities}
     assert ids == {"tag/4", "robot"}

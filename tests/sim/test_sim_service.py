@@ -27,7 +27,8 @@ from schemas import (
     WorldRequest,
     encode,
 )
-from services.common.bus import CallError, Commander
+from services.common.bus import CallError
+from services.robot.commander import Commander
 
 SMALL = ("--width", "160", "--height", "120")
 
@@ -65,7 +66,7 @@ def twist(seq: int, stamp: float = 0.0, vx=0.0, vy=0.0, vz=0.0, wz=0.0) -> Twist
 
 def test_world_camera_info_and_reset(spawn, node):
     proc = spawn("sim", "--mode", "lockstep", "--lockstep-timeout", "30", *SMALL)
-    spawn.wait_alive(node, "sim")
+    spawn.wait_alive(node, "robot")
     frames = Recorder(node, node.keys.camera_image, Image)
     states = Recorder(node, node.keys.state, State)
     w = node.call(node.keys.sim_world, WorldRequest(), WorldInfo)
@@ -96,7 +97,7 @@ def test_world_camera_info_and_reset(spawn, node):
     assert r2.ok and r2.episode == 2 and r2.stamp > r.stamp
     assert proc.poll() is None
     assert "reset refused" in spawn.log_of(proc)
-    diag = node.call(node.keys.diag("sim"), DiagnosticsRequest(), Diagnostics)
+    diag = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics)
     assert diag.counters["resets"] == 2 and diag.counters["frames_published"] >= 3
     assert diag.counters["episode"] == 2
 
@@ -114,7 +115,7 @@ def _raw_call(node, key: str, obj: dict):
 
 def test_watchdog_and_bad_commands_in_realtime(spawn, node):
     proc = spawn("sim", "--mode", "realtime", "--stats-period", "0.3", *SMALL)
-    spawn.wait_alive(node, "sim")
+    spawn.wait_alive(node, "robot")
     states = Recorder(node, node.keys.state, State)
     frames = Recorder(node, node.keys.camera_image, Image)
     pub = node.publisher(node.keys.cmd_vel, Twist)
@@ -156,7 +157,7 @@ def fly_lockstep(spawn, node, n_frames: int) -> tuple[State, Image]:
     frame."""
     proc = spawn("sim", "--mode", "lockstep", "--start", "-0.2,0.2,1.4,10", "--lockstep-timeout", "30",
                  *SMALL)
-    spawn.wait_alive(node, "sim")
+    spawn.wait_alive(node, "robot")
     states = Recorder(node, node.keys.state, State)
     frames = node.subscriber(node.keys.camera_image, Image, depth=256)
     pub = node.publisher(node.keys.cmd_vel, Twist)

@@ -137,7 +137,7 @@ def test_router_killed_and_restarted_mid_flight():
 
 def test_tag_hidden_2s_then_reacquired():
     # episode time 3..5 s: the goal is accepted right after the reset
-    with Stack(StackConfig(mode="lockstep", sim_args=("--hide-tag", "0:3:5"))) as stack, \
+    with Stack(StackConfig(mode="lockstep", driver_args=("--hide-tag", "0:3:5"))) as stack, \
             cli_node(stack.settings, "test") as node:
         phases: list[str] = []
         rep = fly(node, THESIS_SCENARIOS["large"], goal=GOAL,
@@ -150,7 +150,7 @@ def test_tag_hidden_2s_then_reacquired():
 
 
 def test_tag_hidden_for_good_searching_then_target_lost_hovering():
-    with Stack(StackConfig(mode="lockstep", sim_args=("--hide-tag", "0:2:1000"))) as stack, \
+    with Stack(StackConfig(mode="lockstep", driver_args=("--hide-tag", "0:2:1000"))) as stack, \
             cli_node(stack.settings, "test") as node:
         phases: list[str] = []
         rep = fly(node, THESIS_SCENARIOS["large"], goal=GOAL, hold_s=1.0,
@@ -213,7 +213,7 @@ def test_fuzz_every_key_then_a_goal_succeeds():
                 sent += 1
         assert stack.dead() is None, stack.death_report(stack.dead())
         malformed = {}
-        for svc in ("sim", "detector", "controller"):
+        for svc in ("robot", "detector", "controller"):
             d = node.call(k.diag(svc), DiagnosticsRequest(), Diagnostics)
             malformed[svc] = sum(c.malformed for c in d.channels)
         assert all(v > 0 for v in malformed.values()), malformed

@@ -130,7 +130,7 @@ def test_a_rogue_cmd_vel_publisher_cannot_move_the_robot(stack):
         time.sleep(1.0)
         st0 = states.recv(timeout=5)
         assert st0 is not None
-        diag0 = node.call(node.keys.diag("sim"), DiagnosticsRequest(), Diagnostics).counters["foreign"]
+        diag0 = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters["foreign"]
         seq, stamp = 0, 0.0
         t_end = time.monotonic() + 3.0
         n = 0
@@ -145,7 +145,7 @@ def test_a_rogue_cmd_vel_publisher_cannot_move_the_robot(stack):
             time.sleep(0.01)
         time.sleep(0.5)
         st1 = states.recv(timeout=5)
-        foreign = node.call(node.keys.diag("sim"), DiagnosticsRequest(), Diagnostics).counters["foreign"]
+        foreign = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters["foreign"]
     p0, p1 = st0.body.position, st1.body.position
     moved = math.dist(p0.as_list(), p1.as_list())
     assert st1.header.stamp > st0.header.stamp + 1.0  # the sim went on (the controller's answers)
@@ -167,9 +167,9 @@ def test_controllers_started_together_leave_one_and_a_later_one_steps_down():
     """Two controllers started at the same instant may both pass the start check: exactly one is
     left (the one that started first, which the robot obeys) and it flies; a controller that sees
     an earlier commander's token steps down at once, exit 1, with the reason."""
-    from services.common.bus import Commander
+    from services.robot.commander import Commander
 
-    with Stack(StackConfig(mode="lockstep", services=("sim", "detector"))) as st:
+    with Stack(StackConfig(mode="lockstep", services=("robot", "detector"))) as st:
         env = {**os.environ, "IBVS_ENDPOINT": st.endpoint, "IBVS_ROBOT": st.config.robot}
         procs = [subprocess.Popen(ibvs_cmd("controller"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                   text=True, env=env, cwd=REPO) for _ in range(2)]
@@ -231,7 +231,7 @@ def test_sim_killed_mid_flight_abort_names_imu_and_the_sim():
         last = run.join(60)
     assert last.kind == "result" and last.result.status == "ABORTED", last
     msg = last.result.message
-    assert "stale input" in msg and "imu" in msg and "is the sim running" in msg, msg
+    assert "stale input" in msg and "imu" in msg and "is the robot running" in msg, msg
     assert "detector running" not in msg
 
 

@@ -28,8 +28,9 @@ from schemas import (
     WorldRequest,
 )
 from services.common.bus import Node
+from services.common.frames import desired_camera_pose_world
 from services.task_cli.cmd_task import yaw_quaternion
-from services.task_cli.metrics import camera_error, desired_camera_pose_world
+from services.task_cli.metrics import camera_error
 from services.task_cli.stack import Stack, StackConfig
 
 FLIGHT_TIMEOUT_MS = 150_000

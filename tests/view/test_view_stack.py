@@ -63,7 +63,7 @@ def test_no_load_without_a_page_no_stack_and_recovery(browser, start_view, tmp_p
             page = browser.new_page()
             page.goto(view.url)
             status = page.get_by_test_id("status")
-            expect(status).to_contain_text("no stack: not running: sim, detector, controller")
+            expect(status).to_contain_text("no stack: not running: camera, vehicle, detector, controller")
             wait_for(lambda: pub.matching_status.matching, 10, "the view's camera subscription")
             page.close()
             wait_for(lambda: not pub.matching_status.matching, 10, "the view to unsubscribe")

@@ -142,7 +142,14 @@ function renderStatus() {
 }
 
 function renderTruth() {
-  const s = V.state;
+  const s = V.state, st = V.stack;
+  // a real robot has no ground truth and no reset (robot/info's provides): say so, offer no Reset
+  const real = st && st.up && !st.ground_truth;
+  $("reset").disabled = !!(st && st.up && !st.resettable);
+  if (real && !s) {
+    $("truth").textContent = `this robot has no ground truth${st.kind ? ` (${st.kind})` : ""}`;
+    return;
+  }
   $("truth").textContent = s ? `x ${s.x.toFixed(3)} m  y ${s.y.toFixed(3)} m  z ${s.z.toFixed(3)} m  ` +
     `yaw ${s.yaw_deg.toFixed(1)} deg  (t = ${s.stamp.toFixed(2)} s)` : "–";
 }

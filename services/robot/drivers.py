@@ -1,0 +1,109 @@
+"""The robots ``ibvs up --driver NAME`` can start: one :class:`Driver` each, one registration.
+
+A driver says which processes make the robot (the sim: one process, both roles; a camera on a
+desk: a camera driver and no vehicle; an autopilot: a camera driver and a vehicle driver) and which
+liveliness token says each is ready. The stack (``services/task_cli/stack.py``) starts them before
+the detector and the controller; nothing else in the stack knows what a driver is.
+
+A new robot is one module with its ``ibvs`` sub-command(s) plus a :func:`register` call here, or,
+from another package, an entry point in the group ``aerial_ibvs.drivers`` naming a :class:`Driver`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from schemas import ROBOT
+
+log = logging.getLogger("ibvs.robot")
+
+ENTRY_POINT_GROUP = "aerial_ibvs.drivers"
+
+
+@dataclass(frozen=True)
+class Launch:
+    """What a driver's children are started from (the stack's configuration, as far as a robot cares)."""
+
+    robot: str  # namespace
+    mode: str = "realtime"  # "realtime" | "lockstep" (lockstep only where the driver provides it)
+    world: Path | None = None
+    start: str | None = None  # "X,Y,Z,YAW_DEG"
+    args: Sequence[str] = ()  # the user's extra arguments for the driver (`ibvs up -- ARGS`)
+
+
+@dataclass(frozen=True)
+class Child:
+    """One process of a robot: ``argv`` is an ``ibvs`` command line; ``token`` the service whose
+    liveliness token ``alive/<token>`` says it is ready (``robot``, ``camera`` or ``vehicle``)."""
+
+    name: str
+    argv: list[str]
+    token: str
+
+
+@dataclass(frozen=True)
+class Driver:
+    name: str
+    summary: str
+    children: Callable[[Launch], list[Child]]
+    roles: tuple[str, ...] = ("camera", "vehicle")  # the roles its children fill
+    modes: tuple[str, ...] = ("realtime",)  # clocks it can run
+    extra: dict[str, str] = field(default_factory=dict)  # notes for `ibvs up --help`
+
+
+def _sim_children(launch: Launch) -> list[Child]:
+    argv = ["sim", "--mode", launch.mode]
+    if launch.world is not None:
+        argv += ["--world", str(launch.world)]
+    if launch.start:
+        argv += ["--start", launch.start]
+    return [Child("sim", argv + list(launch.args), ROBOT)]
+
+
+_REGISTRY: dict[str, Driver] = {}
+
+
+def register(driver: Driver) -> Driver:
+    """Add (or replace) a driver; returns it (usable as a module-level statement)."""
+    _REGISTRY[driver.name] = driver
+    return driver
+
+
+register(Driver("sim", "the MuJoCo simulator: camera and vehicle in one process (ground truth, reset, "
+                "lockstep)", _sim_children, modes=("realtime", "lockstep")))
+
+_loaded_plugins = False
+
+
+def _load_plugins() -> None:
+    global _loaded_plugins
+    if _loaded_plugins:
+        return
+    _loaded_plugins = True
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            drv = ep.load()
+        except Exception as exc:  # a broken plug-in must not take `ibvs up` down
+            log.warning("driver plug-in %s could not be loaded: %r", ep.value, exc)
+            continue
+        if isinstance(drv, Driver):
+            _REGISTRY.setdefault(drv.name, drv)
+        else:
+            log.warning("driver plug-in %s is not a services.robot.drivers.Driver", ep.value)
+
+
+def drivers() -> dict[str, Driver]:
+    """Every known driver, built-ins first, then plug-ins."""
+    _load_plugins()
+    return dict(_REGISTRY)
+
+
+def get(name: str) -> Driver:
+    known = drivers()
+    if name not in known:
+        raise ValueError(f"unknown robot driver {name!r}: expected one of {', '.join(sorted(known))}")
+    return known[name]
