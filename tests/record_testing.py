@@ -39,6 +39,7 @@ from schemas import (
 )
 from schemas.keys import topic_models
 from services.common.bus import Node
+from services.common.frames import Rz
 from services.common.geometry import matrix_to_quat
 
 GOAL_ID = "g-synthetic"
@@ -107,7 +108,7 @@ def publish_flight(node: Node, frames: int, *, image_px: tuple[int, int] = (32, 
         v_w, wz = (p2 - p) / 1e-3, (yaw2 - yaw) / 1e-3
         # small attitude disturbances while accelerating, as in the thesis' (f)
         roll, pitch = 0.02 * math.sin(3 * t) * math.exp(-t / 3), -0.03 * math.exp(-max(0, t - T_ACCEPT))
-        R_wb = frames.Rz(yaw) @ _Ry(pitch) @ _Rx(roll)
+        R_wb = Rz(yaw) @ _Ry(pitch) @ _Rx(roll)
         cam_p, R_wc = p + R_wb @ T_BC, R_wb @ R_BC
         px = os.urandom(w * h) if noise else bytes((i + j) % 256 for j in range(w * h))
         put("camera/image", Image(header=hdr, width=w, height=h, data=px))

@@ -15,7 +15,8 @@ ros1 and cdr, not msgpack, so:
   - ``annotations``: ``foxglove.ImageAnnotations`` on the camera picture: each detected tag's
     outline and id; during a goal also the desired outline (``Feedback.s_star_corners``);
   - ``tf``: ``foxglove.FrameTransforms``: world -> body -> camera_optical from ground truth
-    (``State``), world -> ``tag_<id>`` (the tag frame {O}) from ``WorldInfo``;
+    (``State``), world -> ``tag_<id>`` (the tag frame {O}) from ``WorldInfo``; a robot without
+    ground truth (no ``State`` seen yet) gets body -> camera_optical from ``CameraInfo.mount``;
   - ``scene``: ``foxglove.SceneUpdate``: the tags as flat boxes, the robot as a box with a
     forward arrow (frame-locked to ``body``); on a new world and once per sim second.
 
@@ -153,7 +154,7 @@ def channel_specs(ns: str) -> dict[str, ChannelSpec]:
     for suffix, cls, deps in (
             (CALIBRATION, fm.CameraCalibration, ("camera/info",)),
             (ANNOTATIONS, fm.ImageAnnotations, ("tags", "servo/feedback", "servo/result")),
-            (TF, fm.FrameTransforms, ("state", "sim/world")),
+            (TF, fm.FrameTransforms, ("state", "sim/world", "camera/info")),
             (SCENE, fm.SceneUpdate, ("state", "sim/world"))):
         out[suffix] = _pb(f"{ns}/{suffix}", suffix, cls, deps)
     return out
@@ -228,6 +229,14 @@ def _pose_np(p: object) -> tuple[np.ndarray, np.ndarray]:
     return np.array(p.position.as_list()), quat_to_R(p.orientation)  # type: ignore[attr-defined]
 
 
+def mount_transform(info: CameraInfo) -> fm.FrameTransforms:
+    """body -> camera_optical from ``CameraInfo.mount``: all a robot without ground truth can say."""
+    t_bc, R_bc = _pose_np(info.mount)
+    return fm.FrameTransforms(transforms=[fm.FrameTransform(
+        timestamp=timestamp(info.header.stamp), parent_frame_id=BODY_FRAME, child_frame_id=CAMERA_FRAME,
+        translation=_vec(t_bc), rotation=_quat(R_bc))])
+
+
 def frame_transforms(state: State, world: WorldInfo | None) -> fm.FrameTransforms:
     """world -> body and body -> camera_optical (both from ground truth), world -> tag_<id>."""
     t = timestamp(state.header.stamp)
@@ -296,6 +305,8 @@ class Converter:
         self.goal_feedback: Feedback | None = None
         self._ended: set[str] = set()
         self._last_scene: float | None = None
+        self.ground_truth = False  # a State came: transforms from it (else from the camera's mount)
+        self._infos_without_truth = 0
 
     def convert(self, suffix: str, msg: BaseModel,
                 wanted: Callable[[str], bool] | None = None) -> list[Out]:
@@ -316,11 +327,18 @@ class Converter:
             return out
         if suffix in self.specs and want(suffix):
             add(suffix, msg.model_dump_json().encode())
-        if isinstance(msg, CameraInfo) and want(CALIBRATION):
-            add(CALIBRATION, camera_calibration(msg).encode())
+        if isinstance(msg, CameraInfo):
+            if want(CALIBRATION):
+                add(CALIBRATION, camera_calibration(msg).encode())
+            # a real robot: body -> camera from the mount, once a second camera/info (1 s) came with
+            # no State (a sim's first camera/info precedes its first State)
+            self._infos_without_truth += not self.ground_truth
+            if want(TF) and not self.ground_truth and self._infos_without_truth >= 2:
+                add(TF, mount_transform(msg).encode())
         elif isinstance(msg, TagDetections) and want(ANNOTATIONS):
             add(ANNOTATIONS, image_annotations(msg, self.goal_feedback).encode())
         elif isinstance(msg, State):
+            self.ground_truth = True
             if want(TF):
                 add(TF, frame_transforms(msg, self.world).encode())
             if want(SCENE) and (self._last_scene is None or abs(self.t_sim - self._last_scene)

@@ -6,11 +6,12 @@ from both):
 - ``foxglove`` (default): what Foxglove decodes, channel by channel (:mod:`services.foxglove.convert`):
   camera frames as ``foxglove.RawImage``, every other wire message as ``json`` with its JSON
   Schema, plus derived channels (calibration, image annotations, transforms, scene). ``log_time``
-  = SIM time (the header stamps: what a user scrubs), ``publish_time`` = wall clock at reception,
+  = the header stamps, in the robot's clock (``RobotInfo.clock``: sim time for the sim; what a
+  user scrubs), ``publish_time`` = wall clock at reception,
   ``sequence`` = the camera frame's seq.
 - ``raw`` (``--raw``): the exact wire copy: one channel per key, message encoding ``msgpack``, the
   payload as it was on the bus, schema = the model's JSON schema; ``log_time`` = ``publish_time``
-  = wall clock at reception (sim time is inside the payloads).
+  = wall clock at reception (the robot's stamps are inside the payloads).
 
 Both: ``sim/world`` and ``servo/status`` are not streams: the recorder queries them (world once at
 start, status at start and on every new goal id seen in feedback/results) and writes the replies
@@ -222,7 +223,7 @@ class Recorder:
         self.stats.started_wall = time.time()
         self._writer.add_metadata(METADATA_NAME, {
             "robot": self.keys.robot, "namespace": self.keys.ns, "images": str(self.images),
-            "format": self.fmt, "log_time": "sim" if self.fmt == "foxglove" else "wall",
+            "format": self.fmt, "log_time": "stamp" if self.fmt == "foxglove" else "wall",
             "started_wall": f"{self.stats.started_wall:.6f}",
         })
         # Channels of every known stream up front: a zero count in the summary says "nothing came".

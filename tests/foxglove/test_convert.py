@@ -215,3 +215,16 @@ def test_json_schemas_are_self_contained_and_validate_their_messages() -> None:
     for spec in channel_specs(NS).values():
         if spec.message_encoding == "json":
             assert b"$ref" not in spec.schema_data, spec.topic
+
+
+def test_a_robot_without_ground_truth_gets_the_camera_mount_as_its_transform() -> None:
+    from services.controller.plant import camera_info
+
+    c = Converter(NS)
+    info = camera_info()
+    assert TF not in _by(c.convert("camera/info", info))  # a sim's first camera/info precedes its State
+    tfs = _decode(_by(c.convert("camera/info", info))[TF]).transforms  # 1 s later, still no State
+    assert [(t.parent_frame_id, t.child_frame_id) for t in tfs] == [("body", "camera_optical")]
+    q, p = tfs[0].rotation, info.mount.position
+    assert frames.quat_to_R([q.x, q.y, q.z, q.w]) == pytest.approx(frames.quat_to_R(info.mount.orientation))
+    assert tfs[0].translation.z == pytest.approx(p.z)
