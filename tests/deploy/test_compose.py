@@ -288,7 +288,8 @@ def test_services_and_policies() -> None:
             assert s["depends_on"]["router"]["condition"] == "service_healthy", name
     for name in STACK:  # each from its own liveliness token / diag reply (the router: its admin space)
         test = services[name]["healthcheck"]["test"]
-        assert test[:4] == ["CMD", "ibvs", "health", name], (name, test)
+        token = {"sim": "robot"}.get(name, name)  # the sim's token names its role (docs/robot.md)
+        assert test[:4] == ["CMD", "ibvs", "health", token], (name, test)
         assert parse(test[2:])[1] == "health"
     # the one image, built once, used by every service
     images = {s["image"] for s in services.values()}
