@@ -492,15 +492,15 @@ class RobotInfo(Msg):
     name: Name = Field(default="", description="platform name")
     max_speed: Positive = Field(description="norm of the linear velocity command, m/s (body FLU)")
     max_yaw_rate: Positive = Field(description="|yaw rate command|, rad/s")
-    kind: Name = Field(default="sim", description=(
+    kind: Name = Field(default="", description=(
         "the driver's kind: 'sim', 'mavlink', 'ros2', ... (which implementation of the contract)"))
-    clock: Clock = Field(default="sim", description=(
+    clock: Clock = Field(default="monotonic", description=(
         "the clock of every header.stamp of this robot: 'sim' (simulation time), 'monotonic' (the "
         "companion computer's CLOCK_MONOTONIC) or 'wall' (its CLOCK_REALTIME), seconds"))
-    provides: list[Capability] = Field(default_factory=lambda: ["state", "reset", "world", "lockstep"],
-                                       max_length=8, description=(
+    provides: list[Capability] = Field(default_factory=list, max_length=8, description=(
         "optional parts of the contract this robot offers: 'state' (ground truth), 'reset' "
-        "(sim/reset), 'world' (sim/world), 'lockstep' (one frame per answered command)"))
+        "(sim/reset), 'world' (sim/world), 'lockstep' (one frame per answered command); a robot "
+        "that says nothing offers none"))
     watchdog_s: Positive = Field(default=0.5, description=(
         "the vehicle stops (hovers) when no valid cmd_vel came for this long, seconds of its clock"))
 

@@ -62,7 +62,9 @@ def test_parts_by_role() -> None:
 
 
 def test_capability_gaps_say_why() -> None:
-    sim = RobotInfo(max_speed=2.0, max_yaw_rate=3.0)  # the defaults describe the sim
+    from services.sim.simulator import ROBOT_INFO as sim
+
+    assert RobotInfo(max_speed=1.0, max_yaw_rate=1.0).provides == []  # saying nothing claims nothing
     assert capability_gap(sim, "state") is None and capability_gap(sim, "reset") is None
     gap = capability_gap(INFO, "state")
     assert "has no ground truth" in gap and "(test:" in gap
