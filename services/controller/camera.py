@@ -12,9 +12,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from schemas import CameraInfo, Point2
+from services.common.geometry import Mat3, Vec3, quat_to_matrix
 from services.common.lens import Lens
-
-from .geometry import Mat3, Vec3, quat_to_matrix
 
 Point = tuple[float, float]
 

@@ -16,7 +16,7 @@ LENS = "plumb_bob:-0.3,0.09,0,0,0"
 
 
 def small_flight(controller_args: tuple[str, ...] = ()):
-    cfg = StackConfig(mode="lockstep", sim_args=("--distortion", LENS), controller_args=controller_args,
+    cfg = StackConfig(mode="lockstep", driver_args=("--distortion", LENS), controller_args=controller_args,
                       log_level="WARNING")
     with Stack(cfg) as stack, cli_node(stack.settings, "lens") as node:
         sc = THESIS_SCENARIOS["small"]
