@@ -239,7 +239,8 @@ def distortion_markdown(res: dict) -> str:
     L = ["## A wide-angle lens (distortion)\n",
          f"The same lockstep flights with three cameras, `{res['profile']}` profile and tolerances: the "
          f"sim's pinhole camera; the lens `{res['distortion']}` (`ibvs sim --distortion`: barrel, k1 = -0.3, "
-         "the image corners 0.2 rad of field wider than the pinhole's) with the controller undistorting "
+         "113 deg of horizontal field where the pinhole's focal length sees 100) with the controller "
+         "undistorting "
          "the corners; the same lens with `ibvs controller --ignore-distortion` (it takes the lens for "
          "a pinhole). The detector fits the tag sides in the undistorted image in both lens columns; "
          "its corners stay raw pixels. Errors are ground truth (mm), at the result and "
