@@ -99,12 +99,12 @@ def _render_extent(cfg: CameraConfig) -> tuple[int, int, float]:
     lens = cfg.lens()
     if lens.is_pinhole:
         return cfg.width, cfg.height, cfg.fovy_deg
-    t = np.linspace(-0.5, 1.0, 200)  # border of the image, edges of the outer pixels
-    w, h = cfg.width - 0.5, cfg.height - 0.5
-    border = np.concatenate([np.column_stack([t * w, np.full_like(t, -0.5)]),
-                             np.column_stack([t * w, np.full_like(t, h)]),
-                             np.column_stack([np.full_like(t, -0.5), t * h]),
-                             np.column_stack([np.full_like(t, w), t * h])])
+    # the border of the image: the outer edges of the outer pixels, -0.5 .. W - 0.5 (and H)
+    u = np.linspace(-0.5, cfg.width - 0.5, 200)
+    v = np.linspace(-0.5, cfg.height - 0.5, 200)
+    lo_u, hi_u, lo_v, hi_v = (np.full(200, c) for c in (-0.5, cfg.width - 0.5, -0.5, cfg.height - 0.5))
+    border = np.concatenate([np.column_stack([u, lo_v]), np.column_stack([u, hi_v]),
+                             np.column_stack([lo_u, v]), np.column_stack([hi_u, v])])
     why = lens.problem(cfg.width, cfg.height)
     if why is not None:
         raise ValueError(why)

@@ -40,7 +40,7 @@ def test_the_published_camera_carries_the_lens_and_the_image_has_no_border(sim) 
     assert (info.width, info.height) == (640, 480) and info.cx == 319.5 and info.cy == 239.5
     assert abs(info.fx - 268.5119) < 1e-3  # the lens' focal length: --fov 100 deg as a pinhole
     rw, rh = sim.camera.render_size
-    assert rw > 640 and rh > 480 and rw % 2 == 0 and rh % 2 == 0  # wider, centred
+    assert (rw, rh) == (820, 644)  # wider by what the lens' border undistorts to (+2 px), centred
     assert sim._renderer.lens_maps.outside == 0  # every distorted pixel sees the render: no black border
     sim.reset(0.0, 0.0, 1.0, 0.0)
     img = sim.render()
