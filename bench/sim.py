@@ -69,12 +69,16 @@ def bench_render(width: int, height: int, frames: int) -> dict:
     return {"render_fps": frames / t_render, "sim_frames_per_s": frames / t_frame}
 
 
-def _median_ms(fn, frames: int) -> float:
+def _median_ms(fn, frames: int, best: dict | None = None, key: str = "") -> float:
+    """Median ms of ``fn`` over ``frames`` calls; ``best[key]`` gets the fastest (a loaded machine
+    inflates the median, not the minimum)."""
     ts = []
     for _ in range(frames):
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
+    if best is not None:
+        best[key] = 1e3 * min(ts)
     return 1e3 * statistics.median(ts)
 
 
@@ -84,12 +88,13 @@ def bench_distortion(spec: str, frames: int) -> dict:
     from services.common.lens import parse_distortion
 
     model, coeffs = parse_distortion(spec)
-    out: dict = {"distortion": spec}
+    out: dict = {"distortion": spec, "best_ms": {}}
+    best = out["best_ms"]
     with Simulator() as sim:
         sim.reset(-0.2, 0.2, 1.4, 0.17)
         for _ in range(5):
             sim.render()
-        out["pinhole_render_ms"] = _median_ms(sim.render, frames)
+        out["pinhole_render_ms"] = _median_ms(sim.render, frames, best, "pinhole_render")
     t0 = time.perf_counter()
     cfg = CameraConfig(distortion_model=model, distortion=coeffs)
     with Simulator(camera=cfg) as sim:
@@ -98,15 +103,15 @@ def bench_distortion(spec: str, frames: int) -> dict:
         sim.reset(-0.2, 0.2, 1.4, 0.17)
         for _ in range(5):
             sim.render()
-        out["lens_render_ms"] = _median_ms(sim.render, frames)  # GL (wider) + remap
+        out["lens_render_ms"] = _median_ms(sim.render, frames, best, "lens_render")  # GL (wider) + remap
         r = sim._renderer
         assert r is not None and r.lens_maps is not None
         maps = r.lens_maps
         r.lens_maps = None  # the GL render alone (flipped: what the remap takes), then the remap on it
         gray = r.render()
-        out["lens_gl_only_ms"] = _median_ms(r.render, frames)
+        out["lens_gl_only_ms"] = _median_ms(r.render, frames, best, "lens_gl_only")
         r.lens_maps = maps
-        out["remap_ms"] = _median_ms(lambda: maps.apply(gray), frames)
+        out["remap_ms"] = _median_ms(lambda: maps.apply(gray), frames, best, "remap")
     out["lens_over_pinhole"] = out["lens_render_ms"] / out["pinhole_render_ms"]
     return out
 
@@ -188,12 +193,14 @@ def main() -> None:
             if args.json:
                 print(json.dumps(out))
                 return
+            b = d["best_ms"]
             print(f"distorted camera {d['distortion']} at 640x480 (GL renders {d['render_size'][0]}x"
-                  f"{d['render_size'][1]}), median ms per frame over {args.frames}:")
-            print(f"  pinhole render         {d['pinhole_render_ms']:.2f} ms")
-            print(f"  lens render (GL+remap) {d['lens_render_ms']:.2f} ms  ({d['lens_over_pinhole']:.2f}x)")
-            print(f"    GL render alone      {d['lens_gl_only_ms']:.2f} ms")
-            print(f"    remap alone          {d['remap_ms']:.2f} ms")
+                  f"{d['render_size'][1]}), ms per frame over {args.frames}, median (fastest):")
+            print(f"  pinhole render         {d['pinhole_render_ms']:.2f} ({b['pinhole_render']:.2f}) ms")
+            print(f"  lens render (GL+remap) {d['lens_render_ms']:.2f} ({b['lens_render']:.2f}) ms  "
+                  f"median ratio {d['lens_over_pinhole']:.2f}x")
+            print(f"    GL render alone      {d['lens_gl_only_ms']:.2f} ({b['lens_gl_only']:.2f}) ms")
+            print(f"    remap alone          {d['remap_ms']:.2f} ({b['remap']:.2f}) ms")
             print(f"  setup (model, GL, maps) {d['lens_setup_s']:.2f} s")
             return
     out.update(bench_physics(2.0))

@@ -10,7 +10,8 @@ truth in tests/sim/test_sim_distortion.py). With ``supersample`` S the render an
 S times finer and the remapped image is then block-averaged (INTER_AREA) to W x H: each output
 pixel integrates the light over its own, distorted, area.
 
-Cost per frame (remap of 640x480 from a 816x632 render, k1 = -0.3): ``bench/sim.py --distortion``.
+Cost per frame (640x480 remapped from an 820x644 render for k1 = -0.3, k2 = 0.09):
+``python bench/sim.py --distortion plumb_bob:-0.3,0.09,0,0,0 --distortion-only``.
 """
 
 from __future__ import annotations
