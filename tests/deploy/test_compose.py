@@ -956,7 +956,8 @@ class TestLiveStack:
             assert ps[s]["State"] == "running" and ps[s]["Health"] == "healthy", ps[s]
             health = stack.inspect(s)["State"]["Health"]
             assert health["Log"] and health["Log"][-1]["ExitCode"] == 0, health
-            assert health["Log"][-1]["Output"].startswith(f"healthy: {s}: "), health["Log"][-1]
+            token = {"sim": "robot"}.get(s, s)  # the sim's token names its role (docs/robot.md)
+            assert health["Log"][-1]["Output"].startswith(f"healthy: {token}: "), health["Log"][-1]
 
     def test_runs_as_non_root(self, stack: Stack) -> None:
         user = json_lines(docker("image", "inspect", stack.image).stdout)[0]["Config"]["User"]
