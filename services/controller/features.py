@@ -1,6 +1,6 @@
 """The thesis' moment features s = (xn, yn, an, theta) from the tag corners (thesis 4.2; ViSP's
 vpFeatureMomentAreaNormalized / vpFeatureMomentGravityCenterNormalized on a dense polygon), as
-:class:`~services.controller.featureset.Feature` s, registered as the feature set ``moments``
+:class:`~services.controller.featureset.Feature` s, listed as the feature set ``moments``
 (the default of every goal).
 
 The tag's image geometry (corner order, moments, yaw) is in :mod:`tagimage`; the conventions
@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from .camera import ControllerCamera, Point
-from .featureset import Feature, FeatureSet, GoalRef, Row6, TagView, register_feature_set
+from .featureset import Feature, FeatureSet, GoalRef, Row6, TagView
 from .geometry import Mat3, Vec3, wrap_pi
 from .tagimage import Moments, corners_in_camera, polygon_moments, project_tag, tag_corners, tag_yaw
 
@@ -107,9 +107,9 @@ class FeatureTheta(Feature):
         return (theta_row(view.m),)
 
 
-MOMENTS = register_feature_set(FeatureSet(
+MOMENTS = FeatureSet(
     "moments", (FeatureXnYn(), FeatureAn(), FeatureTheta()),
-    "the thesis' s = (xn, yn, an, theta): normalized centroid and area, tag yaw (thesis 4.2)"))
+    "the thesis' s = (xn, yn, an, theta): normalized centroid and area, tag yaw (thesis 4.2)")
 """The default set. Its order (xn, yn, an, theta) is what the ``thesis`` law's L' = -I4 assumes."""
 
 

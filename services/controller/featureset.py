@@ -2,8 +2,9 @@
 feature itself) and its interaction-matrix rows, each with its equation cited; a
 :class:`FeatureSet` stacks them into s, s*, e and L and carries their names and units.
 
-Adding a feature set is one new module that builds a :class:`FeatureSet` and calls
-:func:`register_feature_set` (see :mod:`points`); goals name it (``Goal.features``), feedback,
+Adding a feature set is one new module that builds a :class:`FeatureSet` (see :mod:`points`)
+plus its name in :data:`FEATURE_SETS` (built in) or an ``aerial_ibvs.feature_sets`` entry point
+(a plug-in package, docs/architecture.md); goals name it (``Goal.features``), feedback,
 results, plots and the CLI read names and units from it, never positions.
 
 Models: ViSP's ``vpBasicFeature`` (``get_s``, ``error``, ``interaction``) and
@@ -20,6 +21,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+from services.common.registry import Registry
 
 from .camera import Point
 from .tagimage import Moments, polygon_moments
@@ -135,28 +138,27 @@ class FeatureSet:
         return tuple(out)
 
 
-FEATURE_SETS: dict[str, FeatureSet] = {}
+# The registry: the one place that lists the built-in sets; plug-ins add theirs through the
+# entry-point group ``aerial_ibvs.feature_sets`` (value ``"module:FEATURE_SET_OBJECT"``).
+FEATURE_SETS = Registry("feature_sets", {
+    "moments": "services.controller.features:MOMENTS",
+    "points": "services.controller.points:POINTS",
+}, "feature set")
 
 
 def register_feature_set(fs: FeatureSet) -> FeatureSet:
-    """Make ``Goal.features == fs.name`` select ``fs`` (features are stateless: one instance)."""
-    FEATURE_SETS[fs.name] = fs
-    return fs
+    """Make ``Goal.features == fs.name`` select ``fs`` at run time (tests; packages use the entry
+    point). Features are stateless: one instance."""
+    return FEATURE_SETS.register(fs.name, fs)
 
 
 def feature_set(name: str) -> FeatureSet:
-    """The registered set ``name``; KeyError (with the known names) otherwise."""
-    _builtins()
-    try:
-        return FEATURE_SETS[name]
-    except KeyError:
-        raise KeyError(f"unknown feature set {name!r} (known: {', '.join(sorted(FEATURE_SETS))})") from None
+    """The set ``name``; KeyError (with the known names) otherwise."""
+    fs = FEATURE_SETS.get(name)
+    if not isinstance(fs, FeatureSet):
+        raise KeyError(f"feature set {name!r}: {fs!r} is not a FeatureSet")
+    return fs
 
 
 def feature_set_names() -> list[str]:
-    _builtins()
-    return sorted(FEATURE_SETS)
-
-
-def _builtins() -> None:
-    from . import features, points  # noqa: F401  (they register themselves)
+    return FEATURE_SETS.names()

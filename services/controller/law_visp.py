@@ -26,8 +26,9 @@ import numpy as np
 
 from .featureset import Row6
 from .geometry import Mat3, Vec3, matvec, transpose
-from .law import Command, Gains, gain_schedule, saturate
-from .laws import Interaction, register_law
+from .law_parts import Command, Gains, gain_schedule, saturate
+from .laws import Interaction
+from .params import Spec
 
 # eJe: body twist (vx, vy, vz, wx, wy, wz) from the 4 controlled DOF (vx, vy, vz, wz)
 E_J_E = np.zeros((6, 4))
@@ -65,13 +66,17 @@ def select_interaction(mode: str, L: Interaction | None, L_star: Sequence[Row6] 
     return 0.5 * (Lc + np.array(L_star, dtype=float))
 
 
-@register_law
 class VispLaw:
     """Stateless apart from its parameters (proportional law)."""
 
     name = "visp"
     feature_sets = None  # any set with an interaction matrix
     MODES = ("current", "desired", "mean")
+    params = {  # this law's own parameters (merged into params.SPECS by the law registry)
+        "interaction": Spec("str", "current", "visp law: the interaction matrix L from the 'current' "
+                            "features, the 'desired' ones or their 'mean' (ViSP's CURRENT, DESIRED, MEAN)",
+                            choices=MODES),
+    }
 
     def __init__(self, gains: Gains, interaction: str = "current") -> None:
         if interaction not in self.MODES:

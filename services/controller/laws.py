@@ -5,10 +5,12 @@ picks one for the next goal.
     law = make_law("visp", params)
     cmd = law.compute(e, dt, R_body_cam, t_body_cam, R_tilt, L=lambda: L_s, L_star=L_s_star)
 
-Built in: ``thesis`` (:mod:`law`: L' = -I4, per-axis PID, the default) and ``visp``
-(:mod:`law_visp`: v = -lambda(x) (L cVe eJe)^+ e). A new law is one module with a class that
-has ``name``, ``feature_sets`` (the sets it can drive, None = any), ``from_params(params)``,
-``reset()``, ``carry_over(old)`` and ``compute(...)``, plus a :func:`register_law` call.
+Built in (listed in :data:`LAWS`): ``thesis`` (:mod:`law`: L' = -I4, per-axis PID, the default)
+and ``visp`` (:mod:`law_visp`: v = -lambda(x) (L cVe eJe)^+ e). A new law is one module with a
+class that has ``name``, ``feature_sets`` (the sets it can drive, None = any), optionally
+``params`` (its own parameters, key -> :class:`params.Spec`), ``from_params(params)``,
+``reset()``, ``carry_over(old)`` and ``compute(...)``, built from :mod:`law_parts`; it is named
+in :data:`LAWS` (built in) or by an ``aerial_ibvs.laws`` entry point (a plug-in package).
 """
 
 from __future__ import annotations
@@ -16,11 +18,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
+from services.common.registry import Registry
+
 from .featureset import Row6
 from .geometry import Mat3, Vec3
 
 if TYPE_CHECKING:
-    from .law import Command
+    from .law_parts import Command
 
 Interaction = Callable[[], Sequence[Row6]]
 
@@ -42,42 +46,53 @@ class Law(Protocol):
         matrix (computed only when called), ``L_star`` the desired one."""
 
 
-LAWS: dict[str, Any] = {}
+# The registry: the one place that lists the built-in laws; plug-ins add theirs through the
+# entry-point group ``aerial_ibvs.laws`` (value ``"module:LawClass"``).
+LAWS = Registry("laws", {
+    "thesis": "services.controller.law:ControlLaw",
+    "visp": "services.controller.law_visp:VispLaw",
+}, "control law")
 
 
 def register_law(cls: Any) -> Any:
-    """Register a law class by its ``name``; ``cls.from_params(params)`` builds it (a decorator)."""
-    LAWS[cls.name] = cls
-    return cls
+    """Register a law class by its ``name`` at run time (tests; packages use the entry point)."""
+    return LAWS.register(cls.name, cls)
 
 
 def law_names() -> list[str]:
-    _builtins()
-    return sorted(LAWS)
+    return LAWS.names()
+
+
+def law_class(name: str) -> Any:
+    """The law class ``name``; KeyError with the known names."""
+    return LAWS.get(name)
 
 
 def make_law(name: str, params: Any) -> Law:
-    _builtins()
-    try:
-        cls = LAWS[name]
-    except KeyError:
-        raise KeyError(f"unknown control law {name!r} (known: {', '.join(sorted(LAWS))})") from None
-    return cls.from_params(params)
+    return law_class(name).from_params(params)
+
+
+def law_params() -> dict[str, Any]:
+    """Every loadable law's own parameters (``cls.params``: key -> ``params.Spec``), merged;
+    a key two laws declare must be the same spec."""
+    out: dict[str, Any] = {}
+    for name, cls in LAWS.load_all().items():
+        for key, spec in getattr(cls, "params", {}).items():
+            if key in out and out[key] != spec:
+                raise ValueError(f"control law {name!r} redeclares parameter {key!r} differently")
+            out[key] = spec
+    return out
 
 
 def check_pair(law_name: str, features: str) -> str | None:
     """Why ``law_name`` cannot drive the feature set ``features`` (None when it can)."""
-    _builtins()
-    cls = LAWS.get(law_name)
-    if cls is None:
-        return f"unknown control law {law_name!r} (known: {', '.join(sorted(LAWS))})"
+    try:
+        cls = LAWS.get(law_name)
+    except KeyError as exc:
+        return str(exc.args[0])
     allowed = cls.feature_sets
     if allowed is not None and features not in allowed:
         return (f"control law {law_name!r} drives only the feature set(s) {', '.join(allowed)}, not "
                 f"{features!r} (it assumes their interaction matrix, e.g. the thesis' L' = -I4); "
                 f"use a law that takes L, e.g. profile 'visp' or parameter law: visp")
     return None
-
-
-def _builtins() -> None:
-    from . import law, law_visp  # noqa: F401  (they register themselves)

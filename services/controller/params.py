@@ -25,8 +25,10 @@ import yaml
 
 from schemas import ParamDescriptor, clip
 
+from . import laws
+
 if TYPE_CHECKING:
-    from .law import Gains
+    from .law_parts import Gains
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 ENV_PREFIX = "IBVS_CTRL_"
@@ -56,7 +58,9 @@ def _f(default: float, help: str, lo: float | None = None, hi: float | None = No
     return Spec("float", default, help, lo, hi, lo_open)
 
 
-SPECS: dict[str, Spec] = {
+# The core parameters. A control law declares its own (``cls.params``, e.g. the visp law's
+# ``interaction``): :func:`specs` merges them in, so a plug-in law needs no edit here.
+_SPECS: dict[str, Spec] = {
     # -- thesis listing 5.5 -----------------------------------------------------------------------
     "depth": _f(1.0, "thesis' default depth, m: accepted for the listing and NOT used: Z* comes from "
                 "the goal pose, and the interaction matrices take the current depth from the tag's "
@@ -76,13 +80,10 @@ SPECS: dict[str, Spec] = {
     "k/i": _f(0.005, "PID integral gain (times lambda), 1/s", 0.0, 100.0),
     "k/d": _f(0.001, "PID derivative gain (times lambda), s", 0.0, 100.0),
     # -- ours -------------------------------------------------------------------------------------
-    "law": Spec("str", "thesis", "control law (registered in services/controller/laws.py), applied from "
-                "the next goal: 'thesis' (L' = -I4, per-axis PID, moments only) or 'visp' (ViSP's "
-                "v = -lambda (L cVe eJe)^+ e on vx, vy, vz, wz, any feature set)",
-                choices_of=lambda: _law_names()),
-    "interaction": Spec("str", "current", "visp law: the interaction matrix L from the 'current' "
-                        "features, the 'desired' ones or their 'mean' (ViSP's CURRENT, DESIRED, MEAN)",
-                        choices=("current", "desired", "mean")),
+    "law": Spec("str", "thesis", "control law (listed in services/controller/laws.py or a plug-in), "
+                "applied from the next goal: 'thesis' (L' = -I4, per-axis PID, moments only) or 'visp' "
+                "(ViSP's v = -lambda (L cVe eJe)^+ e on vx, vy, vz, wz, any feature set)",
+                choices_of=laws.law_names),
     "k/i_max": _f(0.05, "anti-windup: bound on |k/i * integral|, m", 0.0, 10.0),
     "k/i_zone": _f(0.02, "anti-windup: integrate only while |e| <= this, m", 0.0, 100.0),
     "k/i_delay": _f(0.0, "anti-windup: integrate only after |e| stayed within k/i_zone this long, s",
@@ -138,12 +139,6 @@ CEILINGS = {"v_max": "max_speed", "search/speed": "max_speed", "search/climb": "
             "w_max": "max_yaw_rate"}
 
 
-def _law_names() -> list[str]:
-    from .laws import law_names
-
-    return law_names()
-
-
 THESIS_KEYS = ("depth", "use_adapt_lambda", "lambda/lambda", "lambda/zero", "lambda/inf", "lambda/slope",
                "lambda/w", "tol/error/translation", "tol/error/rotation", "rate", "k/p", "k/i", "k/d")
 
@@ -152,15 +147,45 @@ def env_name(key: str) -> str:
     return ENV_PREFIX + key.upper().replace("/", "_")
 
 
-_ENV_TO_KEY = {env_name(k): k for k in SPECS}
-assert len(_ENV_TO_KEY) == len(SPECS), "two parameter keys map to one environment variable"
+def core_spec(key: str) -> Spec:
+    """A core parameter's spec (no law loaded: what :mod:`law_parts` reads its defaults from)."""
+    return _SPECS[key]
+
+
+_merged: tuple[int, dict[str, Spec]] | None = None  # (laws registry version, specs)
+
+
+def specs() -> dict[str, Spec]:
+    """Every parameter: the core ones, then each control law's own (loaded on first call)."""
+    global _merged
+    law_specs = laws.law_params()  # loads every law once; later calls hit the registry's cache
+    if _merged is not None and _merged[0] == laws.LAWS.version:
+        return _merged[1]
+    merged = dict(_SPECS)
+    for key, spec in law_specs.items():
+        if key in _SPECS:
+            raise ParamError(f"a control law redeclares the core parameter {key!r}")
+        merged[key] = spec
+    names = {env_name(k) for k in merged}
+    assert len(names) == len(merged), "two parameter keys map to one environment variable"
+    _merged = (laws.LAWS.version, merged)
+    return merged
+
+
+def __getattr__(name: str) -> Any:
+    # ``params.SPECS``: every parameter, the laws' included (merged when first asked for, so that
+    # this module never imports a law at import time)
+    if name == "SPECS":
+        return specs()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _check(key: str, value: Any) -> Any:
     """The value converted to the key's type, or ParamError saying why."""
-    spec = SPECS.get(key)
+    all_specs = specs()
+    spec = all_specs.get(key)
     if spec is None:
-        raise ParamError(f"unknown parameter {key!r} (known: {', '.join(sorted(SPECS))})")
+        raise ParamError(f"unknown parameter {key!r} (known: {', '.join(sorted(all_specs))})")
     k = spec.kind
     if k == "bool":
         if not isinstance(value, bool):
@@ -211,7 +236,7 @@ def _cross_check(values: Mapping[str, Any]) -> None:
 
 
 def defaults() -> dict[str, Any]:
-    return {k: (dict(s.default) if isinstance(s.default, dict) else s.default) for k, s in SPECS.items()}
+    return {k: (dict(s.default) if isinstance(s.default, dict) else s.default) for k, s in specs().items()}
 
 
 def profile_names() -> list[str]:
@@ -248,11 +273,12 @@ def load_file(path: str | Path) -> dict[str, Any]:
 
 def from_env(environ: Mapping[str, str] | None = None) -> dict[str, Any]:
     env = os.environ if environ is None else environ
+    env_to_key = {env_name(k): k for k in specs()}
     out = {}
     for name, raw in env.items():
         if not name.startswith(ENV_PREFIX):
             continue
-        key = _ENV_TO_KEY.get(name)
+        key = env_to_key.get(name)
         if key is None:
             raise ParamError(f"environment variable {name}: no such controller parameter")
         try:
@@ -320,7 +346,7 @@ class Params:
         """Every parameter's :class:`ParamDescriptor` for the wire: its spec, with the robot's
         ceiling as the max where that is lower."""
         out = {}
-        for k, sp in SPECS.items():
+        for k, sp in specs().items():
             hi = sp.hi
             top = self.ceilings.get(k)
             if top is not None and (hi is None or top < hi):
@@ -330,7 +356,7 @@ class Params:
         return out
 
     def gains(self) -> Gains:
-        from .law import Gains
+        from .law_parts import Gains  # the laws' floor: imported when asked, not at import
 
         return Gains.from_values(self.values)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from .featureset import Feature, FeatureSet, GoalRef, Row6, TagView, register_feature_set
+from .featureset import Feature, FeatureSet, GoalRef, Row6, TagView
 
 CORNERS = ("tl", "tr", "br", "bl")
 
@@ -41,7 +41,7 @@ class FeatureImagePoint(Feature):
         return point_rows(s[0], s[1], view.corner_depths[self.index])
 
 
-POINTS = register_feature_set(FeatureSet(
+POINTS = FeatureSet(
     "points", tuple(FeatureImagePoint(i) for i in range(4)),
     "the four tag corners' normalized coordinates, 8x6 point interaction matrix "
-    "(Chaumette & Hutchinson 2006)"))
+    "(Chaumette & Hutchinson 2006)")

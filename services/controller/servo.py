@@ -36,7 +36,7 @@ from .camera import ControllerCamera, Point
 from .features import MOMENTS, FeatureVector, Moments, current_features, error
 from .featureset import TagView, current_view
 from .geometry import matvec, transpose
-from .law import ZERO_COMMAND, Command, saturate, twist_cam_to_body
+from .law_parts import ZERO_COMMAND, Command, saturate, twist_cam_to_body
 from .laws import Law, make_law
 from .params import Params
 from .validation import ServoTask

@@ -159,7 +159,7 @@ def test_a_new_feature_set_is_one_class_and_a_registration():
                              Params.load(profile="visp", environ={}), CAM)
         assert task.features.names == ("xg", "yg") and task.s_star == pytest.approx((0.0, 0.0), abs=1e-15)
     finally:
-        FEATURE_SETS.pop("centroid", None)
+        FEATURE_SETS.unregister("centroid")
 
 
 # -- goal selection --------------------------------------------------------------------------------

@@ -2,28 +2,30 @@
 
 A backend turns a gray frame into :class:`schemas.TagDetection` s in our corner order and pixel
 convention (:mod:`services.detector.conventions`). It is built from the :class:`Detector`'s
-settings by a factory that its module registers with :func:`register`. A new backend is one new
-module here plus one line in :data:`BUILTIN` (its name -> its module, imported on first use, so an
-optional dependency costs nothing until asked for).
+settings by a factory ``make(settings) -> DetectorBackend``. A new backend is one new module
+with its factory, named in :data:`BUILTIN` (built in) or by an ``aerial_ibvs.detector_backends``
+entry point (a plug-in package). The registry loads a backend's module when it is first
+created; :mod:`services.detector.detect` itself imports both built-ins for their settings'
+defaults, so they are loaded with it (pupil-apriltags itself only when a pupil backend is made).
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from schemas import TagDetection
+from services.common.registry import Registry
 from services.detector.conventions import Roi
 
 if TYPE_CHECKING:
     from services.detector.detect import Detector
 
 BUILTIN: dict[str, str] = {
-    "opencv": "services.detector.backends.opencv",
-    "pupil": "services.detector.backends.pupil",
+    "opencv": "services.detector.backends.opencv:make",
+    "pupil": "services.detector.backends.pupil:make",
 }
 
 
@@ -38,25 +40,28 @@ class DetectorBackend(Protocol):
 
 
 Factory = Callable[["Detector"], DetectorBackend]
-_FACTORIES: dict[str, Factory] = {}
+REGISTRY = Registry("detector_backends", BUILTIN, "detector backend")
 
 
 def register(name: str) -> Callable[[Factory], Factory]:
-    """Decorator: ``@register("mine") def make(settings: Detector) -> DetectorBackend``."""
+    """Decorator, at run time (tests; packages use the entry point):
+    ``@register("mine") def make(settings: Detector) -> DetectorBackend``."""
     def deco(factory: Factory) -> Factory:
-        _FACTORIES[name] = factory
-        return factory
+        return REGISTRY.register(name, factory)
     return deco
 
 
 def names() -> tuple[str, ...]:
-    return tuple(dict.fromkeys([*BUILTIN, *_FACTORIES]))
+    """The built-ins first (opencv, the default), then plug-ins and registered ones."""
+    return tuple(dict.fromkeys([*BUILTIN, *REGISTRY.names()]))
 
 
 def create(name: str, settings: Detector) -> DetectorBackend:
     """The backend ``name`` built for ``settings``; ValueError with the choices if unknown."""
-    if name not in _FACTORIES and name in BUILTIN:
-        importlib.import_module(BUILTIN[name])
-    if name not in _FACTORIES:
-        raise ValueError(f"backend {name!r}: one of {', '.join(names())}")
-    return _FACTORIES[name](settings)
+    try:
+        factory = REGISTRY.get(name)
+    except KeyError as exc:  # a plug-in that failed to load says why; otherwise the choices
+        why = str(exc.args[0])
+        raise ValueError(why if "failed to load" in why else
+                         f"backend {name!r}: one of {', '.join(names())}") from None
+    return factory(settings)

@@ -13,7 +13,6 @@ import cv2
 import numpy as np
 
 from schemas import TagDetection
-from services.detector.backends import register
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
 from services.detector.decode import decode_quad, looks_like_a_tag
 from services.detector.edges import refine_quad_edges
@@ -217,7 +216,6 @@ class OpenCVBackend:
         return cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), crit).reshape(4, 2).astype(np.float64)
 
 
-@register("opencv")
 def make(settings: Detector) -> OpenCVBackend:
     return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate,
                          settings.decode_rejected, settings.denoise)

@@ -15,7 +15,6 @@ import cv2
 import numpy as np
 
 from schemas import TagDetection
-from services.detector.backends import register
 from services.detector.conventions import APRILTAG_PIXEL_OFFSET, APRILTAG_TO_OURS, Roi, make_detection
 
 if TYPE_CHECKING:
@@ -81,6 +80,5 @@ class PupilBackend:
         return out
 
 
-@register("pupil")
 def make(settings: Detector) -> PupilBackend:
     return PupilBackend(settings.family, settings.threads, settings.decimate, settings.refine_edges)
