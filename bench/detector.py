@@ -326,7 +326,7 @@ def service_real_recall(timeout_s: float = 20.0) -> dict:
     """The real photos fed to the detector SERVICE over zenoh (its default config, tracking on,
     a router and the service as processes); reference tags matched as in bench_real."""
     from schemas import Header, Image, TagDetections
-    from services.task_cli.session import cli_node
+    from services.common.cli_session import cli_node
     from services.task_cli.stack import Stack, StackConfig
 
     photos: list[tuple[str, np.ndarray, list]] = []

@@ -32,9 +32,9 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from flight import random_scenarios  # noqa: E402
 
+from services.common.cli_session import cli_node  # noqa: E402
 from services.common.protocol import GoalEvent  # noqa: E402
 from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, Scenario, fly  # noqa: E402
-from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
 COMBOS = (("moments+thesis", "default", "moments"), ("moments+visp", "visp", "moments"),

@@ -24,8 +24,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from schemas import ParamsRequest, ParamsResponse  # noqa: E402
+from services.common.cli_session import cli_node  # noqa: E402
 from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, Scenario, fly  # noqa: E402
-from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
 # "Wind gusts on" for the disturbed random set: a 0.3 m/s mean wind along x plus Ornstein-Uhlenbeck

@@ -32,8 +32,8 @@ from schemas import (  # noqa: E402
     ResetResponse,
     Vector3,
 )
+from services.common.cli_session import cli_node  # noqa: E402
 from services.common.protocol import ActionClient  # noqa: E402
-from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
 

@@ -30,11 +30,11 @@ import features as features_bench  # noqa: E402
 import flight as flight_bench  # noqa: E402
 import loop as loop_bench  # noqa: E402
 
+from services.common.cli_session import cli_node  # noqa: E402
 from services.common.protocol import GoalEvent  # noqa: E402
 from services.task_cli.flight import THESIS_SCENARIOS, fly  # noqa: E402
 from services.task_cli.plot import plot_recording  # noqa: E402
 from services.task_cli.record import Recorder, read_recording  # noqa: E402
-from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
 DOCS = ROOT / "docs"

@@ -34,7 +34,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from schemas import Diagnostics, DiagnosticsRequest, Imu, ResetRequest, ResetResponse, Twist  # noqa: E402
-from services.task_cli.session import cli_node  # noqa: E402
+from services.common.cli_session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig, ibvs_argv  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -60,8 +60,8 @@ def tags(settings: BusSettings, as_json: bool, snapshot: Path | None, timeout: f
     Exit code 7 (like every command that cannot reach the stack) when no tags message arrives
     within --timeout.
     """
-    from services.task_cli.errors import CliError, NoServer
-    from services.task_cli.session import cli_node
+    from services.common.cli_errors import CliError, NoServer
+    from services.common.cli_session import cli_node
 
     frames: collections.OrderedDict[int, Image] = collections.OrderedDict()
     lock = threading.Lock()

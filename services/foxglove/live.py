@@ -12,10 +12,11 @@
 - Slow clients: camera frames wait in a latest-only slot (a newer frame replaces an unsent one)
   and the SDK's per-client queue holds ``backlog`` messages, dropping the oldest: a slow client
   gets the newest frame, not a growing delay.
-- Services (json): ``<ns>/servo/goal`` (tag id, depth, x, y, yaw -> accepted + goal id, or the
-  rejection reason; progress and result then arrive on the feedback/result channels) through
-  the project's :class:`~services.common.protocol.ActionClient`; ``<ns>/servo/cancel``;
-  ``<ns>/sim/reset``.
+- Services (json): ``<ns>/servo/goal`` (tag id, depth, x, y, yaw deg, feature set -> accepted +
+  goal id, or the rejection reason; progress and result then arrive on the feedback/result
+  channels); ``<ns>/servo/cancel``; ``<ns>/sim/reset`` (x, y, z m, yaw deg). All through the
+  operator facade (:mod:`services.common.operator`): the same goals, units (degrees here,
+  radians on the wire) and checks as ``ibvs task send`` and ``ibvs view``.
 - Parameters: the controller's ``servo/params`` in Foxglove's parameter panel; a set goes
   through the controller's validation (a rejected set keeps the old values and shows the reason
   as a server status).
@@ -26,7 +27,6 @@ from __future__ import annotations
 import collections
 import json
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -46,13 +46,9 @@ from schemas import (
     Goal,
     ParamsRequest,
     ParamsResponse,
-    Pose,
-    Quaternion,
-    ResetRequest,
     ResetResponse,
     ServoStatus,
     StatusRequest,
-    Vector3,
     WorldInfo,
     WorldRequest,
     decode,
@@ -60,7 +56,8 @@ from schemas import (
 from schemas.codec import DecodeError
 from services.common.bus import CallError, Node
 from services.common.cli_options import requester_name
-from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
+from services.common.operator import DEFAULT_FEATURES, Operator, OperatorInputError, build_goal, reset_request
+from services.common.protocol import GoalEvent, ServerUnavailable
 from services.foxglove.convert import ACCEPTED_SUFFIX, IMAGE_SUFFIX, Converter, wire_models
 
 log = logging.getLogger("ibvs.foxglove")
@@ -88,12 +85,23 @@ class GoalCall(BaseModel):
     yaw: float = Field(default=0.0, description="tag yaw about the optical axis, deg")
     tag_family: str = Field(default="36h11")
     timeout_s: float | None = Field(default=None, description="abort after this many sim s")
+    features: str = Field(default=DEFAULT_FEATURES, description=(
+        "feature set: 'moments' (the thesis'), 'points' (needs the visp law) or a plug-in's"))
 
     def goal(self) -> Goal:
-        half = math.radians(self.yaw) / 2
-        return Goal(tag_id=self.tag_id, tag_family=self.tag_family, timeout_s=self.timeout_s,
-                    pose=Pose(position=Vector3(x=self.x, y=self.y, z=self.depth),
-                              orientation=Quaternion(z=math.sin(half), w=math.cos(half))))
+        """OperatorInputError names a bad argument."""
+        return build_goal(self.tag_id, depth=self.depth, x=self.x, y=self.y, yaw_deg=self.yaw,
+                          family=self.tag_family, features=self.features, timeout_s=self.timeout_s)
+
+
+class ResetCall(BaseModel):
+    """``sim/reset`` request: the body pose in the world, yaw in DEGREES as the goal's and the
+    view's (the facade turns it into the wire's radians)."""
+
+    x: float = Field(description="m, world")
+    y: float = Field(description="m, world")
+    z: float = Field(description="m, world (above ground)")
+    yaw: float = Field(default=0.0, description="deg, about world z")
 
 
 class GoalAnswer(BaseModel):
@@ -172,7 +180,7 @@ class FoxgloveBridge:
             foxglove.Service(f"{ns}/servo/cancel", handler=self._svc_cancel, schema=foxglove.ServiceSchema(
                 "ibvs.CancelCall", request=_schema(CancelCall), response=_schema(CancelResponse))),
             foxglove.Service(f"{ns}/sim/reset", handler=self._svc_reset, schema=foxglove.ServiceSchema(
-                "ibvs.ResetRequest", request=_schema(ResetRequest), response=_schema(ResetResponse))),
+                "ibvs.ResetCall", request=_schema(ResetCall), response=_schema(ResetResponse))),
         ]
         self.server = foxglove.start_server(
             name=f"aerial-ibvs {self.keys.robot}", host=self.host, port=self.port, context=self._ctx,
@@ -336,13 +344,15 @@ class FoxgloveBridge:
             goal = call.goal()
         except ValidationError as exc:
             return GoalAnswer(accepted=False, reason=_bad_request(exc)).model_dump_json().encode()
+        except OperatorInputError as exc:
+            return GoalAnswer(accepted=False, reason=f"bad request: {exc}").model_dump_json().encode()
         answer: dict[str, GoalEvent] = {}
         got = threading.Event()
-        client = ActionClient(self.node.session, self.keys)  # type: ignore[arg-type]
+        op = self._operator()
 
         def run() -> None:
             try:
-                for ev in client.send(goal, server_timeout=3.0):
+                for ev in op.send(goal, server_timeout=3.0):
                     if ev.kind == "accepted" and ev.accepted is not None:
                         self._emit(ACCEPTED_SUFFIX, ev.accepted)
                     if not got.is_set() and (ev.kind == "accepted" or ev.terminal):  # not notes
@@ -373,27 +383,32 @@ class FoxgloveBridge:
             call = CancelCall.model_validate_json(req.payload or b"{}")
         except ValidationError as exc:
             return CancelResponse(ok=False, message=_bad_request(exc)).model_dump_json().encode()
-        client = ActionClient(self.node.session, self.keys)  # type: ignore[arg-type]
         try:
-            resp = client.cancel(call.goal_id or None, timeout=5.0)
+            resp = self._operator().cancel(call.goal_id or None, timeout=5.0)
         except CallError as exc:
             resp = CancelResponse(ok=False, message=exc.reason)
         return resp.model_dump_json().encode()
 
     def _svc_reset(self, req: ServiceRequest) -> bytes:
         try:
-            call = ResetRequest.model_validate_json(req.payload)
+            call = ResetCall.model_validate_json(req.payload)
+            request = reset_request(call.x, call.y, call.z, call.yaw)
         except ValidationError as exc:
             return ResetResponse(ok=False, message=_bad_request(exc)).model_dump_json().encode()
+        except OperatorInputError as exc:
+            return ResetResponse(ok=False, message=f"bad request: {exc}").model_dump_json().encode()
         try:
-            resp = self.node.call(self.keys.sim_reset, call, ResetResponse, timeout=15.0)
+            resp = self._operator().reset(request, timeout=15.0)
         except CallError as exc:
             resp = ResetResponse(ok=False, message=exc.reason)
         return resp.model_dump_json().encode()
 
     # -- parameters: servo/params ----------------------------------------------------------------
+    def _operator(self) -> Operator:
+        return Operator(self.node.session, self.keys, requester_name("ibvs foxglove"))  # type: ignore[arg-type]
+
     def _params(self, request: ParamsRequest) -> ParamsResponse:
-        resp = self.node.call(self.keys.servo_params, request, ParamsResponse, timeout=5.0)
+        resp = self._operator().request_params(request, timeout=5.0)
         if resp.params:
             self._params_cache = dict(resp.params)
         return resp
@@ -415,7 +430,7 @@ class FoxgloveBridge:
         try:
             current = self._params_cache or self._params(ParamsRequest()).params
             new = {p.name: _like(p.get_value(), current.get(p.name)) for p in parameters}
-            resp = self._params(ParamsRequest(set=new, requester=requester_name("ibvs foxglove")))
+            resp = self._params(ParamsRequest(set=new, requester=self._operator().requester))
         except (CallError, ValidationError) as exc:
             reason = exc.reason if isinstance(exc, CallError) else _bad_request(exc)
             self._status(f"parameters not set: {reason}")

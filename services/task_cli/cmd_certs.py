@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from services.task_cli.errors import CliError
+from services.common.cli_errors import CliError
 
 
 @click.command("certs")

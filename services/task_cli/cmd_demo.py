@@ -8,10 +8,10 @@ from pathlib import Path
 import click
 
 from services.common.bus import ENV_ROBOT
+from services.common.cli_errors import EXIT_NO_SERVER, STATUS_EXIT, CliError
 from services.common.logs import setup_logging
 from services.common.protocol import GoalEvent
 from services.controller.params import profile_names
-from services.task_cli.errors import EXIT_NO_SERVER, STATUS_EXIT, CliError
 from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, fly
 from services.task_cli.stack import Stack, StackConfig, StackError
 
@@ -62,7 +62,7 @@ def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool
     try:
         with Stack(StackConfig(endpoint=endpoint, robot=robot, mode="lockstep", profile=profile,
                                start=start, log_dir=log_dir, log_level="INFO")) as stack:
-            from services.task_cli.session import cli_node
+            from services.common.cli_session import cli_node
 
             with cli_node(stack.settings, "demo") as node:
                 recorder = None

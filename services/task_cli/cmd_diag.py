@@ -6,11 +6,11 @@ import click
 
 from schemas import Diagnostics
 from services.common.bus import BusSettings
+from services.common.cli_errors import NoServer
 from services.common.cli_options import bus_options
+from services.common.cli_session import cli_node
 from services.task_cli.cmd_keys import diagnostics_of_all
-from services.task_cli.errors import NoServer
 from services.task_cli.introspect import to_json
-from services.task_cli.session import cli_node
 
 
 def _counter(name: str, v: float) -> str:

@@ -9,10 +9,10 @@ import time
 import click
 
 from services.common.bus import BusSettings, CallError
+from services.common.cli_errors import EXIT_USAGE, CliError, NoServer
 from services.common.cli_options import bus_options
-from services.task_cli.errors import EXIT_USAGE, CliError, NoServer
+from services.common.cli_session import cli_node
 from services.task_cli.introspect import human, known_keys, owner_hint, resolve_key, to_json
-from services.task_cli.session import cli_node
 
 GOAL_ONLY = ("servo/feedback", "servo/result")  # published only while a goal runs: wait for one
 

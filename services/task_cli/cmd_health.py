@@ -20,8 +20,8 @@ import zenoh
 
 from schemas import Diagnostics, DiagnosticsRequest
 from services.common.bus import BusError, BusSettings, CallError, Node, call, wait_for_liveliness
+from services.common.cli_errors import CliError
 from services.common.cli_options import bus_options
-from services.task_cli.errors import CliError
 
 EXIT_UNHEALTHY = 1
 

@@ -16,10 +16,10 @@ from pydantic import BaseModel
 from schemas import DecodeError, decode
 from schemas.tools import RateReport
 from services.common.bus import BusSettings
+from services.common.cli_errors import EXIT_USAGE, CliError, NoServer
 from services.common.cli_options import bus_options
-from services.task_cli.errors import EXIT_USAGE, CliError, NoServer
+from services.common.cli_session import cli_node
 from services.task_cli.introspect import owner_hint, raw_stamp, resolve_key, to_json
-from services.task_cli.session import cli_node
 
 
 @dataclass

@@ -18,10 +18,10 @@ import zenoh
 from schemas import DecodeError, Diagnostics, Keys, decode
 from schemas.tools import KeyEntry
 from services.common.bus import BusSettings
+from services.common.cli_errors import NoServer
 from services.common.cli_options import bus_options
-from services.task_cli.errors import NoServer
+from services.common.cli_session import cli_node
 from services.task_cli.introspect import model_for_sample, raw_stamp
-from services.task_cli.session import cli_node
 
 
 def diagnostics_of_all(session: zenoh.Session, keys: Keys, service: str = "*",

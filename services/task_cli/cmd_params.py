@@ -10,10 +10,11 @@ import yaml
 
 from schemas import ParamDescriptor, ParamsRequest, ParamsResponse
 from services.common.bus import BusSettings
+from services.common.cli_errors import EXIT_REJECTED, EXIT_USAGE, CliError, controller_call
 from services.common.cli_options import bus_options, requester_name
-from services.task_cli.errors import EXIT_REJECTED, EXIT_USAGE, CliError, controller_call
+from services.common.cli_session import cli_node
+from services.common.operator import Operator
 from services.task_cli.introspect import to_json
-from services.task_cli.session import cli_node
 
 
 def _range(d: ParamDescriptor) -> str:
@@ -59,7 +60,7 @@ def _fmt(v: object) -> str:
 def _request(settings: BusSettings, req: ParamsRequest, timeout: float) -> ParamsResponse:
     # an error reply is the controller's reason; nothing was changed (a set is validated whole)
     with cli_node(settings) as node, controller_call(node.keys.servo_params, EXIT_REJECTED):
-        return node.call(node.keys.servo_params, req, ParamsResponse, timeout=timeout)
+        return Operator(node.session, node.keys).request_params(req, timeout=timeout)  # type: ignore[arg-type]
 
 
 @click.command("params", epilog="Exit codes: 0 done, 2 usage error, 3 the controller rejected the set "

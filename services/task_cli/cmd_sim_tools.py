@@ -6,15 +6,16 @@ import math
 
 import click
 
-from schemas import ResetRequest, ResetResponse, State, WorldInfo, WorldRequest
+from schemas import State, WorldInfo, WorldRequest
 from services.common.bus import BusSettings, CallError
+from services.common.cli_errors import EXIT_USAGE, CliError, NoServer
 from services.common.cli_options import bus_options
-from services.task_cli.errors import EXIT_USAGE, CliError, NoServer
-from services.task_cli.session import cli_node
+from services.common.cli_session import cli_node
+from services.common.operator import Operator, OperatorInputError, reset_request
 
 
 def parse_pose4(text: str) -> tuple[float, float, float, float]:
-    """``X,Y,Z,YAW_DEG`` -> (x m, y m, z m, yaw rad)."""
+    """``X,Y,Z,YAW_DEG`` -> (x m, y m, z m, yaw DEGREES: the operator facade's unit)."""
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 4:
         raise CliError(f"expected X,Y,Z,YAW_DEG (4 numbers), got {text!r}", EXIT_USAGE)
@@ -24,7 +25,7 @@ def parse_pose4(text: str) -> tuple[float, float, float, float]:
         raise CliError(f"expected X,Y,Z,YAW_DEG as numbers, got {text!r}", EXIT_USAGE) from None
     if not all(math.isfinite(v) for v in (x, y, z, yaw_deg)):
         raise CliError(f"non-finite number in {text!r}", EXIT_USAGE)
-    return x, y, z, math.radians(yaw_deg)
+    return x, y, z, yaw_deg
 
 
 @click.command("reset", context_settings={"ignore_unknown_options": True})
@@ -32,18 +33,21 @@ def parse_pose4(text: str) -> tuple[float, float, float, float]:
 @bus_options
 def reset_command(pose: str, settings: BusSettings) -> None:
     """Put the simulated robot at a body pose in the world (m, deg), at rest."""
-    x, y, z, yaw = parse_pose4(pose)
+    x, y, z, yaw_deg = parse_pose4(pose)
+    try:
+        req = reset_request(x, y, z, yaw_deg)
+    except OperatorInputError as exc:
+        raise CliError(str(exc), EXIT_USAGE) from None
     with cli_node(settings) as node:
         try:
-            req = ResetRequest(x=x, y=y, z=z, yaw=yaw)
-            r = node.call(node.keys.sim_reset, req, ResetResponse, timeout=10)
+            r = Operator(node.session, node.keys).reset(req, timeout=10)  # type: ignore[arg-type]
         except CallError as exc:
             if exc.no_server:
                 raise NoServer(f"no reply on {node.keys.sim_reset}: is `ibvs sim` running?") from None
             raise CliError(str(exc)) from None
     if not r.ok:
         raise CliError(f"reset refused: {r.message}", 1)
-    click.echo(f"reset to ({x:g}, {y:g}, {z:g}) yaw {math.degrees(yaw):g} deg at t={r.stamp:.3f} s "
+    click.echo(f"reset to ({x:g}, {y:g}, {z:g}) yaw {yaw_deg:g} deg at t={r.stamp:.3f} s "
                f"(episode {r.episode})")
 
 

@@ -20,19 +20,9 @@ from schemas import (
     Quaternion,
     Result,
     Vector3,
-    clip,
-    tag_id_range,
 )
 from services.common.bus import BusSettings, CallError
-from services.common.cli_options import bus_options
-from services.common.protocol import (
-    MAX_WALL_TIMEOUT_S,
-    ActionClient,
-    GoalEvent,
-    ServerUnavailable,
-    check_wall_timeout,
-)
-from services.task_cli.errors import (
+from services.common.cli_errors import (
     EXIT_CODES_HELP,
     EXIT_NO_SERVER,
     EXIT_USAGE,
@@ -41,7 +31,16 @@ from services.task_cli.errors import (
     NoServer,
     controller_call,
 )
-from services.task_cli.session import cli_node
+from services.common.cli_options import bus_options
+from services.common.cli_session import cli_node
+from services.common.operator import Operator, OperatorInputError
+from services.common.operator import build_goal as operator_goal
+from services.common.protocol import (
+    MAX_WALL_TIMEOUT_S,
+    GoalEvent,
+    ServerUnavailable,
+    check_wall_timeout,
+)
 
 
 class Bounded(click.ParamType):
@@ -64,11 +63,6 @@ class Bounded(click.ParamType):
             self.fail(f"{value!r} is not within {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]{u}",
                       param, ctx)
         return v
-
-
-def yaw_quaternion(yaw_rad: float) -> Quaternion:
-    """Rotation about the optical axis z."""
-    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw_rad / 2), w=math.cos(yaw_rad / 2))
 
 
 def _vec(data: object, names: tuple[str, ...], where: str) -> dict[str, float]:
@@ -117,20 +111,14 @@ def load_pose_file(path: Path) -> Pose:
 def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float,
                pose_file: Path | None, tag_size: float | None, timeout: float | None,
                tol_t: float | None, tol_r: float | None, features: str = "moments") -> Goal:
-    if family not in TAG_FAMILIES:
-        raise CliError(f"--family: unknown tag family {clip(family, 40)!r} "
-                       f"(known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
-    lo, hi = tag_id_range(family)
-    if not lo <= tag <= hi:
-        raise CliError(f"--tag {tag}: the {family} family has ids {lo}-{hi}", EXIT_USAGE)
-    pose = load_pose_file(pose_file) if pose_file else Pose(
-        position=Vector3(x=x, y=y, z=depth), orientation=yaw_quaternion(math.radians(yaw_deg)))
+    """The operator facade's goal from the flags (degrees), a usage error naming the flag."""
     try:
-        return Goal(tag_id=tag, tag_family=family, pose=pose, tag_size=tag_size, timeout_s=timeout,
-                    tolerance_translation=tol_t, tolerance_rotation=tol_r, features=features)
-    except ValidationError as exc:
-        e = exc.errors()[0]
-        raise CliError(f"goal: {'.'.join(map(str, e['loc']))}: {e['msg']}", EXIT_USAGE) from None
+        return operator_goal(tag, depth=depth, x=x, y=y, yaw_deg=yaw_deg, family=family, features=features,
+                             pose=load_pose_file(pose_file) if pose_file else None, tag_size=tag_size,
+                             timeout_s=timeout, tolerance_translation=tol_t, tolerance_rotation=tol_r)
+    except OperatorInputError as exc:
+        flag = {"family": "--family", "tag_id": f"--tag {tag}"}.get(exc.arg)
+        raise CliError(f"{flag}: {exc.text}" if flag else str(exc), EXIT_USAGE) from None
 
 
 def _fmt_row(name: str, unit: str, e: float) -> str:
@@ -201,7 +189,7 @@ class _Progress:
             self._live = None
 
 
-def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout: float,
+def run_goal(client: Operator, goal: Goal, *, as_json: bool, server_timeout: float,
              wall_timeout: float | None) -> int:
     """Send, follow and report; returns the exit code."""
     out = click.echo
@@ -314,7 +302,7 @@ def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float
         raise CliError(f"--wall-timeout: {exc}", EXIT_USAGE) from None
     with cli_node(settings) as node:
         assert node.session is not None
-        code = run_goal(ActionClient(node.session, node.keys), goal, as_json=as_json,
+        code = run_goal(Operator(node.session, node.keys), goal, as_json=as_json,
                         server_timeout=server_timeout, wall_timeout=wall_timeout)
     sys.exit(code)
 
@@ -328,7 +316,7 @@ def cancel(goal_id: str | None, as_json: bool, settings: BusSettings) -> None:
     with cli_node(settings) as node:
         assert node.session is not None
         with controller_call(node.keys.servo_cancel):
-            resp = ActionClient(node.session, node.keys).cancel(goal_id)
+            resp = Operator(node.session, node.keys).cancel(goal_id)
     if as_json:
         click.echo(resp.model_dump_json())
     if not resp.ok:
@@ -348,7 +336,7 @@ def status(as_json: bool, goal_id: str | None, settings: BusSettings) -> None:
     with cli_node(settings) as node:
         assert node.session is not None
         with controller_call(node.keys.servo_status):
-            st = ActionClient(node.session, node.keys).status(goal_id=goal_id)
+            st = Operator(node.session, node.keys).status(goal_id=goal_id)
     if as_json:
         click.echo(st.model_dump_json())
         return

@@ -8,7 +8,8 @@
   per wall second: the newest frame, never a queue), ``tags``, ``state`` (throttled),
   ``servo/feedback`` and ``servo/result``; every 0.5 s the stack's liveliness tokens and the
   router link are polled for the "no stack" line.
-- Goals and cancels go through :class:`~services.common.protocol.ActionClient`, as ``ibvs task``.
+- Goals, cancels, resets and the parameter read go through the operator facade
+  (:class:`~services.common.operator.Operator`), as ``ibvs task``/``reset``/``params``.
 
 Everything reaches the web side through a :class:`Sink` (thread-safe, never blocks).
 """
@@ -31,16 +32,14 @@ from schemas import (
     SERVICES,
     Feedback,
     Image,
-    ParamsRequest,
-    ParamsResponse,
-    ResetResponse,
     Result,
     ServoStatus,
     State,
     TagDetections,
 )
-from services.common.bus import BusError, BusSettings, CallError, Node, TypedSubscriber, call
-from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
+from services.common.bus import BusError, BusSettings, CallError, Node, TypedSubscriber
+from services.common.operator import Operator
+from services.common.protocol import GoalEvent, ServerUnavailable
 from services.view import page
 from services.view.form import FormError, depth_range, goal_from_form, reset_from_form
 
@@ -290,7 +289,7 @@ class Bridge:
         if s is None:
             return
         try:
-            st: ServoStatus = ActionClient(s, self.keys).status(timeout=1.0)
+            st: ServoStatus = Operator(s, self.keys).status(timeout=1.0)
         except CallError:
             return
         with self._lock:
@@ -307,7 +306,7 @@ class Bridge:
             self.sink.slot("servo", {"state": "idle"})
 
     # -- the page's requests (run on worker threads: they block on the bus) -----------------------
-    def _session_or_error(self):  # noqa: ANN202
+    def _operator_or_error(self) -> Operator:
         s = self.session
         try:
             linked = s is not None and bool(list(s.info.routers_zid()))
@@ -315,32 +314,30 @@ class Bridge:
             linked = False
         if not linked:
             raise FormError(f"no stack: no zenoh router at {self.settings.endpoint}")
-        return s
+        return Operator(s, self.keys)
 
     def send_goal(self, form: Mapping[str, object]) -> str:
         """Check the form, send the goal; returns at acceptance-pending with a message. The goal
         is then followed by a thread; its end reaches the pages through the sink."""
-        s = self._session_or_error()
-        client = ActionClient(s, self.keys)
+        op = self._operator_or_error()
         rng = None
         try:
-            params = call(s, self.keys.servo_params, ParamsRequest(), ParamsResponse, timeout=2.0)
-            rng = depth_range(params.params)
+            rng = depth_range(op.params(timeout=2.0).params)
         except CallError as exc:
             if exc.no_server:
                 raise FormError("no controller: servo/params did not answer") from None
             log.warning("servo/params: %s; sending without the depth check", exc)
         goal = goal_from_form(form, rng)
-        if not client.wait_for_server(1.0):
+        if not op.wait_for_server(1.0):
             raise FormError("no controller: its liveliness token is absent")
         self.stats.goals_sent += 1
-        threading.Thread(target=self._follow, args=(client, goal), name="view-goal", daemon=True).start()
+        threading.Thread(target=self._follow, args=(op, goal), name="view-goal", daemon=True).start()
         return f"goal sent: tag {goal.tag_id} at depth {goal.pose.position.z:g} m"
 
-    def _follow(self, client: ActionClient, goal) -> None:  # noqa: ANN001 - schemas.Goal
+    def _follow(self, op: Operator, goal) -> None:  # noqa: ANN001 - schemas.Goal
         ev: GoalEvent | None = None
         try:
-            for ev in client.send(goal, server_timeout=3.0):
+            for ev in op.send(goal, server_timeout=3.0):
                 if ev.kind == "accepted" and ev.accepted is not None:
                     with self._lock:
                         self._goal_tags[ev.accepted.goal_id] = goal.tag_id
@@ -365,9 +362,9 @@ class Bridge:
             self.sink.slot("servo", page.result_slot(ev.result))
 
     def cancel(self) -> str:
-        s = self._session_or_error()
+        op = self._operator_or_error()
         try:
-            resp = ActionClient(s, self.keys).cancel(timeout=3.0)
+            resp = op.cancel(timeout=3.0)
         except CallError as exc:
             raise FormError(f"cancel: {exc}") from None
         if not resp.ok:
@@ -376,9 +373,9 @@ class Bridge:
 
     def reset(self, form: Mapping[str, object]) -> str:
         req = reset_from_form(form)
-        s = self._session_or_error()
+        op = self._operator_or_error()
         try:
-            resp = call(s, self.keys.sim_reset, req, ResetResponse, timeout=12.0)
+            resp = op.reset(req, timeout=12.0)
         except CallError as exc:
             raise FormError(f"reset: {exc}") from None
         if not resp.ok:

@@ -1,7 +1,9 @@
 """The page's forms -> wire requests, with one clear message per bad input (pure; no zenoh).
 
 The page sends the raw text of its inputs; the server is the one place that checks them, so a
-bad value never reaches the bus: :class:`FormError` carries the message the page shows.
+bad value never reaches the bus: :class:`FormError` carries the message the page shows. The
+goal and the reset themselves are built by the operator facade (:mod:`services.common.operator`,
+degrees here as there).
 """
 
 from __future__ import annotations
@@ -9,10 +11,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from pydantic import ValidationError
-
-from schemas import Goal, Pose, ResetRequest, Vector3
-from services.task_cli.cmd_task import yaw_quaternion  # the same yaw as `ibvs task send --yaw`
+from schemas import Goal, ResetRequest
+from services.common.operator import DEFAULT_FEATURES, OperatorInputError, build_goal, reset_request
+from services.common.operator import depth_range as depth_range  # re-exported: the bridge reads it here
 
 GOAL_FIELDS = (("depth", "depth (m)"), ("x", "x (m)"), ("y", "y (m)"), ("yaw", "yaw (deg)"))
 RESET_FIELDS = (("x", "x world (m)"), ("y", "y world (m)"), ("z", "z world (m)"), ("yaw", "yaw world (deg)"))
@@ -55,7 +56,8 @@ def tag_id(data: Mapping[str, object]) -> int:
 
 def goal_from_form(data: Mapping[str, object], depth_range: tuple[float, float] | None) -> Goal:
     """The goal of the form: hover ``depth`` m above the selected tag, offset (x, y) m in the
-    camera frame and turned ``yaw`` deg about the optical axis (as ``ibvs task send``).
+    camera frame and turned ``yaw`` deg about the optical axis, servoing on the feature set
+    ``features`` (default moments; as ``ibvs task send``).
 
     ``depth_range`` is the controller's [min_depth, max_depth] (m), read from ``servo/params``
     when the goal is sent; None when the controller did not say (it still rejects with a reason).
@@ -69,24 +71,20 @@ def goal_from_form(data: Mapping[str, object], depth_range: tuple[float, float] 
     family = data.get("tag_family", "36h11")
     if not isinstance(family, str):
         raise FormError("tag family: expected a name")
+    features = data.get("features") or DEFAULT_FEATURES
+    if not isinstance(features, str):
+        raise FormError("feature set: expected a name")
     try:
-        return Goal(tag_id=tid, tag_family=family,
-                    pose=Pose(position=Vector3(x=x, y=y, z=depth),
-                              orientation=yaw_quaternion(math.radians(yaw_deg))))
-    except ValidationError as exc:
-        e = exc.errors()[0]
-        raise FormError(f"goal: {'.'.join(map(str, e['loc']))}: {e['msg']}") from None
+        return build_goal(tid, depth=depth, x=x, y=y, yaw_deg=yaw_deg, family=family,
+                          features=features.strip())
+    except OperatorInputError as exc:
+        raise FormError(str(exc)) from None
 
 
 def reset_from_form(data: Mapping[str, object]) -> ResetRequest:
     """Body pose in the world frame (m, yaw deg) for ``sim/reset``; the sim checks the limits."""
     x, y, z, yaw_deg = (number(data, n, label) for n, label in RESET_FIELDS)
-    return ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg))
-
-
-def depth_range(params: Mapping[str, object]) -> tuple[float, float] | None:
-    """[min_depth, max_depth] (m) from the controller's parameters, when it has them."""
-    lo, hi = params.get("min_depth"), params.get("max_depth")
-    if isinstance(lo, int | float) and isinstance(hi, int | float) and not isinstance(lo, bool):
-        return float(lo), float(hi)
-    return None
+    try:
+        return reset_request(x, y, z, yaw_deg)
+    except OperatorInputError as exc:
+        raise FormError(str(exc)) from None

@@ -19,7 +19,7 @@ import jsonschema
 import pytest
 from ibvs_testing import REPO, ibvs_cmd
 
-from services.task_cli.errors import NO_SERVER_HINT
+from services.common.cli_errors import NO_SERVER_HINT
 from services.task_cli.stack import Stack, StackConfig
 
 RATE_HZ = 30.0  # the default world's camera rate: one control iteration per frame
@@ -149,7 +149,7 @@ def test_params_list_get_set_and_invalid_set(stack, schemas):
     assert desc["k/p"]["type"] == "float" and "PID" in desc["k/p"]["description"]
     assert desc["law"]["choices"] and before["law"] in desc["law"]["choices"]
     from schemas import RobotInfo, RobotInfoRequest
-    from services.task_cli.session import cli_node
+    from services.common.cli_session import cli_node
 
     with cli_node(stack.settings, "test") as node:
         info = node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10)

@@ -15,8 +15,8 @@ import pytest
 from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import Pose, Quaternion, State, Vector3, WorldInfo, WorldRequest
+from services.common.cli_session import cli_node
 from services.task_cli import metrics
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from schemas import Header, Image, Keys, Point2, State, TagDetection, TagDetections
+from services.common.cli_errors import CliError
 from services.task_cli.cmd_hz import rate_report
 from services.task_cli.cmd_params import parse_assignments
-from services.task_cli.errors import CliError
 from services.task_cli.introspect import human, raw_stamp, resolve_key, to_json
 
 

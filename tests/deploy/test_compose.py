@@ -993,7 +993,7 @@ class TestLiveStack:
 
         from schemas import State
         from services.common.bus import BusSettings
-        from services.task_cli.session import cli_node
+        from services.common.cli_session import cli_node
 
         speeds: list[tuple[float, float, float]] = []  # (wall clock s as docker's, sim s, horizontal m/s)
         settings = BusSettings(robot="uav", endpoint=f"tcp/127.0.0.1:{stack.port}")

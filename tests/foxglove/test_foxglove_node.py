@@ -22,10 +22,10 @@ from foxglove_testing import NODE_DIR, node_binary
 from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import CameraInfo, CameraInfoRequest, Diagnostics, DiagnosticsRequest
+from services.common.cli_session import cli_node
 from services.foxglove.convert import channel_specs
 from services.task_cli.plot import PANELS, plot_recording
 from services.task_cli.record import read_recording
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 START = "-0.9,-0.5,2.0,18"  # the thesis' large displacement

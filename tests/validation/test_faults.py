@@ -31,9 +31,9 @@ from schemas import (
     Vector3,
     encode,
 )
+from services.common.cli_session import cli_node
 from services.common.protocol import ActionClient, GoalEvent
 from services.task_cli.flight import THESIS_SCENARIOS, fly
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0), orientation=Quaternion()), timeout_s=60.0)

@@ -28,7 +28,7 @@ from schemas import (
     WorldRequest,
 )
 from services.common.bus import Node
-from services.task_cli.cmd_task import yaw_quaternion
+from services.common.operator import yaw_quaternion
 from services.task_cli.metrics import camera_error, desired_camera_pose_world
 from services.task_cli.stack import Stack, StackConfig
 

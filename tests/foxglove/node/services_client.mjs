@@ -62,7 +62,7 @@ client.setParameters([{ name: param, value: original }], "restore");
 const restored = await waitFor((e) => e.kind === "params" && e.id === "restore");
 emit({ step: "restoreParam", [param]: value(restored, param) });
 
-emit({ step: "reset", body: await call("sim/reset", { x: -0.9, y: -0.5, z: 2.0, yaw: 0.314 }) });
+emit({ step: "reset", body: await call("sim/reset", { x: -0.9, y: -0.5, z: 2.0, yaw: 18.0 }) });
 emit({ step: "cancelIdle", body: await call("servo/cancel", {}) });
 emit({ step: "goalRejected", body: await call("servo/goal", { tag_id: 0, depth: 50.0 }) });
 const accepted = await call("servo/goal", { tag_id: 0, depth: 1.0 });

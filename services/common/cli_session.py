@@ -6,7 +6,7 @@ import contextlib
 from collections.abc import Iterator
 
 from services.common.bus import BusError, BusSettings, Node
-from services.task_cli.errors import NoServer
+from services.common.cli_errors import NoServer
 
 
 @contextlib.contextmanager

@@ -1,4 +1,5 @@
-"""Exit codes of the ``ibvs`` command and the one-line error that goes with them."""
+"""Exit codes of the ``ibvs`` command and the one-line error that goes with them (here, not in
+services.task_cli: the services' own sub-commands, e.g. ``ibvs detector``, use them too)."""
 
 from __future__ import annotations
 
