@@ -13,13 +13,15 @@ import click
 from schemas import TAG_FAMILIES, Image, TagDetections
 from services.common.bus import BusError, BusSettings
 from services.common.cli_options import bus_options
+from services.detector import backends
 
 
 @click.command("detector")
 @click.option("--family", type=click.Choice(TAG_FAMILIES), default="36h11", show_default=True,
               help="AprilTag family.")
-@click.option("--backend", type=click.Choice(["opencv", "pupil"]), default="opencv", show_default=True,
-              help="Detection library (pupil needs the 'pupil' extra: pip install 'aerial-ibvs[pupil]').")
+@click.option("--backend", type=click.Choice(backends.names()), default="opencv", show_default=True,
+              help="Detection library, from the backend registry with any installed plug-in (pupil needs "
+                   "the 'pupil' extra: pip install 'aerial-ibvs[pupil]').")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Detection threads; 1 keeps the output a pure function of the image (lockstep).")
 @click.option("--track/--no-track", default=True, show_default=True,

@@ -17,7 +17,23 @@ from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
 
 
-@click.command("up")
+class _PluginsHelp(click.Command):
+    """``ibvs up --help`` ends with what the registries hold, installed plug-ins included
+    (listed when help is asked for: the registries are not loaded to start the stack)."""
+
+    def format_epilog(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        super().format_epilog(ctx, formatter)
+        from services.controller.featureset import feature_set_names
+        from services.controller.laws import law_names
+        from services.detector import backends
+
+        with formatter.section("Registered (built in and plug-ins, docs/architecture.md)"):
+            formatter.write_dl([("feature sets", ", ".join(feature_set_names())),
+                                ("control laws", ", ".join(law_names()) + " (parameter law)"),
+                                ("detector backends", ", ".join(backends.names()))])
+
+
+@click.command("up", cls=_PluginsHelp)
 @click.option("--mode", type=click.Choice(["realtime", "lockstep"]), default="realtime", show_default=True,
               help="Simulator clock: paced to the wall clock, or one frame per answered command.")
 @click.option("--world", type=click.Path(exists=True, dir_okay=False, path_type=Path),
