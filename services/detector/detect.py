@@ -7,7 +7,7 @@ and the benchmark all call this module directly. The work is split by job:
 - :mod:`~services.detector.backends`: the backend protocol and registry; one module per backend
   (:mod:`~services.detector.backends.opencv`, :mod:`~services.detector.backends.pupil`);
 - :mod:`~services.detector.edges`: the sub-pixel edge fit of the opencv backend;
-- :mod:`~services.detector.tag_images`, :mod:`~services.detector.drawing`.
+- :mod:`~services.common.tag_images` (shared with the simulator), :mod:`~services.detector.drawing`.
 
 The names other modules import from here (``corners_array``, ``draw_detections``, ...) are
 re-exported so that ``from services.detector.detect import X`` keeps working.
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import TAG_FAMILIES, TagDetection
+from services.common.tag_images import OPENCV_DICTS, official_tag_image, opencv_tag_image
 from services.detector import backends
 from services.detector.backends.opencv import DEFAULT_THRESH_WINDOWS, OPENCV_THRESH_WINDOWS, opencv_params
 from services.detector.backends.pupil import PUPIL_FAMILIES, _pupil_detector, pupil_available
@@ -39,7 +40,6 @@ from services.detector.conventions import (
 )
 from services.detector.drawing import draw_detections
 from services.detector.edges import refine_quad_edges
-from services.detector.tag_images import OPENCV_DICTS, official_tag_image, opencv_tag_image
 
 __all__ = [
     "APRILTAG_PIXEL_OFFSET", "APRILTAG_TO_OURS", "BACKENDS", "DEFAULT_THRESH_WINDOWS", "OPENCV_DICTS",

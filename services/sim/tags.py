@@ -12,31 +12,26 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from services.sim.world import TAG_CELLS_BLACK, TAG_CELLS_TOTAL
+from services.common.tag_images import official_tag_image
 
 OPENCV_TO_OFFICIAL_SHIFT = 2
 """OpenCV's corner i is the official corner (i + 2) % 4 (both in TL, TR, BR, BL order)."""
 
 DEFAULT_CELL_PX = 40  # texture pixels per tag cell: 400x400 px per tag, sharp at 1 m altitude
 
-_DICTS = {"36h11": cv2.aruco.DICT_APRILTAG_36h11}
+_FAMILIES = ("36h11",)  # the world's tags (services/sim/world.py)
 
-
-def official_tag_image(tag_id: int, family: str = "36h11", cell_px: int = DEFAULT_CELL_PX) -> np.ndarray:
-    """The official print of a tag: 10x10 cells (8x8 black-bordered code plus a 1-cell white
-    margin), ``cell_px`` pixels per cell, uint8 gray, row 0 = top of the print."""
-    if family not in _DICTS:
-        raise ValueError(f"family {family!r}: only {sorted(_DICTS)} supported")
-    d = cv2.aruco.getPredefinedDictionary(_DICTS[family])
-    black = cv2.aruco.generateImageMarker(d, tag_id, TAG_CELLS_BLACK * cell_px, borderBits=1)
-    official = np.rot90(black, 2)  # OpenCV's marker images are the official ones rotated 180 deg
-    margin = (TAG_CELLS_TOTAL - TAG_CELLS_BLACK) // 2 * cell_px
-    return np.pad(official, margin, mode="constant", constant_values=255)
+__all__ = ["DEFAULT_CELL_PX", "OPENCV_TO_OFFICIAL_SHIFT", "official_tag_image", "opencv_to_official",
+           "tag_texture_png"]
 
 
 def tag_texture_png(tag_id: int, family: str = "36h11", cell_px: int = DEFAULT_CELL_PX) -> bytes:
-    """PNG bytes of :func:`official_tag_image` (RGB, as MuJoCo textures want)."""
-    img = official_tag_image(tag_id, family, cell_px)
+    """PNG bytes of the official image (:func:`services.common.tag_images.official_tag_image`:
+    10x10 cells, the 8x8 black-bordered code plus a 1-cell white margin, ``cell_px`` pixels per
+    cell), RGB as MuJoCo textures want."""
+    if family not in _FAMILIES:
+        raise ValueError(f"family {family!r}: only {sorted(_FAMILIES)} supported")
+    img = official_tag_image(tag_id, family, cell_px=cell_px)
     ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
     if not ok:
         raise RuntimeError("PNG encoding failed")

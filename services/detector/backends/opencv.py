@@ -13,10 +13,10 @@ import cv2
 import numpy as np
 
 from schemas import TagDetection
+from services.common.tag_images import OPENCV_DICTS
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
 from services.detector.decode import decode_quad, looks_like_a_tag
 from services.detector.edges import refine_quad_edges
-from services.detector.tag_images import OPENCV_DICTS
 
 if TYPE_CHECKING:
     from services.detector.detect import Detector

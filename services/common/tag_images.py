@@ -1,5 +1,6 @@
 """Tag pictures: OpenCV's generated marker and the official AprilTag image (see
-:mod:`services.detector.conventions` for why they differ by 180 degrees)."""
+:mod:`services.detector.conventions` for why they differ by 180 degrees). One copy for the
+simulator's textures and the detector's synthetic frames and tests."""
 
 from __future__ import annotations
 
