@@ -17,7 +17,8 @@ lower the translational gain). The ``visp`` law (:mod:`law_visp`) uses ViSP's ru
 
 from __future__ import annotations
 
-from .geometry import Mat3, Vec3, matvec, transpose, wrap_pi
+from services.common.geometry import Mat3, Vec3, matvec, transpose, wrap_pi
+
 from .law_parts import (  # noqa: F401  (re-exported: the names the tests and benches import from here)
     GAIN_KEYS,
     ZERO_COMMAND,

@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .geometry import Mat3, Vec3, cross, matvec
+from services.common.geometry import Mat3, Vec3, cross, matvec
+
 from .params import core_spec
 from .pid import AdaptiveGain, ConstantGain
 

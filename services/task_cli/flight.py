@@ -18,9 +18,7 @@ from schemas import (
     CameraInfoRequest,
     Feedback,
     Goal,
-    Pose,
     Quaternion,
-    ResetRequest,
     ResetResponse,
     Result,
     ResumeRequest,
@@ -29,7 +27,9 @@ from schemas import (
     WorldInfo,
     WorldRequest,
 )
+from services.common import frames
 from services.common.bus import Node
+from services.common.operator import Operator, build_goal, reset_request
 from services.common.protocol import ActionClient, GoalEvent
 from services.task_cli import metrics
 
@@ -47,10 +47,9 @@ class Scenario:
     yaw_deg: float = 0.0
 
     def goal(self, **overrides: object) -> Goal:
-        h = math.radians(self.yaw_deg) / 2
-        pose = Pose(position={"x": self.x, "y": self.y, "z": self.depth},  # type: ignore[arg-type]
-                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h)))
-        return Goal(tag_id=self.tag_id, pose=pose, **overrides)  # type: ignore[arg-type]
+        """The operator facade's goal (yaw in degrees), with any Goal field overridden."""
+        g = build_goal(self.tag_id, depth=self.depth, x=self.x, y=self.y, yaw_deg=self.yaw_deg)
+        return Goal(**{**g.model_dump(), **overrides}) if overrides else g
 
 
 # The thesis' chapter-6 cases: camera 1 m above tag 0, yaw 0.
@@ -94,7 +93,7 @@ class FlightReport:
 
 
 def _tilt_deg(q: Quaternion) -> float:
-    r, p, _ = metrics.rpy_deg(q)
+    r, p, _ = frames.rpy_deg(q)
     return math.degrees(math.acos(max(-1.0, min(1.0, math.cos(math.radians(r)) * math.cos(math.radians(p))))))
 
 
@@ -141,14 +140,12 @@ def _reset(node: Node, scenario: Scenario) -> tuple[ResetResponse, bool]:
     """Reset to the scenario's start. Lockstep: hold the clock after the reset until the goal is
     accepted, so that the flight is the same bit for bit (the goal meets the same frame).
     Realtime sims refuse a paused reset: then a plain one. Returns (reply, paused)."""
-    keys = node.keys
+    op = Operator(node.session, node.keys)  # type: ignore[arg-type]
     x, y, z, yaw_deg = scenario.start
-    r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg), paused=True),
-                  ResetResponse, timeout=30)
+    r = op.reset(reset_request(x, y, z, yaw_deg, paused=True), timeout=30)
     paused = r.ok
     if not r.ok and "lockstep" in r.message:
-        r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
-                      timeout=30)
+        r = op.reset(reset_request(x, y, z, yaw_deg), timeout=30)
     if not r.ok:
         raise RuntimeError(f"reset refused: {r.message}")
     return r, paused
@@ -195,7 +192,7 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
            info: CameraInfo | None) -> None:
     """The ground-truth figures of the flight since acceptance (``flown``)."""
     assert ep.t_accept is not None
-    desired = metrics.desired_camera_pose_world(tag, goal.pose)
+    desired = frames.desired_camera_pose_world(tag, goal.pose)
     errors = [metrics.camera_error(s, desired) for s in flown]
     rep.errors = errors
     if not errors:
