@@ -9,12 +9,16 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 
+from schemas import Goal, Pose, Quaternion, ResetResponse, Vector3
 from services.common.bus import BusSettings, Node, wait_for_liveliness
+from services.common.operator import reset_request
+from services.common.protocol import ActionClient, GoalEvent
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -98,3 +102,41 @@ class Spawner:
             stop_proc(proc)
 
 
+# -- goals on a running stack ---------------------------------------------------------------------
+
+GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0), orientation=Quaternion()), timeout_s=60.0)
+"""1 m above tag 0, 60 sim s: the goal of the fault tests."""
+
+
+class GoalRunner:
+    """Runs one goal in a thread, keeping every event with its wall arrival time."""
+
+    def __init__(self, client: ActionClient, goal: Goal = GOAL) -> None:
+        self.events: list[tuple[float, GoalEvent]] = []
+        self._t = threading.Thread(target=self._run, args=(client, goal), daemon=True)
+        self._t.start()
+
+    def _run(self, client: ActionClient, goal: Goal) -> None:
+        for ev in client.send(goal, server_timeout=20):
+            self.events.append((time.monotonic(), ev))
+
+    def kinds(self) -> list[str]:
+        return [e.kind for _, e in self.events]
+
+    def wait_feedback(self, n: int, timeout: float = 60.0) -> None:
+        """Until ``n`` feedbacks arrived (a deadline against a hang, not a timed assertion)."""
+        deadline = time.monotonic() + timeout
+        while self.kinds().count("feedback") < n:
+            assert time.monotonic() < deadline, f"no feedback: {self.kinds()[-5:]}"
+            time.sleep(0.02)
+
+    def join(self, timeout: float = 90.0) -> GoalEvent:
+        self._t.join(timeout)
+        assert not self._t.is_alive(), f"goal did not end: {self.kinds()[-5:]}"
+        return self.events[-1][1]
+
+
+def reset(node: Node, x: float, y: float, z: float, yaw_deg: float) -> None:
+    """``sim/reset`` to a body pose (m, yaw deg) through the operator facade's request."""
+    r = node.call(node.keys.sim_reset, reset_request(x, y, z, yaw_deg), ResetResponse, timeout=20)
+    assert r.ok, r.message

@@ -7,13 +7,12 @@ import math
 import os
 import signal
 import subprocess
-import threading
 import time
 
 import msgpack
 import pytest
 import zenoh
-from ibvs_testing import REPO, ibvs_cmd
+from ibvs_testing import REPO, GoalRunner, ibvs_cmd, reset
 
 from schemas import (
     Diagnostics,
@@ -23,8 +22,6 @@ from schemas import (
     ParamsResponse,
     Pose,
     Quaternion,
-    ResetRequest,
-    ResetResponse,
     State,
     TagDetections,
     Twist,
@@ -43,39 +40,6 @@ GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0), orientation=Quaternion(
 def stack():
     with Stack(StackConfig(mode="lockstep")) as s:
         yield s
-
-
-class GoalRunner:
-    """One goal in a thread; every event with its wall arrival time."""
-
-    def __init__(self, client: ActionClient, goal: Goal = GOAL) -> None:
-        self.events: list[tuple[float, GoalEvent]] = []
-        self._t = threading.Thread(target=self._run, args=(client, goal), daemon=True)
-        self._t.start()
-
-    def _run(self, client: ActionClient, goal: Goal) -> None:
-        for ev in client.send(goal, server_timeout=20):
-            self.events.append((time.monotonic(), ev))
-
-    def kinds(self) -> list[str]:
-        return [e.kind for _, e in self.events]
-
-    def wait_feedback(self, n: int, timeout: float = 60.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self.kinds().count("feedback") < n:
-            assert time.monotonic() < deadline, f"no feedback: {self.kinds()[-5:]}"
-            time.sleep(0.02)
-
-    def join(self, timeout: float = 90.0) -> GoalEvent:
-        self._t.join(timeout)
-        assert not self._t.is_alive(), f"goal did not end: {self.kinds()[-5:]}"
-        return self.events[-1][1]
-
-
-def reset(node, x, y, z, yaw_deg):
-    r = node.call(node.keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
-                  timeout=20)
-    assert r.ok, r.message
 
 
 def raw_goal_reply(node, obj: dict) -> list:
