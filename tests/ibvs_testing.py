@@ -140,3 +140,36 @@ def reset(node: Node, x: float, y: float, z: float, yaw_deg: float) -> None:
     """``sim/reset`` to a body pose (m, yaw deg) through the operator facade's request."""
     r = node.call(node.keys.sim_reset, reset_request(x, y, z, yaw_deg), ResetResponse, timeout=20)
     assert r.ok, r.message
+
+
+# -- the simulator in-process: skip only where there is no OpenGL ---------------------------------
+
+_GL_WORDS = ("opengl", "egl", "osmesa", "mujoco_gl", "gladloadgl", "glcontext", "libgl", "display")
+
+
+def gl_missing(exc: BaseException) -> bool:
+    """True when ``exc`` says this machine has no usable offscreen OpenGL (no EGL/OSMesa library,
+    MUJOCO_GL unset or unusable), not that the simulator itself is broken."""
+    mod = type(exc).__module__ or ""
+    text = f"{type(exc).__name__} {exc}".lower()
+    if mod.startswith("OpenGL"):  # PyOpenGL's own errors: no such library / no context
+        return True
+    return isinstance(exc, ImportError | OSError | RuntimeError | AttributeError) and \
+        any(w in text for w in _GL_WORDS)
+
+
+def simulator_or_skip(**kwargs: object):  # noqa: ANN201 - services.sim.simulator.Simulator
+    """A :class:`Simulator` that has rendered once. Skips when OpenGL is missing (fails instead
+    under ``CI``, where `make sysdeps` installs it); any other error is the simulator's and fails."""
+    try:
+        from services.sim.simulator import Simulator
+
+        sim = Simulator(**kwargs)  # type: ignore[arg-type]
+        sim.render()
+    except Exception as exc:
+        if not gl_missing(exc):
+            raise
+        if os.environ.get("CI"):
+            pytest.fail(f"no offscreen OpenGL in CI: {exc!r}")
+        pytest.skip(f"no offscreen OpenGL here: {exc!r}")
+    return sim

@@ -9,6 +9,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from ibvs_testing import simulator_or_skip
 
 from services.detector.detect import Detector, corners_array, tag_yaw
 from services.detector.synthetic import radial_bias
@@ -18,13 +19,7 @@ cv2.setNumThreads(1)
 
 @pytest.fixture(scope="module")
 def sim():
-    try:
-        from services.sim.simulator import Simulator
-
-        s = Simulator()
-        s.render()
-    except Exception as exc:  # no EGL/OSMesa here, or the sim is not built
-        pytest.skip(f"simulator unavailable: {exc!r}")
+    s = simulator_or_skip()  # skips only without OpenGL (fails under CI)
     yield s
     s.close()
 

@@ -8,6 +8,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+from ibvs_testing import simulator_or_skip
 
 from schemas import Header, Twist, Vector3
 from services.detector.detect import Detector, corners_array
@@ -20,13 +21,7 @@ cv2.setNumThreads(1)
 def flight():
     """Frames of two scripted episodes (translation, climb/descent, yaw): tags move, turn, grow,
     tag 18 comes into and out of view."""
-    try:
-        from services.sim.simulator import Simulator
-
-        sim = Simulator()
-        sim.render()
-    except Exception as exc:  # no EGL/OSMesa here
-        pytest.skip(f"simulator unavailable: {exc!r}")
+    sim = simulator_or_skip()  # skips only without OpenGL (fails under CI)
     frames = []
     try:
         for start, (vx, vy, vz, wz) in [((-0.9, -0.5, 2.0, math.radians(18)), (0.25, 0.15, -0.2, 0.4)),

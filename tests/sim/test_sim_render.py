@@ -9,17 +9,12 @@ import cv2
 import mujoco
 import numpy as np
 import pytest
+from ibvs_testing import simulator_or_skip
 
 
 @pytest.mark.parametrize("pose", [(-0.9, -0.5, 2.0, 18.0), (0.2, -0.1, 0.6, 170.0)])
 def test_gray_renderer_matches_mujoco_renderer(pose) -> None:
-    try:
-        from services.sim.simulator import Simulator
-
-        sim = Simulator()
-        sim.render()
-    except Exception as exc:  # no EGL/OSMesa here
-        pytest.skip(f"simulator unavailable: {exc!r}")
+    sim = simulator_or_skip()  # skips only without OpenGL (fails under CI)
     try:
         x, y, z, yaw = pose
         sim.reset(x, y, z, math.radians(yaw))
@@ -71,3 +66,15 @@ def test_supersampled_camera_integrates_pixels_and_unlocks_axis_aligned_edges() 
     assert infos[1] == infos[2]  # what the controller is told does not change
     assert worst[2] <= 0.025, worst
     assert worst[2] < 0.5 * worst[1], worst  # measured: 0.059 px point-sampled, 0.017 px at 2
+
+
+def test_only_a_missing_opengl_skips() -> None:
+    """The fixtures' skip rule: no EGL/OSMesa or an unusable MUJOCO_GL skips; a simulator bug fails."""
+    from ibvs_testing import gl_missing
+
+    assert gl_missing(RuntimeError("no OpenGL backend: set MUJOCO_GL=egl or osmesa"))
+    assert gl_missing(RuntimeError("invalid value for environment variable MUJOCO_GL: bogus"))
+    assert gl_missing(ImportError("Unable to load EGL library"))
+    assert not gl_missing(ValueError("image 2000x2000 exceeds the model's offscreen buffer 640x480"))
+    assert not gl_missing(KeyError("camera"))
+    assert not gl_missing(RuntimeError("world: tag 3 overlaps tag 4"))
