@@ -8,7 +8,7 @@
 #    it is copied into Docker's CLI plugins folder when `docker compose` does not answer;
 # 3. the base image: python:3.11-slim-bookworm when it is here or can be pulled; else a stand-in
 #    made from Debian's packages by deploy/standin_base.sh (kept for the next run);
-# 4. tests/deploy/test_compose.py's live part (IBVS_COMPOSE_TEST=1): build, `up --wait`, flights,
+# 4. tests/deploy/test_compose_live.py (IBVS_COMPOSE_TEST=1): build, `up --wait`, flights,
 #    faults, `down`, on a fresh project name and a free router port.
 #
 # It skips (exit 0, one line saying why) only where no engine can be had: not root, or no apt-get.
@@ -108,6 +108,6 @@ say "base image $base; setup took $(( $(date +%s) - T0 )) s"
 export DOCKER_BUILDKIT=0 IBVS_COMPOSE_TEST=1 IBVS_BASE_IMAGE=$base IBVS_COMPOSE_JSON=${IBVS_COMPOSE_JSON:-$STATE/figures.json} \
   IBVS_COMPOSE_LOGS=${IBVS_COMPOSE_LOGS:-$STATE/compose-logs.txt}
 rc=0
-"$BIN/python" -m pytest -q -s --timeout 1800 tests/deploy/test_compose.py::TestLiveStack -p no:cacheprovider "$@" || rc=$?
+"$BIN/python" -m pytest -q -s --timeout 1800 tests/deploy/test_compose_live.py::TestLiveStack -p no:cacheprovider "$@" || rc=$?
 say "done in $(( $(date +%s) - T0 )) s (rc $rc)"
 exit $rc
