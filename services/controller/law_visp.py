@@ -73,7 +73,7 @@ class VispLaw:
     name = "visp"
     feature_sets = None  # any set with an interaction matrix
     MODES = ("current", "desired", "mean")
-    params = {  # this law's own parameters (merged into params.SPECS by the law registry)
+    params = {  # this law's own parameters (params.specs() merges every law's)
         "interaction": Spec("str", "current", "visp law: the interaction matrix L from the 'current' "
                             "features, the 'desired' ones or their 'mean' (ViSP's CURRENT, DESIRED, MEAN)",
                             choices=MODES),

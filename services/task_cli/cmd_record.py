@@ -64,7 +64,7 @@ def record_command(out: Path, duration: float | None, images: object, query_time
 
     try:
         node = Node("recorder", settings, wait_s=3.0).__enter__()
-    except BusError as exc:  # exit 7 and the hint, as every command (services/task_cli/errors.py)
+    except BusError as exc:  # exit 7 and the hint, as every command (services/common/cli_errors.py)
         from services.common.cli_errors import NoServer
 
         raise NoServer(str(exc)) from None
