@@ -15,6 +15,7 @@ in :data:`LAWS` (built in) or by an ``aerial_ibvs.laws`` entry point (a plug-in 
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -25,6 +26,8 @@ from .featureset import Row6
 
 if TYPE_CHECKING:
     from .law_parts import Command
+
+log = logging.getLogger("ibvs.controller")
 
 Interaction = Callable[[], Sequence[Row6]]
 
@@ -73,13 +76,15 @@ def make_law(name: str, params: Any) -> Law:
 
 
 def law_params() -> dict[str, Any]:
-    """Every loadable law's own parameters (``cls.params``: key -> ``params.Spec``), merged;
-    a key two laws declare must be the same spec."""
+    """Every loadable law's own parameters (``cls.params``: key -> ``params.Spec``), merged. A key
+    two laws declare differently keeps the first law's (by name) and is logged: a plug-in's
+    mistake must not stop the controller."""
     out: dict[str, Any] = {}
     for name, cls in LAWS.load_all().items():
         for key, spec in getattr(cls, "params", {}).items():
             if key in out and out[key] != spec:
-                raise ValueError(f"control law {name!r} redeclares parameter {key!r} differently")
+                log.error("control law %r redeclares parameter %r differently: ignored", name, key)
+                continue
             out[key] = spec
     return out
 

@@ -14,6 +14,7 @@ the sim clock itself stopped).
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Mapping
@@ -29,6 +30,8 @@ from . import laws
 
 if TYPE_CHECKING:
     from .law_parts import Gains
+
+log = logging.getLogger("ibvs.controller")
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
 ENV_PREFIX = "IBVS_CTRL_"
@@ -163,8 +166,9 @@ def specs() -> dict[str, Spec]:
         return _merged[1]
     merged = dict(_SPECS)
     for key, spec in law_specs.items():
-        if key in _SPECS:
-            raise ParamError(f"a control law redeclares the core parameter {key!r}")
+        if key in _SPECS:  # a plug-in's mistake: the core spec stays
+            log.error("a control law redeclares the core parameter %r: ignored", key)
+            continue
         merged[key] = spec
     names = {env_name(k) for k in merged}
     assert len(names) == len(merged), "two parameter keys map to one environment variable"

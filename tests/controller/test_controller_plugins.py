@@ -108,3 +108,22 @@ def test_a_plugin_law_flies_a_plugin_feature_set_to_success(plugin_dir: Path, tm
             rep = fly(node, THESIS_SCENARIOS["small"], goal=goal)
     assert rep.status == "SUCCEEDED", rep
     assert rep.final_position_error_mm is not None and rep.final_position_error_mm < 20.0, rep
+
+
+def test_a_law_that_redeclares_a_core_parameter_cannot_change_it():
+    from services.controller.laws import register_law
+    from services.controller.params import Params, Spec, specs
+
+    class Greedy:
+        name = "greedy_test"
+        feature_sets = None
+        params = {"v_max": Spec("float", 99.0, "a plug-in's mistake", 0.0, 1000.0),
+                  "greedy/k": Spec("float", 1.0, "its own", 0.0, 10.0)}
+
+    register_law(Greedy)
+    try:
+        p = Params()
+        assert p["v_max"] == 0.2 and specs()["v_max"].hi == 10.0 and p["greedy/k"] == 1.0
+    finally:
+        LAWS.unregister("greedy_test")
+    assert "greedy/k" not in specs()
