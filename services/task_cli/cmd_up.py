@@ -22,6 +22,22 @@ from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
 
 
+class _PluginsHelp(click.Command):
+    """``ibvs up --help`` ends with what the registries hold, installed plug-ins included
+    (listed when help is asked for: the registries are not loaded to start the stack)."""
+
+    def format_epilog(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        super().format_epilog(ctx, formatter)
+        from services.controller.featureset import feature_set_names
+        from services.controller.laws import law_names
+        from services.detector import backends
+
+        with formatter.section("Registered (built in and plug-ins, docs/architecture.md)"):
+            formatter.write_dl([("feature sets", ", ".join(feature_set_names())),
+                                ("control laws", ", ".join(law_names()) + " (parameter law)"),
+                                ("detector backends", ", ".join(backends.names()))])
+
+
 def _driver_names() -> list[str]:
     from services.robot.drivers import drivers
 
@@ -46,7 +62,7 @@ def parse_services(text: str) -> tuple[str, ...]:
     return tuple(s for s in SERVICES if s in names)
 
 
-@click.command("up", context_settings={"ignore_unknown_options": True})
+@click.command("up", cls=_PluginsHelp, context_settings={"ignore_unknown_options": True})
 @click.option("--driver", type=click.Choice(_driver_names()), default="sim", show_default=True,
               help=_driver_help())
 @click.option("--services", "services", default="robot,detector,controller", show_default=True,

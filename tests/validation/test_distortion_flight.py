@@ -8,8 +8,8 @@ lens ignored 6.38 mm (bench/flight.py --distortion-compare, docs/validation.md).
 
 from __future__ import annotations
 
+from services.common.cli_session import cli_node
 from services.task_cli.flight import THESIS_SCENARIOS, fly
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 LENS = "plumb_bob:-0.3,0.09,0,0,0"
