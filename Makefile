@@ -12,7 +12,7 @@ export MUJOCO_GL ?= egl
 $(BIN)/.installed: pyproject.toml
 	@test -d $(VENV) || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test,pupil]'
+	$(BIN)/pip install -q -e '.[test,pupil,sweep]'
 	@touch $@
 
 sysdeps:

@@ -43,3 +43,20 @@ def requester_name(tool: str) -> str:
     import socket
 
     return f"{tool}@{socket.gethostname()}:{os.getpid()}"[:64]
+
+
+def profile_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """``--profile``: a built-in profile name or a profile YAML file (made absolute: the services
+    may run elsewhere); a clear usage error otherwise."""
+    if value is None:
+        return None
+
+    from services.controller.params import ParamError, load_file, profile_path
+
+    try:
+        p = profile_path(value)
+        load_file(p)  # a bad file fails here with the reason, not in the controller's log
+    except ParamError as exc:
+        raise click.BadParameter(str(exc)) from None
+    return str(p.resolve()) if value.endswith((".yaml", ".yml")) or "/" in value else value
+

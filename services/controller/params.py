@@ -220,6 +220,12 @@ def profile_names() -> list[str]:
 
 
 def profile_path(name: str) -> Path:
+    """A built-in profile by name, or a profile YAML file (e.g. one ``ibvs tune`` wrote)."""
+    if name.endswith((".yaml", ".yml")) or "/" in name:
+        f = Path(name).expanduser()
+        if not f.is_file():
+            raise ParamError(f"profile file {name} does not exist")
+        return f
     p = PROFILES_DIR / f"{name}.yaml"
     if not p.is_file():
         known = sorted(q.stem for q in PROFILES_DIR.glob("*.yaml"))

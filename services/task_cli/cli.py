@@ -40,6 +40,9 @@ COMMANDS: dict[str, str] = {
     "health": "services.task_cli.cmd_health:command",
     "view": "services.view.cli:command",
     "foxglove": "services.task_cli.cmd_foxglove:command",
+    # many flights on Ray (issue 25)
+    "sweep": "services.task_cli.cmd_sweep:sweep_command",
+    "tune": "services.task_cli.cmd_sweep:tune_command",
 }
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from services.common.bus import ENV_ROBOT
+from services.common.cli_options import profile_option
 from services.common.logs import setup_logging
 from services.common.protocol import GoalEvent
 from services.controller.params import profile_names
@@ -37,8 +38,16 @@ def _print_report(rep: FlightReport, plot: Path | None) -> None:
               help="The thesis' large or small initial displacement (chapter 6.1).")
 @click.option("--plot", "plot", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the thesis-style figure here (and the recording next to it, .mcap).")
-@click.option("--profile", type=click.Choice(profile_names()), default=None,
-              help="Controller parameter profile (default: the controller's default).")
+@click.option("--profile", default=None, callback=profile_option,
+              help=f"Controller parameter profile: {', '.join(profile_names())} or a profile YAML file "
+                   "(default: the controller's default; with --scenario-seed: the flight's).")
+@click.option("--scenario-seed", "scenario_seed", type=int, default=None,
+              help="Fly this flight of a sweep instead (`ibvs sweep`: its seed, the same start, goal, "
+                   "weather and parameters), from --spec or the default random ranges.")
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              default=None, help="The sweep spec of --scenario-seed (docs/sweep.md).")
+@click.option("--variant", type=int, default=0, show_default=True,
+              help="With --scenario-seed: the sweep's variant (profile x parameters).")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
 @click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True)
 @click.option("--endpoint", default="tcp/127.0.0.1:0", show_default=True,
@@ -48,12 +57,24 @@ def _print_report(rep: FlightReport, plot: Path | None) -> None:
 @click.option("--timeout", "timeout", type=float, default=60.0, show_default=True,
               help="Goal timeout (sim s).")
 @click.option("--log-level", default="WARNING", show_default=True)
-def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool, robot: str, endpoint: str,
+def command(scenario: str, plot: Path | None, profile: str | None, scenario_seed: int | None,
+            spec_path: Path | None, variant: int, as_json: bool, robot: str, endpoint: str,
             log_dir: Path | None, timeout: float, log_level: str) -> None:
     """Start the stack in lockstep, fly the thesis' goal (camera 1 m above tag 0, yaw 0) from the
     thesis' start pose, record, plot, print the result and its ground-truth figures."""
     setup_logging(log_level, "demo")
     sc = THESIS_SCENARIOS[scenario]
+    flight = None
+    if scenario_seed is not None:
+        from services.sweep.spec import SpecError, flight_for, load_spec, sweep_default
+
+        try:
+            spec = load_spec(spec_path) if spec_path else sweep_default()
+            flight = flight_for(spec, scenario_seed, variant)
+        except SpecError as exc:
+            raise click.BadParameter(str(exc), param_hint="--spec/--scenario-seed") from None
+        sc, scenario, timeout = flight.to_scenario(), flight.scenario, flight.timeout_s
+        profile = profile or flight.profile
     x, y, z, yaw = sc.start
     start = f"{x},{y},{z},{yaw}"
     rec_path = plot.with_suffix(".mcap") if plot is not None else None
@@ -61,7 +82,9 @@ def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool
         click.echo("starting the stack (lockstep) ...", err=True)
     try:
         with Stack(StackConfig(endpoint=endpoint, robot=robot, mode="lockstep", profile=profile,
-                               start=start, log_dir=log_dir, log_level="INFO")) as stack:
+                               start=start, log_dir=log_dir, log_level="INFO",
+                               world=Path(flight.world) if flight and flight.world else None,
+                               sim_args=tuple(flight.sim_args) if flight else ())) as stack:
             from services.task_cli.session import cli_node
 
             with cli_node(stack.settings, "demo") as node:
@@ -80,7 +103,14 @@ def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool
                         if recorder is not None and ev.kind == "accepted" and ev.accepted is not None:
                             recorder.write("servo/accepted", ev.accepted)
 
-                    rep = fly(node, sc, goal=sc.goal(timeout_s=timeout), on_event=on_event)
+                    if flight is not None:  # the sweep's flight: its parameters, feature set and hold
+                        from services.sweep.worker import fly_flight, set_params
+
+                        if flight.params and not (r := set_params(node, flight.params)).ok:
+                            raise CliError(f"parameters rejected: {r.message}", EXIT_NO_SERVER)
+                        rep, _ = fly_flight(node, flight, on_event=on_event)
+                    else:
+                        rep = fly(node, sc, goal=sc.goal(timeout_s=timeout), on_event=on_event)
                 finally:
                     if recorder is not None:
                         recorder.stop()

@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from services.common.bus import DEFAULT_ENDPOINT, ENV_ENDPOINT, ENV_ROBOT
+from services.common.cli_options import profile_option
 from services.common.logs import setup_logging
 from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
@@ -24,8 +25,9 @@ from services.task_cli.stack import Stack, StackConfig, StackError
               help="World YAML (default: the packaged world).")
 @click.option("--params", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Controller parameters YAML.")
-@click.option("--profile", type=click.Choice(profile_names()), default=None,
-              help="Controller parameter profile.")
+@click.option("--profile", default=None, callback=profile_option,
+              help=f"Controller parameter profile: {', '.join(profile_names())} or a profile YAML file "
+                   "(e.g. from `ibvs tune`).")
 @click.option("--start", "start", metavar="X,Y,Z,YAW_DEG", help="Robot start pose in the world.")
 @click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True)
 @click.option("--endpoint", envvar=ENV_ENDPOINT, default=DEFAULT_ENDPOINT, show_default=True,
