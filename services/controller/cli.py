@@ -19,7 +19,7 @@ log = logging.getLogger("ibvs.controller")
               help="Parameter YAML (flat keys as in the thesis' params.yaml); overrides --profile.")
 @click.option("--profile", default="default", show_default=True,
               help="Built-in parameter profile: default (tuned, thesis caps), thesis (the thesis' "
-                   "values) or fast (1 m/s).")
+                   "values) or fast (1 m/s); or a profile YAML file (e.g. from `ibvs tune`).")
 @bus_options
 def command(params_file: str | None, profile: str, settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.

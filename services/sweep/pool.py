@@ -66,6 +66,7 @@ def init_ray(workers: int | None, address: str | None = None) -> int:
 @dataclass
 class _Slot:
     actor: Any
+    pid_ref: Any = None  # asked first: actor tasks run in order, a later ask waits for the flights
     key: tuple | None = None  # stack key of its last flight (reused when the next one matches)
     busy: bool = False
 
@@ -96,15 +97,16 @@ class Pool:
         self._ray = ray
         self._cls = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(FlightWorker)
         self._log_dir = log_dir
-        self.slots = [_Slot(self._new_actor()) for _ in range(workers)]
+        self.slots = [self._new_slot() for _ in range(workers)]
         self.pids: dict[int, int] = {}
         self._pending: collections.deque[_Job] = collections.deque()
         self._running: dict[Any, tuple[int, _Job]] = {}
         self.on_dispatch = on_dispatch
         self.replaced = 0
 
-    def _new_actor(self) -> Any:
-        return self._cls.remote(self._log_dir)
+    def _new_slot(self) -> _Slot:
+        actor = self._cls.remote(self._log_dir)
+        return _Slot(actor, actor.pid.remote())
 
     def submit(self, flight: Flight) -> None:
         self._pending.append(_Job(flight))
@@ -139,7 +141,7 @@ class Pool:
 
     def pid(self, i: int) -> int:
         if i not in self.pids:
-            self.pids[i] = self._ray.get(self.slots[i].actor.pid.remote(), timeout=120)
+            self.pids[i] = self._ray.get(self.slots[i].pid_ref, timeout=120)
         return self.pids[i]
 
     def results(self) -> Iterator[dict[str, Any]]:
@@ -157,7 +159,7 @@ class Pool:
                 rec = ray.get(ref)
             except ray.exceptions.RayActorError as exc:  # the worker process died
                 pid = self.pids.pop(i, None)
-                self.slots[i] = _Slot(self._new_actor())
+                self.slots[i] = self._new_slot()
                 self.replaced += 1
                 rec = self._fault(i, job, pid, f"worker died: {_first_line(exc)}")
             except ray.exceptions.RayTaskError as exc:  # the stack died or the flight raised

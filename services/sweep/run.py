@@ -64,9 +64,11 @@ def run_flights(
     log_dir: Path | None = None,
     on_record: Callable[[dict[str, Any]], None] | None = None,
     on_dispatch: Callable[[int, int, Flight], None] | None = None,
+    pool: Any = None,
 ) -> Outcome:
     """Fly ``flights`` on Ray workers, appending to ``out_dir/flights.jsonl``; Ctrl-C stops every
-    worker and returns what finished (``interrupted``)."""
+    worker and returns what finished (``interrupted``). ``pool``: a running :class:`Pool` to use
+    (its workers keep their stacks; it stays open), else one of ``workers`` is made and closed."""
     from services.sweep.pool import Pool, init_ray
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -81,9 +83,13 @@ def run_flights(
     t0 = time.monotonic()
     if not todo:
         return outcome
-    n = init_ray(workers, address)
-    outcome.workers = n = min(n, len(todo))
-    pool = Pool(n, str(log_dir) if log_dir else None, on_dispatch=on_dispatch)
+    own = pool is None
+    if pool is None:
+        n = min(init_ray(workers, address), len(todo))
+        pool = Pool(n, str(log_dir) if log_dir else None)
+    pool.on_dispatch = on_dispatch
+    outcome.workers = len(pool.slots)
+    replaced0 = pool.replaced
     for f in todo:
         pool.submit(f)
     bar = _progress() if progress else None
@@ -109,8 +115,10 @@ def run_flights(
     finally:
         if bar is not None:
             bar.stop()
-        outcome.replaced_workers = pool.replaced
-        pool.close(graceful=graceful)
+        outcome.replaced_workers = pool.replaced - replaced0
+        pool.on_dispatch = None
+        if own or not graceful:
+            pool.close(graceful=graceful)
         outcome.wall_s = time.monotonic() - t0
     return outcome
 

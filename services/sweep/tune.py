@@ -151,9 +151,10 @@ def run_tune(
     log_dir: Path | None = None,
     progress: bool = True,
     console: Any = None,
+    pool: Any = None,
 ) -> dict[str, Any]:
     """Search, write ``out_dir/tuned.yaml``, fly the held-back set; returns the report (also
-    written to ``out_dir/tune.json``)."""
+    written to ``out_dir/tune.json``). ``pool``: a running Pool to use (left open)."""
     import json
     import time
 
@@ -171,8 +172,10 @@ def run_tune(
     base = [f.model_copy(update={"profile": tune.base_profile}) for f in expand(spec)]
     if not base:
         raise ValueError("tune: the spec has no scenarios to tune on")
-    n = init_ray(workers, address)
-    pool = Pool(n, str(log_dir) if log_dir else None)
+    own = pool is None
+    if pool is None:
+        pool = Pool(init_ray(workers, address), str(log_dir) if log_dir else None)
+    n = len(pool.slots)
     limit = spec.final_error_limit_mm
     trials_log: list[dict[str, Any]] = []
     try:
@@ -234,20 +237,20 @@ def run_tune(
         tuned = out_dir / "tuned.yaml"
         tuned.write_text(profile_yaml(tune.base_profile, best_params, note))
         Params.load(tuned)  # what `ibvs up --profile FILE` does: fails here if it would there
+        hold = holdout_spec(spec)
+        hold_path = out_dir / "holdout.yaml"
+        hold_path.write_text(yaml.safe_dump(hold.model_dump(mode="json", exclude_none=True), sort_keys=False))
+        profiles = [*tune.holdout.compare, str(tuned.resolve())]
+        hold_flights = [f for prof in profiles for f in expand(hold.model_copy(update={"profiles": [prof]}))]
+        hold_flights = [f.model_copy(update={"id": f"{_label(f.profile, tuned)}-{f.id}"})
+                        for f in hold_flights]
+        hold_dir = out_dir / "holdout"
+        if (hold_dir / JSONL).exists():
+            (hold_dir / JSONL).unlink()
+        outcome = run_flights(hold_flights, hold_dir, progress=progress, pool=pool)
     finally:
-        pool.close()
-    hold = holdout_spec(spec)
-    hold_path = out_dir / "holdout.yaml"
-    hold_path.write_text(yaml.safe_dump(hold.model_dump(mode="json", exclude_none=True), sort_keys=False))
-    profiles = [*tune.holdout.compare, str(tuned.resolve())]
-    hold_flights = [f for prof in profiles for f in expand(hold.model_copy(update={"profiles": [prof]}))]
-    hold_flights = [f.model_copy(update={"id": f"{_label(f.profile, tuned)}-{f.id}"}) for f in hold_flights]
-    hold_dir = out_dir / "holdout"
-    if (hold_dir / JSONL).exists():
-        (hold_dir / JSONL).unlink()
-    outcome = run_flights(
-        hold_flights, hold_dir, workers=workers, address=address, progress=progress, log_dir=log_dir
-    )
+        if own:
+            pool.close()
     compare = {}
     for prof in profiles:
         label = _label(prof, tuned)
