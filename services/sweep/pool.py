@@ -205,7 +205,10 @@ class Pool:
             except Exception:  # a dead worker: nothing to stop
                 log.debug("worker close", exc_info=True)
         for s in self.slots:
-            ray.kill(s.actor)
+            try:
+                ray.kill(s.actor)  # its stack's services get SIGTERM from the kernel (parent death)
+            except Exception:  # Ray itself going down (Ctrl-C reached it too)
+                log.debug("ray.kill", exc_info=True)
         self._running.clear()
         self._pending.clear()
 

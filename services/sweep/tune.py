@@ -5,8 +5,9 @@ objective (minimised), in sim seconds:
 
     median settling time over the set          when every flight is good (SUCCEEDED and at rest
                                                within ``final_error_limit_mm`` of the goal),
-    PENALTY_S + PENALTY_PER_BAD_S * (bad flights)   otherwise (any infeasible trial ranks below
-                                               every feasible one, fewer bad flights first).
+    PENALTY_S + PENALTY_PER_BAD_S * (bad flights) + that median   otherwise (any infeasible
+                                               trial ranks below every feasible one: fewer bad
+                                               flights first, then the faster).
 
 Up to one trial per worker is open at a time; its flights interleave with the others' on the pool.
 The best trial becomes a profile YAML (the base profile's values + the trial's), which is flown,
@@ -43,7 +44,11 @@ def objective(records: list[dict[str, Any]], limit_mm: float) -> tuple[float, di
         if r.get("ground_truth") and r["ground_truth"].get("settling_time_s") is not None
     ]
     median = statistics.median(settle) if settle else None
-    value = median if not bad and median is not None else PENALTY_S + PENALTY_PER_BAD_S * len(bad)
+    if not bad and median is not None:
+        value = median
+    else:  # a flight that never settled counts its goal timeout
+        worst = max((r["flight"]["timeout_s"] for r in records), default=0.0)
+        value = PENALTY_S + PENALTY_PER_BAD_S * len(bad) + (median if median is not None else worst)
     return float(value), {"median_settling_s": median, "bad": bad, "n": len(records)}
 
 
@@ -231,7 +236,7 @@ def run_tune(
             f"ibvs tune {spec_path.name} ({datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC): "
             f"trial {best.number} of {len(study.trials)}\n"
             f"objective {best.value:.3f} (median settling s over {len(base)} flights if all good, "
-            f"else {PENALTY_S:g} + {PENALTY_PER_BAD_S:g} per bad flight)\n"
+            f"else {PENALTY_S:g} + {PENALTY_PER_BAD_S:g} per bad flight + the median)\n"
             f"base profile {tune.base_profile}; tuned: {', '.join(sorted(best_params))}"
         )
         tuned = out_dir / "tuned.yaml"

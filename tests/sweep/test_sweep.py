@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -136,6 +137,31 @@ def test_worker_killed_mid_sweep_is_retried_and_reported(pool, small: tuple[Path
     assert rec["faults"][0]["worker_pid"] == pid and "died" in rec["faults"][0]["error"]
     assert out.replaced_workers == 1 and [f["id"] for f in out.faults] == [fid]
     assert all(r["status"] == "SUCCEEDED" for r in out.records)
+    # the dead worker's stack went with it (its services die with their parent)
+    assert wait_until(lambda: not stack_processes(f"sweep{pid}"), 20.0), stack_processes(f"sweep{pid}")
+
+
+def stack_processes(robot: str) -> list[int]:
+    """Pids of the processes whose environment names robot namespace ``robot``."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                env = Path(f"/proc/{d}/environ").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if f"IBVS_ROBOT={robot}".encode() in env:
+                out.append(int(d))
+    return out
+
+
+def wait_until(cond, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.2)
+    return cond()
 
 
 def test_resume_skips_finished_flights(pool, small: tuple[Path, list], tmp_path: Path) -> None:
