@@ -24,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from schemas import ParamsRequest, ParamsResponse  # noqa: E402
+from services.sweep.spec import tag_in_view  # noqa: E402  (the default camera's view, shared with ibvs sweep)
 from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, Scenario, fly  # noqa: E402
 from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
@@ -41,23 +42,6 @@ from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 # (--disturbed-tolerance M gives one).
 DISTURBED_SIM_ARGS = ("--noise", "0.1", "--wind", "0.3,0.0", "--gust", "0.2")
 DISTURBED_TOLERANCE_M = 0.0  # 0: the controller's default goal tolerance
-
-# Default world: tag 0 at the origin, tag 18 about 1 m away (services/sim/default_world.yaml).
-FX = 268.5  # px, 640x480 / 100 deg horizontal fov
-HALF_W, HALF_H = 320 / FX, 240 / FX  # normalized half-extent of the image
-
-
-def tag_in_view(start: tuple[float, float, float, float], tag_xy: tuple[float, float],
-                margin: float = 0.7) -> bool:
-    """The tag centre projects inside ``margin`` of the image from the start pose (level camera,
-    image-up = body forward)."""
-    x, y, z, yaw_deg = start
-    dx, dy = tag_xy[0] - x, tag_xy[1] - y
-    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-    fwd, left = c * dx + s * dy, -s * dx + c * dy
-    xn, yn = -left / z, -fwd / z
-    return abs(xn) < margin * HALF_W and abs(yn) < margin * HALF_H
-
 
 def random_scenarios(n: int, seed: int, tags: dict[int, tuple[float, float]]) -> list[tuple[Scenario, bool]]:
     """(scenario, second tag in view at start) for the validation issue's random set."""

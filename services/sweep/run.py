@@ -92,7 +92,7 @@ def run_flights(
     replaced0 = pool.replaced
     for f in todo:
         pool.submit(f)
-    bar = _progress() if progress else None
+    bar = progress_bar() if progress else None
     graceful = True
     try:
         if bar is not None:
@@ -123,8 +123,8 @@ def run_flights(
     return outcome
 
 
-def _progress() -> Any:
-    """A rich progress bar on stderr: done/total, elapsed, ETA, the last flight."""
+def progress_bar(console: Any = None) -> Any:
+    """A rich progress bar (stderr by default): done/total, elapsed, ETA, a ``status`` field."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -143,5 +143,5 @@ def _progress() -> Any:
         TextColumn("ETA"),
         TimeRemainingColumn(),
         TextColumn("{task.fields[status]}"),
-        console=Console(stderr=True),
+        console=console or Console(stderr=True),
     )

@@ -293,26 +293,9 @@ def _label(profile: str, tuned: Path) -> str:
 
 
 def _bar(total: int, console: Any) -> Any:
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+    from services.sweep.run import progress_bar
 
-    bar = Progress(
-        TextColumn("trials"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        TextColumn("{task.fields[status]}"),
-        console=console or Console(stderr=True),
-    )
+    bar = progress_bar(console)
     bar.add_task("trials", total=total, status="")
     bar.start()
     return bar
