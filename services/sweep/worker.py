@@ -34,7 +34,7 @@ def stack_config(flight: Flight, robot: str, log_dir: Path | None = None) -> Sta
         robot=robot,
         profile=flight.profile,
         world=Path(flight.world) if flight.world else None,
-        sim_args=tuple(flight.sim_args),
+        driver_args=tuple(flight.sim_args),  # the sim driver's `ibvs sim` arguments
         log_level="WARNING",
         log_dir=log_dir,
     )

@@ -84,7 +84,7 @@ def command(scenario: str, plot: Path | None, profile: str | None, scenario_seed
         with Stack(StackConfig(endpoint=endpoint, robot=robot, mode="lockstep", profile=profile,
                                start=start, log_dir=log_dir, log_level="INFO",
                                world=Path(flight.world) if flight and flight.world else None,
-                               sim_args=tuple(flight.sim_args) if flight else ())) as stack:
+                               driver_args=tuple(flight.sim_args) if flight else ())) as stack:
             from services.task_cli.session import cli_node
 
             with cli_node(stack.settings, "demo") as node:

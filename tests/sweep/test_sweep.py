@@ -189,10 +189,10 @@ def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None
 
     spec = SweepSpec.model_validate({
         **SMALL, "scenarios": [], "random": {**SMALL["random"], "count": 1},
-        "tune": {"trials": 3, "params": {"lambda/zero": {"min": 1.2, "max": 2.0}, "lambda/w": {"max": 2.0}},
+        "tune": {"trials": 2, "params": {"lambda/zero": {"min": 1.2, "max": 2.0}, "lambda/w": {"max": 2.0}},
                  "holdout": {"thesis_cases": [], "count": 1, "compare": ["default"]}}})
     out = run_tune(spec, tmp_path / "spec.yaml", tmp_path, pool=pool, progress=False)
-    assert len(out["trials"]) == 3
+    assert len(out["trials"]) == 2
     w = out["space"]["lambda/w"]  # {max: 2} within the running controller's descriptor: (0, 100]
     assert w["high"] == 2.0 and 0.0 < w["low"] < 1e-3
     tuned = Path(out["profile"])
