@@ -25,6 +25,10 @@ log = logging.getLogger("ibvs.sweep.pool")
 LOOPBACK = "127.0.0.1"
 
 
+class RayUnavailable(RuntimeError):
+    """Ray did not start (or the cluster at --address did not answer); the text says why."""
+
+
 def init_ray(workers: int | None, address: str | None = None) -> int:
     """Start (or join, with ``address``) Ray; returns the number of workers to use (default: the
     CPUs Ray has). Local Ray binds every socket to 127.0.0.1 (checked with ss, docs/sweep.md)."""
@@ -51,16 +55,35 @@ def init_ray(workers: int | None, address: str | None = None) -> int:
     if ray.is_initialized():
         pass
     elif address:
-        ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+        try:
+            ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+        except Exception as exc:
+            raise RayUnavailable(f"cannot join the Ray cluster at {address}: {exc}") from None
     else:
-        ray.init(
-            num_cpus=workers or os.cpu_count() or 1,
-            _node_ip_address=LOOPBACK,
-            include_dashboard=False,
-            runtime_env={"env_vars": env},
-            log_to_driver=False,
-        )
+        _init_local(ray, workers, env)
     return workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+def _init_local(ray: Any, workers: int | None, env: dict[str, str], attempts: int = 2) -> None:
+    """Start local Ray; once more if it fails: on an overloaded machine Ray 2.x's raylet can die
+    waiting (15 s, hard-coded) for its dashboard agent's port file ("The current node timed out
+    during startup"; Ray issue 65983)."""
+    for attempt in range(1, attempts + 1):
+        try:
+            ray.init(
+                num_cpus=workers or os.cpu_count() or 1,
+                _node_ip_address=LOOPBACK,
+                include_dashboard=False,
+                runtime_env={"env_vars": env},
+                log_to_driver=False,
+            )
+            return
+        except Exception as exc:
+            ray.shutdown()
+            if attempt == attempts:
+                raise RayUnavailable(f"local Ray did not start ({attempts} attempts): {exc} (on a machine "
+                                     "this busy its raylet may time out waiting for its agents)") from None
+            log.warning("local Ray did not start (%s): once more", _first_line(exc))
 
 
 @dataclass

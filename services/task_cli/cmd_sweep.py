@@ -147,6 +147,7 @@ def sweep_command(
     """Fly every flight of SPEC.yaml (scenarios x variants) on Ray workers, one isolated lockstep
     stack each; one JSON line per flight, a summary table, plots; exit 130 when interrupted
     (the finished flights are kept: --resume goes on)."""
+    from services.sweep.pool import RayUnavailable
     from services.sweep.run import JSONL, SweepError, read_jsonl, run_flights
     from services.sweep.spec import SpecError, expand, load_spec
 
@@ -176,7 +177,7 @@ def sweep_command(
         outcome = run_flights(
             flights, out_dir, workers=workers, address=address, resume=resume, log_dir=log_dir
         )
-    except SweepError as exc:
+    except (SweepError, RayUnavailable) as exc:
         raise CliError(str(exc), 1) from None
     finally:
         from services.sweep.pool import shutdown
@@ -240,6 +241,7 @@ def tune_command(
     Ray workers) to minimise the median settling time subject to every flight SUCCEEDED and at rest
     within final_error_limit_mm; write the best as a profile YAML (`ibvs up --profile FILE`) and
     compare it with the `compare` profiles on a held-back scenario set."""
+    from services.sweep.pool import RayUnavailable
     from services.sweep.spec import SpecError, load_spec
     from services.sweep.tune import run_tune
 
@@ -258,7 +260,7 @@ def tune_command(
         out = run_tune(
             spec, spec_path, out_dir, workers=workers, address=address, log_dir=log_dir, console=con
         )
-    except ValueError as exc:
+    except (ValueError, RayUnavailable) as exc:
         raise CliError(f"tune: {exc}", 1) from None
     finally:
         from services.sweep.pool import shutdown
