@@ -34,6 +34,18 @@ SPEC = {
 }
 
 
+def same_flight(a: dict, b: dict) -> bool:
+    """The same frames served and the same ground-truth figures (to 1e-9: an episode's sim clock
+    starts where the last one ended, so time differences can differ in the last float digit)."""
+    ga, gb = a.get("ground_truth"), b.get("ground_truth")
+    if not ga or not gb or a["status"] != b["status"] or (a["result"] or {}).get("iterations") != \
+            (b["result"] or {}).get("iterations"):
+        return False
+    keys = ("settling_time_s", "final_position_error_mm", "rest_position_error_mm")
+    return all((ga[k] is None and gb[k] is None) or (ga[k] is not None and gb[k] is not None
+                                                     and abs(ga[k] - gb[k]) < 1e-9) for k in keys)
+
+
 def plain_loop(flights: list) -> tuple[float, list[dict]]:
     """The flights one after another on one stack in this process: the baseline without Ray."""
     from services.sweep.worker import FlightWorker
@@ -84,9 +96,7 @@ def main() -> None:
         shutdown()
     load1 = os.getloadavg()
     n = len(flights)
-    same = sum(1 for a in loop_recs for b in recs2 if a["id"] == b["id"]
-               and a["ground_truth"] and b["ground_truth"]
-               and a["ground_truth"]["settling_time_s"] == b["ground_truth"]["settling_time_s"])
+    same = sum(1 for a in loop_recs for b in recs2 if a["id"] == b["id"] and same_flight(a, b))
     out = {
         "flights": n,
         "cores": os.cpu_count(),
@@ -105,7 +115,7 @@ def main() -> None:
         "succeeded": {"loop": sum(r["status"] == "SUCCEEDED" for r in loop_recs),
                       "ray_1": sum(r["status"] == "SUCCEEDED" for r in recs1),
                       "ray_2": sum(r["status"] == "SUCCEEDED" for r in recs2)},
-        "same_settling_loop_vs_ray2": same,
+        "same_flight_loop_vs_ray2": same,
     }
     if args.json:
         print(json.dumps(out))
@@ -118,7 +128,7 @@ def main() -> None:
     print(f"Ray overhead per flight against the loop: {out['ray_overhead_per_flight_s']:+.2f} s "
           f"(flight wall median: loop {med['loop']:.2f} s, Ray 1 {med['ray_1']:.2f} s, "
           f"Ray 2 {med['ray_2']:.2f} s)")
-    print(f"same settling time in the loop and on 2 workers: {same} of {n} flights")
+    print(f"the same flight (iterations, settling, errors) in the loop and on 2 workers: {same} of {n}")
     print(f"load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min) on {os.cpu_count()} cores")
 
 

@@ -111,9 +111,13 @@ def test_small_sweep_two_workers_loopback_and_refly(pool, small: tuple[Path, lis
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=180)
     assert p.returncode == 0, p.stderr
     demo = json.loads(p.stdout.strip().splitlines()[-1])
-    assert demo["settling_time_s"] == worst["ground_truth"]["settling_time_s"]
-    assert demo["final_position_error_mm"] == worst["ground_truth"]["final_position_error_mm"]
-    assert demo["duration_s"] == worst["result"]["duration_s"]
+    # (to 1e-9: each episode's sim clock starts where the last ended, time differences can differ
+    # in the last float digit; the frames served must be the same)
+    assert demo["iterations"] == worst["result"]["iterations"]
+    assert demo["settling_time_s"] == pytest.approx(worst["ground_truth"]["settling_time_s"], abs=1e-9)
+    assert demo["final_position_error_mm"] == pytest.approx(worst["ground_truth"]["final_position_error_mm"],
+                                                            abs=1e-9)
+    assert demo["duration_s"] == pytest.approx(worst["result"]["duration_s"], abs=1e-9)
 
 
 def test_worker_killed_mid_sweep_is_retried_and_reported(pool, small: tuple[Path, list],
