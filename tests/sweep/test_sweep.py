@@ -20,6 +20,10 @@ from ibvs_testing import REPO, ibvs_cmd
 from schemas import Result
 from services.sweep.spec import SweepSpec, expand
 
+# A local Ray starts in ~5 s on a quiet machine but took minutes on an overloaded one (its first
+# start can fail and is retried: services/sweep/pool.py), which the module fixture pays.
+pytestmark = pytest.mark.timeout(900)
+
 # Short flights: starts close above tag 0, goals 1-1.2 m above it, small yaw.
 SMALL = {
     "name": "t",
