@@ -9,7 +9,7 @@ import click
 from services.common.bus import BusSettings, Node
 from services.common.cli_options import bus_options
 
-from .params import ParamError, Params
+from .params import ParamError, Params, load_file, profile_path
 
 log = logging.getLogger("ibvs.controller")
 
@@ -19,7 +19,7 @@ log = logging.getLogger("ibvs.controller")
               help="Parameter YAML (flat keys as in the thesis' params.yaml); overrides --profile.")
 @click.option("--profile", default="default", show_default=True,
               help="Built-in parameter profile: default (tuned, thesis caps), thesis (the thesis' "
-                   "values) or fast (1 m/s).")
+                   "values) or fast (1 m/s); or a profile YAML file (e.g. from `ibvs tune`).")
 @click.option("--dry-run", is_flag=True,
               help="Servo goals open loop without a vehicle (a camera alone, `ibvs replay`): cmd_vel is "
                    "published, nothing obeys it. Without it, a goal whose vehicle sends no imu while "
@@ -55,3 +55,17 @@ def command(params_file: str | None, profile: str, dry_run: bool, ignore_distort
                 f"another controller for robot {settings.robot!r} started first (commander "
                 f"{service.outranked_by}) and commands the robot: this one stopped")
     log.info("controller stopped")
+
+
+def profile_option(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """``--profile``: a built-in profile name or a profile YAML file (made absolute: the services
+    may run elsewhere); a clear usage error otherwise."""
+    if value is None:
+        return None
+
+    try:
+        p = profile_path(value)
+        load_file(p)  # a bad file fails here with the reason, not in the controller's log
+    except ParamError as exc:
+        raise click.BadParameter(str(exc)) from None
+    return str(p.resolve()) if value.endswith((".yaml", ".yml")) or "/" in value else value

@@ -21,6 +21,7 @@ FLOORS: dict[str, set[str]] = {
     "foxglove": {"schemas", "common", "robot", "sim", "detector", "controller"},
     "task_cli": {"schemas", "common", "robot", "sim", "detector", "controller", "view", "foxglove"},
 }
+TOOLS = {"task_cli"}  # the packages that may know the CLI
 
 
 def _package(path: Path) -> str:
@@ -62,6 +63,6 @@ def test_imports_go_down_never_up():
 
 
 def test_no_service_imports_the_cli():
-    users = sorted({str(p.relative_to(REPO)) for p in SOURCES if _package(p) != "task_cli"
+    users = sorted({str(p.relative_to(REPO)) for p in SOURCES if _package(p) not in TOOLS
                     and any(t == "task_cli" for _, t in _imports(p))})
     assert users == []
