@@ -40,6 +40,7 @@ COMMANDS: dict[str, str] = {
     "health": "services.task_cli.cmd_health:command",
     "view": "services.view.cli:command",
     "foxglove": "services.task_cli.cmd_foxglove:command",
+    "ros2": "services.ros2.cli:command",  # issue 22: runs under .venv-ros2
 }
 
 
