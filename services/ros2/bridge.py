@@ -325,11 +325,13 @@ class ParamBridge:
     """The controller's parameters as this node's: declared with their descriptors once the
     controller answers ``servo/params`` (asked every second until then); a set goes to the
     controller, which validates and applies it or refuses with a reason. ``sizes`` (a map) is a
-    JSON string parameter."""
+    JSON string parameter. ROS 2 nests parameter names with '.', the controller with '/':
+    ``search/speed`` is ``search.speed`` here."""
 
     def __init__(self, bridge: Bridge) -> None:
         self.b = bridge
-        self.kinds: dict[str, str] = {}
+        self.kinds: dict[str, str] = {}  # ROS 2 name -> descriptor kind
+        self.wire: dict[str, str] = {}  # ROS 2 name -> the controller's name
         self._declaring = False
         bridge.ros.add_on_set_parameters_callback(self._on_set)
         self._timer = bridge.ros.create_timer(1.0, self._declare, callback_group=bridge.group)
@@ -348,7 +350,9 @@ class ParamBridge:
         for name, value in r.params.items():
             d = r.descriptors.get(name)
             kind = d.type if d is not None else type(value).__name__
-            desc = ParameterDescriptor(name=name, type=ROS_TYPES.get(kind, ParameterType.PARAMETER_STRING),
+            ros_name = name.replace("/", ".")
+            desc = ParameterDescriptor(name=ros_name,
+                                       type=ROS_TYPES.get(kind, ParameterType.PARAMETER_STRING),
                                        description=d.description if d is not None else "")
             if d is not None and d.type == "float" and d.min is not None and d.max is not None:
                 desc.floating_point_range = [FloatingPointRange(from_value=d.min, to_value=d.max)]
@@ -356,8 +360,9 @@ class ParamBridge:
                 desc.integer_range = [IntegerRange(from_value=int(d.min), to_value=int(d.max), step=1)]
             if d is not None and d.choices:
                 desc.additional_constraints = "one of: " + ", ".join(d.choices)
-            self.kinds[name] = kind
-            decls.append((name, json.dumps(value) if kind == "sizes" else value, desc))
+            self.kinds[ros_name] = kind
+            self.wire[ros_name] = name
+            decls.append((ros_name, json.dumps(value) if kind == "sizes" else value, desc))
         self._declaring = True
         try:
             for name, value, desc in decls:
@@ -380,7 +385,8 @@ class ParamBridge:
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=f"not JSON: {exc}")
         try:
-            r = self.b.bus.call(self.b.keys.servo_params, ParamsRequest(set=ours, requester="ibvs ros2"),
+            req = ParamsRequest(set={self.wire[k]: v for k, v in ours.items()}, requester="ibvs ros2")
+            r = self.b.bus.call(self.b.keys.servo_params, req,
                                 ParamsResponse, timeout=2.0)
         except CallError as exc:
             return SetParametersResult(successful=False, reason=f"controller: {exc.reason}")

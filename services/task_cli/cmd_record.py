@@ -157,22 +157,48 @@ def _read(path: Path, **kw: object):  # type: ignore[no-untyped-def]
 
 @click.command("export")
 @click.argument("run", type=click.Path(dir_okay=False, exists=True, path_type=Path))
-@click.option("--csv", "csv_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+@click.option("--csv", "csv_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Directory for the CSV files (created).")
-def export_command(run: Path, csv_dir: Path) -> None:
-    """Export a recording to one CSV per channel (dotted column names).
+@click.option("--ros2", "ros2_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="A rosbag2 folder to write (MCAP storage, cdr, metadata.yaml; must not exist): "
+                   "the ROS 2 bridge's topics and standard types (docs/ros2.md).")
+def export_command(run: Path, csv_dir: Path | None, ros2_dir: Path | None) -> None:
+    """Export a recording to one CSV per channel (dotted column names) and/or a rosbag2.
 
     \b
     Images: header, width and height only (no pixels). Tag detections and world tags: one row
     per detection / tag, with the frame's fields repeated (n_detections = 0 and blank
     detection.* cells for a frame without detections).
+    --ros2: sensor_msgs/Image, CameraInfo, Imu, nav_msgs/Odometry, geometry_msgs/TwistStamped,
+    tf2_msgs/TFMessage, ibvs_interfaces/TagDetections and Servo feedback/result, as `ibvs ros2`.
     """
-    from services.task_cli.record import export_csv
-
+    if csv_dir is None and ros2_dir is None:
+        raise click.UsageError("give --csv DIR and/or --ros2 DIR")
     rec = _read(run)
-    files = export_csv(rec, csv_dir)
-    for topic, path in files.items():
-        click.echo(f"{path}  ({len(rec.topics[topic])} messages)")
+    if csv_dir is not None:
+        from services.task_cli.record import export_csv
+
+        files = export_csv(rec, csv_dir)
+        for topic, path in files.items():
+            click.echo(f"{path}  ({len(rec.topics[topic])} messages)")
+    if ros2_dir is not None:
+        _export_ros2(rec, ros2_dir)
+
+
+def _export_ros2(rec: object, out: Path) -> None:
+    from services.ros2.bag import write_bag
+
+    if out.exists():
+        _fail(f"{out} exists: a rosbag2 is written to a new folder", EXIT_FAILED)
+    items = sorted(((e.log_time_ns, rec.suffix(topic), e.msg) for topic, entries in rec  # type: ignore[attr-defined]
+                    for e in entries), key=lambda x: x[0])
+    robot = rec.namespace.rsplit("/", 1)[-1] or "uav"  # type: ignore[attr-defined]
+    try:
+        stats = write_bag(out, robot, items)
+    except OSError as exc:
+        _fail(f"writing {out} failed: {exc}", EXIT_FAILED)
+    for topic, n in sorted(stats.messages.items()):
+        click.echo(f"{out}  {topic}  {stats.types[topic]}  ({n} messages)")
 
 
 @click.command("plot")

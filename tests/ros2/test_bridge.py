@@ -1,0 +1,181 @@
+"""`ibvs ros2` against real ROS 2 Jazzy (rclpy + Fast DDS in .venv-ros2) and a lockstep stack (issue 22).
+
+The ROS 2 side is tests/ros2/ros_side.py in a subprocess: rclpy subscriptions, an rclpy action
+client, the parameter services. Loopback only: the bridge's and the clients' UDP sockets are
+checked with ``ss -uanp``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+
+import pytest
+from ibvs_testing import stop_proc
+from ros2_testing import ros_side, start_bridge, udp_sockets
+
+from schemas import (
+    CameraInfo,
+    CameraInfoRequest,
+    Diagnostics,
+    DiagnosticsRequest,
+    Pose,
+    ResetRequest,
+    ResetResponse,
+    State,
+    Vector3,
+    WorldInfo,
+    WorldRequest,
+)
+from services.common.bus import wait_for_liveliness
+from services.task_cli import metrics
+from services.task_cli.session import cli_node
+from services.task_cli.stack import Stack, StackConfig
+
+TYPES = {"camera/image_raw": "sensor_msgs/msg/Image", "camera/camera_info": "sensor_msgs/msg/CameraInfo",
+         "imu": "sensor_msgs/msg/Imu", "odom": "nav_msgs/msg/Odometry",
+         "tags": "ibvs_interfaces/msg/TagDetections", "cmd_vel": "geometry_msgs/msg/TwistStamped",
+         "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+         # tf2_msgs is no wheel: the bridge's stand-in of the identical definition
+         "/tf": "ibvs_interfaces/msg/TFMessage", "/tf_static": "ibvs_interfaces/msg/TFMessage"}
+# action_msgs/GoalStatus
+SUCCEEDED, CANCELED, ABORTED = 4, 5, 6
+LARGE = "-0.9,-0.5,2.0,18"  # the thesis' large displacement (x, y, z, yaw deg)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory) -> Iterator[tuple[Stack, object]]:
+    log = tmp_path_factory.mktemp("ros2") / "bridge.log"
+    with Stack(StackConfig(mode="lockstep", log_level="INFO")) as s:
+        bridge = start_bridge(s.endpoint, s.config.robot, log)
+        try:
+            with cli_node(s.settings) as node:
+                assert wait_for_liveliness(node.session, node.keys.alive("ros2"), 60), log.read_text()
+            yield s, bridge
+        finally:
+            stop_proc(bridge)
+            print(log.read_text()[-3000:])
+
+
+def reset(s: Stack, start: str = LARGE) -> None:
+    x, y, z, yaw = (float(v) for v in start.split(","))
+    with cli_node(s.settings) as node:
+        r = node.call(node.keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw)),
+                      ResetResponse, timeout=10)
+    assert r.ok, r.message
+
+
+def bridge_subscriptions(s: Stack) -> float:
+    with cli_node(s.settings) as node:
+        d = node.call(node.keys.diag("ros2"), DiagnosticsRequest(), Diagnostics, timeout=5)
+    return d.counters["zenoh_subscriptions"]
+
+
+def test_topics_types_rates_frames_and_loopback(stack) -> None:
+    s, bridge = stack
+    topics = ["camera/image_raw", "camera/camera_info", "imu", "odom", "tags", "cmd_vel", "diagnostics",
+              "/tf", "/tf_static"]
+    out = ros_side("listen", "--topics", ",".join(topics), "--seconds", "4")
+    t = out["topics"]
+    for name in topics:
+        assert t[name]["types"] == [TYPES[name]], (name, t[name]["types"])
+        assert t[name]["count"] > 0, (name, t[name])
+    # the camera streams at the sim's rate (lockstep: as fast as the loop closes; >= 5 Hz here)
+    assert t["camera/image_raw"]["rate_hz"] > 5 and t["imu"]["rate_hz"] > 5
+    img = t["camera/image_raw"]["sample"]
+    assert (img["w"], img["h"], img["enc"], img["step"], img["n"]) == (640, 480, "mono8", 640, 640 * 480)
+    assert img["frame"] == "camera_optical_frame"
+    with cli_node(s.settings) as node:
+        info = node.call(node.keys.camera_info, CameraInfoRequest(), CameraInfo, timeout=5)
+    ci = t["camera/camera_info"]["sample"]
+    assert ci["k"] == [info.fx, 0.0, info.cx, 0.0, info.fy, info.cy, 0.0, 0.0, 1.0]
+    assert ci["d"] == list(info.distortion) and ci["model"] == "plumb_bob"
+    assert t["odom"]["sample"]["frame"] == "map" and t["odom"]["sample"]["child"] == "base_link"
+    assert t["imu"]["sample"]["frame"] == "base_link"
+    assert t["tags"]["sample"]["frame"] == "camera_optical_frame"
+    assert t["/tf"]["sample"]["pairs"] == [["map", "base_link"]]
+    static = t["/tf_static"]["sample"]["pairs"]
+    assert ["base_link", "camera_optical_frame"] in static and ["map", "tag_0"] in static
+    assert {f"{s.config.robot}/{n}" for n in ("sim", "detector", "controller", "ros2")} <= set(
+        t["diagnostics"]["sample"]["names"])
+    # loopback only: every UDP socket of the bridge is on 127.0.0.1 (or the multicast group on lo)
+    socks = udp_sockets(bridge.pid)
+    assert socks, "the bridge has no UDP socket?"
+    assert all(a.startswith(("127.0.0.1:", "239.255.0.1:")) for a in socks), socks
+
+
+def test_nobody_listening_no_zenoh_subscription(stack) -> None:
+    """The listener of the previous test is gone: the bridge drops its zenoh subscribers."""
+    s, _ = stack
+    ros_side("listen", "--topics", "camera/image_raw", "--seconds", "1")
+    deadline = time.monotonic() + 10
+    while bridge_subscriptions(s) != 0 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert bridge_subscriptions(s) == 0
+
+
+def camera_error(s: Stack, depth: float) -> metrics.PoseError:
+    with cli_node(s.settings) as node:
+        world = node.call(node.keys.sim_world, WorldRequest(), WorldInfo)
+        st = node.subscriber(node.keys.state, State, latest_only=True).recv(timeout=5)
+    assert st is not None
+    tag = next(t for t in world.tags if t.id == 0)
+    return metrics.camera_error(st, metrics.desired_camera_pose_world(tag, Pose(position=Vector3(z=depth))))
+
+
+def test_servo_action_succeeds_on_ground_truth(stack) -> None:
+    s, _ = stack
+    reset(s)
+    out = ros_side("servo", "--tag", "0", "--depth", "1.0", "--timeout", "60")
+    (g,) = out["goals"]
+    assert g["accepted"] and g["ros_status"] == SUCCEEDED and g["status"] == "SUCCEEDED", g
+    assert g["feedback"] > 10 and "SERVOING" in g["phases"], g
+    assert g["final_error"] < 0.01 and g["iterations"] > 0
+    err = camera_error(s, 1.0)
+    assert err.position_m < 0.01 and err.angle_deg < 1.0, err
+
+
+def test_servo_cancel_is_canceled(stack) -> None:
+    s, _ = stack
+    reset(s)
+    out = ros_side("servo", "--tag", "0", "--cancel-after", "5")
+    (g,) = out["goals"]
+    assert out["cancel_accepted"], out
+    assert g["ros_status"] == CANCELED and g["status"] == "CANCELED", g
+
+
+def test_servo_preempted_by_a_newer_goal(stack) -> None:
+    s, _ = stack
+    reset(s)
+    out = ros_side("servo", "--tag", "0", "--preempt")
+    first, second = out["goals"]
+    assert first["accepted"] and second["accepted"]
+    assert first["ros_status"] == ABORTED and first["status"] == "PREEMPTED", first
+    assert second["ros_status"] == SUCCEEDED, second
+
+
+@pytest.mark.parametrize("args,reason", [
+    (["--family", "99h9"], "tag_family"),  # refused by the wire model, in the bridge
+    (["--nan"], "finite"),  # NaN pose: likewise
+    (["--tag", "999"], "outside the 36h11 family"),  # refused by the controller itself
+])
+def test_bad_goals_rejected_with_the_reason(stack, args, reason) -> None:
+    out = ros_side("servo", *args)
+    (g,) = out["goals"]
+    assert g["accepted"] is False, g
+    assert any(reason in r["reason"] for r in out["rejections"]), out["rejections"]
+
+
+def test_parameters_validated_by_the_controller(stack) -> None:
+    out = ros_side("params", "--get", "v_max,search.speed,interaction",
+                   "--set", "v_max=0.3", "--set", "v_max=50.0", "--set", "interaction=\"sideways\"",
+                   "--set", "interaction=\"current\"", "--set", "v_max=0.2")
+    assert {"v_max", "search.speed", "interaction"} <= set(out["names"])
+    ok, too_fast, bad_choice, ok2, ok3 = out["set"]
+    assert ok["ok"] and ok2["ok"] and ok3["ok"], out["set"]
+    # refused by the descriptor's range (the robot's ceiling, told by the controller's descriptor)
+    assert not too_fast["ok"] and too_fast["reason"], too_fast
+    # refused by the controller itself, with its reason
+    assert not bad_choice["ok"] and "sideways" in bad_choice["reason"], bad_choice
+    assert out["get"][2] == "current" and out["get_after"] == [pytest.approx(0.2), out["get"][1], "current"]
