@@ -230,7 +230,7 @@ def deserialize(a: argparse.Namespace) -> dict:
     for item in index:
         cls = message_class(alias.get(item["type"], item["type"]))
         m = deserialize_message((folder / item["file"]).read_bytes(), cls)
-        out.append({"file": item["file"], "type": item["type"], "fields": _plain(m, 2)})
+        out.append({"file": item["file"], "type": item["type"], "fields": _plain(m, 3)})
     return {"messages": out}
 
 

@@ -1,5 +1,8 @@
-# Why a Servo goal was rejected: a ROS 2 action's goal response carries no reason, so the bridge
-# publishes it on /<robot>/servo/rejections (reliable, transient local) under the goal's UUID.
+# Why a Servo goal was rejected: a ROS 2 action's goal response carries no reason (and rclpy's goal
+# callback sees no goal UUID), so the bridge publishes the reason on /<robot>/servo/rejections
+# (reliable, transient local) with the goal's own fields for the client to match.
 builtin_interfaces/Time stamp   # when the bridge rejected it (ROS clock)
-uint8[16] goal_uuid             # the action goal's UUID (action_msgs GoalInfo.goal_id.uuid)
+int32 tag_id                    # the rejected goal's tag_id
+string tag_family               # the rejected goal's tag_family
+string features                 # the rejected goal's feature set
 string reason                   # the bridge's or the controller's reason
