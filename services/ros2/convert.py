@@ -38,8 +38,8 @@ from schemas.messages import (
     WorldInfo,
     clip,
 )
-from services.controller.geometry import matrix_to_quat
-from services.task_cli.metrics import quat_to_R, tag_pose_world
+from services.common.frames import quat_to_R, tag_pose_world
+from services.common.geometry import matrix_to_quat
 
 MAP = "map"
 BASE_LINK = "base_link"

@@ -28,6 +28,7 @@ from schemas import (
     WorldInfo,
     WorldRequest,
 )
+from services.common import frames
 from services.common.bus import wait_for_liveliness
 from services.task_cli import metrics
 from services.task_cli.session import cli_node
@@ -97,7 +98,7 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
     assert t["/tf"]["sample"]["pairs"] == [["map", "base_link"]]
     static = t["/tf_static"]["sample"]["pairs"]
     assert ["base_link", "camera_optical_frame"] in static and ["map", "tag_0"] in static
-    assert {f"{s.config.robot}/{n}" for n in ("sim", "detector", "controller", "ros2")} <= set(
+    assert {f"{s.config.robot}/{n}" for n in ("robot", "detector", "controller", "ros2")} <= set(
         t["diagnostics"]["sample"]["names"])
     # loopback only: every UDP socket of the bridge is on 127.0.0.1 (or the multicast group on lo)
     socks = udp_sockets(bridge.pid)
@@ -121,7 +122,7 @@ def camera_error(s: Stack, depth: float) -> metrics.PoseError:
         st = node.subscriber(node.keys.state, State, latest_only=True).recv(timeout=5)
     assert st is not None
     tag = next(t for t in world.tags if t.id == 0)
-    return metrics.camera_error(st, metrics.desired_camera_pose_world(tag, Pose(position=Vector3(z=depth))))
+    return metrics.camera_error(st, frames.desired_camera_pose_world(tag, Pose(position=Vector3(z=depth))))
 
 
 def test_servo_action_succeeds_on_ground_truth(stack) -> None:
