@@ -76,6 +76,15 @@ def register(driver: Driver) -> Driver:
 register(Driver("sim", "the MuJoCo simulator: camera and vehicle in one process (ground truth, reset, "
                 "lockstep)", _sim_children, modes=("realtime", "lockstep")))
 
+
+
+def _ros2_children(launch: Launch) -> list[Child]:  # issue 22: services/ros2/robot.py, docs/ros2.md
+    return [Child("ros2-robot", ["ros2-robot", *launch.args], ROBOT)]
+
+
+register(Driver("ros2", "a ROS 2 drone: sensor_msgs Image + CameraInfo + Imu in, cmd_vel out as "
+                "TwistStamped/Twist (runs under .venv-ros2: make ros2)", _ros2_children))
+
 _loaded_plugins = False
 
 

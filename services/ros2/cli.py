@@ -30,3 +30,19 @@ def command(robot: str, endpoint: str | None, network: bool, log_level: str) -> 
     if endpoint:
         args += ["--endpoint", endpoint]
     os.execve(str(py), args, env.ros_env(loopback=not network))
+
+
+@click.command(context_settings={"ignore_unknown_options": True, "help_option_names": []})
+@click.argument("args", nargs=-1, type=click.UNPROCESSED)
+def robot_command(args: tuple[str, ...]) -> None:
+    """A ROS 2 drone as the robot (`ibvs up --driver ros2`): `ibvs ros2-robot --help` for the options.
+
+    Runs `python -m services.ros2.robot ARGS` under .venv-ros2, loopback-only unless --network.
+    """
+    try:
+        py = env.python()
+    except env.Ros2Missing as exc:
+        raise click.ClickException(str(exc)) from None
+    rest = [a for a in args if a != "--network"]
+    os.execve(str(py), [str(py), "-m", "services.ros2.robot", *rest],
+              env.ros_env(loopback="--network" not in args))

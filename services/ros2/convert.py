@@ -277,3 +277,61 @@ def goal(g: object) -> Goal:
         first = exc.errors()[0]
         where = ".".join(str(x) for x in first["loc"])
         raise ValueError(clip(f"{where}: {first['msg']} (got {first.get('input')!r})", 300)) from None
+
+
+# -- the other way: a ROS 2 drone's sensors -> the wire (``ibvs up --driver ros2``) ------------
+
+MONO_WEIGHTS = (0.299, 0.587, 0.114)  # ITU-R BT.601 luma, OpenCV's cvtColor RGB2GRAY
+
+
+class Unsupported(ValueError):
+    """A ROS 2 message this robot cannot use (an image encoding, a size): counted and logged."""
+
+
+def image_from_ros(m: object, seq: int) -> Image:
+    """sensor_msgs/Image (mono8, rgb8, bgr8, rgba8, bgra8) -> the wire's mono8 :class:`Image`
+    (stamp: the ROS header's, in seconds; frame camera_optical)."""
+    w, h, enc, step = int(m.width), int(m.height), str(m.encoding), int(m.step)  # type: ignore[attr-defined]
+    channels = {"mono8": 1, "8UC1": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}.get(enc)
+    if channels is None:
+        raise Unsupported(f"image encoding {enc!r} (mono8, rgb8, bgr8, rgba8, bgra8 only)")
+    buf = np.frombuffer(m.data, np.uint8)  # type: ignore[attr-defined]  # rclpy: array.array, no copy
+    if w <= 0 or h <= 0 or step < w * channels or buf.size < step * h:
+        raise Unsupported(f"image {w}x{h} step {step}: {buf.size} bytes do not fit")
+    px = buf[: step * h].reshape(h, step)[:, : w * channels].reshape(h, w, channels)
+    if channels == 1:
+        mono = px[:, :, 0]
+    else:
+        r, g, b = (0, 1, 2) if enc.startswith("rgb") else (2, 1, 0)
+        wr, wg, wb = MONO_WEIGHTS
+        luma = px[:, :, r] * wr + px[:, :, g] * wg + px[:, :, b] * wb
+        mono = np.clip(np.rint(luma), 0, 255).astype(np.uint8)
+    return Image(header={"stamp": seconds(m.header.stamp), "seq": seq, "frame_id": "camera_optical"},  # type: ignore[attr-defined]
+                 width=w, height=h, data=np.ascontiguousarray(mono).tobytes())
+
+
+def camera_info_from_ros(m: object, mount: Pose, rate_hz: float) -> CameraInfo:
+    """sensor_msgs/CameraInfo -> :class:`CameraInfo` (K's fx, fy, cx, cy; D as is; the mount,
+    which CameraInfo does not carry, from the driver's option)."""
+    k = [float(x) for x in m.k]  # type: ignore[attr-defined]
+    return CameraInfo(header={"stamp": seconds(m.header.stamp), "seq": 0, "frame_id": "camera_optical"},  # type: ignore[attr-defined]
+                      width=int(m.width), height=int(m.height), fx=k[0], fy=k[4], cx=k[2], cy=k[5],  # type: ignore[attr-defined]
+                      distortion=[float(x) for x in m.d][:14], mount=mount, rate_hz=rate_hz)  # type: ignore[attr-defined]
+
+
+def imu_from_ros(m: object, seq: int) -> Imu:
+    """sensor_msgs/Imu (orientation of the body in the fixed frame, FLU rates) -> :class:`Imu`."""
+    q, w, a = m.orientation, m.angular_velocity, m.linear_acceleration  # type: ignore[attr-defined]
+    return Imu(header={"stamp": seconds(m.header.stamp), "seq": seq, "frame_id": "body"},  # type: ignore[attr-defined]
+               orientation={"x": q.x, "y": q.y, "z": q.z, "w": q.w},
+               angular_velocity={"x": w.x, "y": w.y, "z": w.z},
+               linear_acceleration={"x": a.x, "y": a.y, "z": a.z})
+
+
+def twist_out(t: Twist, frame_id: str = "") -> Ros:
+    """A cmd_vel for the ROS 2 drone: TwistStamped in the command's own frame (base_link or
+    base_stabilized) unless ``frame_id`` names another; ``.fields['twist']`` is the bare Twist."""
+    ts = twist_stamped(t)
+    if frame_id:
+        ts.fields["header"].fields["frame_id"] = frame_id  # type: ignore[union-attr]
+    return ts

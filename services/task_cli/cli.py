@@ -41,6 +41,7 @@ COMMANDS: dict[str, str] = {
     "view": "services.view.cli:command",
     "foxglove": "services.task_cli.cmd_foxglove:command",
     "ros2": "services.ros2.cli:command",  # issue 22: runs under .venv-ros2
+    "ros2-robot": "services.ros2.cli:robot_command",  # `ibvs up --driver ros2`
 }
 
 

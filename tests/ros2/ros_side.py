@@ -234,6 +234,58 @@ def deserialize(a: argparse.Namespace) -> dict:
     return {"messages": out}
 
 
+def drone_cmd(a: argparse.Namespace) -> dict:
+    """The ROS 2 drone's velocity input, for the --driver ros2 flight: TwistStamped on ``--topic``
+    -> the sim's zenoh cmd_vel (namespace ``--ns``) as its commander, the frame seq found by the
+    command's stamp (the sim's frames through the bridge keep their stamps). Runs until SIGTERM."""
+    import signal
+
+    from geometry_msgs.msg import TwistStamped
+
+    from schemas import Image, Twist
+    from services.common.bus import BusSettings, Node
+    from services.robot.commander import Commander
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    seqs: dict[int, int] = {}
+    n = {"in": 0, "out": 0, "unknown": 0}
+    with Node("drone_cmd", BusSettings.from_env(a.ns, a.endpoint), liveliness=False,
+              handle_signals=False, wait_s=10) as bus:
+        commander = Commander(bus.session, bus.keys)
+        pub = bus.publisher(bus.keys.cmd_vel, Twist)
+
+        def on_frame(img: Image) -> None:
+            seqs[round(img.header.stamp * 1e9)] = img.header.seq
+            if len(seqs) > 512:
+                seqs.pop(next(iter(seqs)))
+
+        bus.subscriber(bus.keys.camera_image, Image, on_message=on_frame)
+        node = rclpy.create_node("ibvs_test_drone")
+
+        def on_cmd(m: TwistStamped) -> None:
+            n["in"] += 1
+            ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+            seq = seqs.get(ns)
+            if seq is None:
+                n["unknown"] += 1  # e.g. the watchdog's zero command: stamp 0
+                seq = 0
+            frame = "body" if m.header.frame_id == "base_link" else "heading"
+            lin, ang = m.twist.linear, m.twist.angular
+            pub.put(commander.stamp(Twist(header={"stamp": ns / 1e9, "seq": seq, "frame_id": frame},
+                                          linear={"x": lin.x, "y": lin.y, "z": lin.z},
+                                          angular={"x": ang.x, "y": ang.y, "z": ang.z})))
+            n["out"] += 1
+
+        node.create_subscription(TwistStamped, a.topic, on_cmd, QoSProfile(depth=10,
+                                 reliability=ReliabilityPolicy.RELIABLE))
+        print("drone ready", file=sys.stderr, flush=True)
+        while not stop.is_set():
+            rclpy.spin_once(node, timeout_sec=0.05)
+        commander.undeclare()
+    return n
+
+
 def _plain(m: object, depth: int) -> object:
     """A message as JSON-able values (nested to ``depth``; arrays: their length and first items)."""
     if hasattr(m, "get_fields_and_field_types"):
@@ -271,10 +323,14 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], help="NAME=JSON")
     p = sp.add_parser("deserialize")
     p.add_argument("folder")
+    p = sp.add_parser("drone-cmd")
+    p.add_argument("--topic", required=True)
+    p.add_argument("--endpoint", required=True)
     a = ap.parse_args()
     rclpy.init()
     try:
-        out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize}[a.cmd](a)
+        out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize,
+               "drone-cmd": drone_cmd}[a.cmd](a)
     finally:
         rclpy.try_shutdown()
     json.dump(out, sys.stdout)
