@@ -234,6 +234,24 @@ def deserialize(a: argparse.Namespace) -> dict:
     return {"messages": out}
 
 
+def latency(a: argparse.Namespace) -> dict:
+    """Wall latency of each image on ``camera/image_raw``: receipt time.time() - header stamp (the
+    bench stamps its frames with time.time()). Stops after ``--frames`` or ``--seconds``."""
+    node = rclpy.create_node("ibvs_bench_latency")
+    lat: list[float] = []
+
+    def cb(m: object) -> None:
+        lat.append(time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))  # type: ignore[attr-defined]
+
+    node.create_subscription(message_class("sensor_msgs/msg/Image"), full(a.ns, "camera/image_raw"), cb,
+                             qos_profile_sensor_data)
+    print("listening", file=sys.stderr, flush=True)
+    deadline = time.monotonic() + a.seconds
+    while time.monotonic() < deadline and len(lat) < a.frames:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    return {"latency_s": lat}
+
+
 def drone_cmd(a: argparse.Namespace) -> dict:
     """The ROS 2 drone's velocity input, for the --driver ros2 flight: TwistStamped on ``--topic``
     -> the sim's zenoh cmd_vel (namespace ``--ns``) as its commander, the frame seq found by the
@@ -323,6 +341,9 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], help="NAME=JSON")
     p = sp.add_parser("deserialize")
     p.add_argument("folder")
+    p = sp.add_parser("latency")
+    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--seconds", type=float, default=30.0)
     p = sp.add_parser("drone-cmd")
     p.add_argument("--topic", required=True)
     p.add_argument("--endpoint", required=True)
@@ -330,7 +351,7 @@ def main() -> None:
     rclpy.init()
     try:
         out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize,
-               "drone-cmd": drone_cmd}[a.cmd](a)
+               "drone-cmd": drone_cmd, "latency": latency}[a.cmd](a)
     finally:
         rclpy.try_shutdown()
     json.dump(out, sys.stdout)
