@@ -1,6 +1,7 @@
-"""A recording -> a rosbag2 folder (MCAP storage, ``cdr`` serialization, ``metadata.yaml``) with the
-standard types of :mod:`services.ros2.convert`. Written with ``rosbags`` (no rclpy needed):
-``ibvs export RUN --ros2 DIR``. ``ros2 bag info DIR``, Foxglove and ``rosbags`` open it.
+"""A recording -> a rosbag2 folder (MCAP storage with zstd chunks, ``cdr`` serialization,
+``metadata.yaml``) with the standard types of :mod:`services.ros2.convert`. Written with
+``rosbags`` (no rclpy needed): ``ibvs export RUN --ros2 DIR``. The rosbag2 layout ``ros2 bag`` and
+Foxglove read; tested here with ``rosbags`` and rclpy's ``deserialize_message`` (no ros2 CLI).
 
 The project's own types (``ibvs_interfaces``) are registered from the interface package's own
 ``.msg``/``.action`` files (ros2/ibvs_interfaces), so the bag's type definitions are the ones a
@@ -17,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -132,7 +133,10 @@ def write_bag(out: Path, robot: str, items: Iterable[tuple[int, str, object]]) -
     ts = typestore()
     stats = BagStats(out)
     conns: dict[str, object] = {}
-    with Writer(out, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP) as w:
+    w = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    # zstd MCAP chunks ("storage" compression): still one plain .mcap that every MCAP reader opens
+    w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    with w:
         for t_ns, topic, tree in ros_messages(robot, items):
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, tree.type, typestore=ts)
