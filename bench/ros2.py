@@ -123,17 +123,17 @@ def servo_and_bag(tmp: Path) -> dict:
                 assert wait_for_liveliness(node.session, node.keys.alive("ros2"), 60), "no bridge"
             cli = [sys.executable, "-m", "services.task_cli.cli"]
             subprocess.run([*cli, "reset", "-0.9,-0.5,2.0,18"], env=env, check=True, capture_output=True)
+            rec_log = tmp / "record.log"
             rec = subprocess.Popen([*cli, "record", str(rec_path), "--images", "all"], env=env,
-                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-            assert rec.stdout is not None
-            for line in rec.stdout:  # the recorder says when its subscriber is declared
-                if line.startswith("recording "):
-                    break
+                                   stdout=rec_log.open("w"), stderr=subprocess.STDOUT, text=True)
+            deadline = time.monotonic() + 60
+            while "recording " not in rec_log.read_text() and time.monotonic() < deadline:
+                time.sleep(0.1)  # the recorder says when its subscriber is declared
             time.sleep(0.5)
             out = ros_side("servo", "--tag", "0", "--depth", "1.0", ns=s.config.robot)
             time.sleep(0.5)
             rec.terminate()
-            rec.wait(30)
+            rec.wait(300)  # it writes (zstd) what it still holds
         finally:
             bridge.terminate()
             bridge.wait(10)

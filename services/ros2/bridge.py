@@ -35,6 +35,7 @@ import json
 import logging
 import os
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -50,7 +51,6 @@ from rcl_interfaces.msg import (
 )
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
@@ -82,6 +82,7 @@ from services.common.logs import setup_logging
 from services.common.protocol import ActionClient, GoalEvent, ServerUnavailable
 from services.ros2 import convert
 from services.ros2.rclpy_sink import build
+from services.ros2.session import bus_and_ros
 
 log = logging.getLogger("ibvs.ros2")
 
@@ -276,15 +277,25 @@ class ServoBridge:
         return GoalResponse.ACCEPT
 
     def _cancel(self, handle: object) -> CancelResponse:
+        """Accept a cancel of a running goal; the zenoh cancel is sent once the ROS goal is
+        CANCELING (so that the CANCELED result it brings finds the handle ready for canceled())."""
         gid = self._ids.get(id(handle))
         if gid is None:
             return CancelResponse.REJECT
+        threading.Thread(target=self._forward_cancel, args=(handle, gid), daemon=True).start()
+        return CancelResponse.ACCEPT
+
+    def _forward_cancel(self, handle: object, gid: str) -> None:
+        deadline = time.monotonic() + 5.0
+        while not handle.is_cancel_requested and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.005)
         try:
             r = self.client.cancel(gid, timeout=2.0)
         except CallError as exc:
             log.warning("cancel of %s failed: %s", gid, exc.reason)
-            return CancelResponse.REJECT
-        return CancelResponse.ACCEPT if r.ok else CancelResponse.REJECT
+            return
+        if not r.ok:  # e.g. it ended just before: its own result stands
+            log.info("cancel of %s: %s", gid, r.message)
 
     def _execute(self, handle: object) -> object:
         with self._lock:
@@ -404,27 +415,13 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     setup_logging(a.log_level)
     settings = BusSettings.from_env(a.robot, a.endpoint, a.zenoh_config)
-    rclpy.init()
-    try:
-        with Node(SERVICE_NAME, settings) as bus:
-            ros = rclpy.create_node("ibvs_bridge", namespace=f"/{settings.robot}")
-            bridge = Bridge(bus, ros)
-            ex = MultiThreadedExecutor(num_threads=8)
-            ex.add_node(ros)
-            bus.ready()
-            log.info("bridging %s to ROS 2 namespace /%s (domain %s, %s)", settings.keys.ns, settings.robot,
-                     os.environ.get("ROS_DOMAIN_ID", "0"), bridge.tf)
-            spin = threading.Thread(target=ex.spin, daemon=True)
-            spin.start()
-            while not bus.wait(0.2):
-                pass
-            ex.shutdown(timeout_sec=2.0)
-            ros.destroy_node()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if rclpy.ok():
-            rclpy.shutdown()
+    with bus_and_ros(SERVICE_NAME, settings, "ibvs_bridge", f"/{settings.robot}", threads=8) as (bus, ros):
+        bridge = Bridge(bus, ros)
+        bus.ready()
+        log.info("bridging %s to ROS 2 namespace /%s (domain %s, %s)", settings.keys.ns, settings.robot,
+                 os.environ.get("ROS_DOMAIN_ID", "0"), bridge.tf)
+        while not bus.wait(0.2):
+            pass
     return 0
 
 

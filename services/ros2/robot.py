@@ -29,7 +29,6 @@ import time
 import rclpy
 from geometry_msgs.msg import Twist as RosTwist
 from geometry_msgs.msg import TwistStamped
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo as RosCameraInfo
 from sensor_msgs.msg import Image as RosImage
@@ -41,6 +40,7 @@ from services.common.logs import setup_logging
 from services.robot.contract import CameraContract, VehicleContract
 from services.ros2 import convert
 from services.ros2.rclpy_sink import build
+from services.ros2.session import bus_and_ros
 
 log = logging.getLogger("ibvs.ros2.robot")
 LATEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
@@ -172,26 +172,15 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     setup_logging(a.log_level)
     settings = BusSettings.from_env(a.robot, a.endpoint)
-    rclpy.init()
-    try:
-        with Node(ROBOT, settings) as bus:
-            ros = rclpy.create_node("ibvs_robot", namespace=a.ros_namespace or "/")
-            robot = Ros2Robot(bus, ros, a)
-            ex = MultiThreadedExecutor(num_threads=3)
-            ex.add_node(ros)
-            threading.Thread(target=ex.spin, daemon=True).start()
-            log.info("ROS 2 drone on %s, %s, %s -> %s; %s -> %s (%s); waiting for its CameraInfo",
-                     a.image_topic, a.info_topic, a.imu_topic, settings.keys.ns, settings.keys.cmd_vel,
-                     a.cmd_topic, a.cmd_type)
-            while not bus.wait(WATCHDOG_PERIOD_S):
-                robot.tick()
-                if robot.info is not None and robot.seq > 0:
-                    bus.ready()  # alive/robot once the camera is really there (intrinsics and a frame)
-            ex.shutdown(timeout_sec=2.0)
-            ros.destroy_node()
-    finally:
-        if rclpy.ok():
-            rclpy.shutdown()
+    with bus_and_ros(ROBOT, settings, "ibvs_robot", a.ros_namespace or "/", threads=3) as (bus, ros):
+        robot = Ros2Robot(bus, ros, a)
+        log.info("ROS 2 drone on %s, %s, %s -> %s; %s -> %s (%s); waiting for its CameraInfo",
+                 a.image_topic, a.info_topic, a.imu_topic, settings.keys.ns, settings.keys.cmd_vel,
+                 a.cmd_topic, a.cmd_type)
+        while not bus.wait(WATCHDOG_PERIOD_S):
+            robot.tick()
+            if robot.info is not None and robot.seq > 0:
+                bus.ready()  # alive/robot once the camera is really there (intrinsics and a frame)
     return 0
 
 

@@ -178,6 +178,46 @@ def servo(a: argparse.Namespace) -> dict:
     return out
 
 
+def rejects(a: argparse.Namespace) -> dict:
+    """Bad goals one after the other (``--bad family=99h9``, ``--bad nan``, ``--bad tag=999``): for
+    each, accepted or not and the reasons seen on servo/rejections."""
+    Servo = message_class("ibvs_interfaces/action/Servo")
+    Rejection = message_class("ibvs_interfaces/msg/ServoRejection")
+    node = rclpy.create_node("ibvs_test_rejects")
+    ex = MultiThreadedExecutor(num_threads=2)
+    ex.add_node(node)
+    threading.Thread(target=ex.spin, daemon=True).start()
+    seen: list[str] = []
+    node.create_subscription(Rejection, f"/{a.ns}/servo/rejections", lambda m: seen.append(m.reason),
+                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    client = ActionClient(node, Servo, f"/{a.ns}/servo")
+    if not client.wait_for_server(timeout_sec=20.0):
+        return {"error": "no action server"}
+    out = []
+    for spec in a.bad:
+        g = Servo.Goal()
+        g.pose.position.z = 1.0
+        key, _, value = spec.partition("=")
+        if key == "family":
+            g.tag_family = value
+        elif key == "tag":
+            g.tag_id = int(value)
+        elif key == "nan":
+            g.pose.position.z = float("nan")
+        n0 = len(seen)
+        fut = client.send_goal_async(g)
+        end = time.monotonic() + 30
+        while not fut.done() and time.monotonic() < end:
+            time.sleep(0.01)
+        while len(seen) == n0 and time.monotonic() < end:  # published before the goal response
+            time.sleep(0.01)
+        gh = fut.result() if fut.done() else None
+        out.append({"bad": spec, "answered": gh is not None, "accepted": bool(gh and gh.accepted),
+                    "reasons": seen[n0:]})
+    return {"goals": out}
+
+
 def params(a: argparse.Namespace) -> dict:
     from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
     from rclpy.parameter import Parameter, parameter_value_to_python
@@ -336,6 +376,8 @@ def main() -> None:
     p.add_argument("--timeout", type=float, default=60.0)
     p.add_argument("--cancel-after", type=int, default=None, help="cancel after N feedbacks")
     p.add_argument("--preempt", action="store_true", help="a second goal after 3 feedbacks of the first")
+    p = sp.add_parser("rejects")
+    p.add_argument("--bad", action="append", default=[], help="family=NAME | tag=ID | nan")
     p = sp.add_parser("params")
     p.add_argument("--get", type=lambda s: s.split(","), required=True)
     p.add_argument("--set", action="append", default=[], help="NAME=JSON")
@@ -351,7 +393,7 @@ def main() -> None:
     rclpy.init()
     try:
         out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize,
-               "drone-cmd": drone_cmd, "latency": latency}[a.cmd](a)
+               "drone-cmd": drone_cmd, "latency": latency, "rejects": rejects}[a.cmd](a)
     finally:
         rclpy.try_shutdown()
     json.dump(out, sys.stdout)

@@ -104,12 +104,7 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
     socks = udp_sockets(bridge.pid)
     assert socks, "the bridge has no UDP socket?"
     assert all(a.startswith(("127.0.0.1:", "239.255.0.1:")) for a in socks), socks
-
-
-def test_nobody_listening_no_zenoh_subscription(stack) -> None:
-    """The listener of the previous test is gone: the bridge drops its zenoh subscribers."""
-    s, _ = stack
-    ros_side("listen", "--topics", "camera/image_raw", "--seconds", "1")
+    # the listener is gone: nobody listens, so the bridge drops its zenoh subscribers
     deadline = time.monotonic() + 10
     while bridge_subscriptions(s) != 0 and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -156,16 +151,15 @@ def test_servo_preempted_by_a_newer_goal(stack) -> None:
     assert second["ros_status"] == SUCCEEDED, second
 
 
-@pytest.mark.parametrize("args,reason", [
-    (["--family", "99h9"], "tag_family"),  # refused by the wire model, in the bridge
-    (["--nan"], "finite"),  # NaN pose: likewise
-    (["--tag", "999"], "outside the 36h11 family"),  # refused by the controller itself
-])
-def test_bad_goals_rejected_with_the_reason(stack, args, reason) -> None:
-    out = ros_side("servo", *args)
-    (g,) = out["goals"]
-    assert g["accepted"] is False, g
-    assert any(reason in r["reason"] for r in out["rejections"]), out["rejections"]
+def test_bad_goals_rejected_with_the_reason(stack) -> None:
+    out = ros_side("rejects", "--bad", "family=99h9", "--bad", "nan", "--bad", "tag=999")
+    reasons = {"family=99h9": "tag_family",  # refused by the wire model, in the bridge
+               "nan": "finite",  # a NaN pose: likewise
+               "tag=999": "outside the 36h11 family"}  # refused by the controller itself
+    for g in out["goals"]:
+        assert g["answered"] and not g["accepted"], g
+        assert any(reasons[g["bad"]] in r for r in g["reasons"]), g
+    assert len(out["goals"]) == 3
 
 
 def test_parameters_validated_by_the_controller(stack) -> None:
