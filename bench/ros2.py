@@ -10,9 +10,10 @@
    process per frame while ROS 2 listens, and per wall second while nobody listens (its zenoh
    subscriptions are then gone).
 2. Servo action round trip from rclpy (lockstep stack, the thesis' large case): goal sent ->
-   goal response (accepted: bridge -> zenoh -> controller -> back), first feedback, result.
+   goal response (accepted: bridge -> zenoh -> controller -> back), -> first feedback, -> result
+   (all from the send; rclpy may deliver the first feedback before the goal response).
 3. The same flight recorded by `ibvs record --images all` (Foxglove MCAP, zstd) and exported by
-   `ibvs export --ros2` (rosbag2, MCAP storage, cdr, uncompressed): sizes side by side.
+   `ibvs export --ros2` (rosbag2, MCAP storage with zstd chunks, cdr): sizes side by side.
 Loopback only (services/ros2/fastdds_loopback.xml), a random ROS_DOMAIN_ID. Expect noise on a
 loaded 2-core box.
 """
@@ -143,7 +144,7 @@ def servo_and_bag(tmp: Path) -> dict:
                     str(bag)], check=True, capture_output=True)
     bag_bytes = sum(p.stat().st_size for p in bag.iterdir())
     return {"status": g.get("status"), "goal_response_ms": 1e3 * (g["t_response"] - g["t_send"]),
-            "first_feedback_ms": 1e3 * (g["t_first_fb"] - g["t_response"]) if g.get("t_first_fb") else None,
+            "first_feedback_ms": 1e3 * (g["t_first_fb"] - g["t_send"]) if g.get("t_first_fb") else None,
             "goal_to_result_s": g["t_result"] - g["t_send"], "feedbacks": g["feedback"],
             "foxglove_mcap_bytes": rec_path.stat().st_size, "rosbag2_bytes": bag_bytes,
             "rosbag2_over_foxglove": bag_bytes / rec_path.stat().st_size}
@@ -171,7 +172,7 @@ def main() -> None:
           f"{im['bridge_cpu_pct_idle']:.2f} % of a core while nobody listens")
     print(f"Servo from rclpy (large case, lockstep): {sv['status']}; "
           f"goal response {sv['goal_response_ms']:.1f} ms, "
-          f"first feedback +{sv['first_feedback_ms']:.1f} ms, result after {sv['goal_to_result_s']:.2f} s "
+          f"first feedback {sv['first_feedback_ms']:.1f} ms, result after {sv['goal_to_result_s']:.2f} s "
           f"({sv['feedbacks']} feedbacks)")
     print(f"same flight, every frame: Foxglove MCAP {sv['foxglove_mcap_bytes'] / 1e6:.1f} MB, rosbag2 "
           f"{sv['rosbag2_bytes'] / 1e6:.1f} MB ({sv['rosbag2_over_foxglove']:.2f}x)")
