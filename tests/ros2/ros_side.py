@@ -19,6 +19,7 @@ from rclpy.action import ActionClient
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
+from services.common.logs import exit_without_finalizing
 from services.ros2.rclpy_sink import message_class
 
 TYPES = {
@@ -35,6 +36,32 @@ TYPES = {
     "servo/result": "ibvs_interfaces/action/Servo_Result",
 }
 SENSOR = {"camera/image_raw", "imu"}
+
+
+_NODES: list = []
+_EXECUTORS: list = []
+
+
+def make_node(name: str):  # type: ignore[no-untyped-def]
+    node = rclpy.create_node(name)
+    _NODES.append(node)
+    return node
+
+
+def make_executor() -> MultiThreadedExecutor:
+    ex = MultiThreadedExecutor(num_threads=2)
+    _EXECUTORS.append(ex)
+    return ex
+
+
+def close_all() -> None:
+    """Executors stopped and nodes destroyed (their DDS participants say goodbye, so the bridge
+    sees the subscriptions go at once), then rclpy shut down."""
+    for ex in _EXECUTORS:
+        ex.shutdown(timeout_sec=2.0)
+    for node in _NODES:
+        node.destroy_node()
+    rclpy.try_shutdown()
 
 
 def full(ns: str, topic: str) -> str:
@@ -66,7 +93,7 @@ def summary(topic: str, m: object) -> dict:
 
 
 def listen(a: argparse.Namespace) -> dict:
-    node = rclpy.create_node("ibvs_test_listener")
+    node = make_node("ibvs_test_listener")
     out: dict[str, dict] = {t: {"count": 0, "first": None, "last": None, "sample": None} for t in a.topics}
     lock = threading.Lock()
 
@@ -108,8 +135,8 @@ def listen(a: argparse.Namespace) -> dict:
 def servo(a: argparse.Namespace) -> dict:
     Servo = message_class("ibvs_interfaces/action/Servo")
     Rejection = message_class("ibvs_interfaces/msg/ServoRejection")
-    node = rclpy.create_node("ibvs_test_servo")
-    ex = MultiThreadedExecutor(num_threads=2)
+    node = make_node("ibvs_test_servo")
+    ex = make_executor()
     ex.add_node(node)
     threading.Thread(target=ex.spin, daemon=True).start()
     rejections: list[dict] = []
@@ -183,8 +210,8 @@ def rejects(a: argparse.Namespace) -> dict:
     each, accepted or not and the reasons seen on servo/rejections."""
     Servo = message_class("ibvs_interfaces/action/Servo")
     Rejection = message_class("ibvs_interfaces/msg/ServoRejection")
-    node = rclpy.create_node("ibvs_test_rejects")
-    ex = MultiThreadedExecutor(num_threads=2)
+    node = make_node("ibvs_test_rejects")
+    ex = make_executor()
     ex.add_node(node)
     threading.Thread(target=ex.spin, daemon=True).start()
     seen: list[str] = []
@@ -222,7 +249,7 @@ def params(a: argparse.Namespace) -> dict:
     from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
     from rclpy.parameter import Parameter, parameter_value_to_python
 
-    node = rclpy.create_node("ibvs_test_params")
+    node = make_node("ibvs_test_params")
     target = f"/{a.ns}/ibvs_bridge"
     out: dict = {}
 
@@ -277,7 +304,7 @@ def deserialize(a: argparse.Namespace) -> dict:
 def latency(a: argparse.Namespace) -> dict:
     """Wall latency of each image on ``camera/image_raw``: receipt time.time() - header stamp (the
     bench stamps its frames with time.time()). Stops after ``--frames`` or ``--seconds``."""
-    node = rclpy.create_node("ibvs_bench_latency")
+    node = make_node("ibvs_bench_latency")
     lat: list[float] = []
 
     def cb(m: object) -> None:
@@ -319,7 +346,7 @@ def drone_cmd(a: argparse.Namespace) -> dict:
                 seqs.pop(next(iter(seqs)))
 
         bus.subscriber(bus.keys.camera_image, Image, on_message=on_frame)
-        node = rclpy.create_node("ibvs_test_drone")
+        node = make_node("ibvs_test_drone")
 
         def on_cmd(m: TwistStamped) -> None:
             n["in"] += 1
@@ -391,13 +418,14 @@ def main() -> None:
     p.add_argument("--endpoint", required=True)
     a = ap.parse_args()
     rclpy.init()
-    try:
-        out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize,
-               "drone-cmd": drone_cmd, "latency": latency, "rejects": rejects}[a.cmd](a)
-    finally:
-        rclpy.try_shutdown()
+    out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize,
+           "drone-cmd": drone_cmd, "latency": latency, "rejects": rejects}[a.cmd](a)
     json.dump(out, sys.stdout)
     sys.stdout.flush()
+    close_all()
+    # everything is closed: skip the interpreter's finalization, where a native thread left by
+    # rclpy or zenoh can crash the process (the project's services exit the same way)
+    exit_without_finalizing(0)
 
 
 if __name__ == "__main__":
