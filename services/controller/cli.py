@@ -24,8 +24,12 @@ log = logging.getLogger("ibvs.controller")
               help="Servo goals open loop without a vehicle (a camera alone, `ibvs replay`): cmd_vel is "
                    "published, nothing obeys it. Without it, a goal whose vehicle sends no imu while "
                    "tags arrive is ABORTED after stale_timeout, naming the vehicle.")
+@click.option("--ignore-distortion", is_flag=True, default=False,
+              help="Take the camera for a pinhole whatever camera/info says about its lens (for "
+                   "side-by-side comparisons: wrong for a real lens).")
 @bus_options
-def command(params_file: str | None, profile: str, dry_run: bool, settings: BusSettings) -> None:
+def command(params_file: str | None, profile: str, dry_run: bool, ignore_distortion: bool,
+            settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
 
     Environment overrides: IBVS_CTRL_<KEY> (key upper-cased, '/' -> '_'), e.g. IBVS_CTRL_K_P=1.2.
@@ -42,7 +46,7 @@ def command(params_file: str | None, profile: str, dry_run: bool, settings: BusS
             raise click.ClickException(
                 f"a controller is already running for robot {settings.robot!r} (its liveliness token "
                 f"{node.keys.alive('controller')} is up): not starting a second one")
-        service = ControllerService(node, params, dry_run=dry_run)
+        service = ControllerService(node, params, dry_run=dry_run, ignore_distortion=ignore_distortion)
         if dry_run:
             log.warning("dry run: goals servo open loop; no vehicle needs to obey cmd_vel")
         service.run()

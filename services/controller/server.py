@@ -83,12 +83,15 @@ def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list
 
 class ControllerService:
     """``dry_run``: goals servo open loop without a vehicle (a camera alone, a replay); otherwise a
-    goal whose vehicle sends no imu while tags arrive is ABORTED after ``stale_timeout``, naming it."""
+    goal whose vehicle sends no imu while tags arrive is ABORTED after ``stale_timeout``, naming it.
+    ``ignore_distortion``: the camera is taken for a pinhole whatever its lens (comparisons)."""
 
-    def __init__(self, node: Node, params: Params, *, dry_run: bool = False) -> None:
+    def __init__(self, node: Node, params: Params, *, dry_run: bool = False,
+                 ignore_distortion: bool = False) -> None:
         self.node = node
         self.params = params
         self.dry_run = dry_run
+        self.ignore_distortion = ignore_distortion
         self.servo = Servo(params)
         self.imu = ImuBuffer()
         self._lock = threading.Lock()
@@ -209,10 +212,13 @@ class ControllerService:
             self._warn.warning("ignoring camera/info (#%d): %s", self.bad_camera_info, why)
             info = None
         if info is not None:
-            cam = ControllerCamera.from_info(info)
+            cam = ControllerCamera.from_info(info, ignore_distortion=self.ignore_distortion)
             if cam != self.servo.camera:
-                log.info("camera: %dx%d fx=%.2f fy=%.2f cx=%.2f cy=%.2f mount t=%s", cam.width, cam.height,
-                         cam.fx, cam.fy, cam.cx, cam.cy, cam.t_body_cam)
+                lens = (f"{cam.distortion_model} {list(cam.distortion)}" if cam.distorted else
+                        "pinhole" + (f" (IGNORING {info.distortion_model} {list(info.distortion)})"
+                                     if self.ignore_distortion and any(info.distortion) else ""))
+                log.info("camera: %dx%d fx=%.2f fy=%.2f cx=%.2f cy=%.2f lens %s mount t=%s", cam.width,
+                         cam.height, cam.fx, cam.fy, cam.cx, cam.cy, lens, cam.t_body_cam)
                 self.servo.set_camera(cam)
         if params is not None:
             if self.robot is not None:  # a set made before the description came: capped too
