@@ -61,9 +61,6 @@ TAG_DETECTIONS = "ibvs_interfaces/msg/TagDetections"
 SERVO_FEEDBACK = "ibvs_interfaces/action/Servo_Feedback"
 SERVO_RESULT = "ibvs_interfaces/action/Servo_Result"
 
-# distortion coefficients count -> CameraInfo.distortion_model (OpenCV's layouts)
-DISTORTION_MODELS = {4: "plumb_bob", 5: "plumb_bob", 8: "rational_polynomial", 12: "rational_polynomial",
-                     14: "rational_polynomial"}
 
 
 @dataclass
@@ -133,11 +130,11 @@ def image(img: Image) -> Ros:
 
 def camera_info(info: CameraInfo) -> Ros:
     """sensor_msgs/CameraInfo: K, P from the pinhole intrinsics (same pixel-centre convention as
-    OpenCV, which ROS' image_geometry uses), R = I (monocular), D and its model from the
-    distortion coefficients (4/5: plumb_bob, 8/12/14: rational_polynomial)."""
+    OpenCV, which ROS' image_geometry uses), R = I (monocular), D and distortion_model as on the
+    wire (plumb_bob, rational_polynomial, equidistant: ROS' own names)."""
     fx, fy, cx, cy = info.fx, info.fy, info.cx, info.cy
     d = [float(c) for c in info.distortion]
-    model = DISTORTION_MODELS.get(len(d), "plumb_bob" if not d else f"opencv_{len(d)}")
+    model = info.distortion_model  # the wire names the lens models as ROS does
     return Ros(CAMERA_INFO, {
         "header": header(info.header.stamp, frame(info.header.frame_id or "camera_optical")),
         "height": info.height, "width": info.width, "distortion_model": model, "d": d,
@@ -314,9 +311,16 @@ def camera_info_from_ros(m: object, mount: Pose, rate_hz: float) -> CameraInfo:
     """sensor_msgs/CameraInfo -> :class:`CameraInfo` (K's fx, fy, cx, cy; D as is; the mount,
     which CameraInfo does not carry, from the driver's option)."""
     k = [float(x) for x in m.k]  # type: ignore[attr-defined]
-    return CameraInfo(header={"stamp": seconds(m.header.stamp), "seq": 0, "frame_id": "camera_optical"},  # type: ignore[attr-defined]
-                      width=int(m.width), height=int(m.height), fx=k[0], fy=k[4], cx=k[2], cy=k[5],  # type: ignore[attr-defined]
-                      distortion=[float(x) for x in m.d][:14], mount=mount, rate_hz=rate_hz)  # type: ignore[attr-defined]
+    model = str(m.distortion_model) or "plumb_bob"  # type: ignore[attr-defined]
+    d = [float(x) for x in m.d] or [0.0] * 5  # type: ignore[attr-defined]  # empty D: no distortion
+    hdr = {"stamp": seconds(m.header.stamp), "seq": 0, "frame_id": "camera_optical"}  # type: ignore[attr-defined]
+    try:
+        return CameraInfo(header=hdr, width=int(m.width), height=int(m.height),  # type: ignore[attr-defined]
+                          fx=k[0], fy=k[4], cx=k[2], cy=k[5], distortion_model=model, distortion=d,
+                          mount=mount, rate_hz=rate_hz)
+    except ValidationError as exc:  # e.g. a lens model the controller cannot undistort
+        raise Unsupported(clip(f"camera_info: {exc.errors()[0]['msg']} (model {model!r}, {len(d)} "
+                               "coefficients)", 300)) from None
 
 
 def imu_from_ros(m: object, seq: int) -> Imu:

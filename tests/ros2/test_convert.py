@@ -33,8 +33,16 @@ def test_camera_info_and_stamp() -> None:
     assert m.distortion_model == "plumb_bob" and list(m.d) == INFO.distortion
     assert (m.header.stamp.sec, m.header.stamp.nanosec) == (1, 500_000_000)
     assert m.header.frame_id == "camera_optical_frame"
-    eight = INFO.model_copy(update={"distortion": [0.0] * 8})
+    eight = CameraInfo(**{**INFO.model_dump(), "distortion_model": "rational_polynomial",
+                          "distortion": [0.0] * 8})
     assert convert.camera_info(eight).fields["distortion_model"] == "rational_polynomial"
+    # and back from ROS 2: the model and D as they are; a model the wire does not know is refused
+    back = convert.camera_info_from_ros(m, MOUNT, 30.0)
+    assert (back.fx, back.cy, back.distortion_model, back.distortion) == (268.5, 239.5, "plumb_bob",
+                                                                          INFO.distortion)
+    m.distortion_model = "fancy_lens"
+    with pytest.raises(convert.Unsupported, match="fancy_lens"):
+        convert.camera_info_from_ros(m, MOUNT, 30.0)
 
 
 def test_odometry_twist_in_the_body_and_tf() -> None:
