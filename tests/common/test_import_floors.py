@@ -19,7 +19,8 @@ FLOORS: dict[str, set[str]] = {
     "controller": {"schemas", "common", "robot"},
     "view": {"schemas", "common", "robot", "sim", "detector", "controller"},
     "foxglove": {"schemas", "common", "robot", "sim", "detector", "controller"},
-    "task_cli": {"schemas", "common", "robot", "sim", "detector", "controller", "view", "foxglove"},
+    "ros2": {"schemas", "common", "robot"},  # the bridge (a front end) and the ros2 robot driver
+    "task_cli": {"schemas", "common", "robot", "sim", "detector", "controller", "view", "foxglove", "ros2"},
 }
 TOOLS = {"task_cli"}  # the packages that may know the CLI
 
