@@ -14,6 +14,7 @@ from collections.abc import Iterator
 import pytest
 from ibvs_testing import stop_proc
 from ros2_testing import ros_side, start_bridge, udp_sockets
+from services.task_cli.session import cli_node
 
 from schemas import (
     CameraInfo,
@@ -31,7 +32,6 @@ from schemas import (
 from services.common import frames
 from services.common.bus import wait_for_liveliness
 from services.task_cli import metrics
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 TYPES = {"camera/image_raw": "sensor_msgs/msg/Image", "camera/camera_info": "sensor_msgs/msg/CameraInfo",

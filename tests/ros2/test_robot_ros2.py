@@ -15,6 +15,7 @@ import subprocess
 
 from ibvs_testing import stop_proc
 from ros2_testing import DOMAIN, ROS_SIDE, ros2_python, ros_env, start_bridge
+from services.task_cli.session import cli_node
 
 from schemas import (
     Goal,
@@ -32,7 +33,6 @@ from services.common import frames
 from services.common.bus import wait_for_liveliness
 from services.common.protocol import ActionClient
 from services.task_cli import metrics
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 SIM_MOUNT = "0,0,-0.035,0.7071067811865476,-0.7071067811865476,0,0"  # the sim's camera, looking down
