@@ -14,7 +14,6 @@ from collections.abc import Iterator
 import pytest
 from ibvs_testing import stop_proc
 from ros2_testing import ros_side, start_bridge, udp_sockets
-from services.task_cli.session import cli_node
 
 from schemas import (
     CameraInfo,
@@ -31,6 +30,7 @@ from schemas import (
 )
 from services.common import frames
 from services.common.bus import wait_for_liveliness
+from services.common.cli_session import cli_node
 from services.task_cli import metrics
 from services.task_cli.stack import Stack, StackConfig
 

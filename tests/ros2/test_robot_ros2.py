@@ -15,7 +15,6 @@ import subprocess
 
 from ibvs_testing import stop_proc
 from ros2_testing import DOMAIN, ROS_SIDE, ros2_python, ros_env, start_bridge
-from services.task_cli.session import cli_node
 
 from schemas import (
     Goal,
@@ -31,6 +30,7 @@ from schemas import (
 )
 from services.common import frames
 from services.common.bus import wait_for_liveliness
+from services.common.cli_session import cli_node
 from services.common.protocol import ActionClient
 from services.task_cli import metrics
 from services.task_cli.stack import Stack, StackConfig
