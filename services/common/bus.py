@@ -511,6 +511,18 @@ class Node:
             self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
             self.log.info("ready: %s", self.keys.alive(self.service))
 
+    def unready(self) -> None:
+        """Undeclare ``alive/<service>`` while the service cannot do its job (a camera whose
+        source is gone), so that whoever watches the token names it; :meth:`ready` declares it
+        again. Idempotent."""
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except Exception:
+                pass
+            self._token = None
+            self.log.info("not ready: %s undeclared", self.keys.alive(self.service))
+
     def diagnostics(self) -> Diagnostics:
         """Counters of every channel of this node, plus :attr:`counters` (service-specific)."""
         chans = []

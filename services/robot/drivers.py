@@ -76,6 +76,21 @@ def register(driver: Driver) -> Driver:
 register(Driver("sim", "the MuJoCo simulator: camera and vehicle in one process (ground truth, reset, "
                 "lockstep)", _sim_children, modes=("realtime", "lockstep")))
 
+
+
+def _camera_children(launch: Launch) -> list[Child]:
+    return [Child("camera", ["camera", *launch.args], "camera")]
+
+
+def _replay_children(launch: Launch) -> list[Child]:
+    return [Child("replay", ["replay", *launch.args], "camera")]
+
+
+register(Driver("camera", "a real camera alone, no vehicle (`ibvs camera`: --source DEVICE|FILE|URL|FOLDER "
+                "--calibration FILE)", _camera_children, roles=("camera",)))
+register(Driver("replay", "recorded footage as the camera, no vehicle (`ibvs replay RECORDING.mcap`, or "
+                "VIDEO --calibration FILE)", _replay_children, roles=("camera",)))
+
 _loaded_plugins = False
 
 
