@@ -48,13 +48,6 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
         seen = TagDetections.model_validate_json(r.stdout.strip().splitlines()[-1])
         assert 0 in [d.id for d in seen.detections] and (seen.image_width, seen.image_height) == (640, 480)
 
-        rec_path = tmp_path / "desk.mcap"
-        r = _ibvs(settings, "record", str(rec_path), "--duration", "3", "--images", "all", "--raw")
-        assert r.returncode == 0, r.stderr
-        rec = read_recording(rec_path)
-        assert len(rec.get("camera/image")) >= 10 and len(rec.get("tags")) >= 10 and rec.get("camera/info")
-        assert not rec.get("state") and not rec.get("imu")  # a camera alone: no ground truth, no vehicle
-
         # a controller with no vehicle: the goal is ABORTED naming it, never a hang
         with Stack(StackConfig(endpoint=settings.endpoint, start_router=False, services=("controller",),
                                log_level="WARNING", log_dir=tmp_path / "ctl")):
@@ -68,8 +61,15 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
         with Stack(StackConfig(endpoint=settings.endpoint, start_router=False, services=("controller",),
                                controller_args=("--dry-run",), log_level="WARNING",
                                log_dir=tmp_path / "dry")):
-            r = _ibvs(settings, "task", "send", "--tag", "0", "--depth", "1.0", "--json", "--timeout", "3",
+            rec_path = tmp_path / "desk.mcap"
+            env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
+            rec_log = (tmp_path / "record.log").open("w")
+            recorder = subprocess.Popen(ibvs_cmd("record", str(rec_path), "--duration", "8", "--images",
+                                                 "all", "--raw"), cwd=REPO, env=env, stdout=rec_log,
+                                        stderr=subprocess.STDOUT)
+            r = _ibvs(settings, "task", "send", "--tag", "0", "--depth", "1.0", "--json", "--timeout", "4",
                       "--wall-timeout", "60")
+            assert recorder.wait(60) == 0, (tmp_path / "record.log").read_text()
             lines = [json.loads(x) for x in r.stdout.strip().splitlines()]
             fbs = [Feedback.model_validate(x["feedback"]) for x in lines if x["type"] == "feedback"]
             assert len(fbs) >= 5 and sum(f.tag_visible for f in fbs) >= 5, (r.stdout[-2000:], r.stderr)
@@ -77,6 +77,9 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
             assert lines[-1]["type"] == "result" and "timeout" in lines[-1]["result"]["message"], lines[-1]
     finally:
         assert stop_proc(up, 20) == 0
+    rec = read_recording(rec_path)
+    assert len(rec.get("camera/image")) >= 10 and len(rec.get("tags")) >= 10 and rec.get("camera/info")
+    assert rec.get("servo/feedback") and not rec.get("state") and not rec.get("imu")  # no vehicle
 
     # today's detector on the recorded frames: what the recording holds
     r = subprocess.run(ibvs_cmd("replay", str(rec_path), "--compare", "--json"), capture_output=True,
@@ -85,6 +88,9 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
     cmp = json.loads(r.stdout)
     assert cmp["frames_with_tags"] >= 10 and cmp["only_recorded"] == 0 and cmp["only_today"] == 0, cmp
     assert cmp["corner_px"]["max"] < 0.01, cmp
+    assert cmp["feedback_frames"] >= 3 and cmp["feedback_missed"] == 0, cmp  # the goal's features too
+    assert set(cmp["features"]) == {"xn", "yn", "an", "theta"}
+    assert all(f["max"] < 1e-4 for f in cmp["features"].values()), cmp["features"]
 
     # and played back as the camera (no vehicle), the frames as recorded
     frames = node.subscriber(node.keys.camera_image, Image, depth=512)
