@@ -97,6 +97,7 @@ class ControllerService:
         self._pending_robot: RobotInfo | None = None
         self.robot: RobotInfo | None = None
         self.last_imu_wall: float | None = None
+        self.roles_seen: set[str] = set()  # services whose alive/<name> token was ever up
         self.commander: Commander | None = None  # declared by run(), once this is THE controller
         self.outranked_by: str | None = None  # an earlier controller's commander id: step down
         self.handle: GoalHandle | None = None
@@ -371,8 +372,9 @@ class ControllerService:
         alive = {p: (None if tokens[p] is None and robot is None else bool(tokens[p] or robot))
                  for p in ("camera", "vehicle")}
         alive["detector"] = tokens["detector"]
-        # one process when alive/robot is up, or when neither role has its own token (a sim gone)
-        one_process = None if robot is None else (robot or not (tokens["camera"] or tokens["vehicle"]))
+        # one process when alive/robot is up, or when neither role has or had its own token (a sim gone)
+        separate = tokens["camera"] or tokens["vehicle"] or bool(self.roles_seen & {"camera", "vehicle"})
+        one_process = None if robot is None else (robot or not separate)
         return stale_reason(since, imu_age, self.params["stale_timeout"], alive=alive,
                             one_process=one_process)
 
@@ -415,6 +417,10 @@ class ControllerService:
         else:
             self._watchdog()
 
+    def _on_alive_token(self, key: str, alive: bool) -> None:  # zenoh's thread
+        if alive:
+            self.roles_seen.add(key.rsplit("/", 1)[-1])
+
     def run(self) -> None:
         log.info("controller ready (rate cap %g Hz, v_max %g m/s, w_max %g rad/s, attitude compensation %s)",
                  self.params["rate"], self.params["v_max"], self.params["w_max"],
@@ -425,6 +431,8 @@ class ControllerService:
         # two controllers started at the same instant both pass the start check: the later one
         # (larger id) sees the other's token and steps down, as the robot obeys the smaller id
         self.node.liveliness_subscriber(self.node.keys.commander(), self._on_commander_token)
+        # the robot's role tokens ever seen: a camera driver gone leaves no token to tell it from a sim
+        self.node.liveliness_subscriber(self.node.keys.alive("*"), self._on_alive_token)
         self.node.ready()
         while not self.node.stopped and self.outranked_by is None:
             try:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import time
 
 from ibvs_testing import REPO, ibvs_cmd, stop_proc
 
@@ -102,3 +103,30 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
     recorded = [(m.header.seq, m.header.stamp) for m in rec.messages("camera/image")]
     assert len(got) >= 0.8 * len(recorded) and set(got) <= set(recorded), (got[:5], recorded[:5])
     assert f"{len(recorded)} frames" in spawn.log_of(proc)
+
+
+def test_camera_gone_aborts_the_goal_naming_it(tmp_path, video, calibration) -> None:
+    """The camera process ends under a running (dry-run) goal: the stale-input abort names the
+    camera and its token, not a simulator."""
+    cfg = StackConfig(driver="camera", driver_args=("--source", str(video), "--calibration", str(calibration),
+                                                    "--loop"),
+                      controller_args=("--dry-run",), log_level="WARNING", log_dir=tmp_path / "stack")
+    with Stack(cfg) as stack:
+        settings = stack.settings
+        env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
+        out = (tmp_path / "send.out").open("w")
+        send = subprocess.Popen(ibvs_cmd("task", "send", "--tag", "0", "--depth", "1.0", "--json",
+                                         "--timeout", "120", "--wall-timeout", "90"), cwd=REPO, env=env,
+                                stdout=out, stderr=subprocess.STDOUT, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while '"feedback"' not in (tmp_path / "send.out").read_text() and time.monotonic() < deadline:
+                assert send.poll() is None, (tmp_path / "send.out").read_text()
+                time.sleep(0.1)
+            assert stop_proc(stack.child("camera").proc) == 0  # the camera goes away mid-goal
+            assert send.wait(60) == 4, (tmp_path / "send.out").read_text()
+        finally:
+            stop_proc(send)
+    result = json.loads((tmp_path / "send.out").read_text().strip().splitlines()[-1])["result"]
+    assert result["status"] == "ABORTED" and "stale input" in result["message"], result
+    assert "camera" in result["message"] and "alive/camera is gone" in result["message"], result
