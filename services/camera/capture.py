@@ -12,7 +12,7 @@ Losses: a live source (device, stream) that fails to open or stops delivering (3
 a row: unplugged, stream dropped) is closed and reopened with backoff (``backoff_s`` doubling to
 ``backoff_max_s``); a file that ends is reopened with ``loop``, else the capture ends. Counters:
 ``frames_read``, ``frames_dropped`` (overwritten before anyone took them), ``read_errors``,
-``reopens``, ``open_failures``, ``loops``.
+``reopens``, ``open_failures``, ``loops``, ``losses``.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ class CaptureCounters:
     reopens: int = 0
     open_failures: int = 0
     loops: int = 0
+    losses: int = 0  # a live source that stopped delivering
 
 
 class Capture:
@@ -161,6 +162,7 @@ class Capture:
                 log.info("%s: end of file: looping (pass %d)", self.source.text, self.counters.loops + 1)
                 continue
             # lost: a live source stopped delivering
+            self.counters.losses += 1
             self._set("lost")
             log.warning("%s: source lost (%d failed reads in a row; %d read errors in all): reopening "
                         "in %.1f s", self.source.text, LOST_AFTER_FAILED_READS, self.counters.read_errors,

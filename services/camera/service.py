@@ -47,7 +47,8 @@ class CameraService:
         self.contract = CameraContract(node, info, info_period_s=cfg.info_period_s)
         self.published = 0
         c = capture.counters
-        for name in ("frames_read", "frames_dropped", "read_errors", "reopens", "open_failures", "loops"):
+        for name in ("frames_read", "frames_dropped", "read_errors", "reopens", "open_failures", "loops",
+                     "losses"):
             node.counters[name] = (lambda n=name: getattr(c, n))
         node.counters["frames_published"] = lambda: self.published
         node.counters["streaming"] = lambda: float(capture.state == "streaming")

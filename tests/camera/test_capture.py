@@ -11,7 +11,7 @@ from camera_testing import write_video
 from ibvs_testing import shared_path
 
 from services.camera.capture import Capture
-from services.camera.source import FolderReader, SourceError, classify, open_reader, to_mono8
+from services.camera.source import FolderReader, Source, SourceError, classify, open_reader, to_mono8
 from services.detector.detect import Detector
 
 
@@ -124,6 +124,23 @@ def test_missing_device_retries_with_backoff() -> None:
         time.sleep(0.05)
     cap.stop()
     assert cap.counters.open_failures >= 3 and cap.counters.reopens >= 2 and cap.state == "opening"
+
+
+def test_a_stream_that_drops_is_reopened(flight) -> None:
+    """A live source whose reads start failing (here a video file opened as a stream: FFmpeg's
+    reads fail at its end, as when a camera is unplugged) is lost after 3 failed reads, then
+    reopened with backoff, and streams again."""
+    src = Source("stream", str(flight["video"]), "test-stream")
+    cap = Capture(src, backoff_s=0.05, backoff_max_s=0.1).start()
+    states = set()
+    deadline = time.monotonic() + 30
+    while cap.counters.reopens < 2 and time.monotonic() < deadline:
+        cap.take(0.05)
+        states.add(cap.state)
+    cap.stop()
+    n = len(flight["frames"])
+    assert cap.counters.reopens >= 2 and cap.counters.read_errors >= 2 * 3, cap.counters
+    assert cap.counters.losses >= 2 and cap.counters.frames_read >= 2 * n and "streaming" in states
 
 
 def test_real_photos_through_a_video_and_a_folder(tmp_path) -> None:
