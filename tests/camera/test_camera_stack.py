@@ -65,10 +65,12 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
             rec_path = tmp_path / "desk.mcap"
             env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
             rec_log = (tmp_path / "record.log").open("w")
-            recorder = subprocess.Popen(ibvs_cmd("record", str(rec_path), "--duration", "8", "--images",
-                                                 "all", "--raw"), cwd=REPO, env=env, stdout=rec_log,
-                                        stderr=subprocess.STDOUT)
-            r = _ibvs(settings, "task", "send", "--tag", "0", "--depth", "1.0", "--json", "--timeout", "4",
+            # --query-timeout: the recorder asks sim/world first, which a camera robot does not serve;
+            # the goal's servo/status (its Goal, for --compare) is asked after that, while it runs
+            recorder = subprocess.Popen(ibvs_cmd("record", str(rec_path), "--duration", "9", "--images",
+                                                 "all", "--raw", "--query-timeout", "0.5"), cwd=REPO, env=env,
+                                        stdout=rec_log, stderr=subprocess.STDOUT)
+            r = _ibvs(settings, "task", "send", "--tag", "0", "--depth", "1.0", "--json", "--timeout", "6",
                       "--wall-timeout", "60")
             assert recorder.wait(60) == 0, (tmp_path / "record.log").read_text()
             lines = [json.loads(x) for x in r.stdout.strip().splitlines()]
@@ -81,6 +83,7 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
     rec = read_recording(rec_path)
     assert len(rec.get("camera/image")) >= 10 and len(rec.get("tags")) >= 10 and rec.get("camera/info")
     assert rec.get("servo/feedback") and not rec.get("state") and not rec.get("imu")  # no vehicle
+    assert any(st.goal is not None for st in rec.messages("servo/status")), rec.counts()
 
     # today's detector on the recorded frames: what the recording holds
     r = subprocess.run(ibvs_cmd("replay", str(rec_path), "--compare", "--json"), capture_output=True,
