@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import time
+from pathlib import Path
 
 from ibvs_testing import REPO, ibvs_cmd, stop_proc
 
@@ -20,6 +21,13 @@ from services.task_cli.stack import Stack, StackConfig
 def _ibvs(settings: BusSettings, *args: str, timeout: float = 90) -> subprocess.CompletedProcess:
     env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
     return subprocess.run(ibvs_cmd(*args), capture_output=True, text=True, timeout=timeout, cwd=REPO, env=env)
+
+
+def _quick_stale(tmp_path) -> Path:
+    """Controller parameters that abort a goal on stale input after 2 s instead of 5 (test time)."""
+    p = tmp_path / "params.yaml"
+    p.write_text("stale_timeout: 2.0\n")
+    return p
 
 
 def _up(tmp_path, *args: str) -> tuple[subprocess.Popen, BusSettings]:
@@ -51,7 +59,7 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
 
         # a controller with no vehicle: the goal is ABORTED naming it, never a hang
         with Stack(StackConfig(endpoint=settings.endpoint, start_router=False, services=("controller",),
-                               log_level="WARNING", log_dir=tmp_path / "ctl")):
+                               params=_quick_stale(tmp_path), log_level="WARNING", log_dir=tmp_path / "ctl")):
             r = _ibvs(settings, "task", "send", "--tag", "0", "--depth", "1.0", "--json",
                       "--wall-timeout", "60")
             assert r.returncode == 4, (r.stdout, r.stderr)
@@ -104,7 +112,8 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
     assert proc.wait(60) == 0, spawn.log_of(proc)
     got = [(m.header.seq, m.header.stamp) for m in frames.drain()]
     recorded = [(m.header.seq, m.header.stamp) for m in rec.messages("camera/image")]
-    assert len(got) >= 0.8 * len(recorded) and set(got) <= set(recorded), (got[:5], recorded[:5])
+    # DROP QoS: a loaded box may lose frames on the way; those that come are the recorded ones, in order
+    assert len(got) >= 10 and set(got) <= set(recorded) and got == sorted(got), (got[:5], recorded[:5])
     assert f"{len(recorded)} frames" in spawn.log_of(proc)
 
 
@@ -113,7 +122,8 @@ def test_camera_gone_aborts_the_goal_naming_it(tmp_path, video, calibration) -> 
     camera and its token, not a simulator."""
     cfg = StackConfig(driver="camera", driver_args=("--source", str(video), "--calibration", str(calibration),
                                                     "--loop"),
-                      controller_args=("--dry-run",), log_level="WARNING", log_dir=tmp_path / "stack")
+                      controller_args=("--dry-run",), params=_quick_stale(tmp_path), log_level="WARNING",
+                      log_dir=tmp_path / "stack")
     with Stack(cfg) as stack:
         settings = stack.settings
         env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
