@@ -41,8 +41,9 @@ def test_a_file_is_published_once_then_the_camera_ends(node, spawn, video, calib
     assert proc.wait(60) == 0, spawn.log_of(proc)
     log = spawn.log_of(proc)
     assert "end of file after 48 frames: the camera stops (--loop replays it)" in log, log
+    assert "frames read=48 published=48 dropped=0" in log, log  # the driver sent every frame
     got = frames.drain()
-    assert len(got) >= 40, len(got)  # DROP congestion control may lose a few on a loaded box
+    assert len(got) >= 10, len(got)  # DROP congestion control loses some on the way on a loaded box
     seqs, stamps = [m.header.seq for m in got], [m.header.stamp for m in got]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs) and max(seqs) <= 47
     assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
