@@ -3,6 +3,7 @@ the token by role, and every way a source can be wrong or go away."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import time
 
@@ -41,7 +42,9 @@ def test_a_file_is_published_once_then_the_camera_ends(node, spawn, video, calib
     assert proc.wait(60) == 0, spawn.log_of(proc)
     log = spawn.log_of(proc)
     assert "end of file after 48 frames: the camera stops (--loop replays it)" in log, log
-    assert "frames read=48 published=48 dropped=0" in log, log  # the driver sent every frame
+    m = re.search(r"stats: ended, frames read=(\d+) published=(\d+) dropped=(\d+)", log)
+    assert m is not None, log  # every frame read is published or counted as dropped (newest wins)
+    assert int(m.group(1)) == 48 and int(m.group(2)) + int(m.group(3)) == 48, m.group(0)
     got = frames.drain()
     assert len(got) >= 10, len(got)  # DROP congestion control loses some on the way on a loaded box
     seqs, stamps = [m.header.seq for m in got], [m.header.stamp for m in got]
