@@ -33,6 +33,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from schemas import CameraInfo, Header, Pose, Quaternion, Vector3
+from schemas.messages import DISTORTION_COEFFS
 from services.common.geometry import matrix_to_quat
 
 # The sim's camera mount (services/sim: its compiled model; measured there): looking down, image
@@ -40,10 +41,8 @@ from services.common.geometry import matrix_to_quat
 DEFAULT_MOUNT_XYZ = (0.0, 0.0, -0.035)
 DEFAULT_MOUNT_RPY_DEG = (180.0, 0.0, -90.0)
 
-# Coefficients per model, in ROS' and OpenCV's order (plumb_bob: k1 k2 p1 p2 [k3]; rational
-# polynomial: k1 k2 p1 p2 k3 k4 k5 k6; equidistant: the fisheye k1..k4).
-MODEL_COEFFS: dict[str, tuple[int, ...]] = {
-    "plumb_bob": (4, 5), "rational_polynomial": (8,), "equidistant": (4,)}
+# Coefficients per model, in ROS' and OpenCV's order: the wire's (schemas.messages)
+MODEL_COEFFS = DISTORTION_COEFFS
 
 HOW_TO_CALIBRATE = (
     "calibrate the camera first: with ROS, `ros2 run camera_calibration cameracalibrator --size 8x6 "
@@ -304,22 +303,13 @@ def _calibration(width: object, height: object, k: Sequence[float], model: str, 
 
 def camera_info(cal: Calibration, *, mount: Pose | None = None, rate_hz: float = 30.0,
                 stamp: float = 0.0) -> CameraInfo:
-    """The wire's CameraInfo: ``mount`` (a ``--mount`` flag) over the file's over the default.
-
-    The distortion model travels in ``CameraInfo.distortion_model`` where the schema has it; a
-    schema without it reads every coefficient list as plumb-bob, so a non-plumb-bob lens is then an
-    error, never coefficients misread."""
-    fields = CameraInfo.model_fields
-    extra: dict[str, object] = {}
-    if "distortion_model" in fields:
-        extra["distortion_model"] = cal.distortion_model
-    elif cal.distortion_model != "plumb_bob" and any(cal.distortion):
-        raise CalibrationError(f"distortion model {cal.distortion_model}: this build's CameraInfo carries "
-                               "plumb-bob coefficients only")
+    """The wire's CameraInfo: ``mount`` (a ``--mount`` flag) over the file's over the default; the
+    lens model and its coefficients as the file names them (the controller undistorts with them)."""
     return CameraInfo(header=Header(stamp=stamp, seq=0, frame_id="camera_optical"), width=cal.width,
                       height=cal.height, fx=cal.fx, fy=cal.fy, cx=cal.cx, cy=cal.cy,
+                      distortion_model=cal.distortion_model,  # type: ignore[arg-type]
                       distortion=list(cal.distortion), mount=mount or cal.mount or DEFAULT_MOUNT,
-                      rate_hz=rate_hz, **extra)  # type: ignore[arg-type]
+                      rate_hz=rate_hz)
 
 
 def ros_yaml(cal: Calibration, name: str = "camera") -> str:
@@ -341,5 +331,5 @@ def ros_yaml(cal: Calibration, name: str = "camera") -> str:
 def from_camera_info(info: CameraInfo) -> Calibration:
     """A CameraInfo's intrinsics (e.g. the sim's, or a recording's) as a :class:`Calibration`."""
     return Calibration(width=info.width, height=info.height, fx=info.fx, fy=info.fy, cx=info.cx, cy=info.cy,
-                       distortion_model=str(getattr(info, "distortion_model", "plumb_bob")),
+                       distortion_model=info.distortion_model,
                        distortion=tuple(info.distortion), mount=info.mount)

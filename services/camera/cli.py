@@ -73,8 +73,8 @@ def run_camera(settings: BusSettings, source: str, calibration: Path | None, rat
         return state["info"]
 
     try:
-        info()  # a distortion model this build cannot carry fails here, before anything starts
-    except CalibrationError as exc:
+        info()  # a calibration the wire refuses fails here, before anything starts
+    except (CalibrationError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
     log.info("camera %s (%s) with calibration %s: %dx%d px, fx %.1f fy %.1f, %s; %s", src.text, src.kind,
              calibration, cal.width, cal.height, cal.fx, cal.fy,

@@ -153,8 +153,8 @@ def test_bad_files_name_the_field(tmp_path, edit, match) -> None:
 
 
 def test_non_plumb_bob_models(tmp_path) -> None:
-    """8 coefficients are the rational polynomial; an equidistant lens says so. Where the wire's
-    CameraInfo has no distortion_model yet, such a lens is an error rather than misread."""
+    """8 coefficients are the rational polynomial; an equidistant lens says so; both reach the
+    wire's CameraInfo with their model."""
     p = tmp_path / "fish.yaml"
     p.write_text(ROS_OST.replace("plumb_bob", "equidistant").replace(
         "cols: 5\n  data: [0.1123, -0.2345, 0.0011, -0.0007, 0.0]", "cols: 4\n  data: [0.1, 0.01, 0.0, 0.0]"))
@@ -162,10 +162,6 @@ def test_non_plumb_bob_models(tmp_path) -> None:
     assert cal.distortion_model == "equidistant" and len(cal.distortion) == 4
     cal8 = load_calibration(_opencv_file(tmp_path / "r.yml", dist=(0.1, 0.01, 0, 0, 0.001, 0.2, 0.01, 0.001)))
     assert cal8.distortion_model == "rational_polynomial"
-    from schemas import CameraInfo
-
-    if "distortion_model" in CameraInfo.model_fields:
-        assert camera_info(cal).distortion_model == "equidistant"
-    else:
-        with pytest.raises(CalibrationError, match="plumb-bob coefficients only"):
-            camera_info(cal)
+    assert camera_info(cal).distortion_model == "equidistant"
+    info8 = camera_info(cal8)
+    assert info8.distortion_model == "rational_polynomial" and len(info8.distortion) == 8
