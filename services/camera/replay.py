@@ -8,10 +8,11 @@ recorded pace divided by ``speed``, the messages as recorded (their stamps and s
 
 :func:`compare` runs the project's detector in-process (the service's own
 :func:`services.detector.main.process_frame` through a :class:`TagTracker`, as ``ibvs detector``
-runs by default) on the recorded frames and measures it against the recorded ``tags`` (detection
-counts, corner differences, px) and, on frames with goal feedback, the goal's features computed
-from today's corners exactly as the controller does (:func:`services.controller.servo.measure`,
-attitude compensation from the recorded IMU at the frame's stamp) against the recorded feedback.
+runs by default, with the recorded camera's lens) on the recorded frames and measures it against
+the recorded ``tags`` (detection counts, corner differences, px) and, on frames with goal
+feedback, the goal's features computed from today's corners exactly as the controller does
+(:func:`services.controller.servo.measure`, attitude compensation from the recorded IMU at the
+frame's stamp) against the recorded feedback.
 """
 
 from __future__ import annotations
@@ -196,11 +197,13 @@ def compare(rec: Recording, *, info: CameraInfo | None = None, family: str = "36
     from services.controller.servo import select_detection
     from services.controller.validation import GoalInvalid, validate_goal
     from services.detector.detect import Detector
-    from services.detector.main import BadFrame, process_frame
+    from services.detector.main import BadFrame, lens_of, process_frame
     from services.detector.tracking import TagTracker
 
     info = info or recorded_info(rec)
     detector = Detector(family=family)
+    if info is not None:
+        detector.set_lens(lens_of(info))  # as the service does: a lens' sides are fitted undistorted
     tracker = TagTracker(detector) if track else detector
     recorded = {t.header.seq: t for t in rec.messages("tags")}
     feedback = {f.seq: f for f in rec.messages("servo/feedback")}
