@@ -85,6 +85,20 @@ def _ros2_children(launch: Launch) -> list[Child]:  # issue 22: services/ros2/ro
 register(Driver("ros2", "a ROS 2 drone: sensor_msgs Image + CameraInfo + Imu in, cmd_vel out as "
                 "TwistStamped/Twist (runs under .venv-ros2: make ros2)", _ros2_children))
 
+
+def _camera_children(launch: Launch) -> list[Child]:
+    return [Child("camera", ["camera", *launch.args], "camera")]
+
+
+def _replay_children(launch: Launch) -> list[Child]:
+    return [Child("replay", ["replay", *launch.args], "camera")]
+
+
+register(Driver("camera", "a real camera alone, no vehicle (`ibvs camera`: --source DEVICE|FILE|URL|FOLDER "
+                "--calibration FILE)", _camera_children, roles=("camera",)))
+register(Driver("replay", "recorded footage as the camera, no vehicle (`ibvs replay RECORDING.mcap`, or "
+                "VIDEO --calibration FILE)", _replay_children, roles=("camera",)))
+
 _loaded_plugins = False
 
 

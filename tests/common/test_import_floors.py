@@ -15,12 +15,14 @@ FLOORS: dict[str, set[str]] = {
     "common": {"schemas"},
     "robot": {"schemas", "common"},
     "sim": {"schemas", "common", "robot"},
+    "camera": {"schemas", "common", "robot"},  # a real camera's driver
     "detector": {"schemas", "common", "robot"},
     "controller": {"schemas", "common", "robot"},
     "view": {"schemas", "common", "robot", "sim", "detector", "controller"},
     "foxglove": {"schemas", "common", "robot", "sim", "detector", "controller"},
     "ros2": {"schemas", "common", "robot"},  # the bridge (a front end) and the ros2 robot driver
-    "task_cli": {"schemas", "common", "robot", "sim", "detector", "controller", "view", "foxglove", "ros2"},
+    "task_cli": {"schemas", "common", "robot", "sim", "camera", "detector", "controller", "view", "foxglove",
+                 "ros2"},
 }
 TOOLS = {"task_cli"}  # the packages that may know the CLI
 
