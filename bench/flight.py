@@ -106,14 +106,20 @@ def run_profile(profile: str, scenarios: list[tuple[Scenario, bool]], *, variant
             rep = fly(node, sc, goal=sc.goal(timeout_s=timeout_s, **(goal_overrides or {})))
             rows.append(Row(profile, variant, second, rep))
             log(f"  {profile:<8} {variant:<14} {sc.name:<7} {rep.status:<10} settle "
-                f"{_f(rep.settling_time_s)} s  done {rep.duration_s:6.2f} s  err "
-                f"{_f(rep.final_position_error_mm)} mm {_f(rep.final_yaw_error_deg, 3)} deg  "
+                f"{_f(rep.settling_time_s)} s  done {rep.duration_s:6.2f} s  at rest "
+                f"{_f(rep.rest_position_error_mm)} mm {_f(rep.rest_angle_error_deg, 3)} deg (at the "
+                f"result {_f(rep.final_position_error_mm)} mm, {_f(rep.speed_at_result_m_s, 4)} m/s)  "
                 f"({rep.wall_s:.1f} s wall, {rep.realtime_factor or 0:.1f}x real time)")
     return rows
 
 
 def _f(v: float | None, nd: int = 2) -> str:
     return "   n/a" if v is None else f"{v:6.{nd}f}"
+
+
+def _median(vals: list[float | None]) -> float | None:
+    v = [x for x in vals if x is not None]
+    return statistics.median(v) if v else None
 
 
 def summarize(rows: list[Row]) -> dict:
@@ -127,9 +133,12 @@ def summarize(rows: list[Row]) -> dict:
         "settling_worst_s": max(settle) if len(settle) == len(rows) and settle else None,
         "realtime_factor_median": statistics.median([r.rep.realtime_factor for r in rows
                                                      if r.rep.realtime_factor]) if rows else None,
-        "final_error_mm_median": statistics.median([r.rep.final_position_error_mm for r in ok
-                                                    if r.rep.final_position_error_mm is not None])
-        if ok else None,
+        "final_error_mm_median": _median([r.rep.final_position_error_mm for r in ok]),  # at the result
+        "rest_error_mm_median": _median([r.rep.rest_position_error_mm for r in ok]),
+        "rest_error_mm_worst": max((r.rep.rest_position_error_mm for r in ok
+                                    if r.rep.rest_position_error_mm is not None), default=None),
+        "rest_angle_deg_worst": max((r.rep.rest_angle_error_deg for r in ok
+                                     if r.rep.rest_angle_error_deg is not None), default=None),
         "failures": [f"{r.rep.scenario}: {r.rep.status} {r.rep.message}" for r in rows
                      if r.rep.status != "SUCCEEDED"],
     }
@@ -213,13 +222,16 @@ def main() -> None:
     for prof, d in out["profiles"].items():
         for name, s in d["thesis_cases"].items():
             print(f"  {prof:<8} {name:<6} {s['status']:<10} settle {_f(s['settling_time_s'])} s  "
-                  f"SUCCEEDED after {s['duration_s']:.2f} s  err {_f(s['final_position_error_mm'])} mm "
-                  f"{_f(s['final_yaw_error_deg'], 3)} deg  tilt {s['max_tilt_deg']:.1f} deg  "
+                  f"SUCCEEDED after {s['duration_s']:.2f} s  at rest {_f(s['rest_position_error_mm'])} mm "
+                  f"{_f(s['rest_angle_error_deg'], 3)} deg (at the result {_f(s['final_position_error_mm'])} "
+                  f"mm)  tilt {s['max_tilt_deg']:.1f} deg  "
                   f"speed {s['max_speed_m_s']:.3f} m/s  overshoot {100 * s['overshoot_m']:.1f} cm")
         rs = d["random"]
         if rs["n"]:
             print(f"  {prof:<8} random x{rs['n']}: success {100 * rs['success_rate']:.0f} %, settling median "
-                  f"{_f(rs['settling_median_s'])} s worst {_f(rs['settling_worst_s'])} s")
+                  f"{_f(rs['settling_median_s'])} s worst {_f(rs['settling_worst_s'])} s, at rest median "
+                  f"{_f(rs['rest_error_mm_median'])} worst {_f(rs['rest_error_mm_worst'])} mm "
+                  f"{_f(rs['rest_angle_deg_worst'], 3)} deg")
             for f in rs["failures"]:
                 print(f"      {f}")
     if "large_settling_ratio" in out:

@@ -211,7 +211,9 @@ class Twist(Msg):
 # -- action: goal / feedback / result -------------------------------------------------------------
 
 GoalStatus = Literal["SUCCEEDED", "ABORTED", "PREEMPTED", "CANCELED", "REJECTED"]
-Phase = Literal["IDLE", "ACQUIRING", "SERVOING", "HOLDING", "SEARCHING", "CONVERGED"]
+# HOLDING: tag lost briefly, zero command (lost_hold); HOLD: station keeping after a goal with
+# Goal.hold succeeded (servoing on, the goal already has its result)
+Phase = Literal["IDLE", "ACQUIRING", "SERVOING", "HOLDING", "SEARCHING", "CONVERGED", "HOLD"]
 FEATURE_NAMES = ("xn", "yn", "an", "theta")
 """The ``moments`` feature set's names (the default set, and the layout of old recordings)."""
 FEATURE_UNITS = ("m", "m", "m", "rad")
@@ -247,6 +249,9 @@ class Goal(Msg):
     features: Name = Field(default="moments", description=(
         "visual feature set to servo on: 'moments' (the thesis' xn, yn, an, theta) or 'points' "
         "(the four corners, textbook IBVS); validated by the server against its registry"))
+    hold: bool = Field(default=False, description=(
+        "station keeping: after SUCCEEDED (the result ends the stream) keep servoing at the goal, "
+        "feedback phase HOLD on servo/feedback, until servo/cancel or a new goal"))
 
 
 class GoalAccepted(Msg):

@@ -187,6 +187,9 @@ class ActionServer:
     _pending: queue.Queue = field(default_factory=queue.Queue)
     _lock: threading.RLock = field(default_factory=threading.RLock)
     active_handle: GoalHandle | None = None
+    # Goal.hold: the SUCCEEDED goal the controller still servoes at (its stream has ended); a
+    # cancel or a newer goal ends the hold, no second result is sent
+    holding: GoalHandle | None = None
     last_result: Result | None = None
     last_feedback: Feedback | None = None
     busy: int = 0
@@ -246,8 +249,33 @@ class ActionServer:
         h = self.active_handle
         return h if h is not None and h.active else None
 
+    def hold(self, handle: GoalHandle) -> None:
+        """``handle`` (finished SUCCEEDED, ``Goal.hold``) keeps the robot at its goal: until a
+        cancel or a newer goal, :attr:`holding_id` names it and :meth:`hold_feedback` publishes."""
+        with self._lock:
+            self.holding = handle if handle.done else None
+
+    @property
+    def holding_id(self) -> str | None:
+        h = self.holding
+        return h.goal_id if h is not None else None
+
+    def end_hold(self, why: str) -> bool:
+        with self._lock:
+            h, self.holding = self.holding, None
+        if h is not None:
+            log.info("hold of goal %s ended: %s", h.goal_id, why)
+        return h is not None
+
+    def hold_feedback(self, fb: Feedback) -> None:
+        """A holding goal's feedback: on ``servo/feedback`` only (the stream has ended)."""
+        if self.holding is not None and fb.goal_id == self.holding.goal_id:
+            self._published_feedback(fb)
+
     def _activate(self, handle: GoalHandle, stamp: float) -> None:
         with self._lock:
+            if self.holding is not None:
+                self.end_hold(f"goal {handle.goal_id} accepted")
             old = self.active
             if old is not None and old is not handle:
                 old.finish(self._end(old, "PREEMPTED", f"preempted by goal {handle.goal_id}"))
@@ -303,6 +331,11 @@ class ActionServer:
     def _on_cancel(self, req: CancelRequest) -> CancelResponse:
         with self._lock:
             h = self.active
+            held = self.holding
+            if h is None and held is not None and req.goal_id in (None, held.goal_id):
+                self.end_hold("canceled by request")
+                return CancelResponse(ok=True, goal_id=held.goal_id,
+                                      message="hold ended (the goal had SUCCEEDED: no new result)")
             if h is None:
                 return CancelResponse(ok=False, message="no active goal")
             if req.goal_id is not None and req.goal_id != h.goal_id:
@@ -325,6 +358,10 @@ class ActionServer:
             return ServoStatus(active=True, goal_id=h.goal_id, goal=h.goal,
                                phase=mine.phase if mine else "ACQUIRING", last_feedback=mine,
                                last_result=self.last_result, goal_result=asked)
+        held = self.holding
+        if held is not None:  # SUCCEEDED, still servoing at its goal
+            return ServoStatus(active=False, goal_id=held.goal_id, goal=held.goal, phase="HOLD",
+                               last_feedback=fb, last_result=self.last_result, goal_result=asked)
         return ServoStatus(active=False, phase="IDLE", last_feedback=fb, last_result=self.last_result,
                            goal_result=asked)
 

@@ -108,6 +108,9 @@ SPECS: dict[str, Spec] = {
                            1, 10000),
     "success/depth_exponent": _f(0.0, "success: the translation tolerance is multiplied by "
                                  "max(1, Z*/1 m)^this (an's resolution falls as Z^2)", 0.0, 3.0),
+    "success/max_rate": _f(0.0, "success: at rest, not crossing the goal: |d(e_xn, e_yn, e_an)/dt| (the "
+                           "slope over the success_frames window, >= 2 frames) below this, m/s, scaled with "
+                           "the depth like the tolerance (0 = off, the thesis' test)", 0.0, 10.0),
     "success/max_factor": _f(4.0, "success with success_frames > 1: every frame of the window within "
                              "this many times the tolerances (0 = no bound)", 0.0, 1e6),
     "goal_timeout": _f(120.0, "SIM s, used when the goal gives no timeout_s", 0.0, 1e6, True),

@@ -100,6 +100,7 @@ class ControllerService:
         self.commander: Commander | None = None  # declared by run(), once this is THE controller
         self.outranked_by: str | None = None  # an earlier controller's commander id: step down
         self.handle: GoalHandle | None = None
+        self.hold_id: str | None = None  # Goal.hold: the SUCCEEDED goal still servoed at
         self.last_header: Header | None = None
         self.last_tags_wall = time.monotonic()
         self.last_stale_pub = 0.0
@@ -242,6 +243,10 @@ class ControllerService:
             log.info("goal %s ended (%s): stopping", h.goal_id, h.result.status if h.result else "?")
             self.handle = None
             self.servo.stop()
+        if self.hold_id is not None and self.action.holding_id != self.hold_id:  # canceled, preempted
+            log.info("hold of goal %s ended: stopping", self.hold_id)
+            self.hold_id = None
+            self.servo.stop()
         while True:
             new = self.action.poll()
             if new is None:
@@ -258,7 +263,7 @@ class ControllerService:
                 continue
             log.info("goal %s accepted: tag %s:%d at %s", new.goal_id, task.tag_family, task.tag_id,
                      task.t_cam_tag)
-            self.handle = new
+            self.handle, self.hold_id = new, None  # accepting it ended any hold
             self.servo.start(task)
             self.goal_wall = time.monotonic()
 
@@ -312,6 +317,9 @@ class ControllerService:
             return
         self._publish(out.twist)
         self.last_out = out
+        if self.hold_id is not None and h is None:
+            self._report_hold(msg, out, desired)
+            return
         if h is None or h.done:
             return
         try:
@@ -321,6 +329,27 @@ class ControllerService:
             log.exception("could not report on goal %s", h.goal_id)
         if out.outcome is not None:
             self.handle = None
+            if self.servo.active:  # Goal.hold: SUCCEEDED, and servoing on at the goal
+                self.hold_id = h.goal_id
+                self.action.hold(h)
+                log.info("goal %s: holding at the goal until canceled or preempted", h.goal_id)
+            else:
+                self.servo.stop()
+
+    def _report_hold(self, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> None:
+        """Station keeping after SUCCEEDED: feedback (phase HOLD) on servo/feedback; a hold that
+        loses the tag for lost_timeout ends (the goal has its result: nothing more to send)."""
+        gid = self.hold_id
+        assert gid is not None
+        try:
+            self.action.hold_feedback(feedback_of(gid, msg, out, desired))
+        except Exception:
+            self.errors += 1
+            log.exception("could not publish the hold feedback of goal %s", gid)
+        if out.outcome is not None:
+            log.warning("hold of goal %s ended: %s", gid, out.outcome.message)
+            self.action.end_hold(out.outcome.message)
+            self.hold_id = None
             self.servo.stop()
 
     def _report(self, h: GoalHandle, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> None:
@@ -348,6 +377,11 @@ class ControllerService:
             hd = self.last_header or Header(stamp=0.0, seq=0)
             self._publish(Twist(header=Header(stamp=hd.stamp, seq=hd.seq, frame_id="body")))
             self.last_stale_pub = now
+        if self.hold_id is not None and since > self.params["stale_timeout"]:
+            log.warning("hold of goal %s ended: no tags for %.1f s", self.hold_id, since)
+            self.action.end_hold("inputs stale")
+            self.hold_id = None
+            self.servo.stop()
         h = self.handle
         if h is not None and since > self.params["stale_timeout"]:
             msg = self._stale_message(now, since)

@@ -102,6 +102,28 @@ def measure(det: TagDetection, camera: ControllerCamera, leveling: LevelingRotat
     return s, m, pts
 
 
+def error_rate(window: Sequence[tuple[float, Sequence[float]]]) -> float:
+    """|d(e_xn, e_yn, e_an)/dt| (m/s): the least-squares slope of each translation component of
+    the moment error over the window's (stamp s, e) frames; inf with fewer than two frames. The
+    camera's speed relative to the goal in the level camera frame (xn, yn, an are metric), and
+    a fit over the window, not two frames' difference, so the detector's frame-to-frame jitter
+    averages out."""
+    n = len(window)
+    if n < 2:
+        return math.inf
+    ts = [t for t, _ in window]
+    tm = sum(ts) / n
+    sxx = sum((t - tm) ** 2 for t in ts)
+    if sxx <= 0.0:
+        return math.inf
+    sq = 0.0
+    for i in range(3):
+        vm = sum(v[i] for _, v in window) / n
+        slope = sum((t - tm) * (v[i] - vm) for t, v in window) / sxx
+        sq += slope * slope
+    return math.sqrt(sq)
+
+
 class Servo:
     """One goal at a time; :meth:`step` for every ``tags`` message."""
 
@@ -143,6 +165,7 @@ class Servo:
         self.search_climbed = 0.0
         self.last_stamp: float | None = None
         self.phase = "IDLE"
+        self.holding = False  # Goal.hold: SUCCEEDED, still servoing at the goal
 
     def start(self, task: ServoTask, stamp: float | None = None) -> None:
         """Begin servoing ``task``; ``stamp`` (sim s) of acceptance, else the next frame's."""
@@ -252,7 +275,7 @@ class Servo:
             except ValueError as exc:  # degenerate corners: treat as not seen
                 log.debug("frame %d: %s", h.seq, exc)
                 det = None
-        if elapsed > task.timeout_s:
+        if elapsed > task.timeout_s and not self.holding:  # a hold lasts until canceled
             return self._finish(h, "ABORTED", f"timeout: goal not reached within {task.timeout_s:g} s",
                                 det is not None, s, e)
         if det is None:
@@ -269,11 +292,17 @@ class Servo:
             self.last_fs, self.last_fe = fs_s, fs_e
         self.search_travel, self.search_climbed = (0.0, 0.0), 0.0
         e_lin = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-        ok, e_mean = self._converged(e, task)
-        if ok:
-            return self._finish(h, "SUCCEEDED", f"converged: |e| = {e_lin:.3g} m, |e_theta| = "
-                                f"{abs(e[3]):.3g} rad (mean over {len(self.window)} frames: "
-                                f"{e_mean[0]:.3g} m, {e_mean[1]:.3g} rad)", True, s, e)
+        outcome = None
+        if not self.holding:
+            ok, e_mean, rate = self._converged(t, e, task)
+            if ok:
+                message = (f"converged: |e| = {e_lin:.3g} m, |e_theta| = {abs(e[3]):.3g} rad (mean over "
+                           f"{len(self.window)} frames: {e_mean[0]:.3g} m, {e_mean[1]:.3g} rad; |de/dt| "
+                           f"{rate:.2g} m/s)")
+                if not task.hold:
+                    return self._finish(h, "SUCCEEDED", message, True, s, e)
+                # station keeping: the result goes out now, the law goes on (phase HOLD)
+                self.holding, outcome = True, Outcome("SUCCEEDED", message)
         period = 1.0 / P["rate"]
         updated = False
         if self.resume or self.next_due is None or t >= self.next_due - 1e-9:
@@ -286,7 +315,8 @@ class Servo:
             self.next_due = due if due > t else t + period
             self.resume = False
             updated = True
-        return self._out(h, "SERVOING", True, s, e, self.last_cmd, updated=updated)
+        return self._out(h, "HOLD" if self.holding else "SERVOING", True, s, e, self.last_cmd,
+                         outcome=outcome, updated=updated)
 
     def _interaction(self, pts: list[Point], view: TagView | None, s: tuple[float, ...]):
         """L_s at this frame, computed only if the law asks for it (``thesis`` never does)."""
@@ -304,31 +334,42 @@ class Servo:
         k = self.params["success/depth_exponent"]
         return task.tol_translation * max(1.0, task.desired.z_star) ** k
 
-    def _converged(self, e, task: ServoTask) -> tuple[bool, tuple[float, float]]:
+    def max_rate(self, task: ServoTask) -> float:
+        """success/max_rate (m/s), scaled with the depth like the translation tolerance; 0 = off."""
+        k = self.params["success/depth_exponent"]
+        return self.params["success/max_rate"] * max(1.0, task.desired.z_star) ** k
+
+    def _converged(self, t: float, e, task: ServoTask) -> tuple[bool, tuple[float, float], float]:
         """F5: the tolerances hold for the mean error over the last ``success_frames`` frames
         (consecutive, tag visible), and every frame of the window within ``success/max_factor``
         times them (so that a window sweeping through the goal does not count): with 1 frame the
         thesis' instantaneous test; more frames average the detector's sub-pixel jumps, which at
-        2 m are ~1 cm in an."""
+        2 m are ~1 cm in an. At rest, not crossing: with ``success/max_rate`` > 0 the error's rate
+        over the window (:func:`error_rate`) is below it too. Returns (ok, (mean |e| m, mean
+        |e_theta| rad), rate m/s)."""
         w = self.window
-        w.append(e)
+        w.append((t, e))
         n = self.params["success_frames"]
         while len(w) > n:
             w.popleft()
         if len(w) < n:
-            return False, (math.inf, math.inf)
-        mx = sum(v[0] for v in w) / n
-        my = sum(v[1] for v in w) / n
-        mz = sum(v[2] for v in w) / n
-        mth = sum(v[3] for v in w) / n
+            return False, (math.inf, math.inf), math.inf
+        mx = sum(v[0] for _, v in w) / n
+        my = sum(v[1] for _, v in w) / n
+        mz = sum(v[2] for _, v in w) / n
+        mth = sum(v[3] for _, v in w) / n
         m_lin = math.sqrt(mx * mx + my * my + mz * mz)
         tol_t, tol_r = self.tolerance_translation(task), task.tol_rotation
         ok = m_lin <= tol_t and abs(mth) <= tol_r
         k = self.params["success/max_factor"]
         if ok and k > 0.0 and n > 1:  # no frame far out: not while sweeping through the goal
             ok = all(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) <= k * tol_t
-                     and abs(v[3]) <= k * tol_r for v in w)
-        return ok, (m_lin, abs(mth))
+                     and abs(v[3]) <= k * tol_r for _, v in w)
+        rate = error_rate(w)
+        top = self.max_rate(task)
+        if ok and top > 0.0 and n >= 2:  # a slope needs two frames (success_frames 1: the thesis')
+            ok = rate <= top
+        return ok, (m_lin, abs(mth)), rate
 
     def _not_seen(self, h: Header, t: float, dt: float, s: FeatureVector, e, R_tilt) -> StepOutput:
         task, P = self.task, self.params

@@ -46,6 +46,8 @@ class ServoTask:
     """s* of ``features``"""
     L_star: tuple[Row6, ...]
     """L_s at the desired view (depths from the goal pose)"""
+    hold: bool = False
+    """``Goal.hold``: keep servoing at the goal after SUCCEEDED (station keeping)"""
 
 
 def _finite(name: str, v: float | None) -> None:
@@ -125,5 +127,5 @@ def validate_goal(goal: Goal, params: Params, camera: ControllerCamera | None) -
         L_star=fs.interaction(view_star, ref, s_star),
         tol_translation=goal.tolerance_translation or params["tol/error/translation"],
         tol_rotation=goal.tolerance_rotation or params["tol/error/rotation"],
-        timeout_s=goal.timeout_s or params["goal_timeout"],
+        timeout_s=goal.timeout_s or params["goal_timeout"], hold=goal.hold,
     )

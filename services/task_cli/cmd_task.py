@@ -116,7 +116,8 @@ def load_pose_file(path: Path) -> Pose:
 
 def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float,
                pose_file: Path | None, tag_size: float | None, timeout: float | None,
-               tol_t: float | None, tol_r: float | None, features: str = "moments") -> Goal:
+               tol_t: float | None, tol_r: float | None, features: str = "moments",
+               hold: bool = False) -> Goal:
     if family not in TAG_FAMILIES:
         raise CliError(f"--family: unknown tag family {clip(family, 40)!r} "
                        f"(known: {', '.join(TAG_FAMILIES)})", EXIT_USAGE)
@@ -127,7 +128,8 @@ def build_goal(tag: int, family: str, depth: float, x: float, y: float, yaw_deg:
         position=Vector3(x=x, y=y, z=depth), orientation=yaw_quaternion(math.radians(yaw_deg)))
     try:
         return Goal(tag_id=tag, tag_family=family, pose=pose, tag_size=tag_size, timeout_s=timeout,
-                    tolerance_translation=tol_t, tolerance_rotation=tol_r, features=features)
+                    tolerance_translation=tol_t, tolerance_rotation=tol_r, features=features,
+                    hold=hold)
     except ValidationError as exc:
         e = exc.errors()[0]
         raise CliError(f"goal: {'.'.join(map(str, e['loc']))}: {e['msg']}", EXIT_USAGE) from None
@@ -259,6 +261,9 @@ def run_goal(client: ActionClient, goal: Goal, *, as_json: bool, server_timeout:
         out(f"{res.status}: {res.message}" if res.message else res.status)
         out(f"  final error {res.final_error:.6f} m, {math.degrees(res.final_error_rotation):.3f} deg; "
             f"{res.duration_s:.2f} s sim, {res.iterations} iterations")
+        if goal.hold and res.status == "SUCCEEDED":
+            out("  holding at the goal (phase HOLD on servo/feedback) until `ibvs task cancel` "
+                "or a new goal")
     return STATUS_EXIT[res.status]
 
 
@@ -297,17 +302,20 @@ def command() -> None:
 @click.option("--features", default="moments", show_default=True,
               help="Visual features to servo on: 'moments' (the thesis' xn, yn, an, theta) or 'points' "
                    "(the four corners; needs a law that uses L, e.g. `ibvs controller --profile visp`).")
+@click.option("--hold", is_flag=True,
+              help="Station keeping: after SUCCEEDED (printed, exit 0) the controller keeps servoing at "
+                   "the goal until `ibvs task cancel` or a new goal.")
 @click.option("--json", "as_json", is_flag=True,
               help="One GoalReply per line on stdout (accepted, feedback..., result; see `ibvs schemas`).")
 @bus_options
 def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float, pose_file: Path | None,
          tag_size: float | None, timeout: float | None, tol_translation: float | None,
          tol_rotation: float | None, server_timeout: float, wall_timeout: float | None, features: str,
-         as_json: bool, settings: BusSettings) -> None:
+         hold: bool, as_json: bool, settings: BusSettings) -> None:
     """Send a goal, show its progress, print the result."""
     # every flag is checked before anything is sent (usage error, exit 2)
     goal = build_goal(tag, family, depth, x, y, yaw_deg, pose_file, tag_size, timeout, tol_translation,
-                      tol_rotation, features)
+                      tol_rotation, features, hold)
     try:
         wall_timeout = check_wall_timeout(wall_timeout, goal)
     except ValueError as exc:
@@ -324,7 +332,7 @@ def send(tag: int, family: str, depth: float, x: float, y: float, yaw_deg: float
 @click.option("--json", "as_json", is_flag=True, help="Print the CancelResponse (see `ibvs schemas`).")
 @bus_options
 def cancel(goal_id: str | None, as_json: bool, settings: BusSettings) -> None:
-    """Cancel the active goal (it ends CANCELED, the robot stops)."""
+    """Cancel the active goal (it ends CANCELED, the robot stops), or end a --hold goal's hold."""
     with cli_node(settings) as node:
         assert node.session is not None
         with controller_call(node.keys.servo_cancel):
@@ -334,7 +342,8 @@ def cancel(goal_id: str | None, as_json: bool, settings: BusSettings) -> None:
     if not resp.ok:
         raise CliError(resp.message or "nothing canceled", 1)
     if not as_json:
-        click.echo(f"canceled goal {resp.goal_id}")
+        click.echo(f"canceled goal {resp.goal_id}" + (f" ({resp.message})" if resp.message.startswith("hold")
+                                                       else ""))
 
 
 @command.command("status")
@@ -352,7 +361,11 @@ def status(as_json: bool, goal_id: str | None, settings: BusSettings) -> None:
     if as_json:
         click.echo(st.model_dump_json())
         return
-    if not st.active:
+    if st.phase == "HOLD":
+        click.echo(f"goal {st.goal_id}: SUCCEEDED, holding at the goal (phase HOLD)")
+        if st.last_feedback:
+            click.echo("  " + _fmt_fb(st.last_feedback))
+    elif not st.active:
         click.echo("idle")
     else:
         click.echo(f"goal {st.goal_id}: tag {st.goal.tag_id if st.goal else '?'}, phase {st.phase}")

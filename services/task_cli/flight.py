@@ -34,6 +34,11 @@ from services.common.bus import Node
 from services.common.protocol import ActionClient, GoalEvent
 from services.task_cli import metrics
 
+# Where the robot stays: the at-rest figures are the ground truth this long (sim s) after the
+# result. At success the camera may still move (it coasted ~5 mm after a "crossing" success at
+# 13-15 mm/s, issue 24); 2 s is several time constants of the sim's velocity loop, and a goal
+# with ``hold`` is still servoing then.
+REST_S = 2.0
 
 @dataclass(frozen=True)
 class Scenario:
@@ -72,6 +77,11 @@ class FlightReport:
     final_position_error_mm: float | None = None  # at the result
     final_yaw_error_deg: float | None = None
     final_angle_error_deg: float | None = None
+    # where it stays: ground truth REST_S sim s after the result (None: not flown that long)
+    rest_position_error_mm: float | None = None
+    rest_yaw_error_deg: float | None = None
+    rest_angle_error_deg: float | None = None
+    speed_at_result_m_s: float | None = None  # camera speed at the result (ground truth)
     max_tilt_deg: float = 0.0
     max_speed_m_s: float = 0.0
     overshoot_m: float = 0.0
@@ -207,6 +217,14 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
     rep.final_position_error_mm = at_end.position_m * 1000.0
     rep.final_yaw_error_deg = abs(at_end.yaw_deg)
     rep.final_angle_error_deg = at_end.angle_deg
+    if ep.result is not None:
+        rest = rest_error(errors, t_end)
+        if rest is not None:
+            rep.rest_position_error_mm = rest.position_m * 1000.0
+            rep.rest_yaw_error_deg = abs(rest.yaw_deg)
+            rep.rest_angle_error_deg = rest.angle_deg
+        st = min(flown, key=lambda s: abs(s.header.stamp - t_end))
+        rep.speed_at_result_m_s = math.sqrt(sum(v * v for v in st.linear_velocity.as_list()))
     rep.max_tilt_deg = max(_tilt_deg(s.body.orientation) for s in flown)
     rep.max_speed_m_s = max(math.sqrt(sum(v * v for v in s.linear_velocity.as_list())) for s in flown)
     rep.overshoot_m = metrics.overshoot_m(errors, ep.t_accept, errors[0].offset_world)
@@ -220,13 +238,21 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
                                        for s in until_end) if until_end else None
 
 
-def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: float = 1.0,
+def rest_error(errors: list[metrics.PoseError], t_result: float,
+               rest_s: float = REST_S) -> metrics.PoseError | None:
+    """The ground-truth error ``rest_s`` sim s after the result (the first sample at or after
+    it), or None when the flight's states end before."""
+    t = t_result + rest_s - 1e-9
+    return next((e for e in errors if e.stamp >= t), None)
+
+
+def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: float = REST_S + 0.1,
         wall_timeout: float | None = None, server_timeout: float = 30.0,
         on_event: Callable[[GoalEvent], None] | None = None,
         during: Callable[[float], None] | None = None) -> FlightReport:
     """Reset to ``scenario.start``, send its goal, wait for the result plus ``hold_s`` sim
-    seconds, and score the flight. ``during(t_since_accept_s)`` is called on every feedback
-    (fault injection in tests)."""
+    seconds (>= REST_S for the at-rest figures), and score the flight. ``during(t_since_accept_s)``
+    is called on every feedback (fault injection in tests)."""
     assert node.session is not None
     keys = node.keys
     goal = goal or scenario.goal()

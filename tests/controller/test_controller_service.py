@@ -289,3 +289,39 @@ def test_garbage_and_bogus_camera_info_are_survived(node, loop, controller):
     loop.wait_event(0, "accepted", step=True)
     ev = loop.run_until(0)
     assert ev.kind == "result" and ev.result.status == "SUCCEEDED", ev
+
+
+def test_hold_after_success_until_canceled_or_preempted(loop, controller):
+    """Goal.hold over the bus: the stream ends SUCCEEDED, the controller keeps servoing (feedback
+    phase HOLD on servo/feedback, status HOLD) and brings a pushed robot back; cancel ends the
+    hold (no second result) and the commands are zero; a new goal ends a hold too."""
+    loop.send(goal(1.0, hold=True))
+    loop.wait_event(0, "accepted", step=True)
+    ev = loop.run_until(0)
+    assert ev.kind == "result" and ev.result.status == "SUCCEEDED", ev
+    gid = ev.result.goal_id
+    st = loop.client.status()
+    assert st.phase == "HOLD" and st.goal_id == gid and not st.active
+    loop.plant.x += 0.03  # a 3 cm push
+    cmds = [loop.frame() for _ in range(30 * 4)]
+    assert max(abs(c.linear.x) + abs(c.linear.y) for c in cmds) > 0.01  # it acted
+    assert math.hypot(loop.plant.x, loop.plant.y) < 0.003
+    held = [f for f in loop.feedback if f.goal_id == gid and f.phase == "HOLD"]
+    assert len(held) >= 100
+    resp = loop.client.cancel()
+    assert resp.ok and resp.goal_id == gid and "hold ended" in resp.message
+    for _ in range(3):
+        tw = loop.frame()
+    assert (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.z) == (0.0, 0.0, 0.0, 0.0)
+    assert loop.client.status().phase == "IDLE"
+    assert [e.kind for e in loop.events[0]].count("result") == 1
+    # a hold ended by the next goal: that goal servoes to its own goal and succeeds
+    loop.send(goal(1.0, hold=True))
+    assert loop.run_until(1).result.status == "SUCCEEDED"
+    loop.send(goal(1.2))
+    loop.wait_event(2, "accepted", step=True)
+    ev = loop.run_until(2)
+    assert ev.kind == "result" and ev.result.status == "SUCCEEDED", ev
+    assert abs(loop.plant.z - 1.235) < 0.003
+    tw = loop.frame()
+    assert (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.z) == (0.0, 0.0, 0.0, 0.0)

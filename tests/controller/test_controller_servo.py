@@ -11,7 +11,7 @@ from schemas import Goal, Pose, Quaternion, Vector3
 from services.controller.camera import ControllerCamera
 from services.controller.params import Params
 from services.controller.plant import KinematicPlant, Tag, camera_info
-from services.controller.servo import Servo
+from services.controller.servo import Servo, error_rate
 from services.controller.validation import GoalInvalid, validate_goal
 
 CAM = ControllerCamera.from_info(camera_info())
@@ -260,22 +260,91 @@ def test_windowed_success_averages_jumps_but_not_a_sweep():
             "success/max_factor": 4.0,
             "tol/error/translation": 1e-3,
             "success/depth_exponent": 0.0,
+            "success/max_rate": 0.0,
         }
     )
     task = validate_goal(goal(), params, CAM)
     servo.start(task)
     # a detector jump of 3 mm in one frame among 0.2 mm ones: the mean (0.5 mm) passes
     errs = [(0.0, 0.0, 2e-4, 0.0)] * 9 + [(0.0, 0.0, 3e-3, 0.0)]
-    oks = [servo._converged(e, task)[0] for e in errs]
+    oks = [servo._converged(k / 30, e, task)[0] for k, e in enumerate(errs)]
     assert oks == [False] * 9 + [True]
     # sweeping through the goal from +5 mm to -5 mm: the mean is 0 but frames are far out
     servo.start(task)
     sweep = [(0.0, 0.0, 5e-3 - i * 1e-3 * 10 / 9, 0.0) for i in range(10)]
-    assert not any(servo._converged(e, task)[0] for e in sweep)
+    assert not any(servo._converged(k / 30, e, task)[0] for k, e in enumerate(sweep))
     # the tolerance scales with depth: at Z* = 2 m and exponent 2, four times looser
     servo2, params2 = _servo_with(**{"success/depth_exponent": 2.0, "tol/error/translation": 1e-3})
     task2 = validate_goal(goal(pose=Pose(position=Vector3(z=2.0))), params2, CAM)
     assert servo2.tolerance_translation(task2) == pytest.approx(4e-3)
+
+
+def test_error_rate_is_the_windows_slope():
+    ramp = [(k / 30, (0.003 * k / 30, -0.004 * k / 30, 0.0, 0.0)) for k in range(10)]
+    assert error_rate(ramp) == pytest.approx(0.005)
+    still = [(k / 30, (1e-3, 0.0, 2e-4, 0.1)) for k in range(10)]
+    assert error_rate(still) == pytest.approx(0.0, abs=1e-12)
+    assert error_rate(ramp[:1]) == math.inf
+
+
+def test_success_waits_until_at_rest_not_while_crossing():
+    """Crossing the goal at 5 mm/s inside the tolerance: every frame within 0.8 mm of it, mean
+    0, so the window test alone passes; with success/max_rate 2 mm/s it does not, and the same
+    window at rest does."""
+    crossing = [(0.0, 0.0, 8e-4 - k * 5e-3 / 30, 0.0) for k in range(10)]  # +0.8 to -0.7 mm
+    for max_rate, want in ((0.0, True), (0.002, False)):
+        servo, params = _servo_with(**{"success/max_rate": max_rate, "success/depth_exponent": 0.0,
+                                       "success_frames": 10})
+        task = validate_goal(goal(), params, CAM)
+        servo.start(task)
+        oks = [servo._converged(k / 30, e, task) for k, e in enumerate(crossing)]
+        assert oks[-1][0] is want, oks[-1]
+        assert oks[-1][2] == pytest.approx(0.005, rel=0.01)
+    servo.start(task)
+    assert [servo._converged(k / 30, (0.0, 0.0, 5e-4, 0.0), task)[0] for k in range(10)][-1]
+    # scaled with depth like the tolerance: 4x at 2 m with the default exponent 2
+    servo2, params2 = _servo_with(**{"success/max_rate": 0.002})
+    assert servo2.max_rate(validate_goal(goal(pose=Pose(position=Vector3(z=2.0))), params2, CAM)) \
+        == pytest.approx(0.008)
+
+
+def test_at_rest_success_stays_where_it_stopped():
+    """The kinematic plant lags its command (tau 0.15 s): after the result it coasts on zero
+    commands. With the rate test it ends within 1 mm of where it was at the result; with the
+    error test alone (max_rate 0) it was still moving."""
+    coast = {}
+    for max_rate in (0.0, 0.002):
+        servo, plant = start()
+        servo.params.update({"success/max_rate": max_rate})
+        outs = fly(servo, plant, 30 * 40)
+        assert outs[-1].outcome is not None and outs[-1].outcome.status == "SUCCEEDED"
+        at_result = (plant.x, plant.y, plant.z)
+        for _ in range(60):  # 2 s of zero commands
+            plant.advance((0.0, 0.0, 0.0), 0.0, 1 / 30)
+        coast[max_rate] = math.dist(at_result, (plant.x, plant.y, plant.z))
+    assert coast[0.002] < 1e-3 and coast[0.002] < coast[0.0], coast
+
+
+def test_hold_goal_succeeds_then_keeps_servoing():
+    """Goal.hold: SUCCEEDED is reported once, the servo stays on in phase HOLD, brings the robot
+    back after a push (wind) and no goal timeout ends it; stop() (cancel) ends it."""
+    g = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)), hold=True, timeout_s=30.0)
+    servo, plant = start(g=g)
+    outs = fly(servo, plant, 30 * 30)
+    assert outs[-1].outcome is not None and outs[-1].outcome.status == "SUCCEEDED"
+    assert outs[-1].phase == "HOLD" and servo.active
+    plant.x += 0.03  # a 3 cm push
+    later = []
+    for _ in range(30 * 40):  # past the goal's 30 s timeout
+        out = servo.step(plant.detections(), plant.imu())
+        later.append(out)
+        tw = out.twist
+        plant.advance((tw.linear.x, tw.linear.y, tw.linear.z), tw.angular.z, 1 / 30)
+    assert all(o.outcome is None and o.phase == "HOLD" for o in later)
+    assert max(abs(o.twist.linear.x) + abs(o.twist.linear.y) for o in later[:30]) > 0.01  # it acted
+    assert abs(plant.x) < 0.003 and abs(plant.y) < 0.003 and later[-1].error_norm < 1e-3
+    servo.stop()
+    assert servo.step(plant.detections(), plant.imu()).phase == "IDLE"
 
 
 def test_thesis_success_is_instantaneous():
@@ -283,7 +352,7 @@ def test_thesis_success_is_instantaneous():
     task = validate_goal(goal(), params, CAM)
     servo.start(task)
     tol = params["tol/error/translation"]
-    assert servo._converged((0.0, 0.0, tol / 2, 0.0), task)[0]
+    assert servo._converged(0.0, (0.0, 0.0, tol / 2, 0.0), task)[0]
     assert Params.load(profile="thesis", environ={})["success_frames"] == 1
 
 

@@ -29,3 +29,7 @@ w_max: 0.2
 attitude_compensation: true
 success_frames: 10
 success/depth_exponent: 2.0
+# success at rest, not while crossing the goal: the error's slope over the window below 2 mm/s
+# (x depth^2 like the tolerance); without it the camera crossed at 13-15 mm/s and coasted to rest
+# 5.4 mm from the goal in the large case (0.44 mm with it, lockstep)
+success/max_rate: 0.002
