@@ -74,7 +74,7 @@ def fly_combo(profile: str, features: str, scenarios: list[Scenario], log, plot_
                 rep = fly(node, sc, goal=goal)
             reps.append(rep)
             log(f"  {label:<15} {sc.name:<7} {rep.status:<10} settle {_f(rep.settling_time_s)} s  done "
-                f"{rep.duration_s:6.2f} s  err {_f(rep.final_position_error_mm)} mm  path/straight "
+                f"{rep.duration_s:6.2f} s  at rest {_f(rep.rest_position_error_mm)} mm  path/straight "
                 f"{_f(rep.path_ratio, 3)}  border {_f(rep.min_border_margin_px, 0)} px  "
                 f"({rep.wall_s:.1f} s wall)")
     return reps, png_rel
@@ -98,7 +98,7 @@ def summarize(reps: list[FlightReport]) -> dict:
         "settled": sum(s is not None for s in settle),
         "settling_median_s": _median(settle),
         "settling_worst_s": max(settle) if reps and all(s is not None for s in settle) else None,
-        "final_error_mm_median": _median([r.final_position_error_mm for r in ok]),
+        "final_error_mm_median": _median([r.rest_position_error_mm for r in ok]),  # at rest (REST_S)
         "path_ratio_median": _median([r.path_ratio for r in reps]),
         "path_ratio_worst": max((r.path_ratio for r in reps if r.path_ratio is not None), default=None),
         "border_margin_px_min": min((r.min_border_margin_px for r in reps
@@ -148,7 +148,7 @@ def section(data: dict) -> str:
          "to the result over the straight line to its goal (1 = straight). Border = the closest any "
          "tag corner came to the image border (px, 640x480).\n",
          "| features + law | n | success | settled | settling median (s) | settling worst (s) "
-         "| final error median (mm) | path / straight, median | worst | border min (px) "
+         "| final error at rest, median (mm) | path / straight, median | worst | border min (px) "
          "| border median (px) |",
          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, c in data["combos"].items():
@@ -158,13 +158,13 @@ def section(data: dict) -> str:
                  f"{_f(c['path_ratio_worst'], 3).strip()} | {_f(c['border_margin_px_min'], 0).strip()} | "
                  f"{_f(c['border_margin_px_median'], 0).strip()} |")
     L.append("\nThe large case alone:\n")
-    L.append("| features + law | result | settling (s) | SUCCEEDED after (s) | final error (mm) "
+    L.append("| features + law | result | settling (s) | SUCCEEDED after (s) | final error at rest (mm) "
              "| path / straight | border min (px) | max tilt (deg) |")
     L.append("|---|---|---|---|---|---|---|---|")
     for label, c in data["combos"].items():
         s = c["large"]
         L.append(f"| {label} | {s['status']} | {_f(s['settling_time_s']).strip()} | {s['duration_s']:.2f} | "
-                 f"{_f(s['final_position_error_mm']).strip()} | {_f(s['path_ratio'], 3).strip()} | "
+                 f"{_f(s.get('rest_position_error_mm')).strip()} | {_f(s['path_ratio'], 3).strip()} | "
                  f"{_f(s['min_border_margin_px'], 0).strip()} | {s['max_tilt_deg']:.1f} |")
     for label, c in data["combos"].items():
         if c["failures"]:
@@ -227,7 +227,8 @@ def main() -> None:
     print("\nsummary (sim seconds, ground truth):")
     for label, c in data["combos"].items():
         print(f"  {label:<15} success {100 * c['success_rate']:.0f} % of {c['n']}, settling median "
-              f"{_f(c['settling_median_s'])} s, final error median {_f(c['final_error_mm_median'])} mm, "
+              f"{_f(c['settling_median_s'])} s, final error at rest median "
+              f"{_f(c['final_error_mm_median'])} mm, "
               f"path/straight median {_f(c['path_ratio_median'], 3)}, "
               f"border min {_f(c['border_margin_px_min'], 0)} px")
     print(f"  ({data['wall_s']:.0f} s wall)")

@@ -21,10 +21,20 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from schemas import ParamsRequest, ParamsResponse  # noqa: E402
-from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, Scenario, fly  # noqa: E402
+from services.common.protocol import ActionClient  # noqa: E402
+from services.task_cli.flight import (  # noqa: E402
+    REST_S,
+    THESIS_SCENARIOS,
+    FlightReport,
+    Scenario,
+    fly,
+    rest_error,
+)
 from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
@@ -94,9 +104,9 @@ class Row:
 
 def run_profile(profile: str, scenarios: list[tuple[Scenario, bool]], *, variant: str = "",
                 driver_args: tuple[str, ...] = (), params: dict | None = None, timeout_s: float = 60.0,
-                goal_overrides: dict | None = None, log=print) -> list[Row]:
+                goal_overrides: dict | None = None, mode: str = "lockstep", log=print) -> list[Row]:
     rows = []
-    cfg = StackConfig(mode="lockstep", profile=profile, driver_args=driver_args, log_level="WARNING")
+    cfg = StackConfig(mode=mode, profile=profile, driver_args=driver_args, log_level="WARNING")
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         if params:
             r = node.call(node.keys.servo_params, ParamsRequest(set=params), ParamsResponse)
@@ -161,10 +171,19 @@ def main() -> None:
                          "(default %(default)s: what gusts of sigma 0.2 m/s allow)")
     ap.add_argument("--disturbance", default=" ".join(DISTURBED_SIM_ARGS),
                     help="sim arguments of the disturbed set (default: %(default)s)")
+    ap.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                    help="the sim's mode for the thesis cases and the random set (default lockstep)")
+    ap.add_argument("--hold-compare", action="store_true",
+                    help="only: the large case in wind (--disturbance) without and with Goal.hold")
     ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
     args = ap.parse_args()
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     t0 = time.monotonic()
+    if args.hold_compare:
+        res = hold_compare(driver_args=tuple(args.disturbance.split()), mode=args.mode, log=log)
+        if args.json:
+            print(json.dumps(res))
+        return
     thesis = [(THESIS_SCENARIOS["large"], False), (THESIS_SCENARIOS["small"], False)]
     if args.only == "large":
         thesis = thesis[:1]
@@ -182,7 +201,7 @@ def main() -> None:
     rows: list[Row] = []
     for prof in profiles:
         log(f"profile {prof}:")
-        rows += run_profile(prof, thesis + rand, log=log)
+        rows += run_profile(prof, thesis + rand, mode=args.mode, log=log)
     out: dict = {"profiles": {}, "scenarios": []}
     for prof in profiles:
         mine = [r for r in rows if r.profile == prof]
@@ -213,6 +232,8 @@ def main() -> None:
                                variant=f"vmax1 comp={'on' if comp else 'off'}",
                                params={"v_max": 1.0, "attitude_compensation": comp}, log=log)
             extras[f"vmax1_compensation_{'on' if comp else 'off'}"] = fast[0].rep.summary()
+        log("station keeping: the large case in wind without and with Goal.hold:")
+        extras["hold_wind"] = hold_compare(driver_args=tuple(args.disturbance.split()), log=log)
         out["extras"] = extras
     out["wall_s"] = time.monotonic() - t0
     if args.json:
@@ -241,11 +262,53 @@ def main() -> None:
     print(f"  ({out['wall_s']:.0f} s wall)")
 
 
+# -- issue 24: station keeping against wind ---------------------------------------------------------
+
+HOLD_WATCH_S = 10.0  # sim s after the result over which the hold comparison watches the camera
+
+
+def hold_compare(*, driver_args: tuple[str, ...] = DISTURBED_SIM_ARGS, mode: str = "lockstep",
+                 log=print) -> dict:
+    """The large case in wind, the goal without and with ``hold``: ground truth after the result
+    (at REST_S, at HOLD_WATCH_S, the median and worst over that window). Without hold the robot
+    hovers on zero commands (the sim's velocity loop alone rejects the wind); with it the visual
+    loop keeps it at the goal."""
+    sc = THESIS_SCENARIOS["large"]
+    out: dict = {"sim_args": " ".join(driver_args), "mode": mode, "watch_s": HOLD_WATCH_S}
+    cfg = StackConfig(mode=mode, profile="default", driver_args=driver_args, log_level="WARNING")
+    with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
+        for hold in (False, True):
+            rep = fly(node, sc, goal=sc.goal(timeout_s=60.0, hold=hold), hold_s=HOLD_WATCH_S + 0.1)
+            row: dict = {"status": rep.status, "duration_s": rep.duration_s,
+                         "at_result_mm": rep.final_position_error_mm, "rest_mm": rep.rest_position_error_mm}
+            if hold:
+                assert node.session is not None
+                row["cancel"] = ActionClient(node.session, node.keys).cancel().message
+            if rep.errors and rep.status == "SUCCEEDED":
+                t_res = rep.errors[0].stamp + rep.duration_s
+                after = [1000.0 * e.position_m for e in rep.errors
+                         if t_res - 1e-9 <= e.stamp <= t_res + HOLD_WATCH_S + 1e-9]
+                end = rest_error(rep.errors, t_res, HOLD_WATCH_S)
+                row.update(end_mm=1000.0 * end.position_m if end else None,
+                           median_mm=statistics.median(after) if after else None,
+                           worst_mm=max(after) if after else None)
+            out["hold" if hold else "no_hold"] = row
+            log(f"  large, wind, hold {'on ' if hold else 'off'}: {rep.status} after {rep.duration_s:.1f} s; "
+                f"ground truth after the result: at {REST_S:g} s {_f(row.get('rest_mm'))} mm, at "
+                f"{HOLD_WATCH_S:g} s {_f(row.get('end_mm'))} mm, median {_f(row.get('median_mm'))} worst "
+                f"{_f(row.get('worst_mm'))} mm")
+    return out
+
+
 # -- issue 16: depth sweep (ground-truth error against goal depth) ---------------------------------
 # Separate from main()'s sets (run with --depth-sweep, or call depth_sweep()): goals straight above
 # tag 0 at each depth, from several starts around it; the target is the issue's bound.
 
 SWEEP_DEPTHS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m, goal depth (tag in the desired camera frame)
+# --yawed goals (issue 24): per start, a goal with a lateral offset (x, y as fractions of the depth:
+# the tag stays well inside the image) and a yaw about the optical axis (deg)
+YAWED_GOALS = ((0.15, -0.1, 35.0), (-0.1, 0.12, -120.0), (0.08, 0.1, 170.0), (-0.12, -0.08, 75.0))
+SWEEP_MAX_ANGLE_DEG = 0.2  # issue 24: the rotation bound at rest
 
 
 def sweep_target_mm(depth_m: float) -> float:
@@ -253,55 +316,77 @@ def sweep_target_mm(depth_m: float) -> float:
     return 0.002 * depth_m * 1000.0 + 0.5
 
 
-def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3) -> list[tuple[Scenario, bool]]:
-    """``starts`` start poses per goal depth: above, below and beside the goal, turned."""
+def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3,
+                    yawed: bool = False) -> list[tuple[Scenario, bool]]:
+    """``starts`` start poses per goal depth: above, below and beside the goal, turned; goals
+    straight above the tag, or with ``yawed`` the i-th of :data:`YAWED_GOALS`."""
     out = []
     for d in depths:
         cands = [(0.25, -0.15, d + 0.4, 25.0), (-0.2, 0.2, max(0.6, d - 0.3), -40.0),
                  (0.1, 0.25, d + 0.1, 120.0), (-0.3, -0.1, d + 0.6, -150.0)]
         for i, st in enumerate(cands[:starts]):
-            out.append((Scenario(f"d{d:.1f}s{i}", st, tag_id=0, depth=d, yaw_deg=0.0), False))
+            fx, fy, yaw = YAWED_GOALS[i] if yawed else (0.0, 0.0, 0.0)
+            out.append((Scenario(f"d{d:.1f}s{i}{'y' if yawed else ''}", st, tag_id=0, depth=d,
+                                 x=fx * d, y=fy * d, yaw_deg=yaw), False))
     return out
 
 
 def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tuple[str, ...] = (),
                 depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0, supersample: int = 1,
-                log=print) -> dict:
+                yawed: bool = False, params: dict | None = None, log=print) -> dict:
     """Lockstep flights to each goal depth from ``starts`` starts; per depth the final ground-truth
     position error (mm), its component along the optical axis (the depth error: > 0 = too far)
     and the issue's target. ``tolerance_m`` > 0: the goals' tolerance_translation (the profile
     scales it by depth^success/depth_exponent: the default profile's 1 mm is 6.25 mm at 2.5 m, more
     than the issue's 5.5 mm bound there). ``supersample`` > 1: the sim's camera integrates each
-    pixel over its area (``ibvs sim --supersample``) instead of point-sampling it."""
+    pixel over its area (``ibvs sim --supersample``) instead of point-sampling it. ``yawed``: goals
+    with a lateral offset and a yaw (:data:`YAWED_GOALS`). The error is where the camera stays:
+    ground truth REST_S after the result (``FlightReport.rest_*``). ``params``: set on the
+    controller before the flights."""
     rows = []
     overrides = {"tolerance_translation": tolerance_m} if tolerance_m > 0 else {}
     cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING",
                       driver_args=("--supersample", str(supersample)) if supersample > 1 else ())
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
-        for sc, _ in sweep_scenarios(depths, starts):
+        if params:
+            r = node.call(node.keys.servo_params, ParamsRequest(set=params), ParamsResponse)
+            if not r.ok:
+                raise SystemExit(f"params rejected: {r.message}")
+        for sc, _ in sweep_scenarios(depths, starts, yawed):
             rep = fly(node, sc, goal=sc.goal(timeout_s=60.0, **overrides))
             depth_err = None
-            if rep.errors:
-                t_end = rep.errors[0].stamp + rep.duration_s
-                at_end = min(rep.errors, key=lambda e: abs(e.stamp - t_end))
-                depth_err = 1000.0 * at_end.offset_world[2]  # level camera: world z = camera height
+            if rep.errors and rep.status == "SUCCEEDED":
+                rest = rest_error(rep.errors, rep.errors[0].stamp + rep.duration_s)
+                if rest is not None:  # level camera: world z = camera height
+                    depth_err = 1000.0 * rest.offset_world[2]
             rows.append((sc, rep, depth_err))
-            log(f"  {' '.join(detector_args) or 'opencv':<16} {sc.name:<8} {rep.status:<10} err "
-                f"{_f(rep.final_position_error_mm)} mm (depth {_f(depth_err)} mm, target "
-                f"{sweep_target_mm(sc.depth):.1f})  {rep.wall_s:.1f} s wall")
+            log(f"  {' '.join(detector_args) or 'opencv':<16} {sc.name:<9} {rep.status:<10} at rest "
+                f"{_f(rep.rest_position_error_mm)} mm {_f(rep.rest_angle_error_deg, 3)} deg (depth "
+                f"{_f(depth_err)} mm, target {sweep_target_mm(sc.depth):.1f}; at the result "
+                f"{_f(rep.final_position_error_mm)} mm)  done {rep.duration_s:.1f} s  "
+                f"{rep.wall_s:.1f} s wall")
     by_depth: dict = {}
     for sc, rep, dz in rows:
         r = by_depth.setdefault(f"{sc.depth:.1f}", {"target_mm": round(sweep_target_mm(sc.depth), 2),
                                                      "flights": []})
-        r["flights"].append({"scenario": sc.name, "start": list(sc.start), "status": rep.status,
-                             "error_mm": rep.final_position_error_mm, "depth_error_mm": dz})
+        r["flights"].append({"scenario": sc.name, "start": list(sc.start),
+                             "goal": {"x": sc.x, "y": sc.y, "yaw_deg": sc.yaw_deg}, "status": rep.status,
+                             "error_mm": rep.rest_position_error_mm, "angle_deg": rep.rest_angle_error_deg,
+                             "depth_error_mm": dz, "error_at_result_mm": rep.final_position_error_mm,
+                             "duration_s": rep.duration_s})
     for r in by_depth.values():
-        errs = [f["error_mm"] for f in r["flights"] if f["error_mm"] is not None]
-        r["error_mm_max"] = max(errs) if errs else None
-        r["ok"] = bool(errs) and all(f["status"] == "SUCCEEDED" for f in r["flights"]) \
-            and max(errs) <= r["target_mm"]
+        fl = r["flights"]
+        errs = [f["error_mm"] for f in fl if f["error_mm"] is not None]
+        angs = [f["angle_deg"] for f in fl if f["angle_deg"] is not None]
+        r["error_mm_max"] = max(errs) if len(errs) == len(fl) else None
+        r["angle_deg_max"] = max(angs) if len(angs) == len(fl) else None
+        r["duration_s_max"] = max(f["duration_s"] for f in fl)
+        r["ok"] = all(f["status"] == "SUCCEEDED" for f in fl) and r["error_mm_max"] is not None \
+            and r["error_mm_max"] <= r["target_mm"] and r["angle_deg_max"] <= SWEEP_MAX_ANGLE_DEG
     return {"profile": profile, "detector_args": list(detector_args), "supersample": supersample,
-            "starts": starts, "goal": overrides,
+            "starts": starts, "goal": overrides, "yawed": yawed, "params": params or {},
+            "measured": f"ground truth {REST_S:g} s (sim) after the result",
+            "max_angle_deg": SWEEP_MAX_ANGLE_DEG,
             "depths": by_depth, "all_ok": all(r["ok"] for r in by_depth.values())}
 
 
@@ -319,29 +404,46 @@ def sweep_main(argv: list[str] | None = None) -> None:
                     help="the sim camera's points per pixel side (ibvs sim --supersample; default 1)")
     ap.add_argument("--compare-supersample", type=int, default=0, metavar="S",
                     help="also fly the sweep with --supersample S, side by side in one run")
+    ap.add_argument("--yawed", action="store_true",
+                    help="goals with a lateral offset and a yaw (YAWED_GOALS) instead of straight above")
+    ap.add_argument("--compare-yawed", action="store_true",
+                    help="fly the straight and the yawed goals side by side in one run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="controller parameter for the sweep (YAML value), e.g. success/depth_exponent=1")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     depths = tuple(float(d) for d in args.depths.split(","))
-    kw = dict(starts=args.starts, depths=depths, tolerance_m=args.tolerance, log=log)
-    out = {"opencv": depth_sweep(args.profile, supersample=args.supersample, **kw)}
+    params = {}
+    for kv in args.set:
+        k, _, v = kv.partition("=")
+        params[k] = yaml.safe_load(v)
+    kw = dict(starts=args.starts, depths=depths, tolerance_m=args.tolerance, params=params, log=log)
+    out = {}
+    if args.compare_yawed:
+        out["opencv"] = depth_sweep(args.profile, supersample=args.supersample, **kw)
+        out["opencv+yawed"] = depth_sweep(args.profile, supersample=args.supersample, yawed=True, **kw)
+    else:
+        out["opencv"] = depth_sweep(args.profile, supersample=args.supersample, yawed=args.yawed, **kw)
     if args.compare_supersample > 0:
         out[f"opencv+supersample{args.compare_supersample}"] = depth_sweep(
-            args.profile, supersample=args.compare_supersample, **kw)
+            args.profile, supersample=args.compare_supersample, yawed=args.yawed, **kw)
     if args.with_apriltag:
-        out["pupil"] = depth_sweep(args.profile, detector_args=("--backend", "pupil"), **kw)
+        out["pupil"] = depth_sweep(args.profile, detector_args=("--backend", "pupil"), yawed=args.yawed, **kw)
     if args.json:
         print(json.dumps(out))
         return
     for res in out.values():
         det = " ".join(res["detector_args"]) or "opencv"
-        print(f"\ndepth sweep ({det} detector, profile {res['profile']}, sim supersample "
-              f"{res['supersample']}, {res['starts']} starts per depth):")
+        print(f"\ndepth sweep ({det} detector, profile {res['profile']} {res['params'] or ''}, sim "
+              f"supersample {res['supersample']}, {res['starts']} starts per depth, goals "
+              f"{'yawed + offset' if res['yawed'] else 'straight above'}; {res['measured']}):")
         for d, r in res["depths"].items():
             errs = " ".join(_f(f["error_mm"]) for f in r["flights"])
             dz = " ".join(_f(f["depth_error_mm"]) for f in r["flights"])
             print(f"  {d} m: error {errs} mm (depth {dz}), max {_f(r['error_mm_max'])} <= "
-                  f"{r['target_mm']:.1f} mm: {'ok' if r['ok'] else 'MISSED'}")
+                  f"{r['target_mm']:.1f} mm, angle max {_f(r['angle_deg_max'], 3)} <= {SWEEP_MAX_ANGLE_DEG} "
+                  f"deg, slowest {r['duration_s_max']:.1f} s: {'ok' if r['ok'] else 'MISSED'}")
 
 
 if __name__ == "__main__":

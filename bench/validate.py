@@ -31,7 +31,7 @@ import flight as flight_bench  # noqa: E402
 import loop as loop_bench  # noqa: E402
 
 from services.common.protocol import GoalEvent  # noqa: E402
-from services.task_cli.flight import THESIS_SCENARIOS, fly  # noqa: E402
+from services.task_cli.flight import REST_S, THESIS_SCENARIOS, fly  # noqa: E402
 from services.task_cli.plot import plot_recording  # noqa: E402
 from services.task_cli.record import Recorder, read_recording  # noqa: E402
 from services.task_cli.session import cli_node  # noqa: E402
@@ -87,30 +87,35 @@ def f(v, nd=2, unit=""):
     return "n/a" if v is None else f"{v:.{nd}f}{unit}"
 
 
-SWEEP_SUPERSAMPLES = (1, 2)  # the sim camera: point-sampled (the default), pixel-area integrated
+# (sim camera points per pixel side, goals with yaw + lateral offset): the straight goals with the
+# point-sampled camera (the default), the yawed goals with it and with the pixel-area camera
+SWEEP_RUNS = ((1, False), (1, True), (2, True))
 
 
 def run_sweep(starts: int, log) -> dict:
-    """bench/flight.py's depth sweep with each camera model, side by side in one run."""
-    return {"starts": starts, "runs": [flight_bench.depth_sweep(starts=starts, supersample=s, log=log)
-                                       for s in SWEEP_SUPERSAMPLES]}
+    """bench/flight.py's depth sweep, straight and yawed goals, both camera models, in one run."""
+    return {"starts": starts, "runs": [flight_bench.depth_sweep(starts=starts, supersample=s, yawed=y, log=log)
+                                       for s, y in SWEEP_RUNS]}
 
 
 def sweep_section(sweep: dict) -> str:
     L = ["## Accuracy at range (depth sweep)\n",
-         f"Goals straight above tag 0 at 0.5-2.5 m, {sweep['starts']} starts per depth (above, below and "
-         "beside the goal, turned up to 120 deg), `default` profile and tolerances, lockstep; the final "
-         "ground-truth position error against the target 0.2 % of the depth + 0.5 mm "
-         "(`python bench/flight.py --depth-sweep --compare-supersample 2`).\n",
-         "| sim camera | " + " | ".join(f"{d} m" for d in sweep["runs"][0]["depths"]) + " | all within |",
+         f"Goals above tag 0 at 0.5-2.5 m, {sweep['starts']} starts per depth (above, below and "
+         "beside the goal, turned up to 150 deg), `default` profile and tolerances, lockstep: goals straight "
+         "above the tag (yaw 0), and goals with a lateral offset of 8-15 % of the depth and a yaw of 35, "
+         "-120, 170 deg (`YAWED_GOALS`). The final ground-truth error at rest (2 s after the result) "
+         "against the target 0.2 % of the depth + 0.5 mm and 0.2 deg "
+         "(`python bench/flight.py --depth-sweep --compare-yawed`, `--yawed --supersample 2`).\n",
+         "| goals, sim camera | " + " | ".join(f"{d} m" for d in sweep["runs"][0]["depths"]) + " | all within |",
          "|---|" + "---|" * (len(sweep["runs"][0]["depths"]) + 1)]
     for run in sweep["runs"]:
         cam = ("point-sampled (default)" if run["supersample"] == 1 else
                f"`--supersample {run['supersample']}` (pixel area)")
-        cells = [f"{f(r['error_mm_max'])} / {r['target_mm']:.1f} {'ok' if r['ok'] else 'MISSED'}"
-                 for r in run["depths"].values()]
-        L.append(f"| {cam} | " + " | ".join(cells) + f" | {'yes' if run['all_ok'] else 'no'} |")
-    L.append("\nCells: worst flight (mm) / target (mm). A point-sampled camera (GL samples the filtered "
+        goals = "yawed + offset" if run.get("yawed") else "straight"
+        cells = [f"{f(r['error_mm_max'])} / {r['target_mm']:.1f} mm, {f(r.get('angle_deg_max'), 3)} deg "
+                 f"{'ok' if r['ok'] else 'MISSED'}" for r in run["depths"].values()]
+        L.append(f"| {goals}, {cam} | " + " | ".join(cells) + f" | {'yes' if run['all_ok'] else 'no'} |")
+    L.append("\nCells: worst flight at rest (mm, deg) / target (mm). A point-sampled camera (GL samples the filtered "
              "texture at each pixel's centre) locks an axis-aligned tag edge to the pixel grid: the corner "
              "error swings with the tag's sub-pixel position, up to 0.06 px at yaw 0, which is what the "
              "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
@@ -132,14 +137,21 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
       "(the simulator's `state`, which no service steers by). Settling = from goal acceptance until "
       "the camera stays within 1 cm and 0.5 deg of the goal. Caps: 0.2 m/s, 0.2 rad/s (the thesis').\n")
     w("## The thesis' cases, both profiles\n")
-    w("| profile | case | result | settling (s) | SUCCEEDED after (s) | final error (mm) | final yaw error (deg) "
+    w("| profile | case | result | settling (s) | SUCCEEDED after (s) | final error at rest (mm) "
+      "| rotation at rest (deg) | at the result (mm) | speed at the result (m/s) "
       "| max tilt (deg) | max speed (m/s) | overshoot (cm) |")
-    w("|---|---|---|---|---|---|---|---|---|---|")
+    w("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for prof, d in flights["profiles"].items():
         for name, s in d["thesis_cases"].items():
             w(f"| {prof} | {name} | {s['status']} | {f(s['settling_time_s'])} | {f(s['duration_s'])} | "
-              f"{f(s['final_position_error_mm'])} | {f(s['final_yaw_error_deg'], 3)} | {f(s['max_tilt_deg'], 1)} | "
-              f"{f(s['max_speed_m_s'], 3)} | {f(100 * s['overshoot_m'], 1)} |")
+              f"{f(s.get('rest_position_error_mm'))} | {f(s.get('rest_angle_error_deg'), 3)} | "
+              f"{f(s['final_position_error_mm'])} | {f(s.get('speed_at_result_m_s'), 4)} | "
+              f"{f(s['max_tilt_deg'], 1)} | {f(s['max_speed_m_s'], 3)} | {f(100 * s['overshoot_m'], 1)} |")
+    w(f"\nFinal error at rest = the camera's ground-truth error {REST_S:g} s (sim) after the result, "
+      "where it stays (`FlightReport.rest_*`, `bench/flight.py`); at the result = at the instant of "
+      "success. Success is at rest: the moment error's slope over the success window is below "
+      "`success/max_rate` (2 mm/s) as well as the error within tolerance; before that test, the large "
+      "case succeeded while crossing the goal at 13 mm/s, 1.56 mm off, and came to rest 5.36 mm off.\n")
     ratio = flights.get("large_settling_ratio", {})
     w(f"\nLarge-case settling ratio (thesis / default, same run): "
       f"{', '.join(f'{k} = {f(v)}' for k, v in ratio.items())} (target >= 1.4). The thesis reports "
@@ -152,12 +164,14 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
     w("Start altitude 0.8–3 m with the requested tag in view, any yaw; goal depth 0.6–2.5 m, offsets up "
       "to 0.3 m, yaw over the full circle; a second tag in view in some.\n")
     w("| profile | n | success | settled (1 cm, 0.5 deg) | settling median (s) | settling worst (s) "
-      "| final error median (mm) | pipeline speed (x real time, median) |")
-    w("|---|---|---|---|---|---|---|---|")
+      "| final error at rest, median (mm) | worst (mm) | rotation at rest, worst (deg) "
+      "| pipeline speed (x real time, median) |")
+    w("|---|---|---|---|---|---|---|---|---|---|")
     for prof, d in flights["profiles"].items():
         r = d["random"]
         w(f"| {prof} | {r['n']} | {100 * r['success_rate']:.0f} % | {r.get('settled', 'n/a')} | "
-          f"{f(r['settling_median_s'])} | {f(r['settling_worst_s'])} | {f(r['final_error_mm_median'])} | "
+          f"{f(r['settling_median_s'])} | {f(r['settling_worst_s'])} | {f(r.get('rest_error_mm_median'))} | "
+          f"{f(r.get('rest_error_mm_worst'))} | {f(r.get('rest_angle_deg_worst'), 3)} | "
           f"{f(r.get('realtime_factor_median'), 1)} |")
     w("\nSettling worst is n/a when some flights never stayed inside the 1 cm / 0.5 deg band: deep goals "
       "(up to 2.5 m), where the detector's sub-pixel resolution is worth about 1 cm of depth.")
@@ -177,13 +191,25 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
             goal = ", ".join(f"{k} {v:g} m" for k, v in (r.get("goal") or {}).items()) or "the profile's tolerances"
             w(f"- Camera noise and wind gusts (`ibvs sim {r.get('sim_args', '')}`), the random set, `default`, "
               f"goals with {goal}: success {100 * r['success_rate']:.0f} % of "
-              f"{r['n']} (target >= 95 %), final ground-truth error median {f(r['final_error_mm_median'])} mm.")
+              f"{r['n']} (target >= 95 %), final ground-truth error at rest median "
+              f"{f(r.get('rest_error_mm_median'))} mm, worst {f(r.get('rest_error_mm_worst'))} mm.")
         for comp in ("on", "off"):
             s = ex.get(f"vmax1_compensation_{comp}")
             if s:
                 w(f"- `fast` profile (`v_max` 1.0 m/s), attitude compensation {comp}, large case: {s['status']}, settling "
                   f"{f(s['settling_time_s'])} s, overshoot {f(100 * s['overshoot_m'], 1)} cm, max tilt "
                   f"{f(s['max_tilt_deg'], 1)} deg (target with compensation: <= 3 s, <= 5 cm).")
+        hw = ex.get("hold_wind")
+        if hw:
+            w(f"- Station keeping (`Goal.hold`, `ibvs task send --hold`), the large case in wind (`ibvs sim "
+              f"{hw['sim_args']}`), ground truth over the {hw['watch_s']:g} s after the result "
+              "(`python bench/flight.py --hold-compare`):")
+            for key, label in (("no_hold", "without hold (zero commands, the sim's velocity loop alone)"),
+                               ("hold", "with hold (the visual loop keeps servoing)")):
+                r = hw.get(key, {})
+                w(f"  - {label}: {r.get('status')}, at {REST_S:g} s {f(r.get('rest_mm'))} mm, at "
+                  f"{hw['watch_s']:g} s {f(r.get('end_mm'))} mm, median {f(r.get('median_mm'))} mm, worst "
+                  f"{f(r.get('worst_mm'))} mm.")
     w("\n## The real-time loop (wall clock)\n")
     w("Realtime mode, 640x480, a goal running the whole window. Latency = from the sim publishing "
       "frame k to the cmd_vel for k arriving in the sim.\n")

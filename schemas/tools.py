@@ -62,6 +62,13 @@ class DemoReport(Msg):
     settling_time_s: NonNeg | None = Field(description="sim s until the camera stays within 1 cm and 0.5 deg")
     final_position_error_mm: NonNeg | None = Field(description="camera position error at the result, mm")
     final_yaw_error_deg: NonNeg | None = Field(description="camera yaw error at the result, deg")
+    rest_position_error_mm: NonNeg | None = Field(default=None, description=(
+        "where the robot stays: camera position error 2 s (sim) after the result, mm"))
+    rest_angle_error_deg: NonNeg | None = Field(default=None, description=(
+        "camera rotation error 2 s (sim) after the result, deg"))
+    rest_yaw_error_deg: NonNeg | None = Field(default=None, description=(
+        "camera yaw error 2 s (sim) after the result, deg"))
+    speed_at_result_m_s: NonNeg | None = Field(default=None, description="body speed at the result, m/s")
     max_tilt_deg: NonNeg = Field(description="largest body tilt, deg")
     max_speed_m_s: NonNeg = Field(description="largest body speed, m/s")
     overshoot_m: NonNeg = Field(description="largest overshoot past the goal, m")

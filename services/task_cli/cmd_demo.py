@@ -12,7 +12,7 @@ from services.common.logs import setup_logging
 from services.common.protocol import GoalEvent
 from services.controller.params import profile_names
 from services.task_cli.errors import EXIT_NO_SERVER, STATUS_EXIT, CliError
-from services.task_cli.flight import THESIS_SCENARIOS, FlightReport, fly
+from services.task_cli.flight import REST_S, THESIS_SCENARIOS, FlightReport, fly
 from services.task_cli.stack import Stack, StackConfig, StackError
 
 
@@ -24,8 +24,11 @@ def _print_report(rep: FlightReport, plot: Path | None) -> None:
     click.echo(f"  convergence time (goal accepted -> {rep.status}): {rep.duration_s:.2f} s sim, "
                f"{rep.iterations} frames")
     click.echo(f"  settling time (camera within 1 cm and 0.5 deg for good): {f(rep.settling_time_s, 's')}")
-    click.echo(f"  final camera error (ground truth): {f(rep.final_position_error_mm, 'mm')}, "
-               f"yaw {f(rep.final_yaw_error_deg, 'deg', '.3f')}")
+    click.echo(f"  final camera error (ground truth, at rest {REST_S:g} s after the result): "
+               f"{f(rep.rest_position_error_mm, 'mm')}, rotation {f(rep.rest_angle_error_deg, 'deg', '.3f')}")
+    click.echo(f"  at the result: {f(rep.final_position_error_mm, 'mm')}, yaw "
+               f"{f(rep.final_yaw_error_deg, 'deg', '.3f')}, body speed "
+               f"{f(rep.speed_at_result_m_s, 'm/s', '.4f')}")
     click.echo(f"  max tilt {rep.max_tilt_deg:.1f} deg, max speed {rep.max_speed_m_s:.3f} m/s, "
                f"overshoot {rep.overshoot_m * 100:.1f} cm; {rep.wall_s:.1f} s wall")
     if plot is not None:
@@ -100,6 +103,8 @@ def command(scenario: str, plot: Path | None, profile: str | None, as_json: bool
             scenario=rep.scenario, status=rep.status, duration_s=rep.duration_s,
             settling_time_s=rep.settling_time_s, final_position_error_mm=rep.final_position_error_mm,
             final_yaw_error_deg=rep.final_yaw_error_deg, plot=str(plotted) if plotted else None,
+            rest_position_error_mm=rep.rest_position_error_mm, rest_angle_error_deg=rep.rest_angle_error_deg,
+            rest_yaw_error_deg=rep.rest_yaw_error_deg, speed_at_result_m_s=rep.speed_at_result_m_s,
             max_tilt_deg=rep.max_tilt_deg, max_speed_m_s=rep.max_speed_m_s,
             overshoot_m=rep.overshoot_m, iterations=rep.iterations, message=rep.message,
             recording=str(rec_path) if rec_path else None,

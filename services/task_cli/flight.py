@@ -81,7 +81,7 @@ class FlightReport:
     rest_position_error_mm: float | None = None
     rest_yaw_error_deg: float | None = None
     rest_angle_error_deg: float | None = None
-    speed_at_result_m_s: float | None = None  # camera speed at the result (ground truth)
+    speed_at_result_m_s: float | None = None  # body speed at the result (ground truth)
     max_tilt_deg: float = 0.0
     max_speed_m_s: float = 0.0
     overshoot_m: float = 0.0
