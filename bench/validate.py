@@ -149,9 +149,10 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
               f"{f(s['max_tilt_deg'], 1)} | {f(s['max_speed_m_s'], 3)} | {f(100 * s['overshoot_m'], 1)} |")
     w(f"\nFinal error at rest = the camera's ground-truth error {REST_S:g} s (sim) after the result, "
       "where it stays (`FlightReport.rest_*`, `bench/flight.py`); at the result = at the instant of "
-      "success. Success is at rest: the moment error's slope over the success window is below "
-      "`success/max_rate` (2 mm/s) as well as the error within tolerance; before that test, the large "
-      "case succeeded while crossing the goal at 13 mm/s, 1.56 mm off, and came to rest 5.36 mm off.\n")
+      "success. Success is at rest: where the camera would stop on zero commands (the success window's "
+      "error line extrapolated `success/coast_s` = 0.4 s) is within the tolerance as well as the mean "
+      "error; before that test, the large case succeeded while crossing the goal at 13 mm/s, 1.56 mm "
+      "off, and came to rest 5.36 mm off.\n")
     ratio = flights.get("large_settling_ratio", {})
     w(f"\nLarge-case settling ratio (thesis / default, same run): "
       f"{', '.join(f'{k} = {f(v)}' for k, v in ratio.items())} (target >= 1.4). The thesis reports "
@@ -250,6 +251,9 @@ def main() -> None:
                     help="starts per depth of the accuracy-at-range sweep (0: keep the last one)")
     ap.add_argument("--sweep-only", action="store_true",
                     help="re-fly only the depth sweep and rewrite docs/validation.md")
+    ap.add_argument("--keep-loop", action="store_true",
+                    help="fly everything but keep the real-time loop table of docs/validation/figures.json "
+                         "(wall-clock latencies: measured on a quiet machine with --loop-only)")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite docs/validation.md from docs/validation/figures.json, flying nothing")
     ap.add_argument("--loop-only", action="store_true",
@@ -299,9 +303,13 @@ def main() -> None:
     if args.sweep_starts > 0:
         log("accuracy at range (depth sweep, both camera models):")
         (FIG / "depth_sweep.json").write_text(json.dumps(run_sweep(args.sweep_starts, log), indent=1))
-    log("loop benchmark:")
-    rows = [loop_bench.run_rate(float(r), args.loop_seconds, log) for r in (30, 60, 100)]
-    loop = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}
+    if args.keep_loop:
+        last = json.loads(figures.read_text())
+        loop, args.loop_seconds = last["loop"], last["args"]["loop_seconds"]
+    else:
+        log("loop benchmark:")
+        rows = [loop_bench.run_rate(float(r), args.loop_seconds, log) for r in (30, 60, 100)]
+        loop = {"rows": rows, "target_met_60hz": loop_bench.target_met_60hz(rows)}
     wall = time.monotonic() - t0
     figures.write_text(json.dumps({"args": {"random": args.random, "loop_seconds": args.loop_seconds},
                                    "flights": flights, "loop": loop, "plots": plots, "wall_s": wall}, indent=1))

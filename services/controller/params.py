@@ -108,9 +108,10 @@ SPECS: dict[str, Spec] = {
                            1, 10000),
     "success/depth_exponent": _f(0.0, "success: the translation tolerance is multiplied by "
                                  "max(1, Z*/1 m)^this (an's resolution falls as Z^2)", 0.0, 3.0),
-    "success/max_rate": _f(0.0, "success: at rest, not crossing the goal: |d(e_xn, e_yn, e_an)/dt| (the "
-                           "slope over the success_frames window, >= 2 frames) below this, m/s, scaled with "
-                           "the depth like the tolerance (0 = off, the thesis' test)", 0.0, 10.0),
+    "success/coast_s": _f(0.0, "success: at rest, not crossing the goal: the error extrapolated this long "
+                          "past the window at its slope (where the camera stops on zero commands: about "
+                          "the vehicle's velocity time constant), s, within the tolerance too; needs "
+                          "success_frames >= 2 (0 = off, the thesis' test)", 0.0, 10.0),
     "success/max_factor": _f(4.0, "success with success_frames > 1: every frame of the window within "
                              "this many times the tolerances (0 = no bound)", 0.0, 1e6),
     "goal_timeout": _f(120.0, "SIM s, used when the goal gives no timeout_s", 0.0, 1e6, True),

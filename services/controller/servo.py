@@ -102,26 +102,35 @@ def measure(det: TagDetection, camera: ControllerCamera, leveling: LevelingRotat
     return s, m, pts
 
 
-def error_rate(window: Sequence[tuple[float, Sequence[float]]]) -> float:
-    """|d(e_xn, e_yn, e_an)/dt| (m/s): the least-squares slope of each translation component of
-    the moment error over the window's (stamp s, e) frames; inf with fewer than two frames. The
-    camera's speed relative to the goal in the level camera frame (xn, yn, an are metric), and
-    a fit over the window, not two frames' difference, so the detector's frame-to-frame jitter
-    averages out."""
+def error_line(window: Sequence[tuple[float, Sequence[float]]]
+               ) -> tuple[float, tuple[float, float, float], tuple[float, float, float]] | None:
+    """The least-squares line through the translation part (e_xn, e_yn, e_an) of the moment
+    error over the window's (stamp s, e) frames: (mean stamp s, mean e m, slope m/s), or None with
+    fewer than two distinct stamps. A fit over the window, not two frames' difference, so the
+    detector's frame-to-frame jitter averages out; xn, yn, an are metric, so the slope is the
+    camera's velocity relative to the goal in the level camera frame."""
     n = len(window)
     if n < 2:
-        return math.inf
-    ts = [t for t, _ in window]
-    tm = sum(ts) / n
-    sxx = sum((t - tm) ** 2 for t in ts)
+        return None
+    tm = sum(t for t, _ in window) / n
+    sxx = sum((t - tm) ** 2 for t, _ in window)
     if sxx <= 0.0:
+        return None
+    mean = tuple(sum(v[i] for _, v in window) / n for i in range(3))
+    slope = tuple(sum((t - tm) * (v[i] - mean[i]) for t, v in window) / sxx for i in range(3))
+    return tm, mean, slope  # type: ignore[return-value]
+
+
+def predicted_error(window: Sequence[tuple[float, Sequence[float]]], coast_s: float) -> float:
+    """|e| (m) where the camera stops if the commands went to zero now: the window's line
+    (:func:`error_line`) extrapolated ``coast_s`` past the last frame (a velocity loop with time
+    constant tau stops a camera moving at v after v * tau); inf with fewer than two frames."""
+    line = error_line(window)
+    if line is None:
         return math.inf
-    sq = 0.0
-    for i in range(3):
-        vm = sum(v[i] for _, v in window) / n
-        slope = sum((t - tm) * (v[i] - vm) for t, v in window) / sxx
-        sq += slope * slope
-    return math.sqrt(sq)
+    tm, mean, slope = line
+    h = window[-1][0] - tm + coast_s
+    return math.sqrt(sum((mean[i] + slope[i] * h) ** 2 for i in range(3)))
 
 
 class Servo:
@@ -294,11 +303,11 @@ class Servo:
         e_lin = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         outcome = None
         if not self.holding:
-            ok, e_mean, rate = self._converged(t, e, task)
+            ok, e_mean, pred = self._converged(t, e, task)
             if ok:
                 message = (f"converged: |e| = {e_lin:.3g} m, |e_theta| = {abs(e[3]):.3g} rad (mean over "
-                           f"{len(self.window)} frames: {e_mean[0]:.3g} m, {e_mean[1]:.3g} rad; |de/dt| "
-                           f"{rate:.2g} m/s)")
+                           f"{len(self.window)} frames: {e_mean[0]:.3g} m, {e_mean[1]:.3g} rad; where it "
+                           f"stops: {pred:.3g} m)")
                 if not task.hold:
                     return self._finish(h, "SUCCEEDED", message, True, s, e)
                 # station keeping: the result goes out now, the law goes on (phase HOLD)
@@ -334,19 +343,14 @@ class Servo:
         k = self.params["success/depth_exponent"]
         return task.tol_translation * max(1.0, task.desired.z_star) ** k
 
-    def max_rate(self, task: ServoTask) -> float:
-        """success/max_rate (m/s), scaled with the depth like the translation tolerance; 0 = off."""
-        k = self.params["success/depth_exponent"]
-        return self.params["success/max_rate"] * max(1.0, task.desired.z_star) ** k
-
     def _converged(self, t: float, e, task: ServoTask) -> tuple[bool, tuple[float, float], float]:
         """F5: the tolerances hold for the mean error over the last ``success_frames`` frames
         (consecutive, tag visible), and every frame of the window within ``success/max_factor``
         times them (so that a window sweeping through the goal does not count): with 1 frame the
         thesis' instantaneous test; more frames average the detector's sub-pixel jumps, which at
-        2 m are ~1 cm in an. At rest, not crossing: with ``success/max_rate`` > 0 the error's rate
-        over the window (:func:`error_rate`) is below it too. Returns (ok, (mean |e| m, mean
-        |e_theta| rad), rate m/s)."""
+        2 m are ~1 cm in an. At rest, not crossing: with ``success/coast_s`` > 0 the error where
+        the camera would stop on zero commands (:func:`predicted_error`) is within the tolerance
+        too. Returns (ok, (mean |e| m, mean |e_theta| rad), predicted |e| m)."""
         w = self.window
         w.append((t, e))
         n = self.params["success_frames"]
@@ -365,11 +369,11 @@ class Servo:
         if ok and k > 0.0 and n > 1:  # no frame far out: not while sweeping through the goal
             ok = all(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) <= k * tol_t
                      and abs(v[3]) <= k * tol_r for _, v in w)
-        rate = error_rate(w)
-        top = self.max_rate(task)
-        if ok and top > 0.0 and n >= 2:  # a slope needs two frames (success_frames 1: the thesis')
-            ok = rate <= top
-        return ok, (m_lin, abs(mth)), rate
+        coast = self.params["success/coast_s"]
+        pred = predicted_error(w, coast) if coast > 0.0 and n >= 2 else m_lin
+        if ok and coast > 0.0 and n >= 2:  # a slope needs two frames (success_frames 1: the thesis')
+            ok = pred <= tol_t
+        return ok, (m_lin, abs(mth)), pred
 
     def _not_seen(self, h: Header, t: float, dt: float, s: FeatureVector, e, R_tilt) -> StepOutput:
         task, P = self.task, self.params

@@ -11,7 +11,7 @@ from schemas import Goal, Pose, Quaternion, Vector3
 from services.controller.camera import ControllerCamera
 from services.controller.params import Params
 from services.controller.plant import KinematicPlant, Tag, camera_info
-from services.controller.servo import Servo, error_rate
+from services.controller.servo import Servo, error_line, predicted_error
 from services.controller.validation import GoalInvalid, validate_goal
 
 CAM = ControllerCamera.from_info(camera_info())
@@ -260,7 +260,7 @@ def test_windowed_success_averages_jumps_but_not_a_sweep():
             "success/max_factor": 4.0,
             "tol/error/translation": 1e-3,
             "success/depth_exponent": 0.0,
-            "success/max_rate": 0.0,
+            "success/coast_s": 0.0,
         }
     )
     task = validate_goal(goal(), params, CAM)
@@ -279,50 +279,49 @@ def test_windowed_success_averages_jumps_but_not_a_sweep():
     assert servo2.tolerance_translation(task2) == pytest.approx(4e-3)
 
 
-def test_error_rate_is_the_windows_slope():
+def test_error_line_and_where_the_camera_stops():
     ramp = [(k / 30, (0.003 * k / 30, -0.004 * k / 30, 0.0, 0.0)) for k in range(10)]
-    assert error_rate(ramp) == pytest.approx(0.005)
+    tm, mean, slope = error_line(ramp)
+    assert slope == pytest.approx((0.003, -0.004, 0.0)) and tm == pytest.approx(4.5 / 30)
+    # the line at the last frame (0.3 s: 1.5 mm at 5 mm/s), then 0.4 s more at 5 mm/s: 3.5 mm
+    assert predicted_error(ramp, 0.4) == pytest.approx(0.005 * (9 / 30 + 0.4))
     still = [(k / 30, (1e-3, 0.0, 2e-4, 0.1)) for k in range(10)]
-    assert error_rate(still) == pytest.approx(0.0, abs=1e-12)
-    assert error_rate(ramp[:1]) == math.inf
+    assert predicted_error(still, 0.4) == pytest.approx(math.hypot(1e-3, 2e-4))
+    assert error_line(ramp[:1]) is None and predicted_error(ramp[:1], 0.4) == math.inf
 
 
 def test_success_waits_until_at_rest_not_while_crossing():
     """Crossing the goal at 5 mm/s inside the tolerance: every frame within 0.8 mm of it, mean
-    0, so the window test alone passes; with success/max_rate 2 mm/s it does not, and the same
-    window at rest does."""
+    0, so the window test alone passes; with success/coast_s 0.4 s the camera would stop 2.7 mm
+    past the goal, so it does not, and the same window at rest does."""
     crossing = [(0.0, 0.0, 8e-4 - k * 5e-3 / 30, 0.0) for k in range(10)]  # +0.8 to -0.7 mm
-    for max_rate, want in ((0.0, True), (0.002, False)):
-        servo, params = _servo_with(**{"success/max_rate": max_rate, "success/depth_exponent": 0.0,
+    for coast, want in ((0.0, True), (0.4, False)):
+        servo, params = _servo_with(**{"success/coast_s": coast, "success/depth_exponent": 0.0,
                                        "success_frames": 10})
         task = validate_goal(goal(), params, CAM)
         servo.start(task)
         oks = [servo._converged(k / 30, e, task) for k, e in enumerate(crossing)]
         assert oks[-1][0] is want, oks[-1]
-        assert oks[-1][2] == pytest.approx(0.005, rel=0.01)
+    assert oks[-1][2] == pytest.approx(7e-4 + 5e-3 * 0.4, rel=0.01)
     servo.start(task)
     assert [servo._converged(k / 30, (0.0, 0.0, 5e-4, 0.0), task)[0] for k in range(10)][-1]
-    # scaled with depth like the tolerance: 4x at 2 m with the default exponent 2
-    servo2, params2 = _servo_with(**{"success/max_rate": 0.002})
-    assert servo2.max_rate(validate_goal(goal(pose=Pose(position=Vector3(z=2.0))), params2, CAM)) \
-        == pytest.approx(0.008)
 
 
 def test_at_rest_success_stays_where_it_stopped():
-    """The kinematic plant lags its command (tau 0.15 s): after the result it coasts on zero
-    commands. With the rate test it ends within 1 mm of where it was at the result; with the
-    error test alone (max_rate 0) it was still moving."""
+    """A kinematic plant with the sim's velocity lag (tau 0.3 s) coasts on the zero commands after
+    the result: with the predicted-stop test (coast_s 0.4 s) it ends within 1 mm of where it was
+    at the result; with the error test alone (coast_s 0) it was crossing and went 3.5 mm on."""
     coast = {}
-    for max_rate in (0.0, 0.002):
-        servo, plant = start()
-        servo.params.update({"success/max_rate": max_rate})
+    for coast_s in (0.0, 0.4):
+        servo, plant = start(tau=0.3)
+        servo.params.update({"success/coast_s": coast_s})
         outs = fly(servo, plant, 30 * 40)
         assert outs[-1].outcome is not None and outs[-1].outcome.status == "SUCCEEDED"
         at_result = (plant.x, plant.y, plant.z)
         for _ in range(60):  # 2 s of zero commands
             plant.advance((0.0, 0.0, 0.0), 0.0, 1 / 30)
-        coast[max_rate] = math.dist(at_result, (plant.x, plant.y, plant.z))
-    assert coast[0.002] < 1e-3 and coast[0.002] < coast[0.0], coast
+        coast[coast_s] = math.dist(at_result, (plant.x, plant.y, plant.z))
+    assert coast[0.4] < 1e-3 and coast[0.0] > 2e-3, coast
 
 
 def test_hold_goal_succeeds_then_keeps_servoing():

@@ -1,6 +1,6 @@
 """Issue 24, where the robot stays: the full stack in lockstep (sim, detector, controller), the
 result is declared at rest, so the ground truth 2 s after it (``FlightReport.rest_*``) is where
-the result said the robot was. Before the at-rest test (``success/max_rate``) the small case
+the result said the robot was. Before the at-rest test (``success/coast_s``) the small case
 succeeded at 11 mm/s, 1.2 mm off, and came to rest 4.6 mm off."""
 
 from __future__ import annotations

@@ -21,7 +21,8 @@ w_max: 0.2
 attitude_compensation: true
 success_frames: 10
 success/depth_exponent: 2.0
-# success at rest, not while crossing the goal: the error's slope over the window below 2 mm/s
-# (x depth^2 like the tolerance); without it the camera crossed at 13-15 mm/s and coasted to rest
-# 5.4 mm from the goal in the large case (0.44 mm with it, lockstep)
-success/max_rate: 0.002
+# success at rest, not while crossing the goal: where the camera stops on zero commands (the
+# error's slope over the window extrapolated 0.4 s: the sim's velocity loop stops a moving camera
+# after ~0.3 s of its speed) within the tolerance too. Without it the large case succeeded while the camera crossed
+# the goal at 13 mm/s and came to rest 5.4 mm off (lockstep).
+success/coast_s: 0.4
