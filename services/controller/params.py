@@ -112,6 +112,9 @@ SPECS: dict[str, Spec] = {
                           "past the window at its slope (where the camera stops on zero commands: about "
                           "the vehicle's velocity time constant), s, within the tolerance too; needs "
                           "success_frames >= 2 (0 = off, the thesis' test)", 0.0, 10.0),
+    "success/coast_patience_s": _f(6.0, "success/coast_s: this many SIM s after the window test first held, "
+                                   "its next pass succeeds even if not at rest (gusts: never at rest; the "
+                                   "message says NOT at rest)", 0.0, 1e6),
     "success/max_factor": _f(4.0, "success with success_frames > 1: every frame of the window within "
                              "this many times the tolerances (0 = no bound)", 0.0, 1e6),
     "goal_timeout": _f(120.0, "SIM s, used when the goal gives no timeout_s", 0.0, 1e6, True),

@@ -168,6 +168,7 @@ class Servo:
         self.next_due: float | None = None
         self.last_cmd: Command = ZERO_COMMAND
         self.window: collections.deque = collections.deque()
+        self.first_pass: float | None = None  # sim s the window test first held (at rest or not)
         self.iterations = 0
         self.resume = True
         self.search_travel = (0.0, 0.0)
@@ -305,9 +306,11 @@ class Servo:
         if not self.holding:
             ok, e_mean, pred = self._converged(t, e, task)
             if ok:
+                moving = pred > self.tolerance_translation(task)  # success by patience (wind, gusts)
                 message = (f"converged: |e| = {e_lin:.3g} m, |e_theta| = {abs(e[3]):.3g} rad (mean over "
                            f"{len(self.window)} frames: {e_mean[0]:.3g} m, {e_mean[1]:.3g} rad; where it "
-                           f"stops: {pred:.3g} m)")
+                           f"stops: {pred:.3g} m{', NOT at rest after waiting ' if moving else ''}"
+                           f"{f'{self.elapsed_since_pass(t):.1f} s' if moving else ''})")
                 if not task.hold:
                     return self._finish(h, "SUCCEEDED", message, True, s, e)
                 # station keeping: the result goes out now, the law goes on (phase HOLD)
@@ -343,6 +346,9 @@ class Servo:
         k = self.params["success/depth_exponent"]
         return task.tol_translation * max(1.0, task.desired.z_star) ** k
 
+    def elapsed_since_pass(self, t: float) -> float:
+        return 0.0 if self.first_pass is None else self.span(t, self.first_pass)
+
     def _converged(self, t: float, e, task: ServoTask) -> tuple[bool, tuple[float, float], float]:
         """F5: the tolerances hold for the mean error over the last ``success_frames`` frames
         (consecutive, tag visible), and every frame of the window within ``success/max_factor``
@@ -350,7 +356,9 @@ class Servo:
         thesis' instantaneous test; more frames average the detector's sub-pixel jumps, which at
         2 m are ~1 cm in an. At rest, not crossing: with ``success/coast_s`` > 0 the error where
         the camera would stop on zero commands (:func:`predicted_error`) is within the tolerance
-        too. Returns (ok, (mean |e| m, mean |e_theta| rad), predicted |e| m)."""
+        too, unless ``success/coast_patience_s`` (sim s) have passed since the window test first
+        held: in gusts the camera is never at rest, and a goal must end.
+        Returns (ok, (mean |e| m, mean |e_theta| rad), predicted |e| m)."""
         w = self.window
         w.append((t, e))
         n = self.params["success_frames"]
@@ -371,8 +379,10 @@ class Servo:
                      and abs(v[3]) <= k * tol_r for _, v in w)
         coast = self.params["success/coast_s"]
         pred = predicted_error(w, coast) if coast > 0.0 and n >= 2 else m_lin
-        if ok and coast > 0.0 and n >= 2:  # a slope needs two frames (success_frames 1: the thesis')
-            ok = pred <= tol_t
+        if ok and self.first_pass is None:
+            self.first_pass = t
+        if ok and coast > 0.0 and n >= 2 and pred > tol_t:  # a slope needs two frames
+            ok = self.elapsed_since_pass(t) >= self.params["success/coast_patience_s"]
         return ok, (m_lin, abs(mth)), pred
 
     def _not_seen(self, h: Header, t: float, dt: float, s: FeatureVector, e, R_tilt) -> StepOutput:

@@ -307,6 +307,25 @@ def test_success_waits_until_at_rest_not_while_crossing():
     assert [servo._converged(k / 30, (0.0, 0.0, 5e-4, 0.0), task)[0] for k in range(10)][-1]
 
 
+def test_never_at_rest_succeeds_after_the_patience():
+    """Never at rest (frame-to-frame swings of +-1.5 mm, as gusts and noise make them): the
+    window test holds (mean 0, every frame within 4x the 1 mm tolerance) but the line through the
+    window always says the camera would stop 1.5 mm off; success comes success/coast_patience_s
+    (sim) after the window test first held instead of a timeout."""
+    servo, params = _servo_with(**{"success/coast_s": 0.4, "success/coast_patience_s": 1.0,
+                                   "success/depth_exponent": 0.0, "success_frames": 10})
+    task = validate_goal(goal(), params, CAM)
+    servo.start(task)
+    oks, preds = [], []
+    for k in range(120):
+        e = (0.0, 0.0, 1.5e-3 if k % 2 == 0 else -1.5e-3, 0.0)
+        ok, _, pred = servo._converged(k / 30, e, task)
+        oks.append(ok)
+        preds.append(pred)
+    assert min(preds[9:]) > params["tol/error/translation"]
+    assert oks.index(True) == 9 + 30, oks.index(True)  # 1 s after the first full window
+
+
 def test_at_rest_success_stays_where_it_stopped():
     """A kinematic plant with the sim's velocity lag (tau 0.3 s) coasts on the zero commands after
     the result: with the predicted-stop test (coast_s 0.4 s) it ends within 1 mm of where it was
