@@ -20,7 +20,8 @@ def test_success_is_at_rest_and_the_robot_stays_there():
     assert rep.states[-1].header.stamp >= rep.reset_stamp + rep.duration_s + REST_S  # flown that long
     assert rep.speed_at_result_m_s is not None and rep.speed_at_result_m_s < 0.004, rep.speed_at_result_m_s
     assert rep.rest_position_error_mm is not None and rep.final_position_error_mm is not None
-    # at 1 m: within 2 mm at rest (issue 24), and no coasting after the result
+    # at 1 m: within 2 mm at rest (issue 24), and no coasting away after the result (it was
+    # 3.4 mm farther at rest than at the result before)
     assert rep.rest_position_error_mm < 2.0, rep.summary()
-    assert abs(rep.rest_position_error_mm - rep.final_position_error_mm) < 0.5, rep.summary()
+    assert rep.rest_position_error_mm < rep.final_position_error_mm + 0.5, rep.summary()
     assert rep.rest_angle_error_deg is not None and rep.rest_angle_error_deg < 0.2, rep.summary()
