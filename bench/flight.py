@@ -154,6 +154,15 @@ def summarize(rows: list[Row]) -> dict:
     }
 
 
+def _sets(items: list[str]) -> dict:
+    """--set KEY=VALUE options -> a parameter mapping (values parsed as YAML)."""
+    out = {}
+    for kv in items:
+        k, _, v = kv.partition("=")
+        out[k] = yaml.safe_load(v)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--random", type=int, default=50, help="number of random scenarios (default 50)")
@@ -173,6 +182,9 @@ def main() -> None:
                     help="sim arguments of the disturbed set (default: %(default)s)")
     ap.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
                     help="the sim's mode for the thesis cases and the random set (default lockstep)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="controller parameter for every profile's flights (YAML value), e.g. "
+                         "success/coast_s=0 (the stop test before issue 24)")
     ap.add_argument("--hold-compare", action="store_true",
                     help="only: the large case in wind (--disturbance) without and with Goal.hold")
     ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
@@ -201,7 +213,7 @@ def main() -> None:
     rows: list[Row] = []
     for prof in profiles:
         log(f"profile {prof}:")
-        rows += run_profile(prof, thesis + rand, mode=args.mode, log=log)
+        rows += run_profile(prof, thesis + rand, mode=args.mode, params=_sets(args.set), log=log)
     out: dict = {"profiles": {}, "scenarios": []}
     for prof in profiles:
         mine = [r for r in rows if r.profile == prof]
@@ -414,10 +426,7 @@ def sweep_main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     depths = tuple(float(d) for d in args.depths.split(","))
-    params = {}
-    for kv in args.set:
-        k, _, v = kv.partition("=")
-        params[k] = yaml.safe_load(v)
+    params = _sets(args.set)
     kw = dict(starts=args.starts, depths=depths, tolerance_m=args.tolerance, params=params, log=log)
     out = {}
     if args.compare_yawed:
