@@ -303,7 +303,7 @@ class ControllerService:
         self.last_tags_wall = time.monotonic()
         P = self.params
         imu = None
-        if P["attitude_compensation"] and self.handle is not None:
+        if P["attitude_compensation"] and self.servo.active:  # a goal, or a hold after one
             imu = self.imu.at(msg.header.stamp, P["imu_max_age"],
                               P["imu_wait_s"] if len(self.imu) else 0.0)
         h = self.handle
