@@ -4,9 +4,14 @@
     python bench/flight.py --random 10 --json
     python bench/flight.py --only large --extras   # + noise/gusts, + v_max 1.0 with/without compensation
     python bench/flight.py --depth-sweep --compare-supersample 2   # accuracy at 0.5-2.5 m, camera models
+    python bench/flight.py --depth-sweep --yawed   # goals with a yaw and a lateral offset (issue 24)
+    python bench/flight.py --only thesis-cases --profiles default --set success/coast_s=0  # old stop test
+    python bench/flight.py --hold-compare          # the large case in wind, without / with Goal.hold
 
 Every figure is in simulation seconds (lockstep), measured on ground truth (the sim's `state`):
-settling = from goal acceptance until the camera stays within 1 cm and 0.5 deg of the goal.
+settling = from goal acceptance until the camera stays within 1 cm and 0.5 deg of the goal;
+"at rest" = the ground-truth error REST_S (2 s) after the result, where the robot stays; "at the
+result" = at the instant of success.
 """
 
 from __future__ import annotations
