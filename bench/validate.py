@@ -115,7 +115,8 @@ def sweep_section(sweep: dict) -> str:
         cells = [f"{f(r['error_mm_max'])} / {r['target_mm']:.1f} mm, {f(r.get('angle_deg_max'), 3)} deg "
                  f"{'ok' if r['ok'] else 'MISSED'}" for r in run["depths"].values()]
         L.append(f"| {goals}, {cam} | " + " | ".join(cells) + f" | {'yes' if run['all_ok'] else 'no'} |")
-    L.append("\nCells: worst flight at rest (mm, deg) / target (mm). A point-sampled camera (GL samples the filtered "
+    when = sweep["runs"][0].get("measured", "at the result (a sweep flown before the at-rest figures)")
+    L.append(f"\nCells: worst flight (mm, deg; {when}) / target (mm). A point-sampled camera (GL samples the filtered "
              "texture at each pixel's centre) locks an axis-aligned tag edge to the pixel grid: the corner "
              "error swings with the tag's sub-pixel position, up to 0.06 px at yaw 0, which is what the "
              "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
