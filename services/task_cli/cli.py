@@ -40,6 +40,11 @@ COMMANDS: dict[str, str] = {
     "health": "services.task_cli.cmd_health:command",
     "view": "services.view.cli:command",
     "foxglove": "services.task_cli.cmd_foxglove:command",
+    # many flights on Ray (issue 25)
+    "sweep": "services.task_cli.sweep.cli:sweep_command",
+    "tune": "services.task_cli.sweep.cli:tune_command",
+    "ros2": "services.ros2.cli:command",  # issue 22: runs under .venv-ros2
+    "ros2-robot": "services.ros2.cli:robot_command",  # `ibvs up --driver ros2`
 }
 
 

@@ -18,8 +18,25 @@ import click
 
 from services.common.bus import DEFAULT_ENDPOINT, ENV_ENDPOINT, ENV_ROBOT
 from services.common.logs import setup_logging
+from services.controller.cli import profile_option
 from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
+
+
+class _PluginsHelp(click.Command):
+    """``ibvs up --help`` ends with what the registries hold, installed plug-ins included
+    (listed when help is asked for: the registries are not loaded to start the stack)."""
+
+    def format_epilog(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        super().format_epilog(ctx, formatter)
+        from services.controller.featureset import feature_set_names
+        from services.controller.laws import law_names
+        from services.detector import backends
+
+        with formatter.section("Registered (built in and plug-ins, docs/architecture.md)"):
+            formatter.write_dl([("feature sets", ", ".join(feature_set_names())),
+                                ("control laws", ", ".join(law_names()) + " (parameter law)"),
+                                ("detector backends", ", ".join(backends.names()))])
 
 
 def _driver_names() -> list[str]:
@@ -46,7 +63,7 @@ def parse_services(text: str) -> tuple[str, ...]:
     return tuple(s for s in SERVICES if s in names)
 
 
-@click.command("up", context_settings={"ignore_unknown_options": True})
+@click.command("up", cls=_PluginsHelp, context_settings={"ignore_unknown_options": True})
 @click.option("--driver", type=click.Choice(_driver_names()), default="sim", show_default=True,
               help=_driver_help())
 @click.option("--services", "services", default="robot,detector,controller", show_default=True,
@@ -57,8 +74,9 @@ def parse_services(text: str) -> tuple[str, ...]:
               help="World YAML (default: the packaged world).")
 @click.option("--params", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="Controller parameters YAML.")
-@click.option("--profile", type=click.Choice(profile_names()), default=None,
-              help="Controller parameter profile.")
+@click.option("--profile", default=None, callback=profile_option,
+              help=f"Controller parameter profile: {', '.join(profile_names())} or a profile YAML file "
+                   "(e.g. from `ibvs tune`).")
 @click.option("--start", "start", metavar="X,Y,Z,YAW_DEG", help="Robot start pose in the world.")
 @click.option("--robot", envvar=ENV_ROBOT, default="uav", show_default=True,
               help="Robot namespace: keys live under ibvs/<robot> (which robot: --driver).")

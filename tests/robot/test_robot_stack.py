@@ -8,8 +8,8 @@ import subprocess
 from ibvs_testing import REPO, ibvs_cmd
 from robot_testing import ContractVehicle
 
+from services.common.cli_session import cli_node
 from services.task_cli.flight import THESIS_SCENARIOS, fly
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 

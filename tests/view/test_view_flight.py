@@ -29,7 +29,7 @@ from schemas import (
 )
 from services.common.bus import Node
 from services.common.frames import desired_camera_pose_world
-from services.task_cli.cmd_task import yaw_quaternion
+from services.common.operator import yaw_quaternion
 from services.task_cli.metrics import camera_error
 from services.task_cli.stack import Stack, StackConfig
 

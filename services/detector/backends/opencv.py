@@ -13,11 +13,11 @@ import cv2
 import numpy as np
 
 from schemas import TagDetection
-from services.detector.backends import register
+from services.common.lens import Lens
+from services.common.tag_images import OPENCV_DICTS
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
 from services.detector.decode import decode_quad, looks_like_a_tag
 from services.detector.edges import refine_quad_edges
-from services.detector.tag_images import OPENCV_DICTS
 
 if TYPE_CHECKING:
     from services.detector.detect import Detector
@@ -95,6 +95,7 @@ class OpenCVBackend:
         self.denoise = denoise
         self.denoised = 0  # frames searched on the blurred copy
         self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
+        self.lens: Lens | None = None  # a distorted camera: the edge fit's sides are straight undistorted
         dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[family])
         self._dict = dic
         # Decimated search: SUBPIX on the small image (cheap) gets the corners within a pixel
@@ -194,10 +195,11 @@ class OpenCVBackend:
         """The edge fit; if it refuses (corners 2-3 px off: a small tag's polygon approximation,
         or quads found on the blurred copy of a noisy frame), a first fit may move them by up to a
         cell and a second one must confirm the square."""
-        fitted = refine_quad_edges(gray, quad, self._cells)
+        lens = self.lens
+        fitted = refine_quad_edges(gray, quad, self._cells, lens=lens)
         if fitted is None:
-            first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0)
-            fitted = None if first is None else refine_quad_edges(gray, first, self._cells)
+            first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0, lens=lens)
+            fitted = None if first is None else refine_quad_edges(gray, first, self._cells, lens=lens)
         return fitted
 
     def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
@@ -217,7 +219,6 @@ class OpenCVBackend:
         return cv2.cornerSubPix(gray, pts, (win, win), (-1, -1), crit).reshape(4, 2).astype(np.float64)
 
 
-@register("opencv")
 def make(settings: Detector) -> OpenCVBackend:
     return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate,
                          settings.decode_rejected, settings.denoise)
