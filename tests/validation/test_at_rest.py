@@ -6,8 +6,8 @@ succeeded at 11 mm/s, 1.2 mm off, and came to rest 4.6 mm off."""
 from __future__ import annotations
 
 from schemas import Goal, Pose, Quaternion, Vector3
+from services.common.cli_session import cli_node
 from services.task_cli.flight import REST_S, THESIS_SCENARIOS, fly
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0), orientation=Quaternion()), timeout_s=60.0)
