@@ -102,6 +102,10 @@ def _servo_status(server: Any, req: StatusRequest | None) -> ServoStatus:
         return ServoStatus(active=True, goal_id=h.goal_id, goal=h.goal,
                            phase=mine.phase if mine else "ACQUIRING", last_feedback=mine,
                            last_result=server.last_result, goal_result=asked)
+    held = getattr(server, "holding", None)
+    if held is not None:  # Goal.hold: SUCCEEDED, still servoing at its goal
+        return ServoStatus(active=False, goal_id=held.goal_id, goal=held.goal, phase="HOLD",
+                           last_feedback=fb, last_result=server.last_result, goal_result=asked)
     return ServoStatus(active=False, phase="IDLE", last_feedback=fb, last_result=server.last_result,
                        goal_result=asked)
 

@@ -11,7 +11,7 @@ from schemas import Goal, Pose, Quaternion, Vector3
 from services.controller.camera import ControllerCamera
 from services.controller.params import Params
 from services.controller.plant import KinematicPlant, Tag, camera_info
-from services.controller.servo import Servo
+from services.controller.servo import Servo, error_line, predicted_error
 from services.controller.validation import GoalInvalid, validate_goal
 
 CAM = ControllerCamera.from_info(camera_info())
@@ -260,22 +260,109 @@ def test_windowed_success_averages_jumps_but_not_a_sweep():
             "success/max_factor": 4.0,
             "tol/error/translation": 1e-3,
             "success/depth_exponent": 0.0,
+            "success/coast_s": 0.0,
         }
     )
     task = validate_goal(goal(), params, CAM)
     servo.start(task)
     # a detector jump of 3 mm in one frame among 0.2 mm ones: the mean (0.5 mm) passes
     errs = [(0.0, 0.0, 2e-4, 0.0)] * 9 + [(0.0, 0.0, 3e-3, 0.0)]
-    oks = [servo._converged(e, task)[0] for e in errs]
+    oks = [servo._converged(k / 30, e, task)[0] for k, e in enumerate(errs)]
     assert oks == [False] * 9 + [True]
     # sweeping through the goal from +5 mm to -5 mm: the mean is 0 but frames are far out
     servo.start(task)
     sweep = [(0.0, 0.0, 5e-3 - i * 1e-3 * 10 / 9, 0.0) for i in range(10)]
-    assert not any(servo._converged(e, task)[0] for e in sweep)
+    assert not any(servo._converged(k / 30, e, task)[0] for k, e in enumerate(sweep))
     # the tolerance scales with depth: at Z* = 2 m and exponent 2, four times looser
     servo2, params2 = _servo_with(**{"success/depth_exponent": 2.0, "tol/error/translation": 1e-3})
     task2 = validate_goal(goal(pose=Pose(position=Vector3(z=2.0))), params2, CAM)
     assert servo2.tolerance_translation(task2) == pytest.approx(4e-3)
+
+
+def test_error_line_and_where_the_camera_stops():
+    ramp = [(k / 30, (0.003 * k / 30, -0.004 * k / 30, 0.0, 0.0)) for k in range(10)]
+    tm, mean, slope = error_line(ramp)
+    assert slope == pytest.approx((0.003, -0.004, 0.0)) and tm == pytest.approx(4.5 / 30)
+    # the line at the last frame (0.3 s: 1.5 mm at 5 mm/s), then 0.4 s more at 5 mm/s: 3.5 mm
+    assert predicted_error(ramp, 0.4) == pytest.approx(0.005 * (9 / 30 + 0.4))
+    still = [(k / 30, (1e-3, 0.0, 2e-4, 0.1)) for k in range(10)]
+    assert predicted_error(still, 0.4) == pytest.approx(math.hypot(1e-3, 2e-4))
+    assert error_line(ramp[:1]) is None and predicted_error(ramp[:1], 0.4) == math.inf
+
+
+def test_success_waits_until_at_rest_not_while_crossing():
+    """Crossing the goal at 5 mm/s inside the tolerance: every frame within 0.8 mm of it, mean
+    0, so the window test alone passes; with success/coast_s 0.4 s the camera would stop 2.7 mm
+    past the goal, so it does not, and the same window at rest does."""
+    crossing = [(0.0, 0.0, 8e-4 - k * 5e-3 / 30, 0.0) for k in range(10)]  # +0.8 to -0.7 mm
+    for coast, want in ((0.0, True), (0.4, False)):
+        servo, params = _servo_with(**{"success/coast_s": coast, "success/depth_exponent": 0.0,
+                                       "success_frames": 10})
+        task = validate_goal(goal(), params, CAM)
+        servo.start(task)
+        oks = [servo._converged(k / 30, e, task) for k, e in enumerate(crossing)]
+        assert oks[-1][0] is want, oks[-1]
+    assert oks[-1][2] == pytest.approx(7e-4 + 5e-3 * 0.4, rel=0.01)
+    servo.start(task)
+    assert [servo._converged(k / 30, (0.0, 0.0, 5e-4, 0.0), task)[0] for k in range(10)][-1]
+
+
+def test_never_at_rest_succeeds_after_the_patience():
+    """Never at rest (frame-to-frame swings of +-1.5 mm, as gusts and noise make them): the
+    window test holds (mean 0, every frame within 4x the 1 mm tolerance) but the line through the
+    window always says the camera would stop 1.5 mm off; success comes success/coast_patience_s
+    (sim) after the window test first held instead of a timeout."""
+    servo, params = _servo_with(**{"success/coast_s": 0.4, "success/coast_patience_s": 1.0,
+                                   "success/depth_exponent": 0.0, "success_frames": 10})
+    task = validate_goal(goal(), params, CAM)
+    servo.start(task)
+    oks, preds = [], []
+    for k in range(120):
+        e = (0.0, 0.0, 1.5e-3 if k % 2 == 0 else -1.5e-3, 0.0)
+        ok, _, pred = servo._converged(k / 30, e, task)
+        oks.append(ok)
+        preds.append(pred)
+    assert min(preds[9:]) > params["tol/error/translation"]
+    assert oks.index(True) == 9 + 30, oks.index(True)  # 1 s after the first full window
+
+
+def test_at_rest_success_stays_where_it_stopped():
+    """A kinematic plant with the sim's velocity lag (tau 0.3 s) coasts on the zero commands after
+    the result: with the predicted-stop test (coast_s 0.4 s) it ends within 1 mm of where it was
+    at the result; with the error test alone (coast_s 0) it was crossing and went 3.5 mm on."""
+    coast = {}
+    for coast_s in (0.0, 0.4):
+        servo, plant = start(tau=0.3)
+        servo.params.update({"success/coast_s": coast_s})
+        outs = fly(servo, plant, 30 * 40)
+        assert outs[-1].outcome is not None and outs[-1].outcome.status == "SUCCEEDED"
+        at_result = (plant.x, plant.y, plant.z)
+        for _ in range(60):  # 2 s of zero commands
+            plant.advance((0.0, 0.0, 0.0), 0.0, 1 / 30)
+        coast[coast_s] = math.dist(at_result, (plant.x, plant.y, plant.z))
+    assert coast[0.4] < 1e-3 and coast[0.0] > 2e-3, coast
+
+
+def test_hold_goal_succeeds_then_keeps_servoing():
+    """Goal.hold: SUCCEEDED is reported once, the servo stays on in phase HOLD, brings the robot
+    back after a push (wind) and no goal timeout ends it; stop() (cancel) ends it."""
+    g = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)), hold=True, timeout_s=30.0)
+    servo, plant = start(g=g)
+    outs = fly(servo, plant, 30 * 30)
+    assert outs[-1].outcome is not None and outs[-1].outcome.status == "SUCCEEDED"
+    assert outs[-1].phase == "HOLD" and servo.active
+    plant.x += 0.03  # a 3 cm push
+    later = []
+    for _ in range(30 * 40):  # past the goal's 30 s timeout
+        out = servo.step(plant.detections(), plant.imu())
+        later.append(out)
+        tw = out.twist
+        plant.advance((tw.linear.x, tw.linear.y, tw.linear.z), tw.angular.z, 1 / 30)
+    assert all(o.outcome is None and o.phase == "HOLD" for o in later)
+    assert max(abs(o.twist.linear.x) + abs(o.twist.linear.y) for o in later[:30]) > 0.01  # it acted
+    assert abs(plant.x) < 0.003 and abs(plant.y) < 0.003 and later[-1].error_norm < 1e-3
+    servo.stop()
+    assert servo.step(plant.detections(), plant.imu()).phase == "IDLE"
 
 
 def test_thesis_success_is_instantaneous():
@@ -283,7 +370,7 @@ def test_thesis_success_is_instantaneous():
     task = validate_goal(goal(), params, CAM)
     servo.start(task)
     tol = params["tol/error/translation"]
-    assert servo._converged((0.0, 0.0, tol / 2, 0.0), task)[0]
+    assert servo._converged(0.0, (0.0, 0.0, tol / 2, 0.0), task)[0]
     assert Params.load(profile="thesis", environ={})["success_frames"] == 1
 
 
