@@ -12,7 +12,7 @@ import pytest
                                           ("controller", [])])
 def test_sigterm_within_2s(spawn, node, service, args):
     proc = spawn(service, *args)
-    spawn.wait_alive(node, service, timeout=60)
+    spawn.wait_alive(node, {"sim": "robot"}.get(service, service), timeout=60)  # the sim's token: its role
     time.sleep(0.5)  # let it reach its main loop
     t0 = time.monotonic()
     proc.send_signal(signal.SIGTERM)
