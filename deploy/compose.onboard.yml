@@ -13,7 +13,11 @@ name: aerial-ibvs-onboard
 x-service: &service
   image: ${IBVS_IMAGE:-aerial-ibvs:latest}
   init: true
-  restart: unless-stopped
+  # the policy of `ibvs up --restart on-failure`: a service that exits (crash, OOM kill) is restarted
+  # after a delay the engine doubles from 100 ms, at most 5 times (then left down: a crash loop is
+  # reported by `docker compose ps`, not looped forever); a clean exit (SIGTERM, `docker compose
+  # stop`) stays down. The router keeps `unless-stopped`: never taken down by a service.
+  restart: on-failure:5
   stop_grace_period: 10s
   depends_on:
     router:

@@ -121,6 +121,10 @@ SPECS: dict[str, Spec] = {
     "search/max_climb": _f(1.0, "SEARCHING: climb at most this much, m", 0.0, 100.0),
     "stale_zero_s": _f(0.3, "WALL s without tags -> zero cmd_vel on a timer", 0.01, 60.0),
     "stale_timeout": _f(5.0, "WALL s without tags while a goal runs -> ABORTED", 0.0, 1e6, True),
+    "abort_on_loss": Spec("bool", True, "a goal ends ABORTED at once when a part it needs (robot, "
+                          "camera, vehicle, detector) goes away during it (its liveliness token is "
+                          "undeclared: the process exited or lost its link); false: ride it out for "
+                          "stale_timeout"),
     "feedback_rate": _f(30.0, "max Feedback replies per WALL second on the goal stream (0 = all)",
                         0.0, 1e4),
     "image_margin_px": _f(5.0, "goal validation: desired tag corners this far inside the image, px",

@@ -57,6 +57,7 @@ from .validation import GoalInvalid, validate_goal
 log = logging.getLogger("ibvs.controller")
 
 STALE_REPEAT_S = 0.1
+NEEDED_PARTS = ("robot", "camera", "vehicle", "detector")  # tokens whose loss ends a goal (abort_on_loss)
 
 
 def another_controller(node: Node, timeout: float = 1.0) -> bool:
@@ -106,6 +107,7 @@ class ControllerService:
         self.last_out: StepOutput | None = None
         self.last_cmd_nonzero = False
         self.goal_wall = 0.0
+        self.lost_part: str | None = None  # a needed part's token went away during the goal
         self.errors = 0
         self.bad_camera_info = 0
         self._warn = RateLimitedLog(log)
@@ -138,6 +140,35 @@ class ControllerService:
             log.error("another controller for this robot started first (commander %s; this one is %s): "
                       "the robot obeys it, so this controller stops", cid, me.id)
             self.tags_sub.wake()
+
+    def _on_part_token(self, key: str, alive: bool) -> None:
+        """A part the goal needs went away (zenoh's thread: only flag it, the loop aborts)."""
+        part = key.rsplit("/", 1)[-1]
+        needed = NEEDED_PARTS if not self.dry_run else tuple(p for p in NEEDED_PARTS if p != "vehicle")
+        if not alive and part in needed and self.handle is not None and self.params["abort_on_loss"]:
+            self.lost_part = part
+            self.tags_sub.wake()
+
+    def _part_loss(self) -> None:
+        """ABORTED at once, naming the part whose token went away (crash-only: a restarted part
+        starts afresh, the goal does not ride on it; ``abort_on_loss`` false rides it out)."""
+        part, self.lost_part = self.lost_part, None
+        h = self.handle
+        if part is None or h is None:
+            return
+        role = {"robot": "the robot (camera/image and imu)", "camera": "the robot's camera (camera/image)",
+                "vehicle": "the robot's vehicle (imu, obeys cmd_vel)",
+                "detector": "the detector (tags)"}[part]
+        msg = (f"{part} went away during the goal: {role}; its token {self.node.keys.alive(part)} was "
+               f"undeclared (the process exited or lost its link); the robot stops on its watchdog")
+        log.warning("goal %s ABORTED: %s", h.goal_id, msg)
+        h.finish(self._result(h, "ABORTED", msg, self.last_out,
+                              self.last_header.stamp if self.last_header else 0.0))
+        self.handle = None
+        self.servo.stop()
+        self._publish(Twist(header=Header(stamp=self.last_header.stamp if self.last_header else 0.0,
+                                          seq=self.last_header.seq if self.last_header else 0,
+                                          frame_id="body")))
 
     def _on_camera_info(self, info: CameraInfo) -> None:
         with self._lock:
@@ -404,6 +435,7 @@ class ControllerService:
         self.servo.stop()
 
     def _iterate(self) -> None:
+        self._part_loss()
         self._vehicle_watch()
         self._apply_pending()
         self._poll_goals()
@@ -425,6 +457,7 @@ class ControllerService:
         # two controllers started at the same instant both pass the start check: the later one
         # (larger id) sees the other's token and steps down, as the robot obeys the smaller id
         self.node.liveliness_subscriber(self.node.keys.commander(), self._on_commander_token)
+        self.node.liveliness_subscriber(self.node.keys.alive("*"), self._on_part_token)
         self.node.ready()
         while not self.node.stopped and self.outranked_by is None:
             try:

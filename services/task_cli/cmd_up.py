@@ -20,6 +20,7 @@ from services.common.bus import DEFAULT_ENDPOINT, ENV_ENDPOINT, ENV_ROBOT
 from services.common.logs import setup_logging
 from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
+from services.task_cli.supervisor import RestartPolicy
 
 
 def _driver_names() -> list[str]:
@@ -88,12 +89,18 @@ def parse_services(text: str) -> tuple[str, ...]:
                    "2 removes the pixel locking of axis-aligned tags for ~2.4x the render time.")
 @click.option("--dry-run", is_flag=True,
               help="The controller servos goals open loop without a vehicle (`ibvs controller --dry-run`).")
+@click.option("--restart", "restart", type=click.Choice(["on-failure", "never"]), default="on-failure",
+              show_default=True,
+              help="on-failure: a service that exits is started again (backoff 0.5 s doubling to 8 s); "
+                   "5 exits within 60 s, or 3 in a row before it became ready, and it is given up and "
+                   "reported; the router and the other services stay up. never: the first exit stops "
+                   "everything (fail-fast).")
 @click.argument("driver_args", nargs=-1, type=click.UNPROCESSED)
 def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str, world: Path | None,
             params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
             secrets: Path | None, link: str | None, join: str | None, robots: int,
-            zenoh_config: Path | None, supersample: int, dry_run: bool) -> None:
+            zenoh_config: Path | None, supersample: int, dry_run: bool, restart: str) -> None:
     """Start router + robot + detector + controller; Ctrl-C or SIGTERM stops them all.
 
     Options not listed here go to the robot's driver (e.g. `--source`, `--calibration` of
@@ -119,6 +126,7 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
                               profile=profile, start=start, log_dir=log_dir, log_level=log_level,
                               role=role, secrets=secrets, link=link, start_router=join is None,
                               robots=robots, zenoh_config=zenoh_config, driver=driver, services=parts,
+                              restart=RestartPolicy(mode=restart),  # type: ignore[arg-type]
                               controller_args=("--dry-run",) if dry_run else (),
                               driver_args=(("--supersample", str(supersample)) if supersample > 1 else ())
                               + tuple(driver_args)))
@@ -132,6 +140,7 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
         while not stop.wait(0.2):
             if link_log is not None:
                 link_log.echo_new()
+            echo_supervisor(stack)
             dead = stack.dead()
             if dead is not None:
                 click.echo(f"ibvs: error: {stack.death_report(dead)}", err=True)
@@ -145,6 +154,16 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
         click.echo("stopped: " + ", ".join(f"{k} ({v})" for k, v in codes.items())
                    + f"; logs kept in {stack.log_dir}", err=True)
     sys.exit(code)
+
+
+def echo_supervisor(stack: Stack) -> None:
+    """The supervisor's exits, restarts and give-ups, as they come (stderr for the bad news)."""
+    sup = stack.supervisor
+    while sup is not None and not sup.events.empty():
+        ev = sup.events.get_nowait()
+        bad = ev.kind in ("exit", "given-up")
+        click.echo(("ibvs: error: " if ev.kind == "given-up" else "") + ev.text, err=bad)
+        sys.stdout.flush()
 
 
 def ready_line(stack: Stack, mode: str) -> str:

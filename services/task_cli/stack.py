@@ -7,6 +7,10 @@ Used by ``ibvs up``, ``ibvs demo``, the flight tests and the benchmarks. Childre
 with ``subprocess`` (forking after ``zenoh.open()`` hangs), each in its own session with a
 parent-death signal, their output in one log file each. Ready = every service's liveliness token
 is up. :meth:`Stack.stop` SIGTERMs the services, then the router, and SIGKILLs what is left.
+
+``StackConfig.restart``: ``never`` (the default: the first exit is the stack's failure, what the
+tests want) or ``on-failure`` (``ibvs up``'s default: :mod:`services.task_cli.supervisor` starts a
+service that exited again, gives a crash loop up, and never takes the router down for it).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pathlib import Path
 from schemas import PIPELINE, ROBOT, Keys
 from services.common.bus import DEFAULT_ENDPOINT, BusSettings, Node, wait_for_liveliness
 from services.robot import drivers
+from services.task_cli.supervisor import RestartPolicy, Supervisor
 
 log = logging.getLogger("ibvs.stack")
 
@@ -70,6 +75,7 @@ class StackConfig:
     link: str | None = None  # onboard: TLS endpoint to listen on; ground: the onboard one to dial
     robots: int = 1  # N > 1: robots <robot>0..<robot>N-1, each its own services, tag and namespace
     zenoh_config: Path | None = None  # client config (credentials) of the services and the stack
+    restart: RestartPolicy = field(default_factory=RestartPolicy)  # mode never: fail-fast
 
 
 @dataclass
@@ -101,6 +107,7 @@ class Stack:
         self.children: list[Child] = []
         self.endpoint = self.config.endpoint
         self._tmp: tempfile.TemporaryDirectory | None = None
+        self.supervisor: Supervisor | None = None  # restart mode on-failure only
         if self.config.log_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="ibvs-stack-")
             self.log_dir = Path(self._tmp.name)
@@ -144,14 +151,14 @@ class Stack:
         return service if self.config.robots == 1 else f"{service}.{robot}"
 
     # -- start -----------------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str], robot: str | None = None) -> Child:
+    def _spawn(self, name: str, args: list[str], robot: str | None = None, append: bool = False) -> Child:
         log_path = self.log_dir / f"{name}.log"
         env = {**os.environ, "IBVS_ENDPOINT": self.endpoint, "IBVS_ROBOT": robot or self.robot_names[0],
                "IBVS_LOG_LEVEL": self.config.log_level, **self.config.env}
         if self.client_config is not None:
             env["ZENOH_CONFIG"] = str(self.client_config)
         env.setdefault("MUJOCO_GL", "egl")
-        with log_path.open("w") as f:
+        with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
                                     stdin=subprocess.DEVNULL, start_new_session=True,
                                     preexec_fn=_die_with_parent)
@@ -230,8 +237,13 @@ class Stack:
         plan = self.plan()  # a bad driver or mode fails before anything starts
         if self.config.start_router:
             self._start_router()
+        if self.config.restart.mode != "never":
+            self.supervisor = Supervisor(self, self.config.restart)
+            self.supervisor.attach()
         for name, argv, robot, _token in plan:
-            self._spawn(name, argv, robot)
+            child = self._spawn(name, argv, robot)
+            if self.supervisor is not None:
+                self.supervisor.watch(child)
         return self
 
     def wait_ready(self, timeout: float = 60.0) -> None:
@@ -246,6 +258,8 @@ class Stack:
                 dead = self.dead()
                 if dead is not None:
                     raise StackError(self.death_report(dead))
+                if self.supervisor is not None and (gone := self.supervisor.given_up()):
+                    raise StackError("; ".join(f"{n} {why}" for n, why in gone.items()))
                 robot, service = pending[0]
                 if wait_for_liveliness(node.session, Keys(robot).alive(service), 0.2):
                     pending.pop(0)
@@ -256,8 +270,10 @@ class Stack:
 
     # -- supervise -------------------------------------------------------------------------------
     def dead(self) -> Child | None:
+        """The child whose exit ends the stack: any (restart never), or the router (on-failure:
+        the supervisor restarts the services)."""
         for c in self.children:
-            if c.proc.poll() is not None:
+            if c.proc.poll() is not None and (self.supervisor is None or c.name == "router"):
                 return c
         return None
 
@@ -271,16 +287,20 @@ class Stack:
         raise KeyError(name)
 
     def restart(self, name: str) -> Child:
-        """Start a service again (fault tests: detector killed, then back)."""
+        """Start a service again (fault tests: detector killed, then back; the supervisor)."""
         self.children = [c for c in self.children if c.name != name or c.proc.poll() is None]
         for child, argv, robot, _token in self.plan():
             if child == name:
-                return self._spawn(name, argv, robot)
+                return self._spawn(name, argv, robot, append=True)
         raise KeyError(name)
+
+    respawn = restart
 
     def stop(self, timeout: float = 5.0) -> dict[str, int | None]:
         """SIGTERM services (reverse start order), then the router; SIGKILL stragglers."""
         codes: dict[str, int | None] = {}
+        if self.supervisor is not None:  # no restart of what is being stopped
+            self.supervisor.stop()
         order = [c for c in reversed(self.children) if c.name != "router"] + \
                 [c for c in self.children if c.name == "router"]
         for c in order:

@@ -280,7 +280,8 @@ def test_services_and_policies() -> None:
     assert set(STACK) <= set(services)
     for name in STACK:
         s = services[name]
-        assert s.get("restart") == "unless-stopped", name
+        # the router is never taken down by a service; a service is restarted on failure, 5 times
+        assert s.get("restart") == ("unless-stopped" if name == "router" else "on-failure:5"), name
         assert "profiles" not in s, f"{name} must start with a plain `docker compose up`"
     for name, s in services.items():
         assert s.get("init") is True, f"{name}: init (tini) forwards SIGTERM and reaps children"

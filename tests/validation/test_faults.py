@@ -9,11 +9,11 @@ from __future__ import annotations
 import math
 import random
 import signal
-import threading
 import time
 
 import msgpack
 import pytest
+from goal_testing import GOAL, GoalRunner, reset
 
 from schemas import (
     CameraInfo,
@@ -31,44 +31,10 @@ from schemas import (
     Vector3,
     encode,
 )
-from services.common.protocol import ActionClient, GoalEvent
+from services.common.protocol import ActionClient
 from services.task_cli.flight import THESIS_SCENARIOS, fly
 from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
-
-GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0), orientation=Quaternion()), timeout_s=60.0)
-
-
-class GoalRunner:
-    """Runs one goal in a thread, keeping every event with its wall arrival time."""
-
-    def __init__(self, client: ActionClient, goal: Goal = GOAL) -> None:
-        self.events: list[tuple[float, GoalEvent]] = []
-        self._t = threading.Thread(target=self._run, args=(client, goal), daemon=True)
-        self._t.start()
-
-    def _run(self, client: ActionClient, goal: Goal) -> None:
-        for ev in client.send(goal, server_timeout=20):
-            self.events.append((time.monotonic(), ev))
-
-    def wait_feedback(self, n: int, timeout: float = 30.0) -> None:
-        deadline = time.monotonic() + timeout
-        while sum(e.kind == "feedback" for _, e in self.events) < n:
-            assert time.monotonic() < deadline, f"no feedback: {self.events[-3:]}"
-            time.sleep(0.02)
-
-    def join(self, timeout: float = 60.0) -> GoalEvent:
-        self._t.join(timeout)
-        assert not self._t.is_alive(), "goal did not end"
-        return self.events[-1][1]
-
-
-def reset(node, x, y, z, yaw_deg):
-    from schemas import ResetRequest, ResetResponse
-
-    r = node.call(node.keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
-                  timeout=20)
-    assert r.ok, r.message
 
 
 def horizontal_speed(st: State) -> float:
@@ -84,6 +50,12 @@ def test_detector_killed_mid_flight(detector_back):
         node.subscriber(node.keys.cmd_vel, Twist, on_message=lambda m: cmds.append((time.monotonic(), m)))
         node.subscriber(node.keys.state, State, on_message=lambda m: states.append((time.monotonic(), m)))
         reset(node, *THESIS_SCENARIOS["large"].start)
+        if detector_back:  # ride the blip out (the default abort_on_loss ends the goal at once);
+            # a detector start took 4-6 s on a loaded 2-core box: more than the 5 s stale_timeout
+            from schemas import ParamsRequest, ParamsResponse
+
+            ride_out = {"abort_on_loss": False, "stale_timeout": 30.0}
+            node.call(node.keys.servo_params, ParamsRequest(set=ride_out), ParamsResponse)
         run = GoalRunner(ActionClient(node.session, node.keys))
         run.wait_feedback(30)  # ~1 s of servoing: the robot is moving at the 0.2 m/s cap
         assert horizontal_speed(states[-1][1]) > 0.08
@@ -106,7 +78,7 @@ def test_detector_killed_mid_flight(detector_back):
             assert last.kind == "result" and last.result.status == "SUCCEEDED", last
         else:
             assert last.kind == "result" and last.result.status == "ABORTED", last
-            assert "stale" in last.result.message and "detector" in last.result.message
+            assert "detector went away" in last.result.message, last.result.message
 
 
 def test_router_killed_and_restarted_mid_flight():
