@@ -60,6 +60,9 @@ class Keys:
     tags = property(lambda self: self._k("tags"))
     cmd_vel = property(lambda self: self._k("cmd_vel"))
     robot_info = property(lambda self: self._k("robot/info"))  # RobotInfo: the platform's limits
+    # command authority, served by the vehicle (docs/protocol.md, "Who commands the robot")
+    command_lease = property(lambda self: self._k("command/lease"))  # LeaseRequest -> LeaseGrant
+    command_takeover = property(lambda self: self._k("command/takeover"))  # authorised by the ACL
     # action
     servo_goal = property(lambda self: self._k("servo/goal"))
     servo_cancel = property(lambda self: self._k("servo/cancel"))
@@ -81,8 +84,9 @@ class Keys:
         return self._k(f"alive/{service}")
 
     def commander(self, commander_id: str = "*") -> str:
-        """Liveliness token of the robot's commander (``commander/<zenoh session id>``): the
-        robot takes ``cmd_vel`` only from the Twist whose ``commander`` field names it."""
+        """Liveliness token of a commander (``commander/<id>``): says who holds or asks for the
+        vehicle's lease (``ibvs keys``); its going away releases the lease at once. It grants
+        nothing: command is granted by ``command/lease``."""
         return self._k(f"commander/{commander_id}")
 
     @property

@@ -204,8 +204,14 @@ class Twist(Msg):
     angular: Vector3 = Field(default_factory=Vector3,
                              description="rad/s, FLU of header.frame_id (only z is used)")
     commander: Name = Field(default="", description=(
-        "id of the sender: the zenoh session id of the controller that holds the liveliness token "
-        "commander/<id>; the robot takes commands from that one commander only"))
+        "id of the sender: the commander id of the controller that holds the vehicle's lease "
+        "(command/lease); the robot takes commands from that one commander only"))
+    nonce: int = Field(default=0, ge=0, description=(
+        "the commander's message counter under its lease, strictly increasing: a replayed or "
+        "reordered command (nonce not above the last accepted one) is rejected"))
+    mac: Annotated[bytes, Field(max_length=32)] = Field(default=b"", description=(
+        "HMAC-SHA256 under the lease's secret of this Twist's encoding with mac empty (contents, "
+        "commander, nonce): only the holder of the lease can make it"))
 
 
 # -- action: goal / feedback / result -------------------------------------------------------------
@@ -475,6 +481,32 @@ class WorldInfo(Msg):
     tags: list[TagInfo] = Field(default_factory=list, max_length=4096)
 
 
+class LeaseRequest(Msg):
+    """Query of ``command/lease`` (ask for command of the vehicle, renew, release) and of
+    ``command/takeover`` (take command from the holder: a separate key the access list restricts)."""
+
+    commander: Name = Field(description="the asker's commander id (commander/<id> is its token)")
+    action: Literal["acquire", "renew", "release"] = Field(default="acquire", description=(
+        "acquire: granted when no controller holds the lease; renew / release: by the holder, "
+        "proven by mac"))
+    counter: int = Field(default=0, ge=0, description="renew/release: strictly increasing, against replays")
+    mac: Annotated[bytes, Field(max_length=32)] = Field(default=b"", description=(
+        "renew/release: HMAC-SHA256 under the lease's secret of b'<action>|<commander>|<counter>'"))
+
+
+class LeaseGrant(Msg):
+    """Reply of ``command/lease`` and ``command/takeover``. A query's reply reaches the asker only,
+    so the secret stays between the vehicle and the controller it granted command to."""
+
+    granted: bool = Field(description="True: the asker holds the lease (its cmd_vel are obeyed)")
+    holder: Name = Field(default="", description="the commander id that holds the lease ('' when none)")
+    secret: Annotated[bytes, Field(max_length=32)] = Field(default=b"", description=(
+        "acquire/takeover granted: the lease's random key (32 bytes) for the MACs; empty otherwise"))
+    lease_s: NonNeg = Field(default=0.0, description=(
+        "wall s: a lease not renewed (nor used by a valid cmd_vel) for this long may be granted to another"))
+    reason: Text = Field(default="", description="why not granted, or what happened")
+
+
 class RobotInfoRequest(Msg):
     """Empty request of the ``robot/info`` queryable."""
 
@@ -547,4 +579,5 @@ ALL_MESSAGES: tuple[type[Msg], ...] = (
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamDescriptor, ParamsResponse,
     ResetRequest, ResumeRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
     DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest, RobotInfoRequest, RobotInfo,
+    LeaseRequest, LeaseGrant,
 )

@@ -337,7 +337,24 @@ class QueryInbox:
         self._warn = RateLimitedLog(logger or log)
         self._busy_reply = encode(ErrorReply(reason=clip(
             f"busy: {depth} requests already wait on {key}; retry later")))
+        self._session = session
+        self.complete = False
         self._qbl = session.declare_queryable(key, self._callback)
+
+    def set_complete(self, complete: bool) -> None:
+        """Declare this queryable complete or not. A ``get`` with the default target
+        (BEST_MATCHING) reaches the complete queryables only, and every matching one when none is
+        complete (measured: docs/protocol.md, "Two controllers"). The new declaration comes before
+        the old one goes: no query finds no queryable in between."""
+        if complete == self.complete:
+            return
+        old = self._qbl
+        self._qbl = self._session.declare_queryable(self.key, self._callback, complete=complete)
+        self.complete = complete
+        try:
+            old.undeclare()
+        except Exception:
+            pass
 
     def _callback(self, query: zenoh.Query) -> None:
         with self._cv:
@@ -449,6 +466,9 @@ class Server(Generic[M]):
                 self._log.exception("could not reply on %s", self.key)
             finally:
                 query.drop()
+
+    def set_complete(self, complete: bool) -> None:
+        self._inbox.set_complete(complete)
 
     def undeclare(self) -> None:
         self._inbox.undeclare()

@@ -198,8 +198,8 @@ class ActionServer:
         self.feedback_pub: TypedPublisher[Feedback] = self.node.publisher(k.servo_feedback, Feedback)
         self.result_pub: TypedPublisher[Result] = self.node.publisher(k.servo_result, Result)
         self._goals = self.node.query_inbox(k.servo_goal)
-        self.node.serve(k.servo_cancel, CancelRequest, self._on_cancel)
-        self.node.serve(k.servo_status, StatusRequest, self.status)
+        self._servers = [self.node.serve(k.servo_cancel, CancelRequest, self._on_cancel),
+                         self.node.serve(k.servo_status, StatusRequest, self.status)]
         self.node.counters["goals_malformed"] = lambda: self.malformed
         self.node.counters["goals_busy"] = lambda: self.busy + self._goals.busy
         self._thread = threading.Thread(target=self._intake, name="servo-goal-intake", daemon=True)
@@ -233,6 +233,14 @@ class ActionServer:
             self._pending.put(GoalHandle(self, new_goal_id(), goal, q))
             if self.on_goal is not None:
                 self.on_goal()
+
+    def set_complete(self, complete: bool) -> None:
+        """``servo/goal``, ``servo/cancel`` and ``servo/status`` complete (the server a client
+        reaches when several serve this robot) or not (reached only when no complete one is there):
+        the controller that holds the robot's lease is complete, a refused one is not."""
+        self._goals.set_complete(complete)
+        for srv in self._servers:
+            srv.set_complete(complete)
 
     def poll(self, timeout: float = 0.0) -> GoalHandle | None:
         """The next goal waiting for accept/reject, or None."""

@@ -24,8 +24,13 @@ log = logging.getLogger("ibvs.controller")
               help="Servo goals open loop without a vehicle (a camera alone, `ibvs replay`): cmd_vel is "
                    "published, nothing obeys it. Without it, a goal whose vehicle sends no imu while "
                    "tags arrive is ABORTED after stale_timeout, naming the vehicle.")
+@click.option("--takeover", is_flag=True,
+              help="Take command of the robot from the controller that holds it (command/takeover: "
+                   "the router's access list decides who may). Without it, a controller that finds "
+                   "the robot commanded waits, rejecting goals with the reason.")
 @bus_options
-def command(params_file: str | None, profile: str, dry_run: bool, settings: BusSettings) -> None:
+def command(params_file: str | None, profile: str, dry_run: bool, takeover: bool,
+            settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
 
     Environment overrides: IBVS_CTRL_<KEY> (key upper-cased, '/' -> '_'), e.g. IBVS_CTRL_K_P=1.2.
@@ -34,20 +39,11 @@ def command(params_file: str | None, profile: str, dry_run: bool, settings: BusS
         params = Params.load(params_file, profile=profile)
     except ParamError as exc:
         raise click.BadParameter(str(exc)) from None
-    from .server import ControllerService, another_controller
+    from .server import ControllerService
 
     with Node("controller", settings) as node:
-        if another_controller(node):
-            # not answering goals beside the first one, nor commanding the robot
-            raise click.ClickException(
-                f"a controller is already running for robot {settings.robot!r} (its liveliness token "
-                f"{node.keys.alive('controller')} is up): not starting a second one")
-        service = ControllerService(node, params, dry_run=dry_run)
+        service = ControllerService(node, params, dry_run=dry_run, takeover=takeover)
         if dry_run:
             log.warning("dry run: goals servo open loop; no vehicle needs to obey cmd_vel")
         service.run()
-        if service.outranked_by is not None:
-            raise click.ClickException(
-                f"another controller for robot {settings.robot!r} started first (commander "
-                f"{service.outranked_by}) and commands the robot: this one stopped")
     log.info("controller stopped")

@@ -14,12 +14,14 @@ Clocks: control, PID dt and the goal/acquire/lost timeouts run on the frames' SI
 (stamped with the last frame's stamp and seq); no ``tags`` for ``stale_timeout`` while a goal
 runs -> ABORTED, naming the input that went stale and the service that feeds it.
 
-One commander: the controller declares ``commander/<start time>-<session id>`` and stamps its
-``cmd_vel`` with that id; the sim obeys the smallest live id alone. A second controller refuses to
-start while ``alive/controller`` is up (:func:`another_controller`); one that raced past that check
-steps down when it sees a smaller commander id than its own (:attr:`outranked_by`). Speed
-parameters are capped by the robot's description (``robot/info``, :class:`RobotInfo`), and a
-parameter change during a goal is logged with who asked.
+One commander: the vehicle grants command (``command/lease``, services/robot/commander.py) to the
+first controller that asks while none holds it, and obeys that one's MAC'd ``cmd_vel`` only. A
+controller that is refused (another holds the lease) or displaced (``command/takeover``) never
+exits: it rejects goals with the reason, aborts the one in flight, keeps asking, and declares its
+``servo/*`` queryables incomplete, so that a client's goal reaches the controller that commands
+the robot whenever there is one (zenoh's BEST_MATCHING: complete queryables first; docs/protocol.md,
+"Two controllers"). Speed parameters are capped by the robot's description (``robot/info``,
+:class:`RobotInfo`), and a parameter change during a goal is logged with who asked.
 """
 
 from __future__ import annotations
@@ -60,16 +62,6 @@ STALE_REPEAT_S = 0.1
 NEEDED_PARTS = ("robot", "camera", "vehicle", "detector")  # tokens whose loss ends a goal (abort_on_loss)
 
 
-def another_controller(node: Node, timeout: float = 1.0) -> bool:
-    """True when a controller's liveliness token for this robot is already up: a second one must
-    not answer goals beside it (nor command the robot)."""
-    assert node.session is not None
-    for r in node.session.liveliness().get(node.keys.alive("controller"), timeout=timeout):
-        if r.ok is not None:
-            return True
-    return False
-
-
 def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> Feedback:
     """The goal's feature set's rows (names, units, s, s*, e) as the servo measured them."""
     names = out.feature_names
@@ -86,10 +78,11 @@ class ControllerService:
     """``dry_run``: goals servo open loop without a vehicle (a camera alone, a replay); otherwise a
     goal whose vehicle sends no imu while tags arrive is ABORTED after ``stale_timeout``, naming it."""
 
-    def __init__(self, node: Node, params: Params, *, dry_run: bool = False) -> None:
+    def __init__(self, node: Node, params: Params, *, dry_run: bool = False, takeover: bool = False) -> None:
         self.node = node
         self.params = params
         self.dry_run = dry_run
+        self.takeover = takeover
         self.servo = Servo(params)
         self.imu = ImuBuffer()
         self._lock = threading.Lock()
@@ -98,8 +91,8 @@ class ControllerService:
         self._pending_robot: RobotInfo | None = None
         self.robot: RobotInfo | None = None
         self.last_imu_wall: float | None = None
-        self.commander: Commander | None = None  # declared by run(), once this is THE controller
-        self.outranked_by: str | None = None  # an earlier controller's commander id: step down
+        self.commander: Commander | None = None  # declared by run(): asks the vehicle for command
+        self.commanding: bool | None = None  # what servo/* were last declared as (complete); None: not yet
         self.handle: GoalHandle | None = None
         self.last_header: Header | None = None
         self.last_tags_wall = time.monotonic()
@@ -132,14 +125,30 @@ class ControllerService:
         return 1.0 / p["feedback_rate"] if p["feedback_rate"] > 0 else 0.0
 
     # -- callbacks and workers (never touch the servo: hand over under the lock) ----------------
-    def _on_commander_token(self, key: str, alive: bool) -> None:
-        cid = key.rsplit("/", 1)[-1]
-        me = self.commander
-        if alive and me is not None and cid < me.id and self.outranked_by is None:
-            self.outranked_by = cid
-            log.error("another controller for this robot started first (commander %s; this one is %s): "
-                      "the robot obeys it, so this controller stops", cid, me.id)
-            self.tags_sub.wake()
+    def _authority(self) -> str | None:
+        """None when this controller may fly goals (it holds the lease, or a dry run); else why not.
+        Follows the lease: the servo/* queryables are complete while it is held; a goal in flight
+        when it is lost ends ABORTED with the reason."""
+        c = self.commander
+        if c is None:
+            return "controller starting"
+        held = c.held or self.dry_run
+        if held != self.commanding:
+            self.commanding = held
+            self.action.set_complete(held)
+            log.log(logging.INFO if held else logging.WARNING, "%s", "this controller commands the robot"
+                    if held else f"this controller does not command the robot: {c.why}")
+        if held:
+            return None
+        why = f"this controller ({c.id}) does not command the robot: {c.why}"
+        h = self.handle
+        if h is not None:
+            log.warning("goal %s ABORTED: %s", h.goal_id, why)
+            h.finish(self._result(h, "ABORTED", why, self.last_out,
+                                  self.last_header.stamp if self.last_header else 0.0))
+            self.handle = None
+            self.servo.stop()
+        return why
 
     def _on_part_token(self, key: str, alive: bool) -> None:
         """A part the goal needs went away (zenoh's thread: only flag it, the loop aborts)."""
@@ -277,6 +286,13 @@ class ControllerService:
             new = self.action.poll()
             if new is None:
                 return
+            if self._authority() is not None and self.commander is not None:
+                self.commander.refresh()  # a vehicle that came up since the last ask: ask now
+            why = self._authority()
+            if why is not None:
+                log.info("goal %s rejected: %s", new.goal_id, why)
+                new.reject(why)
+                continue
             try:
                 task = validate_goal(new.goal, self.params, self.servo.camera)
             except GoalInvalid as exc:
@@ -435,6 +451,7 @@ class ControllerService:
         self.servo.stop()
 
     def _iterate(self) -> None:
+        self._authority()
         self._part_loss()
         self._vehicle_watch()
         self._apply_pending()
@@ -452,14 +469,14 @@ class ControllerService:
                  self.params["rate"], self.params["v_max"], self.params["w_max"],
                  self.params["attitude_compensation"])
         assert self.node.session is not None
-        self.commander = Commander(self.node.session, self.node.keys)
-        log.info("commander id %s (the robot obeys this controller's cmd_vel only)", self.commander.id)
-        # two controllers started at the same instant both pass the start check: the later one
-        # (larger id) sees the other's token and steps down, as the robot obeys the smaller id
-        self.node.liveliness_subscriber(self.node.keys.commander(), self._on_commander_token)
+        self.commander = Commander(self.node.session, self.node.keys, takeover=self.takeover,
+                                   on_change=lambda _held, _why: self.tags_sub.wake())
+        log.info("commander id %s: %s", self.commander.id,
+                 "holds the robot's lease" if self.commander.held else self.commander.why)
+        self._authority()
         self.node.liveliness_subscriber(self.node.keys.alive("*"), self._on_part_token)
         self.node.ready()
-        while not self.node.stopped and self.outranked_by is None:
+        while not self.node.stopped:
             try:
                 self._iterate()
             except Exception:  # never die: log, count, go on (the next frame is answered)
@@ -468,7 +485,6 @@ class ControllerService:
                 self.node.wait(0.01)
         h = self.handle
         if h is not None:
-            why = ("controller shutting down" if self.outranked_by is None else
-                   f"another controller commands the robot (commander {self.outranked_by}, started first)")
-            h.finish(self._result(h, "ABORTED", why, self.last_out,
+            h.finish(self._result(h, "ABORTED", "controller shutting down", self.last_out,
                                   self.last_header.stamp if self.last_header else 0.0))
+        self.commander.undeclare()  # the lease released: the next controller need not wait

@@ -12,8 +12,8 @@ stops on its own watchdog). The sim is one implementation (both roles in one pro
 - :class:`CommandWatchdog`: "no valid command for ``watchdog_s`` -> stop", in the robot's own clock
   (sim time in the simulator, so a lockstep flight stays bit-reproducible; CLOCK_MONOTONIC in a
   driver);
-- :class:`VehicleContract`: the commander lock, ``cmd_vel`` in, ``robot/info`` out and served,
-  counters on ``diag``;
+- :class:`VehicleContract`: the commander lock (the lease it grants on ``command/lease``, MACs and
+  nonces checked), ``cmd_vel`` in, ``robot/info`` out and served, counters on ``diag``;
 - :class:`CameraContract`: ``camera/image`` out, ``camera/info`` out every ``info_period_s`` and
   served to late joiners.
 """
@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from schemas import CameraInfo, CameraInfoRequest, Image, RobotInfo, RobotInfoRequest, Twist
+from schemas import CameraInfo, CameraInfoRequest, Image, LeaseRequest, RobotInfo, RobotInfoRequest, Twist
 from services.common.bus import Node, RateLimitedLog
 from services.robot.commander import CommanderLock
 
@@ -102,6 +102,10 @@ class VehicleContract:
         self._reject_log = RateLimitedLog(log, 2.0)
         self.pub_info = node.publisher(k.robot_info, RobotInfo)
         node.serve(k.robot_info, RobotInfoRequest, lambda _r: self.info)
+        # command is granted here (services/robot/commander.py): the lease, a takeover (its own
+        # key, for the access list), and the holder's token going away releases it
+        node.serve(k.command_lease, LeaseRequest, self.lock.on_lease)
+        node.serve(k.command_takeover, LeaseRequest, self.lock.on_takeover)
         node.liveliness_subscriber(k.commander(), self.lock.on_token)
         self.sub_cmd = node.subscriber(k.cmd_vel, Twist, on_message=on_command or self._keep)
         self._next_info = 0.0
@@ -110,17 +114,18 @@ class VehicleContract:
             for name in ("foreign", "rejected", "commands"):
                 counters.setdefault(name, lambda n=name: getattr(self, n))
             counters.setdefault("watchdog_trips", lambda: self.watchdog.trips)
+            for name in ("grants", "takeovers", "refusals", "bad_mac", "replays"):
+                counters.setdefault(f"lease_{name}", lambda n=name: getattr(self.lock, n))
 
     # -- admission (any thread) -------------------------------------------------------------------
     def from_commander(self, cmd: Twist) -> bool:
         """True when ``cmd`` comes from the commander this vehicle obeys; else counted and logged."""
-        if self.lock.allows(cmd):
+        why = self.lock.why_not(cmd)
+        if why is None:
             return True
         self.foreign += 1
-        self._foreign_log.warning(
-            "cmd_vel seq %d from %r rejected: the robot obeys commander %s only (%d rejected)",
-            cmd.header.seq, cmd.commander or "an unidentified sender",
-            self.lock.current or "(none: no controller holds a commander token)", self.foreign)
+        self._foreign_log.warning("cmd_vel seq %d from %r rejected: %s (%d rejected)", cmd.header.seq,
+                                  cmd.commander or "an unidentified sender", why, self.foreign)
         return False
 
     def within_ceiling(self, cmd: Twist) -> bool:

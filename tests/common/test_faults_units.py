@@ -136,29 +136,65 @@ def twist(commander: str) -> Twist:
     return Twist(header=Header(stamp=0.0, seq=1), linear=Vector3(x=0.9), commander=commander)
 
 
-def test_commander_lock_obeys_the_oldest_live_token_only():
-    lock = CommanderLock()
+def _signed(secret: bytes, commander: str, nonce: int, vx: float = 0.9) -> Twist:
+    from services.robot.commander import twist_mac
+
+    t = twist(commander).model_copy(update={"nonce": nonce, "linear": Vector3(x=vx)})
+    return t.model_copy(update={"mac": twist_mac(secret, t)})
+
+
+def test_commander_lock_grants_the_first_asker_and_obeys_its_macd_commands_only():
+    from schemas import LeaseRequest
+    from services.robot.commander import request_mac
+
+    now = [0.0]
+    lock = CommanderLock(lease_s=2.0, clock=lambda: now[0])
     assert not lock.allows(twist("")) and not lock.allows(twist("a"))  # nobody commands yet
-    lock.on_token("ibvs/uav/commander/a", True)
-    lock.on_token("ibvs/uav/commander/b", True)
+    lock.on_token("ibvs/uav/commander/0-rogue", True)  # a token grants nothing
+    assert lock.current is None
+    g = lock.on_lease(LeaseRequest(commander="a"))
+    assert g.granted and g.holder == "a" and len(g.secret) == 32 and lock.current == "a"
+    refused = lock.on_lease(LeaseRequest(commander="0-rogue"))  # a rogue lease request
+    assert not refused.granted and refused.secret == b"" and "a holds the robot" in refused.reason
+    ok = _signed(g.secret, "a", 1)
+    assert lock.allows(ok)
+    assert not lock.allows(ok) and lock.replays == 1  # the same command again: a replay
+    assert not lock.allows(twist("a")) and lock.bad_mac == 1  # a forged commander field, no MAC
+    assert not lock.allows(_signed(b"x" * 32, "a", 5)) and lock.bad_mac == 2  # another key
+    altered = _signed(g.secret, "a", 6).model_copy(update={"linear": Vector3(x=2.0)})
+    assert not lock.allows(altered) and lock.bad_mac == 3  # contents changed after the MAC
+    assert lock.allows(_signed(g.secret, "a", 7))
+    # renewals are proven by the secret, counters against replays; a stranger cannot renew or release
+    assert lock.on_lease(LeaseRequest(commander="a", action="renew", counter=1,
+                                      mac=request_mac(g.secret, "renew", "a", 1))).granted
+    assert not lock.on_lease(LeaseRequest(commander="a", action="renew", counter=1,
+                                          mac=request_mac(g.secret, "renew", "a", 1))).granted
+    assert not lock.on_lease(LeaseRequest(commander="a", action="release", counter=9, mac=b"")).granted
     assert lock.current == "a"
-    assert lock.allows(twist("a")) and not lock.allows(twist("b")) and not lock.allows(twist(""))
-    lock.on_token("ibvs/uav/commander/a", False)
-    assert lock.current == "b" and lock.allows(twist("b")) and not lock.allows(twist("a"))
-    lock.on_token("ibvs/uav/commander/b", False)
-    assert lock.current is None and not lock.allows(twist("b"))
+    # an unused lease past lease_s may go to another asker; then the old one's commands are foreign
+    now[0] = 2.5
+    g2 = lock.on_lease(LeaseRequest(commander="b"))
+    assert g2.granted and "expired" in g2.reason and lock.current == "b"
+    assert not lock.allows(_signed(g.secret, "a", 8)) and lock.allows(_signed(g2.secret, "b", 1))
+    # a takeover always wins (the access list says who may ask it)
+    g3 = lock.on_takeover(LeaseRequest(commander="op"))
+    assert g3.granted and lock.current == "op" and "from b" in g3.reason
+    assert not lock.allows(_signed(g2.secret, "b", 2))
+    # the holder's token going away (its session ended) releases the lease at once
+    lock.on_token("ibvs/uav/commander/op", False)
+    assert lock.current is None and lock.on_lease(LeaseRequest(commander="b")).granted
 
 
-def test_commander_lock_obeys_the_earliest_started_whatever_order_tokens_arrive_in():
-    from services.robot.commander import commander_id
+def test_a_lease_in_use_does_not_expire():
+    from schemas import LeaseRequest
 
-    early, late = commander_id(1_000, "ffff"), commander_id(2_000, "0000")
-    assert early < late
-    for order in ((early, late), (late, early)):
-        lock = CommanderLock()
-        for cid in order:
-            lock.on_token(f"ibvs/uav/commander/{cid}", True)
-        assert lock.current == early and lock.allows(twist(early)) and not lock.allows(twist(late))
+    now = [0.0]
+    lock = CommanderLock(lease_s=2.0, clock=lambda: now[0])
+    g = lock.on_lease(LeaseRequest(commander="a"))
+    for n in range(1, 6):  # a command every 1.5 s, no renewal (a loaded box): still the holder's
+        now[0] += 1.5
+        assert lock.allows(_signed(g.secret, "a", n))
+    assert not lock.on_lease(LeaseRequest(commander="b")).granted
 
 
 def test_wall_timeouts_no_clock_can_wait_are_refused():

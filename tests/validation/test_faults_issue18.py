@@ -154,52 +154,103 @@ def test_a_rogue_cmd_vel_publisher_cannot_move_the_robot(stack):
     assert "rejected: the robot obeys commander" in stack.child("sim").log_path.read_text()
 
 
-def test_a_second_controller_refuses_to_start(stack):
-    env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
-    r = subprocess.run(ibvs_cmd("controller"), capture_output=True, text=True, timeout=60, env=env, cwd=REPO)
-    assert r.returncode != 0 and "already running" in r.stderr, (r.returncode, r.stderr[-1000:])
-    with cli_node(stack.settings, "t-second") as node:
-        rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
-    assert rep.status == "SUCCEEDED", rep
+def test_rogue_tokens_forged_commanders_replays_and_lease_requests_cannot_take_the_robot(stack):
+    """Issue 27: the smallest commander id as a token, the granted controller's id forged in
+    cmd_vel (no MAC, a wrong key), its own commands replayed, a rogue lease request: the robot
+    obeys the granted controller only, which flies its goal to SUCCEEDED."""
+    from schemas import LeaseGrant, LeaseRequest
+    from services.robot.commander import twist_mac
 
+    with cli_node(stack.settings, "t-rogue-lease") as node:
+        d0 = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters
+        rogue = node.session.liveliness().declare_token(node.keys.commander("0" * 20 + "-rogue"))
+        grant = node.call(node.keys.command_lease, LeaseRequest(commander="0" * 20 + "-rogue"), LeaseGrant)
+        assert not grant.granted and grant.secret == b"" and "holds the robot" in grant.reason
+        holder = grant.holder
+        assert holder and holder != "0" * 20 + "-rogue"
+        seen: list[Twist] = []
+        node.subscriber(node.keys.cmd_vel, Twist, on_message=seen.append)
+        pub = node.publisher(node.keys.cmd_vel, Twist)
+        stop = threading.Event()
+        sent = [0]
 
-def test_controllers_started_together_leave_one_and_a_later_one_steps_down():
-    """Two controllers started at the same instant may both pass the start check: exactly one is
-    left (the one that started first, which the robot obeys) and it flies; a controller that sees
-    an earlier commander's token steps down at once, exit 1, with the reason."""
-    from services.robot.commander import Commander
+        def attack() -> None:
+            while not stop.is_set():
+                if seen:
+                    good = seen[-1]
+                    pub.put(good)  # a replay of the controller's own, MAC'd command
+                    fast = good.model_copy(update={"linear": Vector3(x=0.9, z=0.5),
+                                                   "nonce": good.nonce + 1000})
+                    pub.put(fast)  # altered: the MAC no longer matches
+                    pub.put(fast.model_copy(update={"mac": twist_mac(b"k" * 32, fast)}))  # another key
+                    pub.put(fast.model_copy(update={"mac": b""}))  # the holder's id, no MAC at all
+                    sent[0] += 4
+                time.sleep(0.01)
 
-    with Stack(StackConfig(mode="lockstep", services=("robot", "detector"))) as st:
-        env = {**os.environ, "IBVS_ENDPOINT": st.endpoint, "IBVS_ROBOT": st.config.robot}
-        procs = [subprocess.Popen(ibvs_cmd("controller"), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                  text=True, env=env, cwd=REPO) for _ in range(2)]
+        t = threading.Thread(target=attack, daemon=True)
+        t.start()
         try:
-            deadline = time.monotonic() + 60
-            while all(p.poll() is None for p in procs) and time.monotonic() < deadline:
-                time.sleep(0.1)
-            gone = [p for p in procs if p.poll() is not None]
-            assert len(gone) == 1, "both controllers still run (or both died)"
-            survivor = next(p for p in procs if p.poll() is None)
-            err = gone[0].stderr.read()  # type: ignore[union-attr]
-            assert gone[0].returncode == 1, err[-1000:]
-            assert "already running" in err or "started first" in err, err[-1000:]
-            with cli_node(st.settings, "t-race") as node:
-                rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
-                assert rep.status == "SUCCEEDED", rep
-                assert survivor.poll() is None
-                # a commander that started before it (smallest id) appears: it steps down
-                earlier = Commander(node.session, node.keys, started_ns=1)
-                try:
-                    assert survivor.wait(10) == 1
-                finally:
-                    earlier.undeclare()
-            err = survivor.stderr.read()  # type: ignore[union-attr]
-            assert "started first" in err and earlier.id in err, err[-1000:]
+            rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
         finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-                    p.wait(10)
+            stop.set()
+            t.join(5)
+            rogue.undeclare()
+        assert rep.status == "SUCCEEDED", rep
+        d1 = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters
+    assert sent[0] > 100
+    assert d1["lease_refusals"] - d0["lease_refusals"] >= 1
+    assert d1["lease_bad_mac"] - d0["lease_bad_mac"] >= 0.7 * sent[0] * 3 / 4, (d1, sent)
+    assert d1["lease_replays"] - d0["lease_replays"] >= 1
+    assert d1["lease_grants"] == d0["lease_grants"]  # nobody else was granted the robot
+
+
+def test_a_second_controller_is_refused_stays_available_and_never_answers_beside_the_first(stack, tmp_path):
+    """Issue 27: a second controller on the robot is refused the lease and never exits; goals reach
+    the one that commands the robot (its servo/* queryables are complete, the refused one's are
+    not), so exactly one answers; with --takeover, a third takes command and the others refuse
+    goals with the reason; once it stops, the first takes the lease back."""
+    env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
+    second_log = (tmp_path / "second.log").open("w")
+    second = subprocess.Popen(ibvs_cmd("controller"), stdout=second_log, stderr=subprocess.STDOUT,
+                              env=env, cwd=REPO)
+    try:
+        with cli_node(stack.settings, "t-second") as node:
+            deadline = time.monotonic() + 60
+            while len(list(node.session.liveliness().get(node.keys.commander(), timeout=1.0))) < 2:
+                assert second.poll() is None and time.monotonic() < deadline
+                time.sleep(0.2)
+            time.sleep(1.0)
+            for _ in range(3):
+                replies = raw_goal_reply(node, {"tag_id": 0, "tag_family": "36h11",
+                                                "pose": {"position": {"z": 0.0}}})
+                assert len(replies) == 1, replies  # one controller answers (here: rejects the bad depth)
+            rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
+            assert rep.status == "SUCCEEDED", rep
+            assert second.poll() is None
+            third = subprocess.Popen(ibvs_cmd("controller", "--takeover"), stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL, env=env, cwd=REPO)
+            try:
+                deadline = time.monotonic() + 60
+                while "TOOK OVER" not in stack.child("sim").log_path.read_text():
+                    assert third.poll() is None and time.monotonic() < deadline
+                    time.sleep(0.2)
+                time.sleep(1.5)  # the displaced controller learns it at its next renewal
+                rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
+                assert rep.status == "SUCCEEDED", rep  # flown by the third
+            finally:
+                third.terminate()
+                assert third.wait(20) == 0
+            # the third released the lease: one of the others takes it, and flies
+            time.sleep(1.5)
+            rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)
+            assert rep.status == "SUCCEEDED", rep
+            assert second.poll() is None
+    finally:
+        second.terminate()
+        second.wait(20)
+    second_log.close()
+    assert "does not command the robot" in (tmp_path / "second.log").read_text()
+
 
 def test_params_are_capped_by_the_robot_and_changes_during_a_goal_are_logged(stack):
     with cli_node(stack.settings, "t-params") as node:
