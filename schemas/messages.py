@@ -209,8 +209,8 @@ class Twist(Msg):
     nonce: int = Field(default=0, ge=0, description=(
         "the commander's message counter under its lease, strictly increasing: a replayed or "
         "reordered command (nonce not above the last accepted one) is rejected"))
-    mac: Annotated[bytes, Field(max_length=32)] = Field(default=b"", description=(
-        "HMAC-SHA256 under the lease's secret of this Twist's encoding with mac empty (contents, "
+    mac: Annotated[str, Field(max_length=64)] = Field(default="", description=(
+        "hex HMAC-SHA256 under the lease's secret of this Twist's encoding with mac empty (contents, "
         "commander, nonce): only the holder of the lease can make it"))
 
 
@@ -490,8 +490,8 @@ class LeaseRequest(Msg):
         "acquire: granted when no controller holds the lease; renew / release: by the holder, "
         "proven by mac"))
     counter: int = Field(default=0, ge=0, description="renew/release: strictly increasing, against replays")
-    mac: Annotated[bytes, Field(max_length=32)] = Field(default=b"", description=(
-        "renew/release: HMAC-SHA256 under the lease's secret of b'<action>|<commander>|<counter>'"))
+    mac: Annotated[str, Field(max_length=64)] = Field(default="", description=(
+        "renew/release: hex HMAC-SHA256 under the lease's secret of '<action>|<commander>|<counter>'"))
 
 
 class LeaseGrant(Msg):
@@ -500,8 +500,8 @@ class LeaseGrant(Msg):
 
     granted: bool = Field(description="True: the asker holds the lease (its cmd_vel are obeyed)")
     holder: Name = Field(default="", description="the commander id that holds the lease ('' when none)")
-    secret: Annotated[bytes, Field(max_length=32)] = Field(default=b"", description=(
-        "acquire/takeover granted: the lease's random key (32 bytes) for the MACs; empty otherwise"))
+    secret: Annotated[str, Field(max_length=64)] = Field(default="", description=(
+        "acquire/takeover granted: the lease's random key (32 bytes, hex) for the MACs; empty otherwise"))
     lease_s: NonNeg = Field(default=0.0, description=(
         "wall s: a lease not renewed (nor used by a valid cmd_vel) for this long may be granted to another"))
     reason: Text = Field(default="", description="why not granted, or what happened")

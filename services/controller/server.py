@@ -138,7 +138,7 @@ class ControllerService:
             self.action.set_complete(held)
             log.log(logging.INFO if held else logging.WARNING, "%s", "this controller commands the robot"
                     if held else f"this controller does not command the robot: {c.why}")
-        if held:
+        if held or c.vehicle_absent:  # no vehicle answers at all: nobody refused (_vehicle_watch)
             return None
         why = f"this controller ({c.id}) does not command the robot: {c.why}"
         h = self.handle

@@ -50,14 +50,16 @@ def commander_id(started_ns: int, zid: str) -> str:
     return f"{started_ns:020d}-{zid}"
 
 
-def twist_mac(secret: bytes, twist: Twist) -> bytes:
+def twist_mac(secret: str, twist: Twist) -> str:
     """HMAC-SHA256 of the Twist's wire encoding with ``mac`` empty: every field (contents, header,
     commander, nonce) is covered; msgpack of the same model is the same bytes on both sides."""
-    return hmac.new(secret, encode(twist.model_copy(update={"mac": b""})), hashlib.sha256).digest()
+    return hmac.new(bytes.fromhex(secret), encode(twist.model_copy(update={"mac": ""})),
+                    hashlib.sha256).hexdigest()
 
 
-def request_mac(secret: bytes, action: str, commander: str, counter: int) -> bytes:
-    return hmac.new(secret, f"{action}|{commander}|{counter}".encode(), hashlib.sha256).digest()
+def request_mac(secret: str, action: str, commander: str, counter: int) -> str:
+    msg = f"{action}|{commander}|{counter}".encode()
+    return hmac.new(bytes.fromhex(secret), msg, hashlib.sha256).hexdigest()
 
 
 class Commander:
@@ -79,11 +81,14 @@ class Commander:
         self.on_change = on_change
         self._takeover = takeover
         self._lock = threading.Lock()
-        self._secret: bytes | None = None
+        self._secret: str | None = None
         self._nonce = 0
         self._counter = 0
         self.holder: str | None = None  # the last holder the vehicle named
         self.why = "not asked yet"  # why this session does not hold the lease (or how it got it)
+        # nothing at all answers command/lease: no vehicle on this robot (a camera alone, a test
+        # plant), so nobody to command and nobody who refused
+        self.vehicle_absent = False
         self._stop = threading.Event()
         self._attempt()
         self._thread = threading.Thread(target=self._run, name="commander-lease", daemon=True)
@@ -112,6 +117,7 @@ class Commander:
                     commander=self.id, action="renew", counter=counter,
                     mac=request_mac(secret, "renew", self.id, counter)))
         except CallError as exc:
+            self.vehicle_absent = exc.no_server
             if secret is None:
                 self._set(None, f"no vehicle granted command: {exc.reason}")
             return  # a held lease stays held across a missed renewal (the vehicle decides)
@@ -119,6 +125,7 @@ class Commander:
             self._stop.set()
             self._set(None, f"session closed ({exc})")
             return
+        self.vehicle_absent = False
         if grant.granted:
             self._takeover = False  # taken once; from now on an ordinary lease
             self.holder = grant.holder
@@ -128,7 +135,7 @@ class Commander:
             self.holder = grant.holder or None
             self._set(None, grant.reason or f"refused: commander {grant.holder or '?'} holds the robot")
 
-    def _set(self, secret: bytes | None, why: str) -> None:
+    def _set(self, secret: str | None, why: str) -> None:
         with self._lock:
             changed = (secret is None) != (self._secret is None)
             if secret is not None and secret != self._secret:
@@ -160,7 +167,7 @@ class Commander:
         lease: the vehicle rejects it, as it should)."""
         with self._lock:
             self._nonce += 1
-            t = twist.model_copy(update={"commander": self.id, "nonce": self._nonce, "mac": b""})
+            t = twist.model_copy(update={"commander": self.id, "nonce": self._nonce, "mac": ""})
             secret = self._secret
         if secret is None:
             return t
@@ -196,7 +203,7 @@ class CommanderLock:
         self.lease_s, self.clock = lease_s, clock
         self._lock = threading.Lock()
         self._holder: str | None = None
-        self._secret = b""
+        self._secret = ""  # hex
         self._nonce = 0  # the last accepted command's
         self._counter = 0  # the last accepted renew/release's
         self._seen = 0.0  # last renewal or valid command (clock)
@@ -213,7 +220,7 @@ class CommanderLock:
             return self._holder
 
     def _grant(self, who: str, why: str) -> LeaseGrant:
-        self._holder, self._secret = who, secrets.token_bytes(SECRET_BYTES)
+        self._holder, self._secret = who, secrets.token_hex(SECRET_BYTES)
         self._nonce = self._counter = 0
         self._seen = self.clock()
         self.grants += 1
@@ -242,7 +249,7 @@ class CommanderLock:
             self._counter = req.counter
             if req.action == "release":
                 log.info("commander: %s released the lease", holder)
-                self._holder, self._secret = None, b""
+                self._holder, self._secret = None, ""
                 return LeaseGrant(granted=False, holder="", reason="released")
             self._seen = now
             return LeaseGrant(granted=True, holder=holder, lease_s=self.lease_s, reason="renewed")
@@ -263,7 +270,7 @@ class CommanderLock:
             return
         with self._lock:
             if cid == self._holder:
-                self._holder, self._secret = None, b""
+                self._holder, self._secret = None, ""
                 log.info("commander: %s went away (token gone): lease released", cid)
 
     def why_not(self, cmd: Twist) -> str | None:

@@ -136,7 +136,7 @@ def twist(commander: str) -> Twist:
     return Twist(header=Header(stamp=0.0, seq=1), linear=Vector3(x=0.9), commander=commander)
 
 
-def _signed(secret: bytes, commander: str, nonce: int, vx: float = 0.9) -> Twist:
+def _signed(secret: str, commander: str, nonce: int, vx: float = 0.9) -> Twist:
     from services.robot.commander import twist_mac
 
     t = twist(commander).model_copy(update={"nonce": nonce, "linear": Vector3(x=vx)})
@@ -153,14 +153,14 @@ def test_commander_lock_grants_the_first_asker_and_obeys_its_macd_commands_only(
     lock.on_token("ibvs/uav/commander/0-rogue", True)  # a token grants nothing
     assert lock.current is None
     g = lock.on_lease(LeaseRequest(commander="a"))
-    assert g.granted and g.holder == "a" and len(g.secret) == 32 and lock.current == "a"
+    assert g.granted and g.holder == "a" and len(bytes.fromhex(g.secret)) == 32 and lock.current == "a"
     refused = lock.on_lease(LeaseRequest(commander="0-rogue"))  # a rogue lease request
-    assert not refused.granted and refused.secret == b"" and "a holds the robot" in refused.reason
+    assert not refused.granted and refused.secret == "" and "a holds the robot" in refused.reason
     ok = _signed(g.secret, "a", 1)
     assert lock.allows(ok)
     assert not lock.allows(ok) and lock.replays == 1  # the same command again: a replay
     assert not lock.allows(twist("a")) and lock.bad_mac == 1  # a forged commander field, no MAC
-    assert not lock.allows(_signed(b"x" * 32, "a", 5)) and lock.bad_mac == 2  # another key
+    assert not lock.allows(_signed("ab" * 32, "a", 5)) and lock.bad_mac == 2  # another key
     altered = _signed(g.secret, "a", 6).model_copy(update={"linear": Vector3(x=2.0)})
     assert not lock.allows(altered) and lock.bad_mac == 3  # contents changed after the MAC
     assert lock.allows(_signed(g.secret, "a", 7))
@@ -169,7 +169,7 @@ def test_commander_lock_grants_the_first_asker_and_obeys_its_macd_commands_only(
                                       mac=request_mac(g.secret, "renew", "a", 1))).granted
     assert not lock.on_lease(LeaseRequest(commander="a", action="renew", counter=1,
                                           mac=request_mac(g.secret, "renew", "a", 1))).granted
-    assert not lock.on_lease(LeaseRequest(commander="a", action="release", counter=9, mac=b"")).granted
+    assert not lock.on_lease(LeaseRequest(commander="a", action="release", counter=9, mac="")).granted
     assert lock.current == "a"
     # an unused lease past lease_s may go to another asker; then the old one's commands are foreign
     now[0] = 2.5

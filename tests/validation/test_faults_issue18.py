@@ -165,7 +165,7 @@ def test_rogue_tokens_forged_commanders_replays_and_lease_requests_cannot_take_t
         d0 = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters
         rogue = node.session.liveliness().declare_token(node.keys.commander("0" * 20 + "-rogue"))
         grant = node.call(node.keys.command_lease, LeaseRequest(commander="0" * 20 + "-rogue"), LeaseGrant)
-        assert not grant.granted and grant.secret == b"" and "holds the robot" in grant.reason
+        assert not grant.granted and grant.secret == "" and "holds the robot" in grant.reason
         holder = grant.holder
         assert holder and holder != "0" * 20 + "-rogue"
         seen: list[Twist] = []
@@ -182,8 +182,8 @@ def test_rogue_tokens_forged_commanders_replays_and_lease_requests_cannot_take_t
                     fast = good.model_copy(update={"linear": Vector3(x=0.9, z=0.5),
                                                    "nonce": good.nonce + 1000})
                     pub.put(fast)  # altered: the MAC no longer matches
-                    pub.put(fast.model_copy(update={"mac": twist_mac(b"k" * 32, fast)}))  # another key
-                    pub.put(fast.model_copy(update={"mac": b""}))  # the holder's id, no MAC at all
+                    pub.put(fast.model_copy(update={"mac": twist_mac("cd" * 32, fast)}))  # another key
+                    pub.put(fast.model_copy(update={"mac": ""}))  # the holder's id, no MAC at all
                     sent[0] += 4
                 time.sleep(0.01)
 
