@@ -157,13 +157,12 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
 
 
 def echo_supervisor(stack: Stack) -> None:
-    """The supervisor's exits, restarts and give-ups, as they come (stderr for the bad news)."""
+    """A service given up, as an error line (exits and restarts are in the supervisor's log lines)."""
     sup = stack.supervisor
     while sup is not None and not sup.events.empty():
         ev = sup.events.get_nowait()
-        bad = ev.kind in ("exit", "given-up")
-        click.echo(("ibvs: error: " if ev.kind == "given-up" else "") + ev.text, err=bad)
-        sys.stdout.flush()
+        if ev.kind == "given-up":
+            click.echo(f"ibvs: error: {ev.text}", err=True)
 
 
 def ready_line(stack: Stack, mode: str) -> str:

@@ -300,7 +300,7 @@ class Stack:
         """SIGTERM services (reverse start order), then the router; SIGKILL stragglers."""
         codes: dict[str, int | None] = {}
         if self.supervisor is not None:  # no restart of what is being stopped
-            self.supervisor.stop()
+            self.supervisor.halt()
         order = [c for c in reversed(self.children) if c.name != "router"] + \
                 [c for c in self.children if c.name == "router"]
         for c in order:
@@ -318,6 +318,8 @@ class Stack:
                 c.proc.kill()
                 c.proc.wait(5)
             codes[c.name] = c.proc.returncode
+        if self.supervisor is not None:
+            self.supervisor.stop()
         return codes
 
     def close(self) -> None:

@@ -265,7 +265,8 @@ class Supervisor:
             log.exception("could not publish the aborted result of goal %s", gid)
 
     def _emit(self, kind: str, service: str, text: str) -> None:
-        (log.warning if kind in ("exit", "given-up") else log.info)("%s", text)
+        # the log is the console of `ibvs up` (its stderr); events are for the callers' decisions
+        (log.error if kind == "given-up" else log.warning if kind == "exit" else log.info)("%s", text)
         ev = Event(kind, service, text)
         self.events.put(ev)
         if self.on_event is not None:
@@ -280,7 +281,13 @@ class Supervisor:
         rec = self.book.records.get(name)
         return rec is not None and rec.given_up is None and not self._alive(name)
 
+    def halt(self) -> None:
+        """No restart from now on (the stack is stopping its children)."""
+        self._stopping.set()
+
     def stop(self) -> None:
+        """Halt, then end the thread and the bus presence: only once the children are gone, since
+        the thread's end sends the children it started their parent-death SIGTERM."""
         self._stopping.set()
         if self._thread.is_alive():
             self._thread.join(5)
