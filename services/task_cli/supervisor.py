@@ -137,6 +137,7 @@ class Supervisor:
         self._node = None
         self._goal: str | None = None  # the controller's goal in flight (from servo/feedback)
         self._result_pub = None
+        self._plan: list = []
         self.on_event: Callable[[Event], None] | None = None
 
     # -- bus presence ------------------------------------------------------------------------------
@@ -145,6 +146,7 @@ class Supervisor:
         readiness from the services' tokens and the goal in flight."""
         from services.common.bus import Node
 
+        self._plan = self.stack.plan()  # (child, argv, robot, token), once
         node = Node("supervisor", self.stack.settings, handle_signals=False, wait_s=20)
         node.__enter__()
         self._node = node
@@ -189,7 +191,7 @@ class Supervisor:
         if not alive:
             return
         token = key.rsplit("/", 1)[-1]
-        for name, _argv, r, tok in self.stack.plan():
+        for name, _argv, r, tok in self._plan:
             if r == robot and tok == token:
                 rec = self.book.record(name)
                 if not rec.ready:
@@ -275,11 +277,6 @@ class Supervisor:
     def given_up(self) -> dict[str, str]:
         with self._lock:
             return {n: r.given_up for n, r in self.book.records.items() if r.given_up is not None}
-
-    def pending(self, name: str) -> bool:
-        """True while ``name`` is down but to be restarted (not given up)."""
-        rec = self.book.records.get(name)
-        return rec is not None and rec.given_up is None and not self._alive(name)
 
     def halt(self) -> None:
         """No restart from now on (the stack is stopping its children)."""

@@ -382,7 +382,7 @@ def test_up_from_a_folder_with_its_own_schemas_and_services(tmp_path, schemas):
         r = subprocess.run(ibvs_cmd("diag", "--json"), capture_output=True, text=True, env=env, cwd=REPO,
                            timeout=60)
         services = [json.loads(ln)["service"] for ln in r.stdout.splitlines()]
-        assert services == ["controller", "detector", "robot"], r.stderr
+        assert services == ["controller", "detector", "robot", "supervisor"], r.stderr  # ibvs up supervises
     finally:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
