@@ -24,12 +24,15 @@ log = logging.getLogger("ibvs.controller")
               help="Servo goals open loop without a vehicle (a camera alone, `ibvs replay`): cmd_vel is "
                    "published, nothing obeys it. Without it, a goal whose vehicle sends no imu while "
                    "tags arrive is ABORTED after stale_timeout, naming the vehicle.")
+@click.option("--ignore-distortion", is_flag=True, default=False,
+              help="Take the camera for a pinhole whatever camera/info says about its lens (for "
+                   "side-by-side comparisons: wrong for a real lens).")
 @click.option("--takeover", is_flag=True,
               help="Take command of the robot from the controller that holds it (command/takeover: "
                    "the router's access list decides who may). Without it, a controller that finds "
                    "the robot commanded waits, rejecting goals with the reason.")
 @bus_options
-def command(params_file: str | None, profile: str, dry_run: bool, takeover: bool,
+def command(params_file: str | None, profile: str, dry_run: bool, ignore_distortion: bool, takeover: bool,
             settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
 
@@ -42,7 +45,8 @@ def command(params_file: str | None, profile: str, dry_run: bool, takeover: bool
     from .server import ControllerService
 
     with Node("controller", settings) as node:
-        service = ControllerService(node, params, dry_run=dry_run, takeover=takeover)
+        service = ControllerService(node, params, dry_run=dry_run, ignore_distortion=ignore_distortion,
+                                    takeover=takeover)
         if dry_run:
             log.warning("dry run: goals servo open loop; no vehicle needs to obey cmd_vel")
         service.run()
