@@ -153,8 +153,8 @@ class ActionServer(Generic[G, F, R]):
         self.feedback_pub: TypedPublisher[F] = self.node.publisher(a.key(k, "feedback"), a.feedback)
         self.result_pub: TypedPublisher[R] = self.node.publisher(a.key(k, "result"), a.result)
         self._goals = self.node.query_inbox(a.key(k, "goal"))
-        self.node.serve(a.key(k, "cancel"), CancelRequest, self._on_cancel)
-        self.node.serve(a.key(k, "status"), StatusRequest, self.status)
+        self._servers = [self.node.serve(a.key(k, "cancel"), CancelRequest, self._on_cancel),
+                         self.node.serve(a.key(k, "status"), StatusRequest, self.status)]
         self.node.counters["goals_malformed"] = lambda: self.malformed
         self.node.counters["goals_busy"] = lambda: self.busy + self._goals.busy
         self._thread = threading.Thread(target=self._intake, name=f"{a.name}-goal-intake", daemon=True)
@@ -188,6 +188,14 @@ class ActionServer(Generic[G, F, R]):
             self._pending.put(GoalHandle(self, new_goal_id(), goal, q))
             if self.on_goal is not None:
                 self.on_goal()
+
+    def set_complete(self, complete: bool) -> None:
+        """``goal``, ``cancel`` and ``status`` complete (the server a client reaches when several
+        serve this robot) or not (reached only when no complete one is there): the controller that
+        holds the robot's lease is complete, a refused one is not."""
+        self._goals.set_complete(complete)
+        for srv in self._servers:
+            srv.set_complete(complete)
 
     def poll(self, timeout: float = 0.0) -> GoalHandle | None:
         """The next goal waiting for accept/reject, or None."""

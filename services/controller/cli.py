@@ -27,8 +27,12 @@ log = logging.getLogger("ibvs.controller")
 @click.option("--ignore-distortion", is_flag=True, default=False,
               help="Take the camera for a pinhole whatever camera/info says about its lens (for "
                    "side-by-side comparisons: wrong for a real lens).")
+@click.option("--takeover", is_flag=True,
+              help="Take command of the robot from the controller that holds it (command/takeover: "
+                   "the router's access list decides who may). Without it, a controller that finds "
+                   "the robot commanded waits, rejecting goals with the reason.")
 @bus_options
-def command(params_file: str | None, profile: str, dry_run: bool, ignore_distortion: bool,
+def command(params_file: str | None, profile: str, dry_run: bool, ignore_distortion: bool, takeover: bool,
             settings: BusSettings) -> None:
     """IBVS action server: tags -> cmd_vel, goal protocol on servo/*, parameters on servo/params.
 
@@ -38,22 +42,14 @@ def command(params_file: str | None, profile: str, dry_run: bool, ignore_distort
         params = Params.load(params_file, profile=profile)
     except ParamError as exc:
         raise click.BadParameter(str(exc)) from None
-    from .server import ControllerService, another_controller
+    from .server import ControllerService
 
     with Node("controller", settings) as node:
-        if another_controller(node):
-            # not answering goals beside the first one, nor commanding the robot
-            raise click.ClickException(
-                f"a controller is already running for robot {settings.robot!r} (its liveliness token "
-                f"{node.keys.alive('controller')} is up): not starting a second one")
-        service = ControllerService(node, params, dry_run=dry_run, ignore_distortion=ignore_distortion)
+        service = ControllerService(node, params, dry_run=dry_run, ignore_distortion=ignore_distortion,
+                                    takeover=takeover)
         if dry_run:
             log.warning("dry run: goals servo open loop; no vehicle needs to obey cmd_vel")
         service.run()
-        if service.outranked_by is not None:
-            raise click.ClickException(
-                f"another controller for robot {settings.robot!r} started first (commander "
-                f"{service.outranked_by}) and commands the robot: this one stopped")
     log.info("controller stopped")
 
 

@@ -14,12 +14,14 @@ Clocks: control, PID dt and the goal/acquire/lost timeouts run on the frames' SI
 (stamped with the last frame's stamp and seq); no ``tags`` for ``stale_timeout`` while a goal
 runs -> ABORTED, naming the input that went stale and the service that feeds it.
 
-One commander: the controller declares ``commander/<start time>-<session id>`` and stamps its
-``cmd_vel`` with that id; the sim obeys the smallest live id alone. A second controller refuses to
-start while ``alive/controller`` is up (:func:`another_controller`); one that raced past that check
-steps down when it sees a smaller commander id than its own (:attr:`outranked_by`). Speed
-parameters are capped by the robot's description (``robot/info``, :class:`RobotInfo`), and a
-parameter change during a goal is logged with who asked.
+One commander: the vehicle grants command (``command/lease``, services/robot/commander.py) to the
+first controller that asks while none holds it, and obeys that one's MAC'd ``cmd_vel`` only. A
+controller that is refused (another holds the lease) or displaced (``command/takeover``) never
+exits: it rejects goals with the reason, aborts the one in flight, keeps asking, and declares its
+``servo/*`` queryables incomplete, so that a client's goal reaches the controller that commands
+the robot whenever there is one (zenoh's BEST_MATCHING: complete queryables first; docs/protocol.md,
+"Two controllers"). Speed parameters are capped by the robot's description (``robot/info``,
+:class:`RobotInfo`), and a parameter change during a goal is logged with who asked.
 """
 
 from __future__ import annotations
@@ -57,16 +59,7 @@ from .validation import GoalInvalid, validate_goal
 log = logging.getLogger("ibvs.controller")
 
 STALE_REPEAT_S = 0.1
-
-
-def another_controller(node: Node, timeout: float = 1.0) -> bool:
-    """True when a controller's liveliness token for this robot is already up: a second one must
-    not answer goals beside it (nor command the robot)."""
-    assert node.session is not None
-    for r in node.session.liveliness().get(node.keys.alive("controller"), timeout=timeout):
-        if r.ok is not None:
-            return True
-    return False
+NEEDED_PARTS = ("robot", "camera", "vehicle", "detector")  # tokens whose loss ends a goal (abort_on_loss)
 
 
 def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> Feedback:
@@ -87,11 +80,12 @@ class ControllerService:
     ``ignore_distortion``: the camera is taken for a pinhole whatever its lens (comparisons)."""
 
     def __init__(self, node: Node, params: Params, *, dry_run: bool = False,
-                 ignore_distortion: bool = False) -> None:
+                 ignore_distortion: bool = False, takeover: bool = False) -> None:
         self.node = node
         self.params = params
         self.dry_run = dry_run
         self.ignore_distortion = ignore_distortion
+        self.takeover = takeover
         self.servo = Servo(params)
         self.imu = ImuBuffer()
         self._lock = threading.Lock()
@@ -101,8 +95,8 @@ class ControllerService:
         self.robot: RobotInfo | None = None
         self.last_imu_wall: float | None = None
         self.roles_seen: set[str] = set()  # services whose alive/<name> token was ever up
-        self.commander: Commander | None = None  # declared by run(), once this is THE controller
-        self.outranked_by: str | None = None  # an earlier controller's commander id: step down
+        self.commander: Commander | None = None  # declared by run(): asks the vehicle for command
+        self.commanding: bool | None = None  # what servo/* were last declared as (complete); None: not yet
         self.handle: GoalHandle | None = None
         self.hold_id: str | None = None  # Goal.hold: the SUCCEEDED goal still servoed at
         self.last_header: Header | None = None
@@ -111,6 +105,7 @@ class ControllerService:
         self.last_out: StepOutput | None = None
         self.last_cmd_nonzero = False
         self.goal_wall = 0.0
+        self.lost_part: str | None = None  # a needed part's token went away during the goal
         self.errors = 0
         self.bad_camera_info = 0
         self._warn = RateLimitedLog(log)
@@ -135,14 +130,61 @@ class ControllerService:
         return 1.0 / p["feedback_rate"] if p["feedback_rate"] > 0 else 0.0
 
     # -- callbacks and workers (never touch the servo: hand over under the lock) ----------------
-    def _on_commander_token(self, key: str, alive: bool) -> None:
-        cid = key.rsplit("/", 1)[-1]
-        me = self.commander
-        if alive and me is not None and cid < me.id and self.outranked_by is None:
-            self.outranked_by = cid
-            log.error("another controller for this robot started first (commander %s; this one is %s): "
-                      "the robot obeys it, so this controller stops", cid, me.id)
+    def _authority(self) -> str | None:
+        """None when this controller may fly goals (it holds the lease, or a dry run); else why not.
+        Follows the lease: the servo/* queryables are complete while it is held; a goal in flight
+        when it is lost ends ABORTED with the reason."""
+        c = self.commander
+        if c is None:
+            return "controller starting"
+        held = c.held or self.dry_run
+        if held != self.commanding:
+            self.commanding = held
+            self.action.set_complete(held)
+            log.log(logging.INFO if held else logging.WARNING, "%s", "this controller commands the robot"
+                    if held else f"this controller does not command the robot: {c.why}")
+        if held or c.vehicle_absent:  # no vehicle answers at all: nobody refused (_vehicle_watch)
+            return None
+        why = f"this controller ({c.id}) does not command the robot: {c.why}"
+        h = self.handle
+        if h is not None:
+            log.warning("goal %s ABORTED: %s", h.goal_id, why)
+            h.finish(self._result(h, "ABORTED", why, self.last_out,
+                                  self.last_header.stamp if self.last_header else 0.0))
+            self.handle = None
+            self.servo.stop()
+        return why
+
+    def _on_part_token(self, key: str, alive: bool) -> None:
+        """A part the goal needs went away (zenoh's thread: only flag it, the loop aborts)."""
+        part = key.rsplit("/", 1)[-1]
+        if alive:  # the robot's role tokens ever seen: a camera driver gone leaves none to tell it from a sim
+            self.roles_seen.add(part)
+        needed = NEEDED_PARTS if not self.dry_run else tuple(p for p in NEEDED_PARTS if p != "vehicle")
+        if not alive and part in needed and self.handle is not None and self.params["abort_on_loss"]:
+            self.lost_part = part
             self.tags_sub.wake()
+
+    def _part_loss(self) -> None:
+        """ABORTED at once, naming the part whose token went away (crash-only: a restarted part
+        starts afresh, the goal does not ride on it; ``abort_on_loss`` false rides it out)."""
+        part, self.lost_part = self.lost_part, None
+        h = self.handle
+        if part is None or h is None:
+            return
+        role = {"robot": "the robot (camera/image and imu)", "camera": "the robot's camera (camera/image)",
+                "vehicle": "the robot's vehicle (imu, obeys cmd_vel)",
+                "detector": "the detector (tags)"}[part]
+        msg = (f"{part} went away during the goal: {role}; its token {self.node.keys.alive(part)} was "
+               f"undeclared (the process exited or lost its link); the robot stops on its watchdog")
+        log.warning("goal %s ABORTED: %s", h.goal_id, msg)
+        h.finish(self._result(h, "ABORTED", msg, self.last_out,
+                              self.last_header.stamp if self.last_header else 0.0))
+        self.handle = None
+        self.servo.stop()
+        self._publish(Twist(header=Header(stamp=self.last_header.stamp if self.last_header else 0.0,
+                                          seq=self.last_header.seq if self.last_header else 0,
+                                          frame_id="body")))
 
     def _on_camera_info(self, info: CameraInfo) -> None:
         with self._lock:
@@ -258,6 +300,13 @@ class ControllerService:
             new = self.action.poll()
             if new is None:
                 return
+            if self._authority() is not None and self.commander is not None:
+                self.commander.refresh()  # a vehicle that came up since the last ask: ask now
+            why = self._authority()
+            if why is not None:
+                log.info("goal %s rejected: %s", new.goal_id, why)
+                new.reject(why)
+                continue
             try:
                 task = validate_goal(new.goal, self.params, self.servo.camera)
             except GoalInvalid as exc:
@@ -446,6 +495,8 @@ class ControllerService:
         self.servo.stop()
 
     def _iterate(self) -> None:
+        self._authority()
+        self._part_loss()
         self._vehicle_watch()
         self._apply_pending()
         self._poll_goals()
@@ -457,24 +508,19 @@ class ControllerService:
         else:
             self._watchdog()
 
-    def _on_alive_token(self, key: str, alive: bool) -> None:  # zenoh's thread
-        if alive:
-            self.roles_seen.add(key.rsplit("/", 1)[-1])
-
     def run(self) -> None:
         log.info("controller ready (rate cap %g Hz, v_max %g m/s, w_max %g rad/s, attitude compensation %s)",
                  self.params["rate"], self.params["v_max"], self.params["w_max"],
                  self.params["attitude_compensation"])
         assert self.node.session is not None
-        self.commander = Commander(self.node.session, self.node.keys)
-        log.info("commander id %s (the robot obeys this controller's cmd_vel only)", self.commander.id)
-        # two controllers started at the same instant both pass the start check: the later one
-        # (larger id) sees the other's token and steps down, as the robot obeys the smaller id
-        self.node.liveliness_subscriber(self.node.keys.commander(), self._on_commander_token)
-        # the robot's role tokens ever seen: a camera driver gone leaves no token to tell it from a sim
-        self.node.liveliness_subscriber(self.node.keys.alive("*"), self._on_alive_token)
+        self.commander = Commander(self.node.session, self.node.keys, takeover=self.takeover,
+                                   on_change=lambda _held, _why: self.tags_sub.wake())
+        log.info("commander id %s: %s", self.commander.id,
+                 "holds the robot's lease" if self.commander.held else self.commander.why)
+        self._authority()
+        self.node.liveliness_subscriber(self.node.keys.alive("*"), self._on_part_token)
         self.node.ready()
-        while not self.node.stopped and self.outranked_by is None:
+        while not self.node.stopped:
             try:
                 self._iterate()
             except Exception:  # never die: log, count, go on (the next frame is answered)
@@ -483,7 +529,6 @@ class ControllerService:
                 self.node.wait(0.01)
         h = self.handle
         if h is not None:
-            why = ("controller shutting down" if self.outranked_by is None else
-                   f"another controller commands the robot (commander {self.outranked_by}, started first)")
-            h.finish(self._result(h, "ABORTED", why, self.last_out,
+            h.finish(self._result(h, "ABORTED", "controller shutting down", self.last_out,
                                   self.last_header.stamp if self.last_header else 0.0))
+        self.commander.undeclare()  # the lease released: the next controller need not wait

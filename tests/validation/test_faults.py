@@ -13,7 +13,7 @@ import time
 
 import msgpack
 import pytest
-from ibvs_testing import GoalRunner, reset
+from ibvs_testing import GOAL, GoalRunner, reset
 
 from schemas import (
     CameraInfo,
@@ -36,8 +36,6 @@ from services.common.protocol import ActionClient
 from services.task_cli.flight import THESIS_SCENARIOS, fly
 from services.task_cli.stack import Stack, StackConfig
 
-GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0), orientation=Quaternion()), timeout_s=60.0)
-
 
 def horizontal_speed(st: State) -> float:
     v = st.linear_velocity
@@ -52,6 +50,12 @@ def test_detector_killed_mid_flight(detector_back):
         node.subscriber(node.keys.cmd_vel, Twist, on_message=lambda m: cmds.append((time.monotonic(), m)))
         node.subscriber(node.keys.state, State, on_message=lambda m: states.append((time.monotonic(), m)))
         reset(node, *THESIS_SCENARIOS["large"].start)
+        if detector_back:  # ride the blip out (the default abort_on_loss ends the goal at once);
+            # a detector start took 4-6 s on a loaded 2-core box: more than the 5 s stale_timeout
+            from schemas import ParamsRequest, ParamsResponse
+
+            ride_out = {"abort_on_loss": False, "stale_timeout": 30.0}
+            node.call(node.keys.servo_params, ParamsRequest(set=ride_out), ParamsResponse)
         run = GoalRunner(ActionClient(node.session, node.keys))
         run.wait_feedback(30)  # ~1 s of servoing: the robot is moving at the 0.2 m/s cap
         assert horizontal_speed(states[-1][1]) > 0.08
@@ -74,7 +78,7 @@ def test_detector_killed_mid_flight(detector_back):
             assert last.kind == "result" and last.result.status == "SUCCEEDED", last
         else:
             assert last.kind == "result" and last.result.status == "ABORTED", last
-            assert "stale" in last.result.message and "detector" in last.result.message
+            assert "detector went away" in last.result.message, last.result.message
 
 
 def test_router_killed_and_restarted_mid_flight():
