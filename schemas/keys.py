@@ -60,6 +60,8 @@ class Keys:
     tags = property(lambda self: self._k("tags"))
     cmd_vel = property(lambda self: self._k("cmd_vel"))
     robot_info = property(lambda self: self._k("robot/info"))  # RobotInfo: the platform's limits
+    # an autopilot driver's operator commands (VehicleCommandRequest -> VehicleCommandReply)
+    vehicle_command = property(lambda self: self._k("vehicle/command"))
     # action
     servo_goal = property(lambda self: self._k("servo/goal"))
     servo_cancel = property(lambda self: self._k("servo/cancel"))

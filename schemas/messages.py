@@ -503,6 +503,47 @@ class RobotInfo(Msg):
         "(sim/reset), 'world' (sim/world), 'lockstep' (one frame per answered command)"))
     watchdog_s: Positive = Field(default=0.5, description=(
         "the vehicle stops (hovers) when no valid cmd_vel came for this long, seconds of its clock"))
+    not_ready: Text = Field(default="", description=(
+        "why the vehicle cannot fly a goal now ('' when it can; a sim always can): e.g. an autopilot "
+        "not armed or not in offboard/guided mode. The controller rejects goals, and aborts the "
+        "active one, while it is set"))
+
+
+VehicleAction = Literal["status", "arm", "disarm", "offboard", "guided", "land"]
+
+
+class VehicleCommandRequest(Msg):
+    """Request of ``vehicle/command``: an explicit operator command to an autopilot driver
+    (docs/mavlink.md, "Safety"). The driver never arms or changes mode by itself."""
+
+    action: VehicleAction = Field(default="status", description=(
+        "'status' (no change), 'arm', 'disarm', 'offboard' (PX4), 'guided' (ArduPilot), 'land'"))
+    requester: Name = Field(default="", description="who asks (TOOL@HOST:PID), for the driver's log")
+
+
+class VehicleStatus(Msg):
+    """What an autopilot driver knows of its link and vehicle (``vehicle/command`` replies,
+    ``ibvs vehicle status``)."""
+
+    connected: bool = Field(default=False, description="a heartbeat came within the heartbeat timeout")
+    heartbeat_age_s: NonNeg | None = Field(default=None, description="wall s since the last heartbeat")
+    autopilot: Name = Field(default="", description="'px4', 'ardupilot' or the MAV_AUTOPILOT number")
+    system_id: int = Field(default=0, ge=0, le=255, description="the vehicle's MAVLink system id")
+    mode: Name = Field(default="", description="flight mode, e.g. 'OFFBOARD', 'POSCTL', 'AUTO.LOITER'")
+    armed: bool = False
+    position_ok: bool = Field(default=False, description="a local position estimate arrives")
+    setpoint_hz: NonNeg = Field(default=0.0, description="setpoints sent per s, last second")
+    received: int = Field(default=0, ge=0, description="MAVLink messages from the vehicle")
+    drops: int = Field(default=0, ge=0, description="messages lost on the link (sequence gaps)")
+    foreign: int = Field(default=0, ge=0, description="messages from other systems, ignored")
+    bad: int = Field(default=0, ge=0, description="bytes or packets that failed to parse, ignored")
+    not_ready: Text = Field(default="", description="why a goal would be rejected now ('' = ready)")
+
+
+class VehicleCommandReply(Msg):
+    ok: bool
+    message: Text = ""
+    status: VehicleStatus = Field(default_factory=VehicleStatus)
 
 
 class DiagnosticsRequest(Msg):
@@ -547,4 +588,5 @@ ALL_MESSAGES: tuple[type[Msg], ...] = (
     CancelRequest, CancelResponse, StatusRequest, ServoStatus, ParamsRequest, ParamDescriptor, ParamsResponse,
     ResetRequest, ResumeRequest, ResetResponse, WorldRequest, TagInfo, WorldInfo, ErrorReply,
     DiagnosticsRequest, ChannelStats, Diagnostics, CameraInfoRequest, RobotInfoRequest, RobotInfo,
+    VehicleCommandRequest, VehicleStatus, VehicleCommandReply,
 )

@@ -247,6 +247,8 @@ class ControllerService:
             if new is None:
                 return
             try:
+                if self.robot is not None and self.robot.not_ready and not self.dry_run:
+                    raise GoalInvalid(f"vehicle not ready: {self.robot.not_ready}")
                 task = validate_goal(new.goal, self.params, self.servo.camera)
             except GoalInvalid as exc:
                 log.info("goal %s rejected: %s", new.goal_id, exc)
@@ -403,9 +405,24 @@ class ControllerService:
         self.handle = None
         self.servo.stop()
 
+    def _vehicle_ready(self) -> None:
+        """The vehicle says it cannot fly a goal (RobotInfo.not_ready: an autopilot left offboard,
+        disarmed, lost its link): the active goal ends ABORTED with that reason and the robot is
+        left to the vehicle (its autopilot)."""
+        h = self.handle
+        if h is None or self.dry_run or self.robot is None or not self.robot.not_ready:
+            return
+        msg = f"vehicle not ready: {self.robot.not_ready}"
+        log.warning("goal %s ABORTED: %s", h.goal_id, msg)
+        h.finish(self._result(h, "ABORTED", msg, self.last_out,
+                              self.last_header.stamp if self.last_header else 0.0))
+        self.handle = None
+        self.servo.stop()
+
     def _iterate(self) -> None:
         self._vehicle_watch()
         self._apply_pending()
+        self._vehicle_ready()
         self._poll_goals()
         msg = self.tags_sub.recv(timeout=0.05)
         if msg is not None:

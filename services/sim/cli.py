@@ -73,10 +73,16 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--stats-period", type=float, default=5.0, show_default=True,
               help="Wall s between stats log lines (frames, misses, drops, latency).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
+@click.option("--mavlink", "mavlink_urls", multiple=True, metavar="URL",
+              help="Give the sim a MAVLink face (a stand-in PX4, realtime only; docs/mavlink.md): "
+                   "udp://HOST:PORT sends to a companion listening there, as PX4 SITL does on 14540; "
+                   "udpin://HOST:PORT listens (a GCS link). Repeatable. The sim is then the robot's "
+                   "camera only (Node 'camera'); `ibvs vehicle mavlink` is its vehicle.")
 @bus_options
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
         supersample: int, start: str, noise: float, wind: str, gust: float, hide: tuple[str, ...],
-        lockstep_timeout: float, stats_period: float, seed: int, settings: BusSettings) -> None:
+        lockstep_timeout: float, stats_period: float, seed: int, mavlink_urls: tuple[str, ...],
+        settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
     from services.sim.camera import CameraConfig
@@ -107,15 +113,41 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         sim = Simulator(world=world, camera=camera, disturbances=dist, seed=seed, start=(x, y, z, yaw))
     except ValueError as exc:
         raise click.ClickException(str(exc)) from None
+    face = None
+    if mavlink_urls:
+        if mode != "realtime":
+            sim.close()
+            raise click.BadParameter("the MAVLink face runs in realtime only", param_hint="--mavlink")
+        face = _mavlink_face(mavlink_urls, sim)
     try:
-        with Node(ROBOT, settings) as node:
+        # with a MAVLink face the sim is the camera; the MAVLink driver is the vehicle
+        with Node(ROBOT if face is None else "camera", settings) as node:
             cfg = LoopConfig(mode=mode, lockstep_timeout_s=lockstep_timeout,  # type: ignore[arg-type]
                              stats_period_s=max(0.1, stats_period))
-            run_service(sim, node, cfg)
+            run_service(sim, node, cfg, face)
     except BusError as exc:
         raise click.ClickException(str(exc)) from None
     finally:
+        if face is not None:
+            face.close()
         sim.close()
+
+
+def _mavlink_face(urls: tuple[str, ...], sim):
+    from services.mavlink.link import LinkError, open_link, parse_url
+    from services.sim.mavlink_face import COMPONENT_ID, SYSTEM_ID, Px4StandIn
+
+    links = []
+    try:
+        for url in urls:
+            links.append(open_link(parse_url(url, udp="udpout"), source_system=SYSTEM_ID,
+                                   source_component=COMPONENT_ID))
+    except LinkError as exc:
+        for c in links:
+            c.close()
+        sim.close()
+        raise click.BadParameter(str(exc), param_hint="--mavlink") from None
+    return Px4StandIn(links)
 
 
 command = sim  # what ``ibvs`` loads (services.task_cli.cli.COMMANDS)

@@ -43,6 +43,7 @@ from schemas import (
 )
 from services.common.bus import Node, RateLimitedLog, ServeError
 from services.robot.contract import CameraContract, VehicleContract
+from services.sim.mavlink_face import Px4StandIn
 from services.sim.simulator import ROBOT_INFO, Frame, Simulator, check_pose
 
 log = logging.getLogger("ibvs.sim")
@@ -159,8 +160,8 @@ class _Wait:
 class SimService:
     """Wires a Simulator to a Node. ``run()`` blocks until the node stops (or ``max_frames``)."""
 
-    def __init__(self, sim: Simulator, node: Node, cfg: LoopConfig) -> None:
-        self.sim, self.node, self.cfg = sim, node, cfg
+    def __init__(self, sim: Simulator, node: Node, cfg: LoopConfig, face: Px4StandIn | None = None) -> None:
+        self.sim, self.node, self.cfg, self.face = sim, node, cfg, face
         self.stats = LoopStats()
         self.inbox = Inbox()
         k = node.keys
@@ -170,19 +171,27 @@ class SimService:
         # under load would stall the loop for the lockstep timeout and break bit-reproducibility.
         self.camera = CameraContract(node, sim.camera_info, reliable=cfg.mode == "lockstep",
                                      info_period_s=cfg.info_period_s)
-        self.vehicle = VehicleContract(node, ROBOT_INFO, on_command=self.inbox.on_command,
-                                       info_period_s=cfg.info_period_s)
         self.pub_image = self.camera.pub_image
-        self.sub_cmd = self.vehicle.sub_cmd
-        self.commander = self.vehicle.lock
         # imu and state are queued for zenoh's sender thread (not express): the loop does not wait
         # for a socket write per sample; they still leave before the frame that follows them
-        self.pub_imu = node.publisher(k.imu, Imu, express=False)
         self.pub_state = node.publisher(k.state, State, express=False)
         self._world = sim.world_info()
         node.serve(k.sim_world, WorldRequest, self._serve_world)
-        node.serve(k.sim_reset, ResetRequest, self._serve_reset)
-        node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
+        # With a MAVLink face (docs/mavlink.md) the sim is the robot's camera only: its vehicle half
+        # is the stand-in autopilot, flown by the MAVLink driver (the bus' vehicle): no cmd_vel, no
+        # imu, no robot/info here; stamps in CLOCK_MONOTONIC like a camera driver's; no sim/reset
+        # (it would move the vehicle under the autopilot's feet).
+        self._stamp_offset = 0.0
+        if face is None:
+            self.vehicle: VehicleContract | None = VehicleContract(
+                node, ROBOT_INFO, on_command=self.inbox.on_command, info_period_s=cfg.info_period_s)
+            self.sub_cmd = self.vehicle.sub_cmd
+            self.commander = self.vehicle.lock
+            self.pub_imu = node.publisher(k.imu, Imu, express=False)
+            node.serve(k.sim_reset, ResetRequest, self._serve_reset)
+            node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
+        else:
+            self.vehicle = None
         self._held: Frame | None = None  # the first frame of a paused episode, until sim/resume
         self._published_wall: dict[int, float] = {}  # frame seq -> wall time published
         self._episode_first_seq = 0
@@ -251,23 +260,38 @@ class SimService:
         return ResetResponse(ok=True, stamp=self.sim.time, episode=self.sim.episode)
 
     # -- publishing -------------------------------------------------------------------------------
+    def _restamp(self, msg):
+        """With a MAVLink face: the sim time of ``msg`` in CLOCK_MONOTONIC (a camera driver's
+        capture stamp); the autopilot's time_boot_ms stays the sim's clock, which the driver maps
+        to CLOCK_MONOTONIC by its own running offset (docs/robot.md, "Time")."""
+        if self.face is None:
+            return msg
+        h = msg.header
+        return msg.model_copy(update={"header": h.model_copy(update={"stamp": h.stamp + self._stamp_offset})})
+
     def _emit(self, msg: Imu | State) -> None:
-        (self.pub_imu if isinstance(msg, Imu) else self.pub_state).put(msg)
+        if isinstance(msg, Imu):
+            if self.face is None:
+                self.pub_imu.put(msg)
+        else:
+            self.pub_state.put(self._restamp(msg))
 
     def _publish_frame(self, fr: Frame) -> None:
-        self.pub_imu.put(fr.imu)
-        self.pub_state.put(fr.state)
+        if self.face is None:
+            self.pub_imu.put(fr.imu)
+        self.pub_state.put(self._restamp(fr.state))
         self._published_wall[fr.seq] = time.monotonic()
         if len(self._published_wall) > 512:
             for s in sorted(self._published_wall)[:256]:
                 del self._published_wall[s]
-        self.pub_image.put(fr.image)
+        self.pub_image.put(self._restamp(fr.image))
         self.stats.frames_published += 1
 
     def _periodic(self) -> None:
         now = time.monotonic()
         self.camera.periodic(now)
-        self.vehicle.periodic(now)
+        if self.vehicle is not None:
+            self.vehicle.periodic(now)
         if now >= self._next_stats:
             self._next_stats = now + self.cfg.stats_period_s
             self.log_stats(now)
@@ -275,7 +299,8 @@ class SimService:
     def log_stats(self, now: float | None = None) -> None:
         now = time.monotonic() if now is None else now
         s = self.stats
-        s.malformed = self.sub_cmd.malformed
+        if self.vehicle is not None:
+            s.malformed = self.sub_cmd.malformed
         fps = (s.frames_published - self._stats_frames) / max(1e-9, now - self._stats_t)
         self._stats_t, self._stats_frames = now, s.frames_published
         lat = s.latency_summary_ms()
@@ -291,14 +316,14 @@ class SimService:
         """The queued commands of the commander; every other source's are counted and dropped."""
         out = []
         for wall, cmd in self.inbox.take_commands():
-            if self.vehicle.from_commander(cmd):
+            if self.vehicle is not None and self.vehicle.from_commander(cmd):
                 out.append((wall, cmd))
             else:
                 self.stats.foreign += 1
         return out
 
     def _accept(self, cmd: Twist) -> bool:
-        if not self.vehicle.within_ceiling(cmd):
+        if self.vehicle is not None and not self.vehicle.within_ceiling(cmd):
             self.stats.rejected += 1
             return False
         return self.sim.command(cmd)
@@ -339,8 +364,14 @@ class SimService:
                  "world tags %s", self.cfg.mode, self.sim.camera.width, self.sim.camera.height,
                  self.sim.camera.rate_hz, self.sim.dt, self.sim.steps_per_frame,
                  [t.id for t in self.sim.world.tags])
+        if self.face is not None:
+            if self.cfg.mode != "realtime":
+                raise ValueError("the MAVLink face runs in realtime only (as PX4 SITL would)")
+            self._stamp_offset = time.monotonic() - self.sim.time
+            self.face.start()
         self.camera.periodic()
-        self.vehicle.periodic()
+        if self.vehicle is not None:
+            self.vehicle.periodic()
         self.node.ready()
         fr = self.sim.frame()
         self._episode_first_seq = fr.seq
@@ -507,9 +538,11 @@ class SimService:
                         self.stats.misses += 1
                 if len(answered) > 1024:
                     answered = {s for s in answered if s > sim.frame_seq - 512}
+            if self.face is not None:
+                self.face.tick(sim)  # the stand-in autopilot: setpoint in, telemetry out
             self._periodic()
 
 
-def run_service(sim: Simulator, node: Node, cfg: LoopConfig) -> LoopStats:
+def run_service(sim: Simulator, node: Node, cfg: LoopConfig, face: Px4StandIn | None = None) -> LoopStats:
     """Serve ``sim`` on ``node`` until it stops; returns the loop's counters."""
-    return SimService(sim, node, cfg).run()
+    return SimService(sim, node, cfg, face).run()

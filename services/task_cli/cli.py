@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "router": "services.task_cli.cmd_router:command",
     "schemas": "services.task_cli.cmd_schemas:command",
     "sim": "services.sim.cli:command",
+    "vehicle": "services.mavlink.cli:command",
     "detector": "services.detector.cli:command",
     "controller": "services.controller.cli:command",
     "tags": "services.detector.cli:tags_command",
