@@ -78,8 +78,11 @@ def open_link(spec: LinkSpec, *, source_system: int, source_component: int):
             conn = mavutil.mavlink_connection(spec.host, baud=spec.port, source_system=source_system,
                                               source_component=source_component, dialect="common")
         else:
+            # udpin answers every peer heard within udp_timeout s (pymavlink's behaviour): a
+            # one-off foreign sender drops out after 2 s; pin a peer with udpout:// when it matters
             conn = mavutil.mavlink_connection(spec.device, source_system=source_system,
-                                              source_component=source_component, dialect="common")
+                                              source_component=source_component, dialect="common",
+                                              udp_timeout=2.0)
     except Exception as exc:  # OSError, serial errors
         raise LinkError(f"cannot open {spec.device}: {exc}") from None
     conn.mav.robust_parsing = True  # garbage bytes become BAD_DATA, counted, never an exception

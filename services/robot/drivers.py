@@ -64,6 +64,27 @@ def _sim_children(launch: Launch) -> list[Child]:
     return [Child("sim", argv + list(launch.args), ROBOT)]
 
 
+_MAVLINK_PORTS: dict[str, int] = {}  # robot namespace -> its loopback UDP port (one per stack process)
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _sim_mavlink_children(launch: Launch) -> list[Child]:
+    """The sim as the camera with a stand-in PX4 (docs/mavlink.md), and the MAVLink driver as the
+    vehicle, on a loopback UDP port of their own (kept per namespace: a restart finds the same)."""
+    port = _MAVLINK_PORTS.setdefault(launch.robot, _free_udp_port())
+    sim = _sim_children(Launch(launch.robot, launch.mode, launch.world, launch.start, ()))[0]
+    return [Child("sim", sim.argv + ["--mavlink", f"udpout://127.0.0.1:{port}", *launch.args], "camera"),
+            Child("vehicle", ["vehicle", "mavlink", "--connect", f"udpin://127.0.0.1:{port}", "--system-id", "1"],
+                  "vehicle")]
+
+
 _REGISTRY: dict[str, Driver] = {}
 
 
@@ -75,6 +96,9 @@ def register(driver: Driver) -> Driver:
 
 register(Driver("sim", "the MuJoCo simulator: camera and vehicle in one process (ground truth, reset, "
                 "lockstep)", _sim_children, modes=("realtime", "lockstep")))
+register(Driver("sim-mavlink", "the simulator as a PX4 vehicle over MAVLink: the sim (camera, stand-in "
+                "autopilot) and `ibvs vehicle mavlink` (vehicle); realtime; arm and offboard by "
+                "`ibvs vehicle arm|offboard`", _sim_mavlink_children))
 
 _loaded_plugins = False
 
