@@ -182,6 +182,7 @@ def test_foreign_garbage_unknown_and_gaps_are_counted() -> None:
     dec = mavlink.MAVLink(None)
     dec.robust_parsing = True
     junk = dec.parse_buffer(b"\xfe\x05garbage\x00\x01")
+    dec = mavlink.MAVLink(None)
     unknown = dec.parse_buffer(bytes([0xFD, 3, 0, 0, 9, 1, 1]) + (60000).to_bytes(3, "little") + b"abc\0\0")
     for m in (junk or []) + (unknown or []):
         assert v.handle(m, 1.2) is None
