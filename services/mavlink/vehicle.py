@@ -60,6 +60,9 @@ class Vehicle:
         if t == "BAD_DATA":
             self.bad += 1
             return None
+        if t.startswith("UNKNOWN"):  # a message id outside the common dialect (pymavlink gives no header)
+            self.unknown += 1
+            return None
         src = msg.get_srcSystem()
         if t == "HEARTBEAT" and self.system_id is None and msg.autopilot in (
                 mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA):
@@ -69,9 +72,6 @@ class Vehicle:
             return None
         self._count_seq(msg)
         self.received += 1
-        if t.startswith("UNKNOWN"):
-            self.unknown += 1
-            return None
         if t == "HEARTBEAT":
             return self._heartbeat(msg, now)
         if t == "PARAM_VALUE":

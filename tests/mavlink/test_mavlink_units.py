@@ -181,10 +181,11 @@ def test_foreign_garbage_unknown_and_gaps_are_counted() -> None:
     assert v.drops == 3
     dec = mavlink.MAVLink(None)
     dec.robust_parsing = True
-    junk = dec.parse_buffer(b"\xfe\x05garbage\x00\x01")
+    junk = dec.parse_buffer(b"garbage, not MAVLink")
     dec = mavlink.MAVLink(None)
     unknown = dec.parse_buffer(bytes([0xFD, 3, 0, 0, 9, 1, 1]) + (60000).to_bytes(3, "little") + b"abc\0\0")
-    for m in (junk or []) + (unknown or []):
+    assert junk and unknown, (junk, unknown)
+    for m in junk + unknown:
         assert v.handle(m, 1.2) is None
     assert v.bad >= 1 and v.unknown == 1
     assert v.mode == "POSCTL"  # nothing foreign changed what the driver knows
