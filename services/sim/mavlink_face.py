@@ -206,8 +206,9 @@ class Px4StandIn:
             self.stats.setpoints += 1
 
     def _stream_ok(self, now: float) -> bool:
-        """A setpoint stream runs (> 2 Hz over the last second), as PX4 wants before OFFBOARD."""
-        return sum(1 for t in self._sp_times if now - t <= 1.0) > 2
+        """A setpoint came within COM_OF_LOSS_T: PX4 offers OFFBOARD only while its offboard
+        signal is fresh (MAVSDK sends one setpoint, then starts offboard, then streams)."""
+        return bool(self._sp_times) and now - self._sp_times[-1] <= self.params["COM_OF_LOSS_T"]
 
     def _command(self, conn, msg) -> None:
         c = msg.command
