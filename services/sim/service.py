@@ -177,10 +177,12 @@ class SimService:
         self.pub_state = node.publisher(k.state, State, express=False)
         self._world = sim.world_info()
         node.serve(k.sim_world, WorldRequest, self._serve_world)
+        node.serve(k.sim_reset, ResetRequest, self._serve_reset)
+        node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
         # With a MAVLink face (docs/mavlink.md) the sim is the robot's camera only: its vehicle half
         # is the stand-in autopilot, flown by the MAVLink driver (the bus' vehicle): no cmd_vel, no
-        # imu, no robot/info here; stamps in CLOCK_MONOTONIC like a camera driver's; no sim/reset
-        # (it would move the vehicle under the autopilot's feet).
+        # imu, no robot/info here; stamps in CLOCK_MONOTONIC like a camera driver's. sim/reset
+        # stays, a test aid (it moves the vehicle under the stand-in autopilot's feet).
         self._stamp_offset = 0.0
         if face is None:
             self.vehicle: VehicleContract | None = VehicleContract(
@@ -188,8 +190,6 @@ class SimService:
             self.sub_cmd = self.vehicle.sub_cmd
             self.commander = self.vehicle.lock
             self.pub_imu = node.publisher(k.imu, Imu, express=False)
-            node.serve(k.sim_reset, ResetRequest, self._serve_reset)
-            node.serve(k.sim_resume, ResumeRequest, self._serve_resume)
         else:
             self.vehicle = None
         self._held: Frame | None = None  # the first frame of a paused episode, until sim/resume
@@ -345,6 +345,8 @@ class SimService:
             pending.done.set()
             return
         self.stats.resets += 1
+        if self.face is not None:  # a reset jumps the sim clock by a frame: camera stamps follow
+            self._stamp_offset = time.monotonic() - t
         log.info("reset to (%.3f, %.3f, %.3f) yaw %.3f rad: episode %d at t=%.3f s", r.x, r.y, r.z, r.yaw,
                  self.sim.episode, t)
         self.inbox.take_commands()  # whatever is queued answers the previous episode
