@@ -19,7 +19,7 @@ from services.mavlink.clock import BootClock
 from services.mavlink.frames import flu_frd, swap_frames
 from services.mavlink.link import mavlink
 
-HEARTBEAT_TIMEOUT_S = 1.5  # PX4 and ArduPilot send 1 Hz; a GCS declares the link lost after ~1-3 s
+HEARTBEAT_TIMEOUT_S = 3.0  # PX4 and ArduPilot send 1 Hz; MAVSDK too declares a link lost after 3 s
 POSITION_TIMEOUT_S = 0.5  # LOCAL_POSITION_NED streams at >= 10 Hz when the estimator has one
 
 

@@ -81,8 +81,8 @@ def _sim_mavlink_children(launch: Launch) -> list[Child]:
     port = _MAVLINK_PORTS.setdefault(launch.robot, _free_udp_port())
     sim = _sim_children(Launch(launch.robot, launch.mode, launch.world, launch.start, ()))[0]
     return [Child("sim", sim.argv + ["--mavlink", f"udpout://127.0.0.1:{port}", *launch.args], "camera"),
-            Child("vehicle", ["vehicle", "mavlink", "--connect", f"udpin://127.0.0.1:{port}", "--system-id", "1"],
-                  "vehicle")]
+            Child("vehicle", ["vehicle", "mavlink", "--connect", f"udpin://127.0.0.1:{port}",
+                              "--system-id", "1"], "vehicle")]
 
 
 _REGISTRY: dict[str, Driver] = {}

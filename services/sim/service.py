@@ -357,7 +357,8 @@ class SimService:
         else:
             self._held = None
             self._publish_frame(fr)
-        pending.response = ResetResponse(ok=True, message="", stamp=t, episode=self.sim.episode)
+        pending.response = ResetResponse(ok=True, message="", stamp=t + self._stamp_offset,
+                                         episode=self.sim.episode)
         pending.done.set()
 
     # -- loops ------------------------------------------------------------------------------------

@@ -166,7 +166,7 @@ def test_vehicle_readiness_and_imu() -> None:
     assert (la.x, la.y, la.z) == pytest.approx((0.1, -0.2, 9.81), rel=1e-6)  # at rest: +g along up
     assert v.drops == 0 and v.foreign == 0
     # link lost
-    assert v.not_ready(now + 2.0).startswith("no heartbeat from the autopilot for > 1.5 s")
+    assert v.not_ready(now + 3.5).startswith("no heartbeat from the autopilot for > 3 s")
 
 
 def test_foreign_garbage_unknown_and_gaps_are_counted() -> None:
