@@ -128,7 +128,11 @@ class MavlinkDriver:
             lin = (cmd.linear.x, cmd.linear.y, cmd.linear.z)
             (vx, vy, vz), wz = velocity_setpoint(lin, cmd.angular.z, cmd.header.frame_id, q)
         sysid, comp = self._target()
-        boot_ms = int(now * 1000) & 0xFFFFFFFF
+        # time_boot_ms: the companion's time since boot (CLOCK_MONOTONIC, ms) of the camera frame
+        # this setpoint answers (now, for a zero setpoint): the autopilot ignores it for offboard
+        # setpoints; the stand-in measures the camera-to-setpoint latency by it
+        stamp = cmd.header.stamp if cmd is not None and connected else now
+        boot_ms = int(round(stamp * 1000)) & 0xFFFFFFFF
         if self._send(self.conn.mav.set_position_target_local_ned_send, boot_ms, sysid, comp,
                       mavlink.MAV_FRAME_BODY_NED, mask, 0.0, 0.0, 0.0, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, wz):
             self.setpoints_sent += 1

@@ -82,6 +82,14 @@ class FaceStats:
     other: int = 0  # messages the stand-in does not handle (counted, ignored)
     failsafes: int = 0
     mode_log: list[str] = field(default_factory=list)
+    # camera-to-setpoint latency, s: from a frame's publication to the first setpoint answering it
+    latency_s: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=4000))
+
+    def latency_ms(self, q: float) -> float:
+        xs = sorted(self.latency_s)
+        if not xs:
+            raise ValueError("no latency yet")  # skipped by Node.diagnostics
+        return xs[min(len(xs) - 1, int(q * len(xs)))] * 1e3
 
 
 class Px4StandIn:
@@ -102,6 +110,8 @@ class Px4StandIn:
         self._z = 0.0  # body height, m (for landing, landed state, disarm refusal)
         self._yaw = 0.0  # rad, ENU (LOCAL_NED setpoints are rotated into the heading frame)
         self._landed_since: float | None = None
+        self._frames: dict[int, float] = {}  # frame stamp (ms, CLOCK_MONOTONIC) -> wall published
+        self._last_sp_ms = -1
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._rx, args=(c,), name=f"mavlink-face-{i}", daemon=True)
                          for i, c in enumerate(links)]
@@ -201,6 +211,11 @@ class Px4StandIn:
         yr = 0.0 if msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else msg.yaw_rate
         now = self.clock()
         with self._lock:
+            if msg.time_boot_ms != self._last_sp_ms:  # the driver stamps a setpoint with its frame's
+                self._last_sp_ms = msg.time_boot_ms
+                wall = self._frames.pop(msg.time_boot_ms, None)
+                if wall is not None:
+                    self.stats.latency_s.append(now - wall)
             self._sp = _Setpoint((msg.vx, msg.vy, msg.vz), msg.coordinate_frame, yr, now)
             self._sp_times.append(now)
             self.stats.setpoints += 1
@@ -278,6 +293,14 @@ class Px4StandIn:
                    len(self.params), index, conn=conn)
 
     # -- the sim's loop (main thread) ---------------------------------------------------------------
+    def note_frame(self, stamp_s: float, wall: float) -> None:
+        """A camera frame stamped ``stamp_s`` (CLOCK_MONOTONIC) was published at ``wall``."""
+        with self._lock:
+            self._frames[int(round(stamp_s * 1000)) & 0xFFFFFFFF] = wall
+            if len(self._frames) > 512:
+                for k in sorted(self._frames)[:256]:
+                    del self._frames[k]
+
     def command(self, now: float, z: float) -> tuple[tuple[float, float, float], float]:
         """What the vehicle flies now: (heading-frame FLU velocity, yaw rate about up). Runs PX4's
         offboard-loss failsafe and the landing."""

@@ -233,6 +233,15 @@ class SimService:
 
         counters["latency_ms_p99"] = p99
         counters["latency_samples"] = lambda: len(s.latency_s)
+        f = self.face
+        if f is not None:  # the stand-in autopilot's: the MAVLink hop included
+            fs = f.stats
+            counters["mavlink_latency_ms_p50"] = lambda: fs.latency_ms(0.5)
+            counters["mavlink_latency_ms_p99"] = lambda: fs.latency_ms(0.99)
+            counters["mavlink_latency_samples"] = lambda: len(fs.latency_s)
+            for name in ("received", "setpoints", "setpoints_ignored", "commands", "denied", "bad", "other",
+                         "failsafes"):
+                counters[f"mavlink_{name}"] = (lambda n=name: getattr(fs, n))
 
     # -- queryables (worker threads) --------------------------------------------------------------
     def _serve_world(self, _req: WorldRequest) -> WorldInfo:
@@ -284,7 +293,10 @@ class SimService:
         if len(self._published_wall) > 512:
             for s in sorted(self._published_wall)[:256]:
                 del self._published_wall[s]
-        self.pub_image.put(self._restamp(fr.image))
+        image = self._restamp(fr.image)
+        self.pub_image.put(image)
+        if self.face is not None:
+            self.face.note_frame(image.header.stamp, time.monotonic())
         self.stats.frames_published += 1
 
     def _periodic(self) -> None:
