@@ -315,6 +315,7 @@ COMMANDS = [
     ["keys", "--duration", "0.3"], ["echo", "tags", "--timeout", "1"], ["hz", "tags", "--duration", "0.5"],
     ["params"], ["diag", "--timeout", "0.5"], ["tags", "--timeout", "1"], ["state", "--timeout", "1"],
     ["world"], ["task", "status"], ["task", "cancel"], ["reset", "0,0,1,0"],
+    ["vehicle", "status", "--timeout", "1"],
 ]
 
 
