@@ -29,7 +29,7 @@ import statistics
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from schemas import (
     Imu,
@@ -43,8 +43,10 @@ from schemas import (
 )
 from services.common.bus import Node, RateLimitedLog, ServeError
 from services.robot.contract import CameraContract, VehicleContract
-from services.sim.mavlink_face import Px4StandIn
 from services.sim.simulator import ROBOT_INFO, Frame, Simulator, check_pose
+
+if TYPE_CHECKING:  # pymavlink is imported only by a sim with a MAVLink face
+    from services.sim.mavlink_face import Px4StandIn
 
 log = logging.getLogger("ibvs.sim")
 
