@@ -93,10 +93,12 @@ def velocity_setpoint(linear: Vec, yaw_rate: float, frame_id: str,
     """A Twist (FLU of ``frame_id``: 'heading' or 'body') -> PX4's MAV_FRAME_BODY_NED velocity and
     yaw rate: (vx forward, vy right, vz down) m/s in the heading frame, yaw rate rad/s about down.
 
-    PX4 rotates a BODY_NED velocity by the vehicle's yaw only (its heading frame;
-    https://docs.px4.io/main/en/flight_modes/offboard.html), like the controller's ``heading``
-    Twist; a ``body`` Twist is first rotated into the heading frame by the latest attitude (tilt),
-    when one is known."""
+    The heading frame (yaw only) is what the controller's ``heading`` Twist, the sim's velocity
+    loop and the stand-in autopilot take; a ``body`` Twist is first rotated into it by the latest
+    attitude (tilt), when one is known. MAVLink defines a BODY_NED velocity as body FRD
+    (https://mavlink.io/en/messages/common.html#MAV_FRAME_BODY_NED); whether PX4 rotates it by
+    the full attitude or the yaw only was not checked against its source here: the two differ by
+    the tilt (a few degrees while servoing). docs/mavlink.md, "Frames and signs"."""
     if frame_id == "body" and q_world_body is not None:
         linear = body_to_heading(linear, q_world_body)
     return flu_frd(linear), -yaw_rate

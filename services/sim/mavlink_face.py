@@ -10,8 +10,9 @@ driver and a common client (MAVSDK) need, each as the PX4 / MAVLink docs describ
   https://docs.px4.io/main/en/flight_modes/offboard.html), MAV_CMD_NAV_LAND (AUTO.LAND),
   MAV_CMD_REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES (AUTOPILOT_VERSION), SET_MESSAGE_INTERVAL
   (accepted; the rates below are fixed); anything else MAV_RESULT_UNSUPPORTED.
-- SET_POSITION_TARGET_LOCAL_NED: velocity (+ yaw rate) in MAV_FRAME_BODY_NED (rotated by the
-  yaw only: the heading frame, which the sim's velocity loop takes) or MAV_FRAME_LOCAL_NED;
+- SET_POSITION_TARGET_LOCAL_NED: velocity (+ yaw rate) in MAV_FRAME_BODY_NED (taken in the
+  heading frame, yaw only, which the sim's velocity loop takes; see services/mavlink/frames.py)
+  or MAV_FRAME_LOCAL_NED;
   obeyed in OFFBOARD only. Offboard loss: no setpoint for COM_OF_LOSS_T (1 s) -> the failsafe,
   AUTO.LOITER (hold; PX4's COM_OBL_RC_ACT with no RC). Setpoints never re-enter OFFBOARD.
 - Telemetry (https://mavlink.io/en/messages/common.html): ATTITUDE_QUATERNION (100 Hz),
