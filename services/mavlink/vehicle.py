@@ -48,7 +48,6 @@ class Vehicle:
     _rates_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)
     _accel_frd: tuple[float, float, float] = (0.0, 0.0, -9.81)
     _imu_seq: int = 0
-    _was_connected: bool = False
     setpoints: collections.deque[float] = field(default_factory=lambda: collections.deque(maxlen=256))
 
     # -- input ---------------------------------------------------------------------------------------
