@@ -48,7 +48,7 @@ class States:
             self.last = self.sub.recv(timeout=5.0)
         assert self.last is not None
         p = self.last.body.position
-        return [p.x, p.y, p.z]
+        return [p.x, p.y, p.z, self.last.header.stamp]  # m, and s of the sim's clock (+ a constant)
 
 
 async def fly(grpc_port: int, states: States) -> dict:

@@ -30,8 +30,10 @@ def test_mavsdk_flies_the_stand_in() -> None:
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert (out["flight_sw_major"], out["flight_sw_minor"]) == (1, 15)  # the PX4 the stand-in mimics
     p0, p1, p2 = out["p0"], out["p1"], out["p2"]
-    # start yaw 0 (ENU): the body's forward axis is +x. 3 s at 0.5 m/s, minus the velocity loop's rise
-    assert 1.0 < p1[0] - p0[0] < 1.6, out
+    # start yaw 0 (ENU): the body's forward axis is +x. 3 s (wall) at 0.5 m/s, minus the velocity
+    # loop's rise; by the sim's clock, which a loaded machine slows (the realtime sim drops frames)
+    dt = p1[3] - p0[3]
+    assert dt > 1.0 and 0.35 < (p1[0] - p0[0]) / dt < 0.55, out
     assert abs(p1[1] - p0[1]) < 0.1 and abs(p1[2] - p0[2]) < 0.1, out
     # AUTO.LAND at MPC_LAND_SPEED, disarmed on touching down (the stand-in's LAND_Z), in place
     assert p2[2] < 0.25, out
