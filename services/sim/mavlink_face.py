@@ -15,8 +15,8 @@ driver and a common client (MAVSDK) need, each as the PX4 / MAVLink docs describ
   or MAV_FRAME_LOCAL_NED;
   obeyed in OFFBOARD only. Offboard loss: no setpoint for COM_OF_LOSS_T (1 s) -> the failsafe,
   AUTO.LOITER (hold; PX4's COM_OBL_RC_ACT with no RC). Setpoints never re-enter OFFBOARD.
-- Telemetry (https://mavlink.io/en/messages/common.html): ATTITUDE_QUATERNION (100 Hz),
-  ATTITUDE, HIGHRES_IMU (50 Hz), LOCAL_POSITION_NED (30 Hz), SYS_STATUS, EXTENDED_SYS_STATE (1 Hz),
+- Telemetry (https://mavlink.io/en/messages/common.html): ATTITUDE_QUATERNION (50 Hz),
+  ATTITUDE, HIGHRES_IMU (25 Hz), LOCAL_POSITION_NED (30 Hz), SYS_STATUS, EXTENDED_SYS_STATE (1 Hz),
   PARAM_VALUE on request (the limits the driver reads: https://docs.px4.io/main/en/advanced_config/
   parameter_reference.html), TIMESYNC answers (https://mavlink.io/en/services/timesync.html).
 
@@ -61,7 +61,10 @@ LAND_Z = 0.15  # m, body height at which AUTO.LAND counts as touched down
 PARAMS: dict[str, float] = {"MPC_XY_VEL_MAX": 2.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
                             "MC_YAWRATE_MAX": 179.9, "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0,
                             "MPC_LAND_SPEED": 0.7, "COM_DISARM_LAND": 2.0}
-ATTITUDE_Q_HZ, ATTITUDE_HZ, POSITION_HZ, STATUS_HZ = 100.0, 50.0, 30.0, 1.0
+# Telemetry rates: the controller wants an attitude within 50 ms of each frame (imu_max_age): 50 Hz
+# gives one within 10 ms. Each message costs the sim's loop ~0.2 ms of Python (pymavlink's pack
+# and the frame conversion), measured: 100 Hz attitude made the face ~10 % of a core.
+ATTITUDE_Q_HZ, ATTITUDE_HZ, POSITION_HZ, STATUS_HZ = 50.0, 25.0, 30.0, 1.0
 
 
 @dataclass
