@@ -100,6 +100,15 @@ register(Driver("sim-mavlink", "the simulator as a PX4 vehicle over MAVLink: the
                 "autopilot) and `ibvs vehicle mavlink` (vehicle); realtime; arm and offboard by "
                 "`ibvs vehicle arm|offboard`", _sim_mavlink_children))
 
+
+
+def _ros2_children(launch: Launch) -> list[Child]:  # issue 22: services/ros2/robot.py, docs/ros2.md
+    return [Child("ros2-robot", ["ros2-robot", *launch.args], ROBOT)]
+
+
+register(Driver("ros2", "a ROS 2 drone: sensor_msgs Image + CameraInfo + Imu in, cmd_vel out as "
+                "TwistStamped/Twist (runs under .venv-ros2: make ros2)", _ros2_children))
+
 _loaded_plugins = False
 
 

@@ -18,9 +18,7 @@ from schemas import (
     CameraInfoRequest,
     Feedback,
     Goal,
-    Pose,
     Quaternion,
-    ResetRequest,
     ResetResponse,
     Result,
     ResumeRequest,
@@ -31,6 +29,7 @@ from schemas import (
 )
 from services.common import frames
 from services.common.bus import Node
+from services.common.operator import Operator, build_goal, reset_request
 from services.common.protocol import ActionClient, GoalEvent
 from services.task_cli import metrics
 
@@ -48,10 +47,9 @@ class Scenario:
     yaw_deg: float = 0.0
 
     def goal(self, **overrides: object) -> Goal:
-        h = math.radians(self.yaw_deg) / 2
-        pose = Pose(position={"x": self.x, "y": self.y, "z": self.depth},  # type: ignore[arg-type]
-                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h)))
-        return Goal(tag_id=self.tag_id, pose=pose, **overrides)  # type: ignore[arg-type]
+        """The operator facade's goal (yaw in degrees), with any Goal field overridden."""
+        g = build_goal(self.tag_id, depth=self.depth, x=self.x, y=self.y, yaw_deg=self.yaw_deg)
+        return Goal(**{**g.model_dump(), **overrides}) if overrides else g
 
 
 # The thesis' chapter-6 cases: camera 1 m above tag 0, yaw 0.
@@ -142,14 +140,12 @@ def _reset(node: Node, scenario: Scenario) -> tuple[ResetResponse, bool]:
     """Reset to the scenario's start. Lockstep: hold the clock after the reset until the goal is
     accepted, so that the flight is the same bit for bit (the goal meets the same frame).
     Realtime sims refuse a paused reset: then a plain one. Returns (reply, paused)."""
-    keys = node.keys
+    op = Operator(node.session, node.keys)  # type: ignore[arg-type]
     x, y, z, yaw_deg = scenario.start
-    r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg), paused=True),
-                  ResetResponse, timeout=30)
+    r = op.reset(reset_request(x, y, z, yaw_deg, paused=True), timeout=30)
     paused = r.ok
     if not r.ok and "lockstep" in r.message:
-        r = node.call(keys.sim_reset, ResetRequest(x=x, y=y, z=z, yaw=math.radians(yaw_deg)), ResetResponse,
-                      timeout=30)
+        r = op.reset(reset_request(x, y, z, yaw_deg), timeout=30)
     if not r.ok:
         raise RuntimeError(f"reset refused: {r.message}")
     return r, paused
