@@ -34,8 +34,8 @@ from schemas import (  # noqa: E402
     VehicleCommandReply,
     VehicleCommandRequest,
 )
+from services.common.cli_session import cli_node  # noqa: E402
 from services.task_cli.flight import THESIS_SCENARIOS, fly  # noqa: E402
-from services.task_cli.session import cli_node  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
 

@@ -67,8 +67,8 @@ def mavlink_command(url: str, rate_hz: float, max_speed: float, max_yaw_rate: fl
 
 def _ask(action: str, settings: BusSettings, timeout: float) -> None:
     from schemas import VehicleCommandReply, VehicleCommandRequest
-    from services.task_cli.errors import CliError, NoServer
-    from services.task_cli.session import cli_node
+    from services.common.cli_errors import CliError, NoServer
+    from services.common.cli_session import cli_node
 
     with cli_node(settings) as node:
         try:

@@ -14,13 +14,15 @@ FLOORS: dict[str, set[str]] = {
     "schemas": set(),
     "common": {"schemas"},
     "robot": {"schemas", "common"},
-    "sim": {"schemas", "common", "robot"},
+    "sim": {"schemas", "common", "robot", "mavlink"},  # the stand-in autopilot speaks the driver's MAVLink
     "detector": {"schemas", "common", "robot"},
     "controller": {"schemas", "common", "robot"},
-    "view": {"schemas", "common", "robot", "sim", "detector", "controller"},
-    "foxglove": {"schemas", "common", "robot", "sim", "detector", "controller"},
+    "view": {"schemas", "common", "robot", "sim", "detector", "controller", "mavlink"},
+    "foxglove": {"schemas", "common", "robot", "sim", "detector", "controller", "mavlink"},
     "ros2": {"schemas", "common", "robot"},  # the bridge (a front end) and the ros2 robot driver
-    "task_cli": {"schemas", "common", "robot", "sim", "detector", "controller", "view", "foxglove", "ros2"},
+    "mavlink": {"schemas", "common", "robot"},  # the MAVLink vehicle driver
+    "task_cli": {"schemas", "common", "robot", "sim", "detector", "controller", "view", "foxglove", "ros2",
+                 "mavlink"},
 }
 TOOLS = {"task_cli"}  # the packages that may know the CLI
 

@@ -15,8 +15,8 @@ from ibvs_testing import Spawner, ibvs_cmd
 from mavlink_testing import UdpRelay, free_port
 
 from schemas import State
+from services.common.cli_session import cli_node
 from services.task_cli.flight import THESIS_SCENARIOS, fly
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 

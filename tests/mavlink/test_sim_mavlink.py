@@ -18,11 +18,11 @@ from ibvs_testing import ibvs_cmd
 from mavlink_testing import free_port
 
 from schemas import Diagnostics, DiagnosticsRequest
+from services.common.cli_session import cli_node
 from services.mavlink.autopilot import PX4_POSCTL
 from services.mavlink.link import mavlink, open_link, parse_url
 from services.robot import drivers
 from services.task_cli.flight import THESIS_SCENARIOS, fly
-from services.task_cli.session import cli_node
 from services.task_cli.stack import Stack, StackConfig
 
 LARGE = THESIS_SCENARIOS["large"]
