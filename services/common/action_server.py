@@ -138,6 +138,9 @@ class ActionServer(Generic[G, F, R]):
     _pending: queue.Queue = field(default_factory=queue.Queue)
     _lock: threading.RLock = field(default_factory=threading.RLock)
     active_handle: GoalHandle | None = None
+    # Goal.hold: the SUCCEEDED goal the controller still servoes at (its stream has ended); a
+    # cancel or a newer goal ends the hold, no second result is sent
+    holding: GoalHandle | None = None
     last_result: R | None = None
     last_feedback: F | None = None
     busy: int = 0
@@ -198,8 +201,33 @@ class ActionServer(Generic[G, F, R]):
         h = self.active_handle
         return h if h is not None and h.active else None
 
+    def hold(self, handle: GoalHandle) -> None:
+        """``handle`` (finished SUCCEEDED, ``Goal.hold``) keeps the robot at its goal: until a
+        cancel or a newer goal, :attr:`holding_id` names it and :meth:`hold_feedback` publishes."""
+        with self._lock:
+            self.holding = handle if handle.done else None
+
+    @property
+    def holding_id(self) -> str | None:
+        h = self.holding
+        return h.goal_id if h is not None else None
+
+    def end_hold(self, why: str) -> bool:
+        with self._lock:
+            h, self.holding = self.holding, None
+        if h is not None:
+            log.info("hold of goal %s ended: %s", h.goal_id, why)
+        return h is not None
+
+    def hold_feedback(self, fb: F) -> None:
+        """A holding goal's feedback: on the feedback topic only (the stream has ended)."""
+        if self.holding is not None and fb.goal_id == self.holding.goal_id:
+            self._published_feedback(fb)
+
     def _activate(self, handle: GoalHandle, stamp: float) -> None:
         with self._lock:
+            if self.holding is not None:
+                self.end_hold(f"goal {handle.goal_id} accepted")
             old = self.active
             if old is not None and old is not handle:
                 old.finish(self._end(old, "PREEMPTED", f"preempted by goal {handle.goal_id}"))
@@ -250,6 +278,11 @@ class ActionServer(Generic[G, F, R]):
     def _on_cancel(self, req: CancelRequest) -> CancelResponse:
         with self._lock:
             h = self.active
+            held = self.holding
+            if h is None and held is not None and req.goal_id in (None, held.goal_id):
+                self.end_hold("canceled by request")
+                return CancelResponse(ok=True, goal_id=held.goal_id,
+                                      message="hold ended (the goal had SUCCEEDED: no new result)")
             if h is None:
                 return CancelResponse(ok=False, message="no active goal")
             if req.goal_id is not None and req.goal_id != h.goal_id:

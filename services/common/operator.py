@@ -75,16 +75,17 @@ def build_goal(tag_id: int, *, depth: float = 1.0, x: float = 0.0, y: float = 0.
                family: str = "36h11", features: str = DEFAULT_FEATURES, pose: Pose | None = None,
                tag_size: float | None = None, timeout_s: float | None = None,
                tolerance_translation: float | None = None,
-               tolerance_rotation: float | None = None) -> Goal:
+               tolerance_rotation: float | None = None, hold: bool = False) -> Goal:
     """The :class:`schemas.Goal` for hovering over ``tag_id`` at (x, y, depth) m turned
     ``yaw_deg`` (or at ``pose``, which overrides them), servoing on the feature set ``features``
     (the controller checks that it knows the set and that its law can drive it). Tolerances:
-    m and rad (the wire's, as the controller's parameters)."""
+    m and rad (the wire's, as the controller's parameters). ``hold``: station keeping after
+    SUCCEEDED (docs/protocol.md)."""
     check_tag(tag_id, family)
     try:
         return Goal(tag_id=tag_id, tag_family=family, pose=pose or goal_pose(depth, x, y, yaw_deg),
                     tag_size=tag_size, timeout_s=timeout_s, tolerance_translation=tolerance_translation,
-                    tolerance_rotation=tolerance_rotation, features=features)
+                    tolerance_rotation=tolerance_rotation, features=features, hold=hold)
     except ValidationError as exc:
         e = exc.errors()[0]
         raise OperatorInputError(".".join(map(str, e["loc"])), e["msg"]) from None

@@ -19,6 +19,8 @@ COMMANDS: dict[str, str] = {
     "schemas": "services.task_cli.cmd_schemas:command",
     "sim": "services.sim.cli:command",
     "vehicle": "services.mavlink.cli:command",
+    "camera": "services.camera.cli:command",
+    "replay": "services.task_cli.cmd_replay:command",
     "detector": "services.detector.cli:command",
     "controller": "services.controller.cli:command",
     "tags": "services.detector.cli:tags_command",

@@ -30,3 +30,8 @@ w_max: 0.2
 attitude_compensation: true
 success_frames: 10
 success/depth_exponent: 2.0
+# success at rest, not while crossing the goal: where the camera stops on zero commands (the
+# error's slope over the window extrapolated 0.4 s: the sim's velocity loop stops a moving camera
+# after ~0.3 s of its speed) within the tolerance too. Without it the large case succeeded while the camera crossed
+# the goal at 13 mm/s and came to rest 5.4 mm off (lockstep).
+success/coast_s: 0.4
