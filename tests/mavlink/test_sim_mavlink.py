@@ -55,6 +55,10 @@ def status(stack) -> str:
 
 
 def test_goals_rejected_until_the_operator_arms_and_starts_offboard(stack, node) -> None:
+    deadline = time.monotonic() + 60  # the autopilot heard, its limits read: only the operator's steps miss
+    while "not ready: not armed" not in status(stack) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    time.sleep(1.5)  # robot/info (1 Hz) has reached the controller
     rep = fly(node, LARGE, hold_s=0.0, server_timeout=30)
     assert rep.status == "REJECTED" and rep.message.startswith("vehicle not ready: "), rep.message
     r = vehicle_cli(stack, "offboard")
