@@ -63,6 +63,8 @@ class Keys:
     # command authority, served by the vehicle (docs/protocol.md, "Who commands the robot")
     command_lease = property(lambda self: self._k("command/lease"))  # LeaseRequest -> LeaseGrant
     command_takeover = property(lambda self: self._k("command/takeover"))  # authorised by the ACL
+    # an autopilot driver's operator commands (VehicleCommandRequest -> VehicleCommandReply)
+    vehicle_command = property(lambda self: self._k("vehicle/command"))
     # action
     servo_goal = property(lambda self: self._k("servo/goal"))
     servo_cancel = property(lambda self: self._k("servo/cancel"))
