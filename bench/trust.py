@@ -59,9 +59,8 @@ def bench_mac(n: int) -> dict:
 
 
 def bench_restart(repeat: int) -> dict:
-    from services.task_cli.session import cli_node
-
     from services.common.bus import wait_for_liveliness
+    from services.common.cli_session import cli_node
     from services.task_cli.stack import Stack, StackConfig
     from services.task_cli.supervisor import RestartPolicy
 

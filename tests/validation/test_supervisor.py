@@ -12,10 +12,10 @@ import time
 
 import pytest
 from ibvs_testing import GoalRunner, reset
-from services.task_cli.session import cli_node
 
 from schemas import Diagnostics, DiagnosticsRequest, State
 from services.common.bus import wait_for_liveliness
+from services.common.cli_session import cli_node
 from services.common.protocol import ActionClient
 from services.task_cli.flight import THESIS_SCENARIOS
 from services.task_cli.stack import Stack, StackConfig, StackError
