@@ -237,7 +237,7 @@ class Stack:
         plan = self.plan()  # a bad driver or mode fails before anything starts
         if self.config.start_router:
             self._start_router()
-        if self.config.restart.mode != "never":
+        if self.config.restart.mode != "never" and plan:  # a ground router has nothing to supervise
             self.supervisor = Supervisor(self, self.config.restart)
             self.supervisor.attach()
         for name, argv, robot, _token in plan:
