@@ -141,5 +141,6 @@ def test_camera_gone_aborts_the_goal_naming_it(tmp_path, video, calibration) -> 
         finally:
             stop_proc(send)
     result = json.loads((tmp_path / "send.out").read_text().strip().splitlines()[-1])["result"]
-    assert result["status"] == "ABORTED" and "stale input" in result["message"], result
-    assert "camera" in result["message"] and "alive/camera is gone" in result["message"], result
+    # the controller ends the goal at once when the camera's token goes (abort_on_loss), naming it
+    assert result["status"] == "ABORTED" and "camera went away" in result["message"], result
+    assert "alive/camera was undeclared" in result["message"], result
