@@ -165,12 +165,23 @@ class ControllerService:
             self.lost_part = part
             self.tags_sub.wake()
 
+    def _link_lost(self) -> bool:
+        """True when this controller's own session has no router: a token gone then says nothing
+        about the part (a router restart drops every token, then brings them back)."""
+        try:
+            return not list(self.node.session.info.routers_zid())
+        except Exception:
+            return True
+
     def _part_loss(self) -> None:
         """ABORTED at once, naming the part whose token went away (crash-only: a restarted part
         starts afresh, the goal does not ride on it; ``abort_on_loss`` false rides it out)."""
         part, self.lost_part = self.lost_part, None
         h = self.handle
         if part is None or h is None:
+            return
+        if self._link_lost():  # every token goes when the router does: ride it out (stale_timeout)
+            log.warning("goal %s: %s's token went with the router link: riding it out", h.goal_id, part)
             return
         role = {"robot": "the robot (camera/image and imu)", "camera": "the robot's camera (camera/image)",
                 "vehicle": "the robot's vehicle (imu, obeys cmd_vel)",

@@ -207,6 +207,10 @@ class CommanderLock:
         self._nonce = 0  # the last accepted command's
         self._counter = 0  # the last accepted renew/release's
         self._seen = 0.0  # last renewal or valid command (clock)
+        # the holder's token went away: its session ended, or the router restarted under both of
+        # us. The lease is kept for the holder (its renewals and MACs still prove it, so a goal
+        # rides out a router restart) but goes at once to any other controller that asks.
+        self._holder_gone = False
         self.grants = 0
         self.takeovers = 0
         self.refusals = 0
@@ -223,6 +227,7 @@ class CommanderLock:
         self._holder, self._secret = who, secrets.token_hex(SECRET_BYTES)
         self._nonce = self._counter = 0
         self._seen = self.clock()
+        self._holder_gone = False
         self.grants += 1
         return LeaseGrant(granted=True, holder=who, secret=self._secret, lease_s=self.lease_s, reason=why)
 
@@ -231,8 +236,10 @@ class CommanderLock:
         with self._lock:
             holder, now = self._holder, self.clock()
             if req.action == "acquire":
-                if holder is None or (now - self._seen > self.lease_s and holder != req.commander):
-                    prev = f" (the lease of {holder} had expired)" if holder else ""
+                gone_or_expired = self._holder_gone or now - self._seen > self.lease_s
+                if holder is None or (gone_or_expired and holder != req.commander):
+                    prev = (f" (the lease of {holder} had {'no token' if self._holder_gone else 'expired'})"
+                            if holder else "")
                     log.info("commander: %s granted the lease%s", req.commander, prev)
                     return self._grant(req.commander, "granted: no controller held the robot" + prev)
                 self.refusals += 1
@@ -264,14 +271,17 @@ class CommanderLock:
             return self._grant(req.commander, f"taken over from {prev}" if prev else "granted (takeover)")
 
     def on_token(self, key: str, alive: bool) -> None:
-        """A ``commander/<id>`` token went away: the holder's session ended (crash, stop): release."""
+        """A ``commander/<id>`` token came or went. The holder's gone: the next controller to ask
+        gets the lease at once; until then the holder keeps it (a router restart takes every token
+        away and brings them back: the goal in flight rides it out)."""
         cid = key.rsplit("/", 1)[-1]
-        if alive:
-            return
         with self._lock:
-            if cid == self._holder:
-                self._holder, self._secret = None, ""
-                log.info("commander: %s went away (token gone): lease released", cid)
+            if cid != self._holder:
+                return
+            self._holder_gone = not alive
+        if not alive:
+            log.info("commander: %s went away (token gone): its lease goes to the next controller that "
+                     "asks", cid)
 
     def why_not(self, cmd: Twist) -> str | None:
         """None when ``cmd`` is the holder's, fresh and authentic; else why not (counted)."""

@@ -180,9 +180,13 @@ def test_commander_lock_grants_the_first_asker_and_obeys_its_macd_commands_only(
     g3 = lock.on_takeover(LeaseRequest(commander="op"))
     assert g3.granted and lock.current == "op" and "from b" in g3.reason
     assert not lock.allows(_signed(g2.secret, "b", 2))
-    # the holder's token going away (its session ended) releases the lease at once
+    # the holder's token going away: the next controller to ask gets the lease at once; until then
+    # the holder keeps it (a router restart takes every token away: its MAC'd commands still count)
     lock.on_token("ibvs/uav/commander/op", False)
-    assert lock.current is None and lock.on_lease(LeaseRequest(commander="b")).granted
+    assert lock.current == "op" and lock.allows(_signed(g3.secret, "op", 1))
+    g4 = lock.on_lease(LeaseRequest(commander="b"))
+    assert g4.granted and "no token" in g4.reason and lock.current == "b"
+    assert not lock.allows(_signed(g3.secret, "op", 2))
 
 
 def test_a_lease_in_use_does_not_expire():

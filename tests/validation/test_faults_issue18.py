@@ -238,7 +238,10 @@ def test_params_are_capped_by_the_robot_and_changes_during_a_goal_are_logged(sta
 
 
 def test_sim_killed_mid_flight_abort_names_imu_and_the_sim():
-    cfg = StackConfig(mode="lockstep", env={"IBVS_CTRL_STALE_TIMEOUT": "2.0"})
+    # the stale-input path (abort_on_loss off: the part-loss abort, tested in test_supervisor.py,
+    # would end the goal first)
+    cfg = StackConfig(mode="lockstep", env={"IBVS_CTRL_STALE_TIMEOUT": "2.0",
+                                           "IBVS_CTRL_ABORT_ON_LOSS": "false"})
     with Stack(cfg) as stack, cli_node(stack.settings, "t-simkill") as node:
         reset(node, *THESIS_SCENARIOS["large"].start)
         run = GoalRunner(ActionClient(node.session, node.keys))
