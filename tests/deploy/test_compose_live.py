@@ -278,8 +278,8 @@ class TestLiveStack:
         assert not task, "`run --rm` left its container"
 
     def test_detector_killed_mid_flight(self, stack: Stack) -> None:
-        """The robot stops; the goal in flight ends ABORTED for stale input (stale_timeout, 5 s
-        wall); `docker kill` is a stop by hand, so the engine leaves the detector down and compose
+        """The robot stops; the goal in flight ends ABORTED (the detector's token gone, or stale input
+        after stale_timeout, 5 s wall); `docker kill` is a stop by hand, so the engine leaves the detector down and compose
         brings it back (docs/docker.md); the next goal succeeds."""
         from ibvs_testing import ibvs_cmd
 
@@ -319,7 +319,10 @@ class TestLiveStack:
             assert all(v < 0.05 for t, _, v in speeds if t > stopped + 0.5), "moved without a detector"
         flight = stack.record_flight("host, detector killed mid-flight", subprocess.CompletedProcess(
             goal.args, goal.returncode, stdout, stderr), time.time() - died)
-        assert flight["status"] == "ABORTED" and "stale input" in flight["message"], flight
+        # the controller ends the goal at once when the detector's token goes (abort_on_loss, the
+        # default), or for stale input (stale_timeout) where the token outlives the process
+        assert flight["status"] == "ABORTED", flight
+        assert "detector went away" in flight["message"] or "stale input" in flight["message"], flight
         assert stack.ps()["detector"]["State"] == "exited", "a killed container stays down"
         t0 = time.monotonic()
         stack.compose("up", "-d", "--wait", "--wait-timeout", "300", "detector", timeout=400)
