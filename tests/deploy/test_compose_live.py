@@ -279,8 +279,8 @@ class TestLiveStack:
 
     def test_detector_killed_mid_flight(self, stack: Stack) -> None:
         """The robot stops; the goal in flight ends ABORTED (the detector's token gone, or stale
-        input after stale_timeout, 5 s wall); `docker kill` is a stop by hand, so the engine leaves the detector down and compose
-        brings it back (docs/docker.md); the next goal succeeds."""
+        input after stale_timeout, 5 s wall); `docker kill` is a stop by hand, so the engine leaves
+        the detector down and compose brings it back (docs/docker.md); the next goal succeeds."""
         from ibvs_testing import ibvs_cmd
 
         from schemas import State
