@@ -77,6 +77,17 @@ class CommandWatchdog:
         return self.tripped
 
 
+def _publish_when_due(pub, msg: Callable[[], object], next_due: float, period_s: float,
+                      now: float | None) -> float:
+    """Put ``msg()`` when ``next_due`` (monotonic s) has come (built only then: the sim stamps
+    each camera/info); returns the next due time."""
+    now = time.monotonic() if now is None else now
+    if now < next_due:
+        return next_due
+    pub.put(msg())
+    return now + period_s
+
+
 class VehicleContract:
     """The vehicle's side of the bus: ``cmd_vel`` from the commander only, within the ceiling;
     ``robot/info`` published (at start and every ``info_period_s`` via :meth:`periodic`) and served.
@@ -173,10 +184,8 @@ class VehicleContract:
 
     def periodic(self, now: float | None = None) -> None:
         """Publish ``robot/info`` when its period is due (call from the driver's loop)."""
-        now = time.monotonic() if now is None else now
-        if now >= self._next_info:
-            self._next_info = now + self.info_period_s
-            self.pub_info.put(self.info)
+        self._next_info = _publish_when_due(self.pub_info, lambda: self.info, self._next_info,
+                                            self.info_period_s, now)
 
 
 class CameraContract:
@@ -211,7 +220,5 @@ class CameraContract:
 
     def periodic(self, now: float | None = None) -> None:
         """Publish ``camera/info`` when its period is due (call from the driver's loop)."""
-        now = time.monotonic() if now is None else now
-        if now >= self._next_info:
-            self._next_info = now + self.info_period_s
-            self.pub_info.put(self.info)
+        self._next_info = _publish_when_due(self.pub_info, lambda: self.info, self._next_info,
+                                            self.info_period_s, now)
