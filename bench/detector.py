@@ -78,6 +78,8 @@ CONFIGS: list[Config] = [
            "edge fit, OpenCV's default windows 3, 13, 23"),
     Config("opencv-dec2", lambda: Detector(opencv_decimate=2),
            "quads found on the 1/2 image (INTER_AREA), edge fit at full size"),
+    Config("opencv-fast", lambda: Detector.fast(),
+           "two-scale search: window 3 at full size, 5 on the 1/2 image, edge fit at full size"),
     Config("opencv-norefine", lambda: Detector(refine="none"), "no corner refinement"),
     Config("opencv-apriltag", lambda: Detector(refine="apriltag"), "CORNER_REFINE_APRILTAG (slow)"),
     Config("pupil-d2", lambda: Detector(backend="pupil", decimate=2.0), "pupil-apriltags defaults",
@@ -85,8 +87,8 @@ CONFIGS: list[Config] = [
     Config("pupil-d1", lambda: Detector(backend="pupil", decimate=1.0), "pupil-apriltags, decimate 1",
            needs_pupil=True),
 ]
-DEFAULT_CONFIGS = ("opencv,opencv-subpix,opencv-subpix-w23,opencv-edges-w23,opencv-dec2,opencv-norefine,"
-                   "pupil-d2,pupil-d1")
+DEFAULT_CONFIGS = ("opencv,opencv-fast,opencv-subpix,opencv-subpix-w23,opencv-edges-w23,opencv-dec2,"
+                   "opencv-norefine,pupil-d2,pupil-d1")
 
 
 def synthetic_set(n: int, seed: int) -> tuple[list, list[np.ndarray]]:

@@ -23,7 +23,14 @@ from schemas import TAG_FAMILIES, TagDetection
 from services.common.lens import Lens
 from services.common.tag_images import OPENCV_DICTS, official_tag_image, opencv_tag_image
 from services.detector import backends
-from services.detector.backends.opencv import DEFAULT_THRESH_WINDOWS, OPENCV_THRESH_WINDOWS, opencv_params
+from services.detector.backends.opencv import (
+    COARSE_WINDOWS,
+    DEFAULT_THRESH_WINDOWS,
+    FAST_COARSE_WINDOWS,
+    FAST_THRESH_WINDOWS,
+    OPENCV_THRESH_WINDOWS,
+    opencv_params,
+)
 from services.detector.backends.pupil import PUPIL_FAMILIES, _pupil_detector, pupil_available
 from services.detector.conventions import (
     APRILTAG_PIXEL_OFFSET,
@@ -65,7 +72,8 @@ class Detector:
     - ``backend="opencv"`` (default, :mod:`services.detector.backends.opencv`): ``refine`` places
       the corners (``edges`` = our edge fit, :mod:`services.detector.edges`), ``thresh_windows``
       the adaptive-threshold windows, ``opencv_decimate`` > 1 finds the quads on a box-filtered
-      1/n image and refines at full size (loses small tags).
+      1/n image and refines at full size (loses small tags); ``coarse_windows`` runs those
+      windows on the 1/2 image while ``thresh_windows`` run at full size (:meth:`fast`).
     - ``backend="pupil"`` (:mod:`services.detector.backends.pupil`, optional extra):
       pupil-apriltags; ``decimate`` is its ``quad_decimate``, ``refine_edges`` its own.
 
@@ -81,8 +89,16 @@ class Detector:
     refine_edges: bool = True
     thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
     opencv_decimate: int = 1
+    coarse_windows: tuple[int, int, int] | None = COARSE_WINDOWS  # opencv: windows run on the 1/2 image
     decode_rejected: bool = True  # opencv + edges: second-chance decoding (services.detector.decode)
     denoise: bool = True  # opencv: noisy frames searched on a blurred copy (backends/opencv.py)
+
+    @classmethod
+    def fast(cls, **kw: object) -> Detector:
+        """The opencv backend with the two-scale search (window 3 at full size, 5 on the 1/2 image):
+        ~1.5x faster, the same synthetic accuracy, 2 fewer of the 59 real reference tags
+        (services.detector.backends.opencv, COARSE_WINDOWS)."""
+        return cls(thresh_windows=FAST_THRESH_WINDOWS, coarse_windows=FAST_COARSE_WINDOWS, **kw)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         if self.family not in TAG_FAMILIES:

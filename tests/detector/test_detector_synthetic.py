@@ -221,6 +221,24 @@ def test_decimated_quads_refined_at_full_size() -> None:
         assert max(errs) < tol, refine
 
 
+def test_two_scale_search_finds_blurred_large_tags_on_the_half_image() -> None:
+    """Detector.fast(): window 3 at full size misses a large blurred tag (its edges ramp over more
+    than the window); the coarse window on the 1/2 image finds it and the edge fit at full size
+    places its corners as the default detector does. Small tags come from the full-size window."""
+    rng = np.random.default_rng(8)
+    big = render(rng, [dict(id=21, center=(250.0, 220.0), size_px=220.0, yaw=0.3)], noise=1.0, blur=2.0)
+    assert Detector(thresh_windows=(3, 3, 10)).detect(big.image) == []  # the coarse part is needed
+    m, errs, false = match(big.tags, Detector.fast().detect(big.image))
+    assert (m, false) == (1, 0)
+    assert max(errs) < 0.2
+    small = render(rng, [dict(id=5, center=(120.0, 100.0), size_px=24.0, yaw=0.4),
+                         dict(id=6, center=(450.0, 300.0), size_px=150.0, yaw=-1.1, tilt=(0.2, 0.1))],
+                   noise=1.5)
+    m, errs, false = match(small.tags, Detector.fast().detect(small.image))
+    assert (m, false) == (2, 0)
+    assert max(errs) < 0.2
+
+
 def test_backends_are_one_module_plus_a_registration() -> None:
     from services.detector import backends
 

@@ -38,6 +38,18 @@ _REFINE_METHODS: dict[str, int] = {
 # single 7 or 9 px window is not enough: 23 of 47.
 DEFAULT_THRESH_WINDOWS = (3, 13, 10)
 OPENCV_THRESH_WINDOWS = (3, 23, 10)
+# Two-scale search (``coarse_windows``, off by default): the 3 px window finds the small tags at
+# full size; the 13 px window, whose contours cost ~2/3 of detectMarkers at 640x480 (window 3 alone:
+# ~0.7 ms, 13 alone ~2.8 ms, both ~4.2 ms; 2,300 and 4,400 contours a synthetic frame), is replaced
+# by a 5 px window on the 1/2 image (~10 px at full size, a quarter of the pixels: ~0.8 ms). The
+# quads it adds are refined at full size (SUBPIX on the small image first, then the edge fit).
+# Measured (bench/detector.py, config opencv-fast, same run): ~1.5x the frames/s, the same synthetic
+# recall and corner error, but 54 instead of 56 real tags matched (Swarmathon 42 vs 44 of 47: a
+# 12 px tag and a 40x27 px oblique one only the full-size 13 px window finds). Passing the coarse
+# search's rejected candidates to the second-chance decoding recovers neither.
+COARSE_WINDOWS: tuple[int, int, int] | None = None
+FAST_THRESH_WINDOWS = (3, 3, 10)  # with FAST_COARSE_WINDOWS: Detector.fast()
+FAST_COARSE_WINDOWS = (5, 5, 10)
 
 
 def opencv_params(refine: str = "subpix", *, thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
@@ -85,7 +97,8 @@ class OpenCVBackend:
     supports_roi = True
 
     def __init__(self, family: str, refine: str, thresh_windows: tuple[int, int, int],
-                 decimate: int = 1, decode_rejected: bool = True, denoise: bool = True) -> None:
+                 decimate: int = 1, decode_rejected: bool = True, denoise: bool = True,
+                 coarse_windows: tuple[int, int, int] | None = None) -> None:
         if refine not in _REFINE_METHODS:
             raise ValueError(f"refine {refine!r}: one of {', '.join(_REFINE_METHODS)}")
         self.family, self.refine, self.decimate = family, refine, decimate
@@ -106,6 +119,11 @@ class OpenCVBackend:
         self._aruco = cv2.aruco.ArucoDetector(dic, self._params)
         self._aruco_roi = cv2.aruco.ArucoDetector(dic, self._params)  # window searches
         self._roi_side = 0  # larger side of the window its parameters are scaled for
+        self.coarse_windows = coarse_windows
+        self._aruco_coarse = None
+        if coarse_windows is not None:
+            q = opencv_params("subpix", thresh_windows=coarse_windows)
+            self._aruco_coarse = cv2.aruco.ArucoDetector(dic, q)
         self._cells = dic.markerSize + 2  # black-square width in cells
 
     def _find_quads(self, gray: np.ndarray, roi: Roi
@@ -143,6 +161,8 @@ class OpenCVBackend:
             # pixel centre i of the 1/n image covers full-size pixels n*i .. n*i + n - 1
             corners = [np.asarray(c, dtype=np.float64) * n + (n - 1) / 2.0 for c in corners]
             rejected = []
+        elif self._aruco_coarse is not None and min(h, w) >= 16:
+            corners, ids, rejected = self._two_scale(search)
         else:
             corners, ids, rejected = self._aruco.detectMarkers(search)
         # OpenCV 5: no tags -> ids is an EMPTY array (not None), shape (N,) (4.x: (N, 1)).
@@ -158,6 +178,30 @@ class OpenCVBackend:
         if self.decode_rejected and len(rejected):
             out += self._second_chance(fit, image, rejected, out)
         return out
+
+    def _two_scale(self, gray: np.ndarray) -> tuple[list[np.ndarray], np.ndarray, list[np.ndarray]]:
+        """The fine windows on ``gray``, the coarse ones on its 1/2 box-filtered image; a coarse tag
+        is kept only when no fine tag contains its centre (the fine corners start the edge fit
+        closer). Corners are full-size pixels."""
+        corners, ids, rejected = self._aruco.detectMarkers(gray)
+        corners = [np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners]
+        ids = np.zeros(0, int) if ids is None else np.asarray(ids).reshape(-1)
+        h, w = gray.shape
+        small = cv2.resize(gray, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        c2, ids2, _rej2 = self._aruco_coarse.detectMarkers(small)  # its rejected: no rescue (measured)
+        rejected = list(rejected)
+        if ids2 is None or not len(ids2):
+            return corners, ids, rejected
+        fine = [c.astype(np.float32) for c in corners]
+        extra_c, extra_i = [], []
+        for c, i in zip(c2, np.asarray(ids2).reshape(-1), strict=True):
+            q = np.asarray(c, dtype=np.float64).reshape(4, 2) * 2 + 0.5  # 1/2 pixel i covers 2i, 2i + 1
+            ctr = q.mean(axis=0)
+            if any(cv2.pointPolygonTest(f, (float(ctr[0]), float(ctr[1])), False) >= 0 for f in fine):
+                continue
+            extra_c.append(q)
+            extra_i.append(int(i))
+        return corners + extra_c, np.concatenate([ids, np.array(extra_i, int)]), rejected
 
     def _second_chance(self, gray: np.ndarray, original: np.ndarray, rejected: list[np.ndarray],
                        found: list[TagDetection]) -> list[TagDetection]:
@@ -221,4 +265,4 @@ class OpenCVBackend:
 
 def make(settings: Detector) -> OpenCVBackend:
     return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate,
-                         settings.decode_rejected, settings.denoise)
+                         settings.decode_rejected, settings.denoise, settings.coarse_windows)
