@@ -44,6 +44,11 @@ class CameraConfig:
     # grid (corner error up to +-0.06 px at yaw 0, depending on the sub-pixel position); 2 cuts
     # that to <= 0.017 px for ~2.4x the render time (9 against 3.7 ms at 640x480; docs/validation.md).
     supersample: int = 1
+    # With supersample S > 1: integrate over the pixel area only in windows around the tags (the
+    # printed face plus a 4 px margin), the rest of the frame point-sampled: the detector sees the
+    # same tag pixels as with the whole frame supersampled, for one 1x render plus the tags' area
+    # at S^2 (services.sim.render, windowed). A pinhole camera only (not with ``distortion``).
+    supersample_tags: bool = False
     # The lens (schemas.CameraInfo.distortion_model and its coefficients); () = a pinhole camera.
     distortion_model: str = "plumb_bob"
     distortion: tuple[float, ...] = ()
@@ -54,6 +59,8 @@ class CameraConfig:
             raise ValueError(why)
         if not (1 <= self.supersample <= 4):
             raise ValueError(f"supersample {self.supersample}: must be 1..4")
+        if self.supersample_tags and any(self.distortion):
+            raise ValueError("supersample_tags: a pinhole camera only (the lens remaps the whole frame)")
         if not (8 <= self.width <= 8192 and 8 <= self.height <= 8192):
             raise ValueError(f"camera size {self.width}x{self.height}: each side must be in 8..8192")
         if not (1.0 <= self.fov_deg <= 170.0):

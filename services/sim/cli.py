@@ -58,6 +58,10 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
               help="Render SxS points per pixel and average them (a sensor pixel's area "
                    "integration: unbiased corners on axis-aligned tags; ~S^2 render time).")
+@click.option("--supersample-tags", is_flag=True,
+              help="With --supersample S: integrate over the pixel area only around the tags (the "
+                   "same tag pixels, the rest point-sampled; cheaper when the tags fill little of "
+                   "the frame).")
 @click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
               help="A distorted lens, published in camera/info: plumb_bob:k1,k2,p1,p2[,k3], "
                    "rational_polynomial:k1,k2,p1,p2,k3,k4,k5,k6 or equidistant:k1,k2,k3,k4 (fisheye), "
@@ -84,7 +88,8 @@ def parse_hide(text: str):  # -> TagHide
                    "camera only (Node 'camera'); `ibvs vehicle mavlink` is its vehicle.")
 @bus_options
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
-        supersample: int, distortion: str | None, start: str, noise: float, wind: str, gust: float,
+        supersample: int, supersample_tags: bool, distortion: str | None, start: str, noise: float, wind: str,
+        gust: float,
         hide: tuple[str, ...], lockstep_timeout: float, stats_period: float, seed: int,
         mavlink_urls: tuple[str, ...], settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
@@ -107,7 +112,8 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         world = load_world(world_file)
         lens_model, coeffs = parse_distortion(distortion) if distortion else ("plumb_bob", ())
         camera = CameraConfig(width=width, height=height, fov_deg=fov_deg, rate_hz=camera_rate,
-                              supersample=supersample, distortion_model=lens_model, distortion=coeffs)
+                              supersample=supersample, supersample_tags=supersample_tags,
+                              distortion_model=lens_model, distortion=coeffs)
         dist = Disturbances(wind=Wind(velocity=(wv[0], wv[1], wv[2] if len(wv) > 2 else 0.0),
                                       gust_sigma=gust),
                             camera_noise_sigma=noise, hide=tuple(parse_hide(h) for h in hide))

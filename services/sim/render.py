@@ -13,11 +13,20 @@ optical centre stays put: output pixel i covers fine pixels S*i .. S*i + S - 1, 
 is S*i + (S - 1) / 2, the fine-grid point of output coordinate i under the pixel-centre
 convention (fine = S * (i + 0.5) - 0.5).
 
+``windowed`` (with S > 1): the frame is rendered once at W x H (point-sampled) and only the windows
+passed to ``render(windows)`` (the tags' neighbourhoods, chosen by the simulator) again at S x their
+size, with the GL frustum narrowed to each window (an off-centre frustum through the same fine-grid
+pixel centres as the whole S x render), block-averaged and pasted in. The pixels inside a window
+are those of the whole-frame supersampled render (within 1 gray level: measured max 1, the
+projection matrices differ in rounding); the cost is one W x H render plus the windows' area at S^2.
+
 ``lens_maps`` (:class:`services.sim.distortion.LensMaps`): the rendered pinhole image is flipped,
 then remapped to the distorted camera's image (which does the block mean itself when S > 1).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import cv2
 import mujoco
@@ -25,19 +34,25 @@ import numpy as np
 
 from services.sim.distortion import LensMaps
 
+Window = tuple[int, int, int, int]  # x0, y0, x1, y1: output pixels, end exclusive, row 0 = top
+
 
 class GrayRenderer:
     """``update(data, camera_id, option)``, then edit :attr:`scene` if needed, then ``render()``.
     The GL context is bound to the creating thread."""
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000, *,
-                 supersample: int = 1, lens_maps: LensMaps | None = None) -> None:
+                 supersample: int = 1, lens_maps: LensMaps | None = None, windowed: bool = False) -> None:
         if supersample < 1:
             raise ValueError(f"supersample {supersample}: must be >= 1")
+        if windowed and lens_maps is not None:
+            raise ValueError("windowed supersampling is for a pinhole camera (no lens maps)")
         self.out_size = (width, height)
         self.lens_maps = lens_maps
         self.supersample = supersample
-        width, height = width * supersample, height * supersample  # what GL renders
+        self.windowed = windowed and supersample > 1
+        self.frame_size = (width, height)  # the point-sampled pass of a windowed renderer
+        width, height = width * supersample, height * supersample  # what GL renders (at most)
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
             raise ValueError(f"image {width}x{height} exceeds the model's offscreen buffer "
                              f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}")
@@ -66,12 +81,57 @@ class GrayRenderer:
         mujoco.mjv_updateScene(self.model, data, option, None, self._camera,
                                mujoco.mjtCatBit.mjCAT_ALL.value, self.scene)
 
-    def render(self) -> np.ndarray:
-        """The scene as a new (H, W) uint8 array, row 0 = top."""
+    def _read_gray(self, w: int, h: int) -> np.ndarray:
+        """The w x h lower-left part of the offscreen buffer as gray, GL's row order (bottom first)."""
+        gl = self._gl
+        gl.glBindFramebuffer(gl.GL_READ_FRAMEBUFFER, self._mjr.offFBO)
+        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
+        gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 1)
+        rgba = self._rgba.reshape(-1)[: h * w * 4].reshape(h, w, 4)
+        gl.glReadPixels(0, 0, w, h, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, rgba)
+        gray = self._gray.reshape(-1)[: h * w].reshape(h, w)
+        cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY, dst=gray)
+        return gray
+
+    def _render_windowed(self, windows: Sequence[Window]) -> np.ndarray:
+        """One point-sampled W x H pass, then each window at S x (see the module docstring)."""
+        W, H = self.frame_size
+        S = self.supersample
+        mujoco.mjr_render(mujoco.MjrRect(0, 0, W, H), self.scene, self._mjr)
+        out = cv2.flip(self._read_gray(W, H), 0)
+        cams = [self.scene.camera[0], self.scene.camera[1]]
+        saved = [(c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams]
+        try:
+            for x0, y0, x1, y1 in windows:
+                x0, y0, x1, y1 = max(0, x0), max(0, y0), min(W, x1), min(H, y1)
+                if x1 - x0 < 2 or y1 - y0 < 2:
+                    continue
+                for c, (ctr, hw, bot, top) in zip(cams, saved, strict=True):
+                    # the full frame's near-plane extent; pixel edge u (0..W) -> x, row edge v -> y
+                    half = hw if hw > 0 else 0.5 * (W / H) * (top - bot)
+                    xl, xr = (ctr - half + 2 * half * u / W for u in (x0, x1))
+                    yt, yb = (top - (top - bot) * v / H for v in (y0, y1))
+                    c.frustum_center, c.frustum_width = 0.5 * (xl + xr), 0.5 * (xr - xl)
+                    c.frustum_bottom, c.frustum_top = yb, yt
+                w, h = S * (x1 - x0), S * (y1 - y0)
+                mujoco.mjr_render(mujoco.MjrRect(0, 0, w, h), self.scene, self._mjr)
+                fine = self._read_gray(w, h)
+                small = cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+                out[y0:y1, x0:x1] = small[::-1]
+        finally:
+            for c, (ctr, hw, bot, top) in zip(cams, saved, strict=True):
+                c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = ctr, hw, bot, top
+        return out
+
+    def render(self, windows: Sequence[Window] = ()) -> np.ndarray:
+        """The scene as a new (H, W) uint8 array, row 0 = top. ``windows`` (x0, y0, x1, y1), pixels,
+        end exclusive: the parts a windowed renderer supersamples (ignored otherwise)."""
         if self._mjr is None or self._context is None:
             raise RuntimeError("render after close")
         gl = self._gl
         self._context.make_current()
+        if self.windowed:
+            return self._render_windowed(windows)
         mujoco.mjr_render(self._rect, self.scene, self._mjr)
         gl.glBindFramebuffer(gl.GL_READ_FRAMEBUFFER, self._mjr.offFBO)
         gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)

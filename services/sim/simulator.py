@@ -171,7 +171,7 @@ class Simulator:
                 maps = LensMaps(self.cam.lens, (self.camera.width, self.camera.height), (rw, rh),
                                 self.camera.supersample)
             self._renderer = GrayRenderer(self.model, rh, rw, supersample=self.camera.supersample,
-                                         lens_maps=maps)
+                                         lens_maps=maps, windowed=self.camera.supersample_tags)
         self._wind_on = self.disturbances.wind.enabled
         # episode state
         self.episode = -1
@@ -365,6 +365,35 @@ class Simulator:
         t = self.episode_time
         return [h.tag_id for h in self.disturbances.hide if h.active(t)]
 
+    def _tag_windows(self, hidden: list[int]) -> list[tuple[int, int, int, int]]:
+        """Pixel windows (x0, y0, x1, y1, end exclusive) around the printed face of every visible
+        tag in front of the camera, 4 px wider on each side (the edge fit's profiles and the
+        decoder's margin ring stay inside): what ``CameraConfig.supersample_tags`` integrates."""
+        p_body, r_body = self.body_pose()
+        r_world_opt = r_body @ self._r_body_opt
+        p_cam = p_body + r_body @ self._t_body_cam
+        cam = self.cam
+        out = []
+        for t in self.world.tags:
+            if t.id in hidden:
+                continue
+            k = t.face_size / t.size  # corners of the printed face: the black square's scaled
+            ctr = np.array([t.x, t.y, 0.0])
+            sq = np.array(t.corners_world())
+            face = ctr + (sq - ctr) * np.array([k, k, 0.0])
+            face[:, 2] = sq[:, 2]
+            q = (face - p_cam) @ r_world_opt  # optical frame
+            if (q[:, 2] <= cam.fx * 1e-6).any():
+                continue
+            u = cam.fx * q[:, 0] / q[:, 2] + cam.cx
+            v = cam.fy * q[:, 1] / q[:, 2] + cam.cy
+            x0, y0 = math.floor(u.min()) - 4, math.floor(v.min()) - 4
+            x1, y1 = math.ceil(u.max()) + 5, math.ceil(v.max()) + 5
+            if x1 <= 0 or y1 <= 0 or x0 >= cam.width or y0 >= cam.height:
+                continue
+            out.append((x0, y0, x1, y1))
+        return out
+
     def render(self) -> np.ndarray:
         """The camera image at the current step: (H, W) uint8, row 0 = top. Camera noise is
         applied when configured. No side effect on the physics."""
@@ -382,7 +411,7 @@ class Simulator:
                 g = scn.geoms[i]
                 if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
                     g.rgba[3] = 0.0
-        gray = r.render()
+        gray = r.render(self._tag_windows(hidden) if r.windowed else ())
         sigma = self.disturbances.camera_noise_sigma
         if sigma > 0.0:
             return add_noise(gray, sigma, self._noise_rng)

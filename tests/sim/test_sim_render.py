@@ -78,3 +78,41 @@ def test_only_a_missing_opengl_skips() -> None:
     assert not gl_missing(ValueError("image 2000x2000 exceeds the model's offscreen buffer 640x480"))
     assert not gl_missing(KeyError("camera"))
     assert not gl_missing(RuntimeError("world: tag 3 overlaps tag 4"))
+
+
+def test_tag_windows_supersampled_like_the_whole_frame() -> None:
+    """supersample_tags: the tags' windows hold the pixels of the whole-frame 2x render (the corners
+    the detector finds there agree), everything outside them is the point-sampled frame's."""
+    from services.detector.detect import Detector, corners_array
+    from services.sim.camera import CameraConfig
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z
+
+    with pytest.raises(ValueError, match="pinhole"):
+        CameraConfig(supersample=2, supersample_tags=True, distortion=(-0.2, 0.05, 0.0, 0.0))
+    det = Detector()
+    cams = {"ss1": CameraConfig(), "ss2": CameraConfig(supersample=2),
+            "tags": CameraConfig(supersample=2, supersample_tags=True)}
+    sims = {k: Simulator(camera=c) for k, c in cams.items()}
+    try:
+        for z, yaw, dx in ((0.6, 0.3, 0.02), (1.5, 1.2, 0.25)):
+            img = {}
+            for k, sim in sims.items():
+                sim.reset(dx, -0.5 * dx, TAG_TOP_Z + z - sim.camera.mount_z, yaw)
+                img[k] = sim.render()
+            windows = sims["tags"]._tag_windows([])
+            assert windows
+            inside = np.zeros(img["ss1"].shape, bool)
+            for x0, y0, x1, y1 in windows:
+                inside[max(0, y0):y1, max(0, x0):x1] = True
+            assert np.array_equal(img["tags"][~inside], img["ss1"][~inside])
+            diff = np.abs(img["tags"].astype(int) - img["ss2"].astype(int))[inside]
+            assert (diff > 1).mean() < 1e-3  # measured: a few pixels on the tag box's sides
+            assert not np.array_equal(img["tags"][inside], img["ss1"][inside])  # really supersampled
+            got = {k: {d.id: corners_array(d) for d in det.detect(img[k])} for k in ("ss2", "tags")}
+            assert 0 in got["tags"] and got["tags"].keys() == got["ss2"].keys()
+            for i, c in got["tags"].items():
+                assert np.abs(c - got["ss2"][i]).max() < 0.01, (z, yaw, i)
+    finally:
+        for sim in sims.values():
+            sim.close()
