@@ -485,20 +485,25 @@ def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3,
 
 def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tuple[str, ...] = (),
                 depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0, supersample: int = 1,
-                yawed: bool = False, params: dict | None = None, log=print) -> dict:
+                yawed: bool = False, params: dict | None = None, log=print, supersample_tags: bool = False
+                ) -> dict:
     """Lockstep flights to each goal depth from ``starts`` starts; per depth the final ground-truth
     position error (mm), its component along the optical axis (the depth error: > 0 = too far)
     and the issue's target. ``tolerance_m`` > 0: the goals' tolerance_translation (the profile
     scales it by depth^success/depth_exponent: the default profile's 1 mm is 6.25 mm at 2.5 m, more
     than the issue's 5.5 mm bound there). ``supersample`` > 1: the sim's camera integrates each
-    pixel over its area (``ibvs sim --supersample``) instead of point-sampling it. ``yawed``: goals
+    pixel over its area (``ibvs sim --supersample``) instead of point-sampling it, with
+    ``supersample_tags`` only around the tags (``--supersample-tags``). ``yawed``: goals
     with a lateral offset and a yaw (:data:`YAWED_GOALS`). The error is where the camera stays:
     ground truth REST_S after the result (``FlightReport.rest_*``). ``params``: set on the
     controller before the flights."""
     rows = []
     overrides = {"tolerance_translation": tolerance_m} if tolerance_m > 0 else {}
+    driver_args = ("--supersample", str(supersample)) if supersample > 1 else ()
+    if supersample_tags and supersample > 1:
+        driver_args += ("--supersample-tags",)
     cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING",
-                      driver_args=("--supersample", str(supersample)) if supersample > 1 else ())
+                      driver_args=driver_args)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         if params:
             r = node.call(node.keys.servo_params, ParamsRequest(set=params), ParamsResponse)
@@ -536,7 +541,8 @@ def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tup
         r["ok"] = all(f["status"] == "SUCCEEDED" for f in fl) and r["error_mm_max"] is not None \
             and r["error_mm_max"] <= r["target_mm"] and r["angle_deg_max"] <= SWEEP_MAX_ANGLE_DEG
     return {"profile": profile, "detector_args": list(detector_args), "supersample": supersample,
-            "starts": starts, "goal": overrides, "yawed": yawed, "params": params or {},
+            "supersample_tags": supersample_tags and supersample > 1, "starts": starts, "goal": overrides,
+            "yawed": yawed, "params": params or {},
             "measured": f"ground truth {REST_S:g} s (sim) after the result",
             "max_angle_deg": SWEEP_MAX_ANGLE_DEG,
             "depths": by_depth, "all_ok": all(r["ok"] for r in by_depth.values())}
@@ -556,6 +562,9 @@ def sweep_main(argv: list[str] | None = None) -> None:
                     help="the sim camera's points per pixel side (ibvs sim --supersample; default 1)")
     ap.add_argument("--compare-supersample", type=int, default=0, metavar="S",
                     help="also fly the sweep with --supersample S, side by side in one run")
+    ap.add_argument("--compare-tags", action="store_true",
+                    help="with --compare-supersample S: also fly it with --supersample-tags (pixel area "
+                         "only around the tags), side by side")
     ap.add_argument("--yawed", action="store_true",
                     help="goals with a lateral offset and a yaw (YAWED_GOALS) instead of straight above")
     ap.add_argument("--compare-yawed", action="store_true",
@@ -577,6 +586,10 @@ def sweep_main(argv: list[str] | None = None) -> None:
     if args.compare_supersample > 0:
         out[f"opencv+supersample{args.compare_supersample}"] = depth_sweep(
             args.profile, supersample=args.compare_supersample, yawed=args.yawed, **kw)
+        if args.compare_tags:
+            out[f"opencv+supersample{args.compare_supersample}-tags"] = depth_sweep(
+                args.profile, supersample=args.compare_supersample, yawed=args.yawed, supersample_tags=True,
+                **kw)
     if args.with_apriltag:
         out["pupil"] = depth_sweep(args.profile, detector_args=("--backend", "pupil"), yawed=args.yawed, **kw)
     if args.json:
@@ -585,7 +598,8 @@ def sweep_main(argv: list[str] | None = None) -> None:
     for res in out.values():
         det = " ".join(res["detector_args"]) or "opencv"
         print(f"\ndepth sweep ({det} detector, profile {res['profile']} {res['params'] or ''}, sim "
-              f"supersample {res['supersample']}, {res['starts']} starts per depth, goals "
+              f"supersample {res['supersample']}{' (tags only)' if res.get('supersample_tags') else ''}, "
+              f"{res['starts']} starts per depth, goals "
               f"{'yawed + offset' if res['yawed'] else 'straight above'}; {res['measured']}):")
         for d, r in res["depths"].items():
             errs = " ".join(_f(f["error_mm"]) for f in r["flights"])

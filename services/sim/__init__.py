@@ -27,8 +27,9 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
 
 ``services.sim.camera``
     ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035,
-    supersample=1, distortion_model="plumb_bob", distortion=())`` (``supersample`` S: each pixel
-    the mean of S x S rendered points, a sensor's area integration; 1 is GL's point sampling;
+    supersample=1, supersample_tags=False, distortion_model="plumb_bob", distortion=())``
+    (``supersample`` S: each pixel the mean of S x S rendered points, a sensor's area integration;
+    1 is GL's point sampling; ``supersample_tags``: only in windows around the tags;
     ``distortion``: a lens, rendered as a wider pinhole image remapped by
     ``services.sim.distortion.LensMaps``, published in ``camera/info``);
     ``SimCamera.from_model(model, cfg)``: intrinsics, lens and mount read back from the compiled model.
