@@ -53,6 +53,7 @@ from schemas.messages import (
     DiagnosticsRequest,
     Feedback,
     Result,
+    RobotInfo,
     ServoStatus,
     StatusRequest,
     WorldInfo,
@@ -394,6 +395,9 @@ class Recorder:
         elif isinstance(msg, ServoStatus) and msg.goal_id:
             self._goal_ids.add(msg.goal_id)
         elif isinstance(msg, WorldInfo):
+            self._world_written = True
+        elif isinstance(msg, RobotInfo) and "world" not in msg.provides:
+            # A camera, a MAVLink or ROS 2 vehicle: no sim/world to ask for, stop asking.
             self._world_written = True
         elif (not self._world_written and not self._world_pending
               and time.monotonic() - self._last_world_try > 5.0):
