@@ -14,15 +14,12 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from pathlib import Path
 
 from schemas import ROBOT
+from services.common.registry import Registry
 
 log = logging.getLogger("ibvs.robot")
-
-ENTRY_POINT_GROUP = "aerial_ibvs.drivers"
-
 
 @dataclass(frozen=True)
 class Launch:
@@ -85,13 +82,12 @@ def _sim_mavlink_children(launch: Launch) -> list[Child]:
                               "--system-id", "1"], "vehicle")]
 
 
-_REGISTRY: dict[str, Driver] = {}
+_REGISTRY = Registry("drivers", {}, "robot driver")  # built-ins below; plug-ins by entry point
 
 
 def register(driver: Driver) -> Driver:
     """Add (or replace) a driver; returns it (usable as a module-level statement)."""
-    _REGISTRY[driver.name] = driver
-    return driver
+    return _REGISTRY.register(driver.name, driver)
 
 
 register(Driver("sim", "the MuJoCo simulator: camera and vehicle in one process (ground truth, reset, "
@@ -99,7 +95,6 @@ register(Driver("sim", "the MuJoCo simulator: camera and vehicle in one process 
 register(Driver("sim-mavlink", "the simulator as a PX4 vehicle over MAVLink: the sim (camera, stand-in "
                 "autopilot) and `ibvs vehicle mavlink` (vehicle); realtime; arm and offboard by "
                 "`ibvs vehicle arm|offboard`", _sim_mavlink_children))
-
 
 
 def _ros2_children(launch: Launch) -> list[Child]:  # issue 22: services/ros2/robot.py, docs/ros2.md
@@ -123,34 +118,23 @@ register(Driver("camera", "a real camera alone, no vehicle (`ibvs camera`: --sou
 register(Driver("replay", "recorded footage as the camera, no vehicle (`ibvs replay RECORDING.mcap`, or "
                 "VIDEO --calibration FILE)", _replay_children, roles=("camera",)))
 
-_loaded_plugins = False
-
-
-def _load_plugins() -> None:
-    global _loaded_plugins
-    if _loaded_plugins:
-        return
-    _loaded_plugins = True
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        try:
-            drv = ep.load()
-        except Exception as exc:  # a broken plug-in must not take `ibvs up` down
-            log.warning("driver plug-in %s could not be loaded: %r", ep.value, exc)
-            continue
-        if isinstance(drv, Driver):
-            _REGISTRY.setdefault(drv.name, drv)
-        else:
-            log.warning("driver plug-in %s is not a services.robot.drivers.Driver", ep.value)
-
-
 def drivers() -> dict[str, Driver]:
-    """Every known driver, built-ins first, then plug-ins."""
-    _load_plugins()
-    return dict(_REGISTRY)
+    """Every known driver that loads (a broken or mistyped plug-in is logged and left out)."""
+    return {n: d for n, d in _REGISTRY.load_all().items() if _is_driver(n, d)}
+
+
+def _is_driver(name: str, obj: object) -> bool:
+    if isinstance(obj, Driver):
+        return True
+    log.warning("driver plug-in %r is not a services.robot.drivers.Driver: %r", name, obj)
+    return False
 
 
 def get(name: str) -> Driver:
-    known = drivers()
-    if name not in known:
-        raise ValueError(f"unknown robot driver {name!r}: expected one of {', '.join(sorted(known))}")
-    return known[name]
+    try:
+        drv = _REGISTRY.get(name)
+    except KeyError as exc:
+        raise ValueError(exc.args[0]) from None
+    if not _is_driver(name, drv):
+        raise ValueError(f"robot driver {name!r} is not a services.robot.drivers.Driver")
+    return drv

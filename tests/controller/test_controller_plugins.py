@@ -72,6 +72,14 @@ def test_entry_points_add_a_feature_set_and_a_law(on_path: Path):
     assert set(law.params) == {"constant_gain/k"} and law.feature_sets is None
 
 
+def test_an_entry_point_adds_a_robot_driver(plugin_dir: Path):
+    """`ibvs up --help` (a fresh process, the real registry) lists the plug-in's driver."""
+    p = subprocess.run(ibvs_cmd("up", "--help"), capture_output=True, text=True, timeout=60,
+                       env={**_env(plugin_dir), "COLUMNS": "400"})
+    assert p.returncode == 0, p.stderr
+    assert "desk: a plug-in's desk camera" in p.stdout and "sim: the MuJoCo simulator" in p.stdout
+
+
 def test_a_broken_plugin_is_named_not_fatal(on_path: Path):
     reg = Registry("laws", {"thesis": "services.controller.law:ControlLaw", "gone": "no_such_module:X"},
                    "control law")
