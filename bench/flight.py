@@ -159,20 +159,6 @@ def _sets(items: list[str]) -> dict:
 # A wide-angle lens: k1 = -0.3 (barrel), k2 = 0.09 keeps the radial map monotonic over the whole
 # 640x480 / 100 deg image (with k2 = 0 it folds over at r = 1.05, inside the image's r = 1.49).
 DEFAULT_DISTORTION = "plumb_bob:-0.3,0.09,0,0,0"
-AT_REST_S = 2.0  # sim s after the result: the error where the robot comes to rest
-
-
-def error_after(rep: FlightReport, after_s: float) -> float | None:
-    """Ground-truth position error (mm) ``after_s`` sim seconds after the result (None: no result
-    or the ground truth does not reach that far)."""
-    if rep.status != "SUCCEEDED" or not rep.errors:
-        return None
-    t = rep.errors[0].stamp + rep.duration_s + after_s
-    if rep.errors[-1].stamp < t - 0.05:
-        return None
-    return 1000.0 * min(rep.errors, key=lambda e: abs(e.stamp - t)).position_m
-
-
 def distortion_variants(distortion: str) -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
     """(name, sim args, controller args): the pinhole camera, the lens undistorted by the
     controller, the lens the controller ignores (takes for a pinhole)."""
@@ -182,16 +168,17 @@ def distortion_variants(distortion: str) -> list[tuple[str, tuple[str, ...], tup
 
 def distortion_compare(profile: str, scenarios: list[tuple[Scenario, bool]], distortion: str,
                        log=print) -> dict:
-    out: dict = {"profile": profile, "distortion": distortion, "at_rest_after_s": AT_REST_S, "variants": {}}
+    out: dict = {"profile": profile, "distortion": distortion, "at_rest_after_s": REST_S, "variants": {}}
     for name, sim_args, ctl_args in distortion_variants(distortion):
         log(f"{name}: sim {' '.join(sim_args) or '(pinhole)'} controller {' '.join(ctl_args) or '(default)'}")
         rows = run_profile(profile, scenarios, variant=name, driver_args=sim_args, controller_args=ctl_args,
-                           hold_s=AT_REST_S + 0.2, log=log)
+                           hold_s=REST_S + 0.2, log=log)
         flights = [{"scenario": r.rep.scenario, "status": r.rep.status,
                     "settling_time_s": r.rep.settling_time_s, "duration_s": r.rep.duration_s,
                     "error_mm": r.rep.final_position_error_mm,
                     "yaw_error_deg": r.rep.final_yaw_error_deg,
-                    "at_rest_error_mm": error_after(r.rep, AT_REST_S)} for r in rows]
+                    "at_rest_error_mm": (r.rep.rest_position_error_mm
+                                         if r.rep.status == "SUCCEEDED" else None)} for r in rows]
         rand = [f for f in flights if f["scenario"].startswith("rand")]
         ok = [f for f in rand if f["status"] == "SUCCEEDED"]
 
