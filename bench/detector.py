@@ -375,10 +375,11 @@ def real_matched(r: dict) -> int:
     return sum(r[k]["matched"] for k in ("swarmathon", "visp_photo") if k in r)
 
 
-def detector_at(rev: str) -> type:
-    """The ``Detector`` class of git revision ``rev``: its services/ and schemas/ extracted to a
-    temporary directory and imported under their own names, then the current modules put back
-    (the old classes keep their own modules)."""
+def detector_at(rev: str) -> object:
+    """A default ``Detector`` of git revision ``rev``: its services/ and schemas/ extracted to a
+    temporary directory and imported under their own names, the detector BUILT there (the backend
+    registry loads its module at creation: built after the current modules are put back, the old
+    class got the current backend), then the current modules put back."""
     tmp = Path(tempfile.mkdtemp(prefix="detector-at-"))
     arch = subprocess.run(["git", "-C", str(REPO), "archive", rev, "services", "schemas"],
                           check=True, capture_output=True).stdout
@@ -391,7 +392,11 @@ def detector_at(rev: str) -> type:
         mod = importlib.import_module("services.detector.detect")
         if not str(mod.__file__).startswith(str(tmp)):
             raise RuntimeError(f"--against {rev}: imported {mod.__file__}, not the extracted copy")
-        return mod.Detector
+        det = mod.Detector()
+        backend_file = sys.modules[type(det._backend).__module__].__file__
+        if not str(backend_file).startswith(str(tmp)):
+            raise RuntimeError(f"--against {rev}: its backend came from {backend_file}")
+        return det
     finally:
         sys.path.remove(str(tmp))
         for k in [k for k in sys.modules if k.split(".")[0] in ours]:
@@ -402,7 +407,7 @@ def detector_at(rev: str) -> type:
 def bench_against(rev: str, scenes: list, free: list[np.ndarray], repeat: int) -> dict:
     """The default config of revision ``rev`` against the working tree's, interleaved frame by frame
     on the synthetic set (thread CPU time, medians), and whether every corner is bit-identical."""
-    old, new = detector_at(rev)(), Detector()
+    old, new = detector_at(rev), Detector()
     times = time_interleaved({"before": old, "after": new}, [sc.image for sc in scenes], repeat)
     differ = 0
     for img in [sc.image for sc in scenes] + free:
