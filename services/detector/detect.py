@@ -96,7 +96,7 @@ class Detector:
     @classmethod
     def fast(cls, **kw: object) -> Detector:
         """The opencv backend with the two-scale search (window 3 at full size, 5 on the 1/2 image):
-        ~1.5x faster, the same synthetic accuracy, 2 fewer of the 59 real reference tags
+        ~1.4x faster, the same synthetic accuracy, 2 fewer of the 59 real reference tags
         (services.detector.backends.opencv, COARSE_WINDOWS)."""
         return cls(thresh_windows=FAST_THRESH_WINDOWS, coarse_windows=FAST_COARSE_WINDOWS, **kw)  # type: ignore[arg-type]
 

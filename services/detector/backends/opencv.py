@@ -43,7 +43,8 @@ OPENCV_THRESH_WINDOWS = (3, 23, 10)
 # ~0.7 ms, 13 alone ~2.8 ms, both ~4.2 ms; 2,300 and 4,400 contours a synthetic frame), is replaced
 # by a 5 px window on the 1/2 image (~10 px at full size, a quarter of the pixels: ~0.8 ms). The
 # quads it adds are refined at full size (SUBPIX on the small image first, then the edge fit).
-# Measured (bench/detector.py, config opencv-fast, same run): ~1.5x the frames/s, the same synthetic
+# Measured (bench/detector.py, config opencv-fast, same run, load 19): 5.08 vs 7.18 ms (x1.41; pupil
+# decimate 2: 7.29), the same synthetic
 # recall and corner error, but 54 instead of 56 real tags matched (Swarmathon 42 vs 44 of 47: a
 # 12 px tag and a 40x27 px oblique one only the full-size 13 px window finds). Passing the coarse
 # search's rejected candidates to the second-chance decoding recovers neither.
