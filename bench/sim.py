@@ -5,9 +5,12 @@
     .venv/bin/python bench/sim.py --distortion plumb_bob:-0.3,0.09,0,0,0 --distortion-only
                                              # a distorted lens: wider render + remap per frame
 
-Lockstep is measured twice: in-process (``Simulator.step_to_next_frame``, no bus) and as the real
+Lockstep is measured in-process (``Simulator.step_to_next_frame``, no bus) and as the real
 ``ibvs sim --mode lockstep`` process behind a router, answered at once by an in-process responder
-(the upper bound of the full pipeline; detector and controller add their own time).
+(the upper bound of the full pipeline; detector and controller add their own time), over TCP
+(``IBVS_SHM=0``) and through shared memory (``IBVS_SHM=1``, the stacks' default) in alternating
+rounds: frames/s, the bus' cost per frame over the in-process figure, CPU ms per frame of the sim
+and the router.
 Targets (issue 3, 2-core machine): 640x480 render >= 150 frames/s; lockstep at a 30 Hz camera
 >= 5x real time with detector and controller in the loop.
 """
@@ -29,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from schemas import Header, Image, Twist, Vector3  # noqa: E402
-from services.common.bus import BusSettings, Node, wait_for_liveliness  # noqa: E402
+from services.common.bus import ENV_SHM, BusSettings, Node, wait_for_liveliness  # noqa: E402
 from services.robot.commander import Commander  # noqa: E402
 from services.sim.camera import CameraConfig  # noqa: E402
 from services.sim.simulator import Simulator  # noqa: E402
@@ -116,10 +119,10 @@ def bench_distortion(spec: str, frames: int) -> dict:
     return out
 
 
-def start_router() -> tuple[subprocess.Popen, str]:
+def start_router(env: dict[str, str] | None = None) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen([sys.executable, "-m", "services.task_cli.cli", "router", "--endpoint",
                              "tcp/127.0.0.1:0", "--log-level", "WARNING"], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=REPO)
+                            stderr=subprocess.STDOUT, text=True, cwd=REPO, env=env)
     assert proc.stdout is not None
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:
@@ -141,10 +144,19 @@ def stop(proc: subprocess.Popen) -> None:
             proc.kill()
 
 
-def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480) -> dict:
-    router, endpoint = start_router()
-    settings = BusSettings(robot="benchsim", endpoint=endpoint)
-    env = {**os.environ, "IBVS_ENDPOINT": endpoint, "IBVS_ROBOT": settings.robot}
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of a process, s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (float(fields[11]) + float(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480, shm: bool = False) -> dict:
+    """Frames/s of the lockstep sim behind a router, answered at once; ``shm``: every session
+    (router, sim, this responder) with shared memory on, the frames in shared-memory buffers."""
+    base = {**os.environ, ENV_SHM: "1" if shm else "0"}
+    router, endpoint = start_router(base)
+    settings = BusSettings(robot="benchsim", endpoint=endpoint, shm=shm)
+    env = {**base, "IBVS_ENDPOINT": endpoint, "IBVS_ROBOT": settings.robot}
     sim = subprocess.Popen([sys.executable, "-m", "services.task_cli.cli", "sim", "--mode", "lockstep",
                             "--width", str(width), "--height", str(height), "--log-level", "WARNING"],
                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -167,12 +179,58 @@ def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480) -> dict
                 n += 1
                 if n == warm:
                     t0, stamp0 = time.perf_counter(), img.header.stamp
+                    c0 = proc_cpu_s(sim.pid), proc_cpu_s(router.pid), time.process_time()
             dt = time.perf_counter() - t0
+            c1 = proc_cpu_s(sim.pid), proc_cpu_s(router.pid), time.process_time()
             sim_dt = img.header.stamp - stamp0
+            by_shm = sub.shm
     finally:
         stop(sim)
         stop(router)
-    return {"lockstep_bus_fps": frames / dt, "lockstep_bus_realtime_factor": sim_dt / dt}
+    cpu = {name: 1e3 * (b - a) / frames for name, a, b in zip(("sim", "router", "responder"), c0, c1,
+                                                                 strict=True)}
+    return {"lockstep_bus_fps": frames / dt, "lockstep_bus_realtime_factor": sim_dt / dt,
+            "frames_by_shm": by_shm, "cpu_ms_per_frame": cpu}
+
+
+def bench_inprocess(frames: int) -> dict:
+    """The lockstep loop without a bus: frames/s and CPU ms per frame of ``step_to_next_frame``."""
+    with Simulator(camera=CameraConfig(width=640, height=480)) as sim:
+        sim.reset(-0.9, -0.5, 2.0, 0.31)
+        for _ in range(5):
+            sim.step_to_next_frame()
+        t0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(frames):
+            sim.step_to_next_frame()
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"fps": frames / dt, "cpu_ms_per_frame": 1e3 * cpu / frames}
+
+
+def bench_bus_compare(frames: int, rounds: int) -> dict:
+    """In-process, TCP and shared memory side by side, alternating (``rounds`` each, medians):
+    frames/s and the bus' cost per frame = wall per frame over the bus - wall per frame in process
+    (of the same round: the machine's load moves both)."""
+    runs: dict[str, list[dict]] = {"tcp": [], "shm": []}
+    inproc: list[dict] = []
+    for _ in range(rounds):
+        inproc.append(bench_inprocess(frames))
+        for name in ("tcp", "shm"):
+            r = bench_lockstep_bus(frames, shm=name == "shm")
+            r["bus_ms_per_frame"] = 1e3 / r["lockstep_bus_fps"] - 1e3 / inproc[-1]["fps"]
+            runs[name].append(r)
+    out: dict = {"rounds": rounds, "frames": frames,
+                 "inprocess": {"fps": statistics.median(r["fps"] for r in inproc),
+                               "cpu_ms_per_frame": statistics.median(r["cpu_ms_per_frame"] for r in inproc)}}
+    for name, rs in runs.items():
+        fps = statistics.median(r["lockstep_bus_fps"] for r in rs)
+        out[name] = {"fps": fps,
+                     "realtime_factor": statistics.median(r["lockstep_bus_realtime_factor"] for r in rs),
+                     "bus_ms_per_frame": statistics.median(r["bus_ms_per_frame"] for r in rs),
+                     "frames_by_shm": min(r["frames_by_shm"] for r in rs),
+                     "cpu_ms_per_frame": {k: statistics.median(r["cpu_ms_per_frame"][k] for r in rs)
+                                          for k in rs[0]["cpu_ms_per_frame"]}}
+    out["shm_over_tcp_fps"] = out["shm"]["fps"] / out["tcp"]["fps"]
+    return out
 
 
 def main() -> None:
@@ -180,6 +238,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--frames", type=int, default=200, help="frames per render measurement")
     ap.add_argument("--no-bus", action="store_true", help="skip the lockstep measurement over the bus")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="lockstep-over-the-bus runs per transport (TCP, shared memory), alternating")
     ap.add_argument("--distortion", metavar="MODEL:K1,...", default=None,
                     help="also measure a distorted camera (ibvs sim --distortion): render + remap per frame")
     ap.add_argument("--distortion-only", action="store_true", help="only the --distortion measurement")
@@ -210,7 +270,7 @@ def main() -> None:
         out[f"lockstep_inprocess_fps_{w}x{h}"] = r["sim_frames_per_s"]
     out["lockstep_inprocess_realtime_factor_640x480"] = out["lockstep_inprocess_fps_640x480"] / 30.0
     if not args.no_bus:
-        out.update(bench_lockstep_bus(300))
+        out["bus"] = bench_bus_compare(300, args.rounds)
     out["targets"] = {"render_fps_640x480": 150.0, "lockstep_realtime_factor": 5.0}
     if args.json:
         print(json.dumps(out))
@@ -229,11 +289,21 @@ def main() -> None:
         d = out["distortion"]
         rows.append((f"render ms/frame 640x480, lens {d['distortion']}", f"{d['lens_render_ms']:.2f}",
                      f"pinhole {d['pinhole_render_ms']:.2f} ms, remap alone {d['remap_ms']:.2f} ms"))
-    if "lockstep_bus_fps" in out:
-        rows.append(("lockstep frames/s over the bus, 640x480, instant answer",
-                     f"{out['lockstep_bus_fps']:.0f}",
-                     f"{out['lockstep_bus_realtime_factor']:.1f}x real time at 30 Hz (target >= 5x "
-                     f"with detector+controller)"))
+    if "bus" in out:
+        b = out["bus"]
+        rows.append(("lockstep frames/s in process, 640x480 (same rounds as the bus)",
+                     f"{b['inprocess']['fps']:.0f}",
+                     f"CPU {b['inprocess']['cpu_ms_per_frame']:.2f} ms/frame"))
+        for name, label in (("tcp", "TCP"), ("shm", "shared memory")):
+            r, c = b[name], b[name]["cpu_ms_per_frame"]
+            rows.append((f"lockstep frames/s over the bus ({label}), 640x480, instant answer",
+                         f"{r['fps']:.0f}",
+                         f"{r['realtime_factor']:.1f}x real time at 30 Hz; bus {r['bus_ms_per_frame']:.2f} "
+                         f"ms/frame "
+                         f"over in-process; CPU ms/frame sim {c['sim']:.2f} router {c['router']:.2f} "
+                         f"responder {c['responder']:.2f}; {r['frames_by_shm']} frames by shm"))
+        rows.append(("  shared memory / TCP frames/s (same run, medians)", f"{b['shm_over_tcp_fps']:.2f}",
+                     f"{b['rounds']} alternating rounds of {b['frames']} frames each"))
     wid = max(len(r[0]) for r in rows)
     print(f"{'measure':<{wid}}  {'value':>10}  note")
     for name, val, note in rows:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from typing import TypeVar
 
 import msgpack
@@ -27,6 +28,40 @@ class DecodeError(ValueError):
 def encode(msg: BaseModel) -> bytes:
     """Serialize a model to msgpack bytes (field names as map keys, bytes as bin)."""
     return msgpack.packb(msg.model_dump(mode="python"), use_bin_type=True)
+
+
+BIG_BYTES = 1024  # a top-level bytes field this long is its own part in encode_parts
+
+
+def _bin_header(n: int) -> bytes:
+    """msgpack's bin header for ``n`` bytes (the smallest format, as msgpack.packb picks it)."""
+    if n < 1 << 8:
+        return struct.pack(">BB", 0xC4, n)
+    if n < 1 << 16:
+        return struct.pack(">BH", 0xC5, n)
+    return struct.pack(">BI", 0xC6, n)
+
+
+def encode_parts(msg: BaseModel) -> list[bytes]:
+    """:func:`encode` in pieces whose concatenation is exactly ``encode(msg)``: every top-level
+    bytes field of >= ``BIG_BYTES`` (an image's pixels) is a piece of its own, the original object,
+    not copied; the rest is packed around it. A writer that copies the pieces into one buffer (a
+    shared-memory frame, services/common/shm.py) then copies the pixels once, not three times."""
+    fields = msg.model_dump(mode="python")
+    parts: list[bytes] = []
+    packer = msgpack.Packer(use_bin_type=True)
+    head = bytearray(packer.pack_map_header(len(fields)))
+    for key, value in fields.items():
+        head += packer.pack(key)
+        if isinstance(value, bytes) and len(value) >= BIG_BYTES:
+            head += _bin_header(len(value))
+            parts += [bytes(head), value]
+            head = bytearray()
+        else:
+            head += packer.pack(value)
+    if head:
+        parts.append(bytes(head))
+    return parts
 
 
 def _loc(loc: tuple) -> str:

@@ -621,6 +621,8 @@ class ChannelStats(Msg):
     dropped: int = Field(default=0, ge=0, description="valid messages overwritten before being read")
     busy: int = Field(default=0, ge=0, description=(
         "queries answered at once with a 'busy' error reply because the service's inbox was full"))
+    shm: int = Field(default=0, ge=0, description=(
+        "messages that travelled in a shared-memory buffer (received, or published that way)"))
 
 
 class Diagnostics(Msg):

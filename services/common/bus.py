@@ -7,9 +7,10 @@
   scouting delay makes every ``open()`` sleep 500 ms; multicast and gossip scouting are useless
   with explicit endpoints (and Docker networks carry no multicast); with the ``connect/retry``
   below (inserted as one object: 100 ms doubling to 1 s) a client reconnects by itself within
-  ~0.2 s of a router restart, its subscribers re-declared; shared memory, zenoh's default for
-  same-host payloads >= 3 KB, is reported upstream to drop samples silently when a receiver is
-  descheduled for > 100 ms, and containers fall back to TCP anyway.
+  ~0.2 s of a router restart, its subscribers re-declared; shared memory (``IBVS_SHM``, on in the
+  stacks ``ibvs up`` starts) carries only the buffers that :mod:`services.common.shm` allocates
+  (camera frames: ``Node.publisher(..., shm=True)``): zenoh's implicit promotion of every payload
+  >= 3 KB is off, the path of the silent drops reported upstream (see that module).
 - :class:`Node`: a session, the service's liveliness token ``alive/<service>``, typed publishers,
   subscribers and queryables, and SIGINT/SIGTERM ending in a clean close.
 
@@ -46,6 +47,8 @@ from schemas import (
     decode,
     encode,
 )
+from schemas.codec import encode_parts
+from services.common.shm import ShmWriter
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +116,8 @@ def make_config(settings: BusSettings | None = None, *, mode: str = "client",
     _insert(cfg, "scouting/gossip/enabled", False)
     _insert(cfg, "scouting/delay", 0)
     _insert(cfg, "transport/shared_memory/enabled", bool(s.shm))
+    if s.shm:  # only our own buffers (services/common/shm.py), never zenoh's implicit copies
+        _insert(cfg, "transport/shared_memory/transport_optimization/enabled", False)
     if mode == "router":
         _insert(cfg, "listen/endpoints", listen or [s.endpoint])
         _insert(cfg, "adminspace/enabled", True)
@@ -203,21 +208,24 @@ class RateLimitedLog:
 
 
 class TypedPublisher(Generic[M]):
-    """Publishes one model type on one key."""
+    """Publishes one model type on one key. With ``shm`` (a :class:`ShmWriter`) each message is
+    written into a shared-memory buffer (same bytes; the plain way when that fails)."""
 
     def __init__(self, session: zenoh.Session, key: str, model: type[M], *, reliable: bool,
-                 express: bool | None = None) -> None:
+                 express: bool | None = None, shm: ShmWriter | None = None) -> None:
         self.key = key
         self.model = model
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(key, congestion_control=cc,
                                               express=reliable if express is None else express)
+        self.shm = shm
         self.count = 0
 
     def put(self, msg: M) -> None:
         if not isinstance(msg, self.model):
             raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(msg).__name__}")
-        self._pub.put(encode(msg))
+        payload = self.shm.payload(encode_parts(msg)) if self.shm is not None else None
+        self._pub.put(payload if payload is not None else encode(msg))
         self.count += 1
 
     def undeclare(self) -> None:
@@ -225,6 +233,9 @@ class TypedPublisher(Generic[M]):
             self._pub.undeclare()
         except Exception:  # already closed with its session
             pass
+
+
+SHM_CHECK_BYTES = 3072  # smaller payloads never come by shared memory (services/common/shm.py)
 
 
 class TypedSubscriber(Generic[M]):
@@ -244,6 +255,7 @@ class TypedSubscriber(Generic[M]):
         self.received = 0
         self.malformed = 0
         self.dropped = 0
+        self.shm = 0  # samples that came in a shared-memory buffer
         self.last_error: str | None = None
         self._q: collections.deque[M] = collections.deque(maxlen=1 if latest_only else depth)
         self._cv = threading.Condition()
@@ -254,7 +266,10 @@ class TypedSubscriber(Generic[M]):
 
     def _callback(self, sample: zenoh.Sample) -> None:
         try:
-            msg = decode(sample.payload.to_bytes(), self.model)
+            payload = sample.payload
+            if len(payload) >= SHM_CHECK_BYTES and payload.as_shm() is not None:
+                self.shm += 1
+            msg = decode(payload.to_bytes(), self.model)
         except DecodeError as exc:
             self.malformed += 1
             self.last_error = str(exc)
@@ -549,14 +564,15 @@ class Node:
         for ent in self._entities:
             if isinstance(ent, TypedSubscriber):
                 chans.append(ChannelStats(key=ent.key, kind="sub", received=ent.received,
-                                          malformed=ent.malformed, dropped=ent.dropped))
+                                          malformed=ent.malformed, dropped=ent.dropped, shm=ent.shm))
             elif isinstance(ent, Server):
                 chans.append(ChannelStats(key=ent.key, kind="serve", received=ent.served,
                                           malformed=ent.malformed, busy=ent.busy))
             elif isinstance(ent, QueryInbox):
                 chans.append(ChannelStats(key=ent.key, kind="serve", received=ent.received, busy=ent.busy))
             elif isinstance(ent, TypedPublisher):
-                chans.append(ChannelStats(key=ent.key, kind="pub", received=ent.count))
+                chans.append(ChannelStats(key=ent.key, kind="pub", received=ent.count,
+                                          shm=ent.shm.sent if ent.shm is not None else 0))
         extra = {}
         for k, v in list(self.counters.items()):
             try:
@@ -609,12 +625,14 @@ class Node:
         return self.session
 
     def publisher(self, key: str, model: type[M], *, reliable: bool = True,
-                  express: bool | None = None) -> TypedPublisher[M]:
+                  express: bool | None = None, shm: bool = False) -> TypedPublisher[M]:
         """``reliable=True``: congestion control BLOCK (commands, goals, results); ``False``:
         DROP (camera frames). ``express`` (default: ``reliable``): written to the socket by the
         caller at once, never batched; not express: queued for zenoh's sender thread (batched
-        with what follows; same order within the session)."""
-        pub = TypedPublisher(self._s(), key, model, reliable=reliable, express=express)
+        with what follows; same order within the session). ``shm``: through shared memory when
+        this session has it on (``BusSettings.shm``; camera frames, :mod:`services.common.shm`)."""
+        writer = ShmWriter() if shm and self.settings.shm else None
+        pub = TypedPublisher(self._s(), key, model, reliable=reliable, express=express, shm=writer)
         self._entities.append(pub)
         return pub
 

@@ -2,7 +2,8 @@
 
 Thin wiring around pure functions (:func:`frame_to_array`, :func:`process_frame`) that the tests
 call without zenoh. Frames are searched through a :class:`~services.detector.tracking.TagTracker`
-(a window around the previous frame's tags) unless ``track=False``. A frame that arrives while
+(a window around the previous frame's tags) unless ``track=False``; its periodic whole-frame
+refresh runs after the frame's tags are published (``defer_refresh``). A frame that arrives while
 one is being detected replaces the waiting one (never a queue behind a slow detection); the
 frames replaced so far go out as ``skipped_frames``.
 Bad frames are dropped, counted and logged; the service never dies of one.
@@ -108,7 +109,8 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
     output a pure function of the frames (lockstep determinism)."""
     cv2.setNumThreads(threads)
     detector = Detector(family=family, backend=backend, threads=threads)
-    tracker = TagTracker(detector) if track else None
+    # the refresh search after the tags went out: off the loop's critical path (tracking.py)
+    tracker = TagTracker(detector, defer_refresh=True) if track else None
     stats = Stats()
     warn = RateLimitedLog(log)
     with Node("detector", settings) as node:
@@ -161,6 +163,13 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                     continue
                 tags.put(out)
                 stats.processed += 1
+                if tracker is not None and tracker.refresh_pending:
+                    try:
+                        tracker.finish_refresh()  # while the controller and the sim work on this frame
+                    except Exception:  # a detector bug must not stop the stream
+                        stats.failed += 1
+                        log.exception("refresh search failed after frame seq %s", msg.header.seq)
+                        tracker.reset()
             if time.monotonic() - last_stats >= stats_period_s:
                 last_stats = time.monotonic()
                 log.info("processed %d frames, skipped %d, malformed %d, bad %d, failed %d",

@@ -19,6 +19,14 @@ The whole frame is searched:
 
 Deterministic: the output is a function of the frames since the last discontinuity, and every
 episode of a lockstep flight starts with one (its first frame's stamp jumps a camera period).
+
+``defer_refresh=True`` (the detector service): a refresh is taken off the frame's critical path.
+The frame is searched in the window, its tags go out, and the whole-frame search follows
+(:meth:`TagTracker.finish_refresh`, after the service published) while the controller and the sim work on
+that frame: in lockstep this overlaps with them on the other core instead of adding ~1-2 ms to
+every other frame's loop. The tags reported are the same, with the same corners; only a tag coming
+into view outside the window is reported one frame later (at most ``refresh`` + 1 frames after it
+appears). Discontinuities and lost tags are still searched whole at once.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ class TrackerStats:
     full: int = 0  # frames searched whole (first, discontinuity, refresh, wide window)
     window: int = 0  # frames searched in a window only
     lost: int = 0  # window searches that lost a tag and searched the whole frame again
+    deferred: int = 0  # refreshes done after the frame's tags went out (defer_refresh), in `full` too
 
 
 class TagTracker:
@@ -50,10 +59,12 @@ class TagTracker:
     """
 
     def __init__(self, detector: Detector, *, refresh: int = 2, margin_px: int = 32,
-                 margin_rate: float = 0.5, max_area: float = 0.5) -> None:
+                 margin_rate: float = 0.5, max_area: float = 0.5, defer_refresh: bool = False) -> None:
         if refresh < 1:
             raise ValueError(f"refresh {refresh}: must be >= 1")
         self.detector = detector
+        self.defer_refresh = defer_refresh
+        self._pending: np.ndarray | None = None  # a frame whose refresh is still to be done
         self.refresh, self.margin_px = refresh, margin_px
         self.margin_rate, self.max_area = margin_rate, max_area
         self.stats = TrackerStats()
@@ -67,6 +78,7 @@ class TagTracker:
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole."""
         self._seq, self._step, self._prev, self._since_full, self._shape = None, None, [], 0, None
+        self._pending = None
 
     def _continuous(self, header: Header, shape: tuple[int, ...]) -> bool:
         step = header.stamp - self._stamp
@@ -93,10 +105,30 @@ class TagTracker:
             return None
         return roi
 
+    @property
+    def refresh_pending(self) -> bool:
+        """A deferred whole-frame search waits for :meth:`finish_refresh`."""
+        return self._pending is not None
+
+    def finish_refresh(self) -> None:
+        """Do the deferred whole-frame search of the last frame (no-op when none is pending): its
+        tags, new ones included, are the next frame's window. :meth:`detect` does it first when the
+        caller did not, so the output never depends on whether (or when) this was called."""
+        image, self._pending = self._pending, None
+        if image is None:
+            return
+        self._prev = self.detector.detect(image)
+        self.stats.full += 1
+        self.stats.deferred += 1
+        self._since_full = 1
+
     def detect(self, header: Header, image: np.ndarray) -> list[TagDetection]:
+        self.finish_refresh()
         h, w = image.shape[:2]
         roi = None
-        if self._continuous(header, image.shape) and self._since_full < self.refresh:
+        continuous = self._continuous(header, image.shape)
+        due = self._since_full >= self.refresh
+        if continuous and (not due or self.defer_refresh):
             roi = self.window(w, h)
         dets: list[TagDetection] | None = None
         if roi is not None:
@@ -107,6 +139,8 @@ class TagTracker:
             else:
                 self.stats.window += 1
                 self._since_full += 1
+                if due:  # defer_refresh: the whole frame once this frame's tags are out
+                    self._pending = image
         if dets is None:
             dets = self.detector.detect(image)
             self.stats.full += 1

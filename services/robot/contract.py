@@ -200,7 +200,8 @@ class CameraContract:
         self.node, self.info_period_s = node, info_period_s
         self._info = info
         k = node.keys
-        self.pub_image = node.publisher(k.camera_image, Image, reliable=reliable)
+        # frames through shared memory when the session has it (services/common/shm.py)
+        self.pub_image = node.publisher(k.camera_image, Image, reliable=reliable, shm=True)
         self.pub_info = node.publisher(k.camera_info, CameraInfo)
         node.serve(k.camera_info, CameraInfoRequest, lambda _r: self.info)
         self._next_info = 0.0

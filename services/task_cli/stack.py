@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from schemas import PIPELINE, ROBOT, Keys
-from services.common.bus import DEFAULT_ENDPOINT, BusSettings, Node, wait_for_liveliness
+from services.common.bus import DEFAULT_ENDPOINT, ENV_SHM, BusSettings, Node, wait_for_liveliness
 from services.robot import drivers
 from services.task_cli.supervisor import RestartPolicy, Supervisor
 
@@ -158,6 +158,8 @@ class Stack:
         if self.client_config is not None:
             env["ZENOH_CONFIG"] = str(self.client_config)
         env.setdefault("MUJOCO_GL", "egl")
+        # one host: camera frames by shared memory (services/common/shm.py); IBVS_SHM=0 turns it off
+        env.setdefault(ENV_SHM, "1")
         with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
                                     stdin=subprocess.DEVNULL, start_new_session=True,

@@ -121,3 +121,49 @@ def test_a_new_tag_outside_the_window_shows_up_within_2_frames() -> None:
             if 7 in ids and seen is None:
                 seen = i
         assert seen is not None and seen - k <= 1, (k, seen)
+
+
+def test_deferred_refresh_reports_the_same_corners_and_searches_off_the_frames_path(flight) -> None:
+    """The service's mode (defer_refresh): every frame is searched in the window when it can be;
+    the whole-frame refresh follows after the frame's tags went out; every tag reported has the
+    full-frame search's corners, and the same frames give the same output whether or not the
+    caller ran the refresh itself."""
+    det = Detector()
+    deferred = TagTracker(Detector(), defer_refresh=True)
+    lazy = TagTracker(Detector(), defer_refresh=True)  # never calls finish_refresh: detect() does it
+    plain = TagTracker(Detector())
+    late = 0
+    for header, img in flight:
+        want = {d.id: corners_array(d) for d in det.detect(img)}
+        got = deferred.detect(header, img)
+        assert [(d.id, corners_array(d).tolist()) for d in got] == \
+            [(d.id, corners_array(d).tolist()) for d in lazy.detect(header, img)]
+        for d in got:
+            assert np.array_equal(corners_array(d), want[d.id]), header.seq
+        late += len(set(want) - {d.id for d in got})
+        deferred.finish_refresh()
+        plain.detect(header, img)
+    assert deferred.stats.deferred > 0.3 * len(flight)  # refresh 2: every other frame, after the tags
+    assert deferred.stats.window > plain.stats.window  # the refresh frames were windowed too
+    assert late <= 2 * (deferred.refresh + 1)  # a tag coming into view: one frame later at most
+
+
+def test_deferred_refresh_finds_a_new_tag_within_3_frames() -> None:
+    """As the test above for the service's mode: tag 7 appears at frame k, reported by k + 2."""
+    from services.detector.synthetic import render
+
+    rng = np.random.default_rng(5)
+    bg = np.full((480, 640), 140.0)
+    one = [dict(id=3, center=(120.0, 120.0), size_px=60.0)]
+    two = one + [dict(id=7, center=(520.0, 380.0), size_px=60.0)]
+    a = render(rng, one, noise=0.0, bg=bg).image
+    b = render(rng, two, noise=0.0, bg=bg).image
+    for k in range(2, 6):
+        tracker = TagTracker(Detector(), defer_refresh=True)
+        seen = None
+        for i in range(k + 4):
+            ids = {d.id for d in tracker.detect(Header(stamp=i / 30.0, seq=i), b if i >= k else a)}
+            tracker.finish_refresh()
+            if 7 in ids and seen is None:
+                seen = i
+        assert seen is not None and seen - k <= 2, (k, seen)
