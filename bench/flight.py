@@ -7,6 +7,7 @@
     python bench/flight.py --depth-sweep --yawed   # goals with a yaw and a lateral offset (issue 24)
     python bench/flight.py --only thesis-cases --profiles default --set success/coast_s=0  # old stop test
     python bench/flight.py --hold-compare          # the large case in wind, without / with Goal.hold
+    python bench/flight.py --speed-compare         # lockstep speed before/after issue 24 (same run)
     python bench/flight.py --distortion-compare --random 10   # pinhole | lens | lens ignored
 
 Every figure is in simulation seconds (lockstep), measured on ground truth (the sim's `state`):
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import random
 import statistics
 import sys
@@ -310,6 +312,11 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="controller parameter for every profile's flights (YAML value), e.g. "
                          "success/coast_s=0 (the stop test before issue 24)")
+    ap.add_argument("--speed-compare", action="store_true",
+                    help="only: the large case in lockstep, pipeline before/after issue 24's speed work "
+                         "(TCP + refresh on the frame's path | shared memory + deferred refresh), "
+                         "alternating")
+    ap.add_argument("--rounds", type=int, default=2, help="flights per variant of --speed-compare")
     ap.add_argument("--hold-compare", action="store_true",
                     help="only: the large case in wind (--disturbance) without and with Goal.hold")
     ap.add_argument("--distortion-compare", action="store_true",
@@ -322,6 +329,12 @@ def main() -> None:
     args = ap.parse_args()
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     t0 = time.monotonic()
+    if args.speed_compare:
+        log("lockstep speed, large case, before/after (alternating):")
+        res = speed_compare(args.rounds, log=log)
+        if args.json:
+            print(json.dumps(res))
+        return
     if args.hold_compare:
         res = hold_compare(driver_args=tuple(args.disturbance.split()), mode=args.mode, log=log)
         if args.json:
@@ -412,6 +425,98 @@ def main() -> None:
     for k, v in out.get("extras", {}).items():
         print(f"  {k}: {json.dumps(v)}")
     print(f"  ({out['wall_s']:.0f} s wall)")
+
+
+# -- issue 24: lockstep speed, before/after in one run ------------------------------------------------
+
+# The pipeline before issue 24's speed work and after it, switched by the stack's environment and the
+# detector's flag: frames by TCP and the tracker's refresh on the frame's path, or frames through shared
+# memory (services/common/shm.py) and the refresh after the tags are out (services/detector/tracking.py).
+SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...]]] = {
+    "before": ({"IBVS_SHM": "0"}, ("--no-defer-refresh",)),
+    "after": ({"IBVS_SHM": "1"}, ()),  # a lockstep stack's defaults: --defer-refresh
+}
+
+
+def _cpu_s(pid: int) -> float:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (float(f[11]) + float(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _host_busy() -> tuple[float, float]:
+    f = [float(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = f[3] + (f[4] if len(f) > 4 else 0.0)
+    return sum(f) - idle, sum(f)
+
+
+def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
+    """One lockstep flight of ``scenario`` on a fresh stack in ``variant``: wall, sim/wall, CPU ms per
+    camera frame of each process (load-insensitive, unlike the wall), frames by shared memory."""
+    from schemas import Diagnostics, DiagnosticsRequest
+
+    env, det_args = SPEED_VARIANTS[variant]
+    cfg = StackConfig(mode="lockstep", profile="default", env=env, detector_args=det_args,
+                      log_level="WARNING")
+    with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
+        def diag(service: str) -> Diagnostics:
+            return node.call(node.keys.diag(service), DiagnosticsRequest(), Diagnostics, timeout=10)
+
+        f0 = diag("robot").counters.get("frames_published", 0.0)
+        c0 = {c.name: _cpu_s(c.proc.pid) for c in stack.children}
+        h0 = _host_busy()
+        rep = fly(node, scenario, goal=scenario.goal(timeout_s=60.0), hold_s=0.5)
+        c1 = {c.name: _cpu_s(c.proc.pid) for c in stack.children}
+        h1 = _host_busy()
+        frames = diag("robot").counters.get("frames_published", 0.0) - f0
+        subs = {c.key: c.shm for c in diag("detector").channels if c.kind == "sub"}
+        shm = subs.get(node.keys.camera_image, 0)
+    cpu = {name: 1e3 * (c1[name] - c0[name]) / max(1.0, frames) for name in c0}
+    row = {"variant": variant, "status": rep.status, "wall_s": rep.wall_s,
+           "realtime_factor": rep.realtime_factor,
+           "frames": int(frames), "frames_by_shm": shm, "cpu_ms_per_frame": cpu,
+           "pipeline_cpu_ms_per_frame": sum(cpu.values()),
+           "host_busy_pct": 100.0 * (h1[0] - h0[0]) / max(1.0, h1[1] - h0[1]),
+           "rest_position_error_mm": rep.rest_position_error_mm, "iterations": rep.iterations}
+    log(f"  {variant:<7} {rep.status:<10} {rep.wall_s:6.2f} s wall, "
+        f"{rep.realtime_factor or 0:5.2f}x real time, "
+        f"{int(frames)} frames ({shm} by shm), CPU ms/frame "
+        + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items())
+        + f" (host busy {row['host_busy_pct']:.0f} %)")
+    return row
+
+
+def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) -> dict:
+    """``before`` and ``after`` alternating, ``rounds`` each, on the large case: medians and the
+    after/before ratios from the same run."""
+    sc = scenario or THESIS_SCENARIOS["large"]
+    runs: dict[str, list[dict]] = {v: [] for v in SPEED_VARIANTS}
+    for _ in range(rounds):
+        for v in SPEED_VARIANTS:
+            runs[v].append(speed_flight(v, sc, log))
+    out: dict = {"scenario": sc.name, "rounds": rounds, "runs": runs, "median": {}}
+    for v, rs in runs.items():
+        out["median"][v] = {
+            "realtime_factor": statistics.median(r["realtime_factor"] or 0.0 for r in rs),
+            "wall_s": statistics.median(r["wall_s"] for r in rs),
+            "pipeline_cpu_ms_per_frame": statistics.median(r["pipeline_cpu_ms_per_frame"] for r in rs),
+            "cpu_ms_per_frame": {k: statistics.median(r["cpu_ms_per_frame"][k] for r in rs)
+                                 for k in rs[0]["cpu_ms_per_frame"]},
+            "host_busy_pct": statistics.median(r["host_busy_pct"] for r in rs)}
+    a, b = out["median"]["after"], out["median"]["before"]
+    out["after_over_before"] = {"realtime_factor": a["realtime_factor"] / b["realtime_factor"],
+                                "pipeline_cpu_ms_per_frame": a["pipeline_cpu_ms_per_frame"]
+                                / b["pipeline_cpu_ms_per_frame"]}
+    trajs = {v: [r["iterations"] for r in rs] for v, rs in runs.items()}
+    out["same_iterations"] = len({i for xs in trajs.values() for i in xs}) == 1
+    log(f"  medians: before {b['realtime_factor']:.2f}x real time, "
+        f"{b['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; "
+        f"after {a['realtime_factor']:.2f}x, {a['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after/before "
+        f"{out['after_over_before']['realtime_factor']:.2f}x speed, "
+        f"{out['after_over_before']['pipeline_cpu_ms_per_frame']:.2f}x CPU (target >= 10x real time)")
+    return out
 
 
 # -- issue 24: station keeping against wind ---------------------------------------------------------

@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 
 HOLD = 32  # newest buffers kept alive by the sender (see the module docstring)
 SPARE = 8  # pool slots beyond the held ones, so an allocation finds a free chunk at once
+SLOT_HEADROOM = 1024  # bytes of a pool slot beyond the first payload's size
 MIN_BYTES = 3072  # below this, a copy into shared memory costs more than the socket (zenoh's own threshold)
 
 
@@ -62,8 +63,9 @@ class ShmWriter:
     def _pool(self, size: int) -> zenoh.shm.ShmProvider:
         if self._provider is None or size > self._slot:
             self._held.clear()
-            self._slot = size
-            self._provider = zenoh.shm.ShmProvider.default_backend((self.hold + SPARE) * size)
+            # headroom: a frame's header grows by a byte or two as its seq grows (msgpack ints)
+            self._slot = -(-(size + SLOT_HEADROOM) // 4096) * 4096
+            self._provider = zenoh.shm.ShmProvider.default_backend((self.hold + SPARE) * self._slot)
         return self._provider
 
     def _alloc(self, size: int) -> zenoh.shm.ZShmMut:

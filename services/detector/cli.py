@@ -27,13 +27,19 @@ from services.detector import backends
 @click.option("--track/--no-track", default=True, show_default=True,
               help="Search a window around the previous frame's tags (same corners; see "
                    "services/detector/tracking.py), the whole frame when one was lost.")
+@click.option("--defer-refresh/--no-defer-refresh", default=False, show_default=True,
+              help="With --track: the periodic whole-frame search runs after the frame's tags are "
+                   "published, off the loop's critical path, for one more window search per refresh "
+                   "(a tag entering the view is reported one frame later). Lockstep stacks turn it on.")
 @bus_options
-def detector(settings: BusSettings, family: str, backend: str, threads: int, track: bool) -> None:
+def detector(settings: BusSettings, family: str, backend: str, threads: int, track: bool,
+             defer_refresh: bool) -> None:
     """Detect AprilTags on every camera/image frame (latest only) and publish tags for each."""
     from services.detector.main import run
 
     try:
-        run(settings, family=family, backend=backend, threads=threads, track=track)  # type: ignore[arg-type]
+        run(settings, family=family, backend=backend, threads=threads, track=track,  # type: ignore[arg-type]
+            defer_refresh=defer_refresh)
     except ValueError as exc:  # bad family/backend combination, pupil missing
         raise click.UsageError(str(exc)) from None
     except BusError as exc:

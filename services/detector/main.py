@@ -2,10 +2,10 @@
 
 Thin wiring around pure functions (:func:`frame_to_array`, :func:`process_frame`) that the tests
 call without zenoh. Frames are searched through a :class:`~services.detector.tracking.TagTracker`
-(a window around the previous frame's tags) unless ``track=False``; its periodic whole-frame
-refresh runs after the frame's tags are published (``defer_refresh``). A frame that arrives while
-one is being detected replaces the waiting one (never a queue behind a slow detection); the
-frames replaced so far go out as ``skipped_frames``.
+(a window around the previous frame's tags) unless ``track=False``; with ``defer_refresh``
+(lockstep stacks) its periodic whole-frame refresh runs after the frame's tags are published.
+A frame that arrives while one is being detected replaces the waiting one (never a queue behind
+a slow detection); the frames replaced so far go out as ``skipped_frames``.
 Bad frames are dropped, counted and logged; the service never dies of one.
 
 ``camera/info`` (subscribed, and queried once at start for late joining) gives the lens: a
@@ -104,13 +104,13 @@ class _LatestInfo:
 
 
 def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "opencv", threads: int = 1,
-        track: bool = True, stats_period_s: float = 30.0) -> Stats:
+        track: bool = True, defer_refresh: bool = False, stats_period_s: float = 30.0) -> Stats:
     """Run until SIGINT/SIGTERM. ``threads``: OpenCV's (and pupil's) worker threads; 1 makes the
     output a pure function of the frames (lockstep determinism)."""
     cv2.setNumThreads(threads)
     detector = Detector(family=family, backend=backend, threads=threads)
-    # the refresh search after the tags went out: off the loop's critical path (tracking.py)
-    tracker = TagTracker(detector, defer_refresh=True) if track else None
+    # defer_refresh: the refresh search after the tags went out, off a lockstep loop's path (tracking.py)
+    tracker = TagTracker(detector, defer_refresh=defer_refresh) if track else None
     stats = Stats()
     warn = RateLimitedLog(log)
     with Node("detector", settings) as node:

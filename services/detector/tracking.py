@@ -20,13 +20,14 @@ The whole frame is searched:
 Deterministic: the output is a function of the frames since the last discontinuity, and every
 episode of a lockstep flight starts with one (its first frame's stamp jumps a camera period).
 
-``defer_refresh=True`` (the detector service): a refresh is taken off the frame's critical path.
-The frame is searched in the window, its tags go out, and the whole-frame search follows
-(:meth:`TagTracker.finish_refresh`, after the service published) while the controller and the sim work on
-that frame: in lockstep this overlaps with them on the other core instead of adding ~1-2 ms to
-every other frame's loop. The tags reported are the same, with the same corners; only a tag coming
-into view outside the window is reported one frame later (at most ``refresh`` + 1 frames after it
-appears). Discontinuities and lost tags are still searched whole at once.
+``defer_refresh=True`` (the detector service in a lockstep stack): a refresh is taken off the
+frame's critical path. The frame is searched in the window, its tags go out, and the whole-frame
+search follows (:meth:`TagTracker.finish_refresh`, after the service published) while the
+controller and the sim work on that frame: in lockstep this overlaps with them on the other core
+instead of adding ~1-2 ms to every other frame's loop, for one more window search per refresh.
+The tags reported are the same, with the same corners; only a tag coming into view outside the
+window is reported one frame later (at most ``refresh`` + 1 frames after it appears).
+Discontinuities and lost tags are still searched whole at once.
 """
 
 from __future__ import annotations

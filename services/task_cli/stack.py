@@ -213,7 +213,10 @@ class Stack:
     def service_args(self, name: str, robot: str | None = None) -> list[str]:
         c = self.config
         if name == "detector":
-            return ["detector", *c.detector_args]
+            # lockstep: the tracker's refresh off the frame's path (the loop waits for each frame's
+            # tags); realtime keeps it on the path, one window search fewer per refresh (CPU: fleets)
+            defer = ["--defer-refresh"] if c.mode == "lockstep" else []
+            return ["detector", *defer, *c.detector_args]
         if name == "controller":
             args = ["controller"]
             if c.params:

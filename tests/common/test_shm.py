@@ -103,3 +103,20 @@ def test_a_receiver_stopped_300ms_around_every_frame_loses_none(settings, spawn)
         diag = node.call(node.keys.diag("detector"), DiagnosticsRequest(), Diagnostics, timeout=5)
         chans = {c.key: c for c in diag.channels}
         assert chans[node.keys.camera_image].shm == 5, chans[node.keys.camera_image]
+
+
+def test_one_pool_serves_frames_whose_header_grows_and_a_small_payload_goes_plainly() -> None:
+    """A frame's msgpack header grows with its seq (1 byte at 127 -> 128, more at 65536): the pool
+    made for the first frame keeps serving; payloads under zenoh's 3 KB threshold are not copied."""
+    from services.common.shm import ShmWriter
+
+    w = ShmWriter(hold=2)
+    first = w.payload(encode_parts(frame(0)))
+    pool = w._provider
+    assert first is not None and bytes(first) == encode(frame(0))
+    for seq in (127, 128, 255, 256, 65535, 65536, 2**32):
+        img = frame(seq)
+        z = w.payload(encode_parts(img))
+        assert z is not None and bytes(z) == encode(img), seq
+    assert w._provider is pool and w.sent == 8 and w.fallbacks == 0
+    assert w.payload(encode_parts(frame(1, 40, 30))) is None  # 1,200 px: the plain way
