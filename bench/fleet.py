@@ -2,6 +2,7 @@
 
     python bench/fleet.py --robots 1,2,4          # one fresh fleet per N, table
     python bench/fleet.py --robots 2 --json
+    python bench/fleet.py --robots 2,4,8 --shm-compare   # each N by TCP, then by shared memory
 
 Per N: `ibvs up --robots N` (robots fleet0..fleetN-1, each its own sim, detector, controller and
 tag, camera at --rate Hz, 640x480), every robot reset to the thesis' large case (-0.9, -0.5, 2.0 m,
@@ -10,7 +11,8 @@ status, settling (goal acceptance to SUCCEEDED, the controller's duration_s: sim
 realtime), camera frames missed (not answered within one frame period) and dropped by the sim's
 loop over the flight window, and the camera-to-command loop latency p99 (the sim's own counter).
 Host: CPU busy % of the whole machine (/proc/stat) and the fleet's own processes' CPU (cores) over
-the window. A fleet "holds" when every goal SUCCEEDED with no miss, no drop and p99 <= 20 ms.
+the window, and the CPU ms per camera frame of each kind of process (sims, detectors, controllers,
+router). A fleet "holds" when every goal SUCCEEDED with no miss, no drop and p99 <= 20 ms.
 The machine is shared: other load shows in the host CPU figure; rerun before concluding.
 
 `--secure` also runs each N as `ibvs up --role onboard` (router with the TLS link, user/password
@@ -90,15 +92,15 @@ def secure_settings(tmp: Path) -> dict:
     return {"role": "onboard", "secrets": root / "onboard", "link": f"tls/127.0.0.1:{port}"}
 
 
-def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False) -> dict:
+def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False, shm: bool = True) -> dict:
     with tempfile.TemporaryDirectory(prefix="ibvs-fleet-") as tmp:
         extra = secure_settings(Path(tmp)) if secure else {}
-        return _run_fleet(n, rate, timeout_s, log, extra)
+        return _run_fleet(n, rate, timeout_s, log, extra, shm)
 
 
-def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
+def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: bool = True) -> dict:
     cfg = StackConfig(robots=n, robot="fleet", mode="realtime", driver_args=("--camera-rate", str(rate)),
-                      log_level="WARNING", **extra)
+                      log_level="WARNING", env={"IBVS_SHM": "1" if shm else "0"}, **extra)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench", wait_s=10) as node:
         robots = stack.robot_names
         for robot in robots:
@@ -111,6 +113,8 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
 
         d0 = {r: diag(r) for r in robots}
         pids = [c.proc.pid for c in stack.children]
+        kinds = {c.proc.pid: c.name.split(".", 1)[0] for c in stack.children}  # sim, detector, ...
+        k0 = {pid: proc_cpu_s([pid]) for pid in pids}
         c0, (b0, t0), w0 = proc_cpu_s(pids), host_cpu(), time.monotonic()
         results = {r: {} for r in robots}
         threads = [threading.Thread(target=fly_one, args=(node, r, i, timeout_s, results[r]), daemon=True)
@@ -121,6 +125,9 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
             t.join(timeout_s * 4 + 60)
         wall = time.monotonic() - w0
         c1, (b1, t1) = proc_cpu_s(pids), host_cpu()
+        by_kind: dict[str, float] = {}
+        for pid in pids:
+            by_kind[kinds[pid]] = by_kind.get(kinds[pid], 0.0) + proc_cpu_s([pid]) - k0[pid]
         d1 = {r: diag(r) for r in robots}
 
     per_robot = []
@@ -134,7 +141,7 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
                           "loop_p50_ms": d1[r].counters.get("latency_ms_p50")})
     p99s = [x["loop_p99_ms"] for x in per_robot if x["loop_p99_ms"] is not None]
     row = {
-        "robots": n, "secure": bool(extra), "rate_hz": rate, "wall_s": wall,
+        "robots": n, "secure": bool(extra), "shm": shm, "rate_hz": rate, "wall_s": wall,
         "succeeded": sum(x["status"] == "SUCCEEDED" for x in per_robot),
         "misses": sum(x["misses"] for x in per_robot), "dropped": sum(x["dropped"] for x in per_robot),
         "loop_p99_ms_max": max(p99s) if p99s else None,
@@ -149,17 +156,20 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict) -> dict:
     # router): holds under contention, where the cores/robot figure only shows the share it got.
     frames = sum(x["frames"] for x in per_robot)
     row["cpu_ms_per_frame"] = 1e3 * (c1 - c0) / frames if frames else None
+    # where it goes: each kind of process (all robots' sims, detectors, controllers; the router)
+    row["cpu_ms_per_frame_by_process"] = {k: 1e3 * v / frames for k, v in by_kind.items()} if frames else {}
     # the N whose frames at `rate` would fill every core of an otherwise idle machine (an estimate)
     row["robots_filling_the_cpus_est"] = (os.cpu_count() or 1) / (row["cpu_ms_per_frame"] / 1e3 * rate) \
         if row["cpu_ms_per_frame"] else None
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
-    log(f"  N={n}{' secure' if extra else ''}: {row['succeeded']}/{n} SUCCEEDED, "
+    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}: {row['succeeded']}/{n} SUCCEEDED, "
         f"settling median {row['settling_s_median'] or 0:.2f} s, "
         f"misses {row['misses']}, dropped {row['dropped']}, "
         f"loop p99 max {row['loop_p99_ms_max'] or 0:.1f} ms, "
         f"fleet CPU {row['fleet_cpu_cores']:.2f} cores ({row['fleet_cpu_cores_per_robot']:.2f}/robot), "
-        f"{row['cpu_ms_per_frame'] or 0:.1f} ms CPU per frame, "
+        f"{row['cpu_ms_per_frame'] or 0:.1f} ms CPU per frame ("
+        + ", ".join(f"{k} {v:.2f}" for k, v in row["cpu_ms_per_frame_by_process"].items()) + "), "
         f"host busy {row['host_cpu_busy_pct']:.0f}% of {row['cpus']} cores: "
         f"{'holds' if row['holds'] else 'does not hold'}")
     return row
@@ -179,6 +189,8 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=30.0, help="camera rate, Hz")
     ap.add_argument("--timeout", type=float, default=30.0, help="goal timeout, sim s")
     ap.add_argument("--secure", action="store_true", help="also each N as a secured onboard stack")
+    ap.add_argument("--shm-compare", action="store_true",
+                    help="also each N with frames by TCP (IBVS_SHM=0) before the default shared memory")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
@@ -186,27 +198,34 @@ def main() -> None:
     log(f"fleet in realtime, camera {args.rate:g} Hz 640x480, all goals at once (large case):")
     rows = []
     for n in sizes:
+        if args.shm_compare:
+            rows.append(run_fleet(n, args.rate, args.timeout, log, shm=False))
         rows.append(run_fleet(n, args.rate, args.timeout, log))
         if args.secure:
             rows.append(run_fleet(n, args.rate, args.timeout, log, secure=True))
-    held = [r["robots"] for r in rows if r["holds"] and not r["secure"]]
+    held = [r["robots"] for r in rows if r["holds"] and not r["secure"] and r["shm"]]
     out = {"rows": rows, "largest_n_holding": max(held) if held else None,
            "target": f"{args.rate:g} Hz, every goal SUCCEEDED, no misses or drops, "
                      f"loop p99 <= {P99_LIMIT_MS:g} ms"}
     if args.json:
         print(json.dumps(out))
     else:
-        print("\n| N | secure | succeeded | settling median s | misses | dropped | loop p99 max ms "
-              "| fleet CPU cores | per robot | CPU ms/frame | host busy % | holds |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("\n| N | secure | frames by | succeeded | settling median s | misses | dropped "
+              "| loop p99 max ms | fleet CPU cores | per robot | CPU ms/frame | host busy % | holds |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {r['succeeded']}/{r['robots']} | "
+            print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {'shm' if r['shm'] else 'tcp'} | "
+                  f"{r['succeeded']}/{r['robots']} | "
                   f"{r['settling_s_median'] or 0:.2f} | "
                   f"{r['misses']} | {r['dropped']} | {r['loop_p99_ms_max'] or 0:.1f} | "
                   f"{r['fleet_cpu_cores']:.2f} | "
                   f"{r['fleet_cpu_cores_per_robot']:.2f} | {r['cpu_ms_per_frame'] or 0:.1f} | "
                   f"{r['host_cpu_busy_pct']:.0f} | {r['holds']} |")
         print(f"largest N holding the target: {out['largest_n_holding']}")
+        for r in rows:
+            parts = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_frame_by_process"].items())
+            print(f"N={r['robots']} {'shm' if r['shm'] else 'tcp'}{' secure' if r['secure'] else ''}: CPU ms "
+                  f"per frame {r['cpu_ms_per_frame'] or 0:.2f} = {parts}")
         est = [r["robots_filling_the_cpus_est"] for r in rows if r["robots_filling_the_cpus_est"]]
         if est:
             print(f"CPU per frame says {min(est):.1f}..{max(est):.1f} robots at {args.rate:g} Hz would fill "
