@@ -238,6 +238,15 @@ class TypedPublisher(Generic[M]):
 SHM_CHECK_BYTES = 3072  # smaller payloads never come by shared memory (services/common/shm.py)
 
 
+def _in_shm(payload: zenoh.ZBytes) -> bool:
+    """The payload came in a shared-memory buffer (zenoh's ``as_shm`` is marked unstable: a
+    build without it only loses the counter, never the message)."""
+    try:
+        return payload.as_shm() is not None
+    except Exception:
+        return False
+
+
 class TypedSubscriber(Generic[M]):
     """Decodes every sample into ``model``; malformed ones are counted in :attr:`malformed`.
 
@@ -267,7 +276,7 @@ class TypedSubscriber(Generic[M]):
     def _callback(self, sample: zenoh.Sample) -> None:
         try:
             payload = sample.payload
-            if len(payload) >= SHM_CHECK_BYTES and payload.as_shm() is not None:
+            if len(payload) >= SHM_CHECK_BYTES and _in_shm(payload):
                 self.shm += 1
             msg = decode(payload.to_bytes(), self.model)
         except DecodeError as exc:
