@@ -1,7 +1,9 @@
 """The same lockstep sweep flown three ways in one run: a plain loop (one stack, no Ray), Ray with
 1 worker, Ray with 2 workers. Prints the speedup of 2 workers over 1 (issue 25's target: >= 1.7x
-on 2 cores) and Ray's per-flight overhead against the plain loop, and the machine's load average
-before and after (other jobs on the cores change every figure).
+on 2 cores) and Ray's per-flight overhead against the plain loop, and, to tell the code from the
+machine: the CPU seconds one flight costs per process (the same in every run when only the cores
+it got changed), how many cores one flight keeps busy, Ray's own daemons' CPU, how much of the
+machine the other jobs took meanwhile (``/proc/stat`` busy minus ours), and the load average.
 
     python bench/sweep.py               # 40 short flights
     python bench/sweep.py --flights 10 --json
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import sys
 import tempfile
@@ -22,6 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from services.task_cli.sweep import cpu  # noqa: E402
 from services.task_cli.sweep.spec import SweepSpec, expand  # noqa: E402
 
 # Short flights: starts close above tag 0, goals 1-1.2 m above it (a few sim s each).
@@ -46,26 +50,91 @@ def same_flight(a: dict, b: dict) -> bool:
                                                      and abs(ga[k] - gb[k]) < 1e-9) for k in keys)
 
 
-def plain_loop(flights: list) -> tuple[float, list[dict]]:
+def ray_daemons() -> list[tuple[str, int]]:
+    """Ray's own processes (raylet, GCS, agents, monitors, idle workers) by pid; the actors that fly
+    are taken out afterwards by their pids in the records."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if re.search(r"ray::|raylet|gcs_server|/ray/", cmd):
+                out.append((d, int(d)))
+    return out
+
+
+def measured(run) -> dict:  # noqa: ANN001 - a callable returning the records
+    """Run ``run()`` and return its records with the wall time, the machine's busy CPU seconds and
+    Ray's daemons' CPU seconds over it."""
+    daemons0 = cpu.snapshot(ray_daemons())
+    me0 = cpu.cpu_s(os.getpid()) or 0.0  # this process: the loop's flights, or Ray's driver
+    busy0, total0 = cpu.machine_cpu_s()
+    t0 = time.monotonic()
+    recs = run()
+    wall = time.monotonic() - t0
+    busy1, total1 = cpu.machine_cpu_s()
+    me = (cpu.cpu_s(os.getpid()) or 0.0) - me0
+    flyers = {str(r["worker_pid"]) for r in recs}
+    daemons = {k: v for k, v in cpu.delta(daemons0, cpu.snapshot(ray_daemons())).items() if k not in flyers}
+    return {"wall_s": wall, "records": recs, "machine_busy_cpu_s": busy1 - busy0,
+            "machine_cpu_s": total1 - total0, "ray_daemons_cpu_s": sum(daemons.values()), "driver_cpu_s": me}
+
+
+def plain_loop(flights: list) -> list[dict]:
     """The flights one after another on one stack in this process: the baseline without Ray."""
     from services.task_cli.sweep.worker import FlightWorker
 
     w = FlightWorker()
-    t0 = time.monotonic()
     try:
-        recs = [w.fly(f.model_dump(mode="json")) for f in flights]
+        return [w.fly(f.model_dump(mode="json")) for f in flights]
     finally:
         w.close()
-    return time.monotonic() - t0, recs
 
 
-def on_ray(flights: list, workers: int) -> tuple[float, list[dict]]:
+def on_ray(flights: list, workers: int) -> list[dict]:
     from services.task_cli.sweep.run import run_flights
 
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as d:
-        t0 = time.monotonic()
-        out = run_flights(flights, Path(d), workers=workers, progress=False)
-        return time.monotonic() - t0, out.records
+        return run_flights(flights, Path(d), workers=workers, progress=False).records
+
+
+def figures(m: dict, workers: int) -> dict:
+    """Per-flight medians of one run, and where its machine time went."""
+    recs = [r for r in m["records"] if r.get("cpu_s")]
+    per_proc: dict[str, list[float]] = {}
+    for r in recs:
+        for k, v in r["cpu_s"].items():
+            per_proc.setdefault(k, []).append(v)
+    ours = sum(sum(r["cpu_s"].values()) for r in recs)
+    starts = [r["stack_start_s"] for r in m["records"] if r.get("stack_start_s") is not None]
+    start_cpu = sum(r.get("stack_start_cpu_s") or 0.0 for r in m["records"])
+    # the driver (this process) flew the loop itself: its CPU is in the records' "worker" already
+    driver = 0.0 if workers == 0 else m["driver_cpu_s"]
+    med = statistics.median
+    return {
+        "workers": workers,
+        "wall_s": m["wall_s"],
+        "flights": len(m["records"]),
+        "succeeded": sum(r["status"] == "SUCCEEDED" for r in m["records"]),
+        "flight_wall_median_s": med(r["wall_s"] for r in recs),
+        "fly_wall_median_s": med(r["fly_wall_s"] for r in recs),  # reset to the end of the hold
+        "cpu_s_per_flight_median": med(sum(r["cpu_s"].values()) for r in recs),
+        "cpu_s_per_flight_by_process_median": {k: med(v) for k, v in sorted(per_proc.items())},
+        # CPU s over wall s of one flight: cores it kept busy (a lockstep chain: about one, when it gets one)
+        "cores_per_flight_median": med(sum(r["cpu_s"].values()) / r["fly_wall_s"] for r in recs),
+        "stack_starts": len(starts),
+        "stack_start_median_s": med(starts) if starts else None,
+        "stack_starts_cpu_s": start_cpu,
+        "flights_cpu_s": ours,
+        "ray_daemons_cpu_s": m["ray_daemons_cpu_s"],
+        "driver_cpu_s": driver,
+        "machine_busy_cpu_s": m["machine_busy_cpu_s"],
+        # the machine's busy CPU s, less ours: the other jobs on the box
+        "others_cpu_s": m["machine_busy_cpu_s"] - ours - start_cpu - m["ray_daemons_cpu_s"] - driver,
+        "machine_cpu_s": m["machine_cpu_s"],
+    }
 
 
 def main() -> None:
@@ -79,8 +148,8 @@ def main() -> None:
     load0 = os.getloadavg()
     log(f"{len(flights)} flights; load average before: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
         f"on {os.cpu_count()} cores")
-    t_loop, loop_recs = plain_loop(flights)
-    log(f"plain loop (1 stack, no Ray): {t_loop:.1f} s")
+    loop = measured(lambda: plain_loop(flights))
+    log(f"plain loop (1 stack, no Ray): {loop['wall_s']:.1f} s")
     from services.task_cli.sweep.pool import init_ray, shutdown
 
     t0 = time.monotonic()
@@ -88,15 +157,22 @@ def main() -> None:
     t_init = time.monotonic() - t0
     log(f"ray.init (local, loopback): {t_init:.1f} s")
     try:
-        t1, recs1 = on_ray(flights, 1)
-        log(f"Ray, 1 worker: {t1:.1f} s")
-        t2, recs2 = on_ray(flights, 2)
-        log(f"Ray, 2 workers: {t2:.1f} s")
+        one = measured(lambda: on_ray(flights, 1))
+        log(f"Ray, 1 worker: {one['wall_s']:.1f} s")
+        two = measured(lambda: on_ray(flights, 2))
+        log(f"Ray, 2 workers: {two['wall_s']:.1f} s")
     finally:
         shutdown()
     load1 = os.getloadavg()
     n = len(flights)
-    same = sum(1 for a in loop_recs for b in recs2 if a["id"] == b["id"] and same_flight(a, b))
+    by_id = {r["id"]: r for r in two["records"]}
+    differ = [{"id": a["id"], **{f"{k}_{run}": (r.get(k) if k in r else (r.get("ground_truth") or {}).get(k))
+                                 for run, r in (("loop", a), ("ray2", by_id[a["id"]]))
+                                 for k in ("lockstep_misses", "settling_time_s", "worker_pid")}}
+              for a in loop["records"] if a["id"] in by_id and not same_flight(a, by_id[a["id"]])]
+    same = len(flights) - len(differ)
+    runs = {"loop": figures(loop, 0), "ray_1": figures(one, 1), "ray_2": figures(two, 2)}
+    t_loop, t1, t2 = loop["wall_s"], one["wall_s"], two["wall_s"]
     out = {
         "flights": n,
         "cores": os.cpu_count(),
@@ -109,13 +185,13 @@ def main() -> None:
         "speedup_2_over_1": t1 / t2,
         "speedup_2_over_loop": t_loop / t2,
         "ray_overhead_per_flight_s": (t1 - t_loop) / n,
-        "flight_wall_median_s": {"loop": statistics.median(r["wall_s"] for r in loop_recs),
-                                 "ray_1": statistics.median(r["wall_s"] for r in recs1 if r["wall_s"]),
-                                 "ray_2": statistics.median(r["wall_s"] for r in recs2 if r["wall_s"])},
-        "succeeded": {"loop": sum(r["status"] == "SUCCEEDED" for r in loop_recs),
-                      "ray_1": sum(r["status"] == "SUCCEEDED" for r in recs1),
-                      "ray_2": sum(r["status"] == "SUCCEEDED" for r in recs2)},
+        "cpu_s_per_flight_2_over_1": runs["ray_2"]["cpu_s_per_flight_median"]
+        / runs["ray_1"]["cpu_s_per_flight_median"],
+        "runs": runs,
         "same_flight_loop_vs_ray2": same,
+        "differ_loop_vs_ray2": differ,  # with the sim's lockstep misses of each (a miss: not re-flyable)
+        "lockstep_misses": {r: sum(x.get("lockstep_misses") or 0 for x in m["records"])
+                            for r, m in (("loop", loop), ("ray_1", one), ("ray_2", two))},
     }
     if args.json:
         print(json.dumps(out))
@@ -124,11 +200,28 @@ def main() -> None:
           f"(ray.init {t_init:.1f} s not included)")
     print(f"speedup 2 workers / 1 worker: {out['speedup_2_over_1']:.2f}x (target >= 1.7x); "
           f"2 workers / plain loop: {out['speedup_2_over_loop']:.2f}x")
-    med = out["flight_wall_median_s"]
-    print(f"Ray overhead per flight against the loop: {out['ray_overhead_per_flight_s']:+.2f} s "
-          f"(flight wall median: loop {med['loop']:.2f} s, Ray 1 {med['ray_1']:.2f} s, "
-          f"Ray 2 {med['ray_2']:.2f} s)")
-    print(f"the same flight (iterations, settling, errors) in the loop and on 2 workers: {same} of {n}")
+    print(f"Ray overhead per flight against the loop: {out['ray_overhead_per_flight_s']:+.2f} s")
+    print("\nper flight (medians) | loop | Ray 1 | Ray 2")
+    rows = [("wall s (record)", "flight_wall_median_s"), ("wall s (reset..hold)", "fly_wall_median_s"),
+            ("CPU s, all processes", "cpu_s_per_flight_median"), ("cores busy", "cores_per_flight_median")]
+    for label, key in rows:
+        print(f"{label} | " + " | ".join(f"{runs[r][key]:.2f}" for r in runs))
+    for proc in runs["loop"]["cpu_s_per_flight_by_process_median"]:
+        by = [runs[r]["cpu_s_per_flight_by_process_median"].get(proc, 0.0) for r in runs]
+        print(f"CPU s {proc} | " + " | ".join(f"{v:.2f}" for v in by))
+    print("\nthe whole run, CPU s | loop | Ray 1 | Ray 2")
+    for label, key in (("flights (ours)", "flights_cpu_s"), ("stack starts (ours)", "stack_starts_cpu_s"),
+                       ("Ray's driver (ours)", "driver_cpu_s"), ("Ray's daemons", "ray_daemons_cpu_s"),
+                       ("other jobs on the box", "others_cpu_s"), ("machine busy", "machine_busy_cpu_s"),
+                       ("machine (cores x wall)", "machine_cpu_s")):
+        print(f"{label} | " + " | ".join(f"{runs[r][key]:.0f}" for r in runs))
+    starts = [f"{r} {v['stack_starts']} (median {v['stack_start_median_s'] or 0:.1f} s)"
+              for r, v in runs.items()]
+    print("stack starts: " + ", ".join(starts))
+    print(f"the same flight (iterations, settling, errors) in the loop and on 2 workers: {same} of {n}; "
+          f"sim lockstep misses: {out['lockstep_misses']}")
+    for d in differ:
+        print(f"  differs: {d}")
     print(f"load average before {load0[0]:.2f}, after {load1[0]:.2f} (1 min) on {os.cpu_count()} cores")
 
 

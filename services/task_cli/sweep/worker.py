@@ -14,11 +14,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from schemas import ParamsRequest, ParamsResponse, Result
+from schemas import ROBOT, Diagnostics, DiagnosticsRequest, ParamsRequest, ParamsResponse, Result
 from services.common.bus import Node
 from services.common.protocol import GoalEvent
 from services.task_cli.flight import FlightReport, fly
 from services.task_cli.stack import Stack, StackConfig
+from services.task_cli.sweep import cpu
 from services.task_cli.sweep.spec import Flight
 
 log = logging.getLogger("ibvs.sweep.worker")
@@ -45,6 +46,18 @@ def set_params(node: Node, changes: dict[str, Any]) -> ParamsResponse:
     return node.call(
         node.keys.servo_params, ParamsRequest(set=changes, requester="ibvs sweep"), ParamsResponse, timeout=10
     )
+
+
+def lockstep_misses(node: Node) -> int | None:
+    """The sim's count of frames it stepped past without their cmd_vel (its lockstep timeout ran
+    out: what the wall clock decided, so a flight with one is not re-flyable bit for bit), None
+    when the robot does not say."""
+    try:
+        d = node.call(node.keys.diag(ROBOT), DiagnosticsRequest(), Diagnostics, timeout=5)
+    except Exception:  # a robot without the counter or gone: nothing to say
+        return None
+    v = d.counters.get("misses")
+    return int(v) if v is not None else None
 
 
 def fly_flight(node: Node, flight: Flight, on_event: Any = None) -> tuple[FlightReport, Result | None]:
@@ -95,6 +108,8 @@ class FlightWorker:
         self._key: tuple | None = None
         self._base: dict[str, Any] = {}  # the profile's values, to undo the last flight's sets
         self._set: set[str] = set()
+        # the last stack start, until a flight reports it: (wall s, CPU s of its services so far)
+        self._started: tuple[float, float] | None = None
 
     def pid(self) -> int:
         return os.getpid()
@@ -102,6 +117,7 @@ class FlightWorker:
     def _ensure(self, flight: Flight) -> Node:
         if self._key != flight.stack_key() or self._stack is None:
             self.close()
+            t0 = time.monotonic()
             sub = self.log_dir / f"{self.robot}-{int(time.time() * 1000)}" if self.log_dir else None
             stack = Stack(stack_config(flight, self.robot, sub))
             stack.__enter__()
@@ -115,6 +131,7 @@ class FlightWorker:
             self._node, self._key = node, flight.stack_key()
             r = set_params(node, {})
             self._base, self._set = dict(r.params), set()
+            self._started = (time.monotonic() - t0, sum(cpu.snapshot(self._pids()[1:]).values()))
         assert self._node is not None
         return self._node
 
@@ -129,6 +146,7 @@ class FlightWorker:
         t0 = time.monotonic()
         try:
             node = self._ensure(flight)
+            cpu0 = cpu.snapshot(self._pids())
             changes = {k: self._base[k] for k in self._set - set(flight.params) if k in self._base}
             changes.update(flight.params)
             if changes:
@@ -138,7 +156,11 @@ class FlightWorker:
                     set_params(node, {k: self._base[k] for k in changes if k in self._base})
                     return self._record(flight, "PARAMS_REJECTED", r.message, None, None, t0)
             self._set = set(flight.params)
+            t_fly, misses0 = time.monotonic(), lockstep_misses(node)
             rep, result = fly_flight(node, flight)
+            t_fly = time.monotonic() - t_fly
+            cpu_s = cpu.delta(cpu0, cpu.snapshot(self._pids()))
+            misses1 = lockstep_misses(node)
         except BaseException:
             dead = self._stack.dead() if self._stack is not None else None
             report = self._stack.death_report(dead) if dead is not None and self._stack is not None else None
@@ -152,7 +174,16 @@ class FlightWorker:
             report = self._stack.death_report(dead)
             self.close()
             raise StackDied(report)
-        return self._record(flight, rep.status, rep.message, rep, result, t0)
+        rec = self._record(flight, rep.status, rep.message, rep, result, t0)
+        rec["fly_wall_s"] = t_fly  # the flight alone: from the reset to the end of its hold
+        rec["cpu_s"] = cpu_s  # per process, over the flight (cpu.py): the work, whatever the cores
+        # 0: every frame waited for its command (re-flyable from the seed); None: not known
+        rec["lockstep_misses"] = misses1 - misses0 if misses0 is not None and misses1 is not None else None
+        return rec
+
+    def _pids(self) -> list[tuple[str, int]]:
+        kids = [(c.name, c.proc.pid) for c in self._stack.children] if self._stack is not None else []
+        return [("worker", os.getpid()), *kids]
 
     def _record(
         self,
@@ -163,6 +194,7 @@ class FlightWorker:
         result: Result | None,
         t0: float,
     ) -> dict[str, Any]:
+        started, self._started = self._started, None
         return {
             "id": flight.id,
             "seed": flight.seed,
@@ -174,6 +206,9 @@ class FlightWorker:
             "ground_truth": ground_truth(rep, flight.hold_s) if rep is not None else None,
             "worker_pid": os.getpid(),
             "wall_s": time.monotonic() - t0,
+            # a stack start before this flight (None: the stack was reused): wall s, its services' CPU s
+            "stack_start_s": started[0] if started else None,
+            "stack_start_cpu_s": started[1] if started else None,
         }
 
     def close(self) -> None:
