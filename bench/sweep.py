@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import statistics
 import sys
 import tempfile
@@ -51,18 +50,11 @@ def same_flight(a: dict, b: dict) -> bool:
 
 
 def ray_daemons() -> list[tuple[str, int]]:
-    """Ray's own processes (raylet, GCS, agents, monitors, idle workers) by pid; the actors that fly
-    are taken out afterwards by their pids in the records."""
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if re.search(r"ray::|raylet|gcs_server|/ray/", cmd):
-                out.append((d, int(d)))
-    return out
+    """Ray's own processes by pid; the actors that fly are taken out afterwards (their pids are in
+    the records)."""
+    from services.task_cli.sweep.pool import ray_pids
+
+    return [(str(p), p) for p in ray_pids()]
 
 
 def measured(run) -> dict:  # noqa: ANN001 - a callable returning the records

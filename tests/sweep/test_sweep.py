@@ -59,15 +59,9 @@ def small(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
 
 def ray_sockets() -> tuple[int, list[str]]:
     """(number of sockets of Ray's processes and ours, those not on 127.0.0.1), from ss."""
-    pids = {os.getpid()}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if re.search(r"ray::|raylet|gcs_server|/ray/", cmd):
-                pids.add(int(d))
+    from services.task_cli.sweep.pool import ray_pids
+
+    pids = {os.getpid(), *ray_pids()}
     n, off = 0, []
     for proto in ("-tanp", "-uanp"):
         out = subprocess.run(["ss", proto], capture_output=True, text=True, check=True).stdout

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,26 +21,60 @@ log = logging.getLogger("ibvs.sweep")
 EXIT_INTERRUPTED = 130
 
 
-def _common(f: Any) -> Any:
-    f = click.option("--log-level", default="WARNING", show_default=True)(f)
-    f = click.option(
-        "--log-dir",
-        type=click.Path(file_okay=False, path_type=Path),
-        default=None,
-        help="Keep every worker stack's service logs here.",
-    )(f)
-    f = click.option(
-        "--address",
-        default=None,
-        help="Join this Ray cluster (e.g. ray://head:10001) instead of a local Ray on 127.0.0.1.",
-    )(f)
-    f = click.option(
-        "--workers",
-        type=click.IntRange(1, 4096),
-        default=None,
-        help="Parallel workers, one stack each [default: the CPUs Ray has].",
-    )(f)
-    return f
+def _common(out_help: str) -> Any:
+    """SPEC.yaml, --out and the Ray options, shared by ``ibvs sweep`` and ``ibvs tune``."""
+
+    def deco(f: Any) -> Any:
+        f = click.option("--log-level", default="WARNING", show_default=True)(f)
+        f = click.option(
+            "--log-dir",
+            type=click.Path(file_okay=False, path_type=Path),
+            default=None,
+            help="Keep every worker stack's service logs here.",
+        )(f)
+        f = click.option(
+            "--address",
+            default=None,
+            help="Join this Ray cluster (e.g. ray://head:10001) instead of a local Ray on 127.0.0.1.",
+        )(f)
+        f = click.option(
+            "--workers",
+            type=click.IntRange(1, 4096),
+            default=None,
+            help="Parallel workers, one stack each [default: the CPUs Ray has].",
+        )(f)
+        f = click.option(
+            "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None, help=out_help
+        )(f)
+        return click.argument(
+            "spec_path", metavar="SPEC.yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path)
+        )(f)
+
+    return deco
+
+
+def _load(spec_path: Path) -> Any:
+    """The spec, or a usage error (exit 2) saying what is wrong in it."""
+    from services.task_cli.sweep.spec import SpecError, load_spec
+
+    try:
+        return load_spec(spec_path)
+    except SpecError as exc:
+        raise click.BadParameter(str(exc), param_hint="SPEC.yaml") from None
+
+
+@contextlib.contextmanager
+def _ray_session(what: str) -> Iterator[None]:
+    """Ray goes down at the end, whatever happens; a Ray or spec problem is exit 1 with its reason."""
+    from services.task_cli.sweep.pool import RayUnavailable, shutdown
+    from services.task_cli.sweep.run import SweepError
+
+    try:
+        yield
+    except (ValueError, SweepError, RayUnavailable) as exc:
+        raise CliError(f"{what}{exc}", 1) from None
+    finally:
+        shutdown()
 
 
 def refly_worst(spec_path: Path, rec: dict[str, Any], out_dir: Path) -> dict[str, Any]:
@@ -117,21 +153,11 @@ def _console() -> Any:
 
 
 @click.command("sweep")
-@click.argument(
-    "spec_path", metavar="SPEC.yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path)
-)
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Results folder: flights.jsonl, summary.json, plots [default: ./sweep-<name>].",
-)
+@_common("Results folder: flights.jsonl, summary.json, plots [default: ./sweep-<name>].")
 @click.option("--resume", is_flag=True, help="Continue the sweep in --out: skip the flights already in it.")
 @click.option("--no-plots", is_flag=True, help="Write no plots (and do not re-fly the worst flight).")
 @click.option("--no-worst", is_flag=True, help="Do not re-fly the worst flight for its Figure 6.1.")
 @click.option("--report-only", is_flag=True, help="Fly nothing: redo the summary and plots of --out.")
-@_common
 def sweep_command(
     spec_path: Path,
     out_dir: Path | None,
@@ -147,13 +173,12 @@ def sweep_command(
     """Fly every flight of SPEC.yaml (scenarios x variants) on Ray workers, one isolated lockstep
     stack each; one JSON line per flight, a summary table, plots; exit 130 when interrupted
     (the finished flights are kept: --resume goes on)."""
-    from services.task_cli.sweep.pool import RayUnavailable
-    from services.task_cli.sweep.run import JSONL, SweepError, read_jsonl, run_flights
-    from services.task_cli.sweep.spec import SpecError, expand, load_spec
+    from services.task_cli.sweep.run import JSONL, read_jsonl, run_flights
+    from services.task_cli.sweep.spec import SpecError, expand
 
     setup_logging(log_level, "sweep")
+    spec = _load(spec_path)
     try:
-        spec = load_spec(spec_path)
         flights = expand(spec)
     except SpecError as exc:
         raise click.BadParameter(str(exc), param_hint="SPEC.yaml") from None
@@ -173,16 +198,10 @@ def sweep_command(
         )
         return
     _console().print(f"sweep {spec.name}: {len(flights)} flights -> {out_dir / JSONL}")
-    try:
+    with _ray_session(""):
         outcome = run_flights(
             flights, out_dir, workers=workers, address=address, resume=resume, log_dir=log_dir
         )
-    except (SweepError, RayUnavailable) as exc:
-        raise CliError(str(exc), 1) from None
-    finally:
-        from services.task_cli.sweep.pool import shutdown
-
-        shutdown()
     extra = {
         "spec": str(spec_path),
         "flown": outcome.flown,
@@ -214,20 +233,10 @@ def sweep_command(
 
 
 @click.command("tune")
-@click.argument(
-    "spec_path", metavar="SPEC.yaml", type=click.Path(exists=True, dir_okay=False, path_type=Path)
-)
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Results folder: tuned.yaml, tune.json, trials.jsonl, holdout/ [default: ./tune-<name>].",
-)
+@_common("Results folder: tuned.yaml, tune.json, trials.jsonl, holdout/ [default: ./tune-<name>].")
 @click.option(
     "--trials", type=click.IntRange(1, 100_000), default=None, help="Override the spec's tune.trials."
 )
-@_common
 def tune_command(
     spec_path: Path,
     out_dir: Path | None,
@@ -241,31 +250,20 @@ def tune_command(
     Ray workers) to minimise the median settling time subject to every flight SUCCEEDED and at rest
     within final_error_limit_mm; write the best as a profile YAML (`ibvs up --profile FILE`) and
     compare it with the `compare` profiles on a held-back scenario set."""
-    from services.task_cli.sweep.pool import RayUnavailable
-    from services.task_cli.sweep.spec import SpecError, load_spec
     from services.task_cli.sweep.tune import run_tune
 
     setup_logging(log_level, "tune")
-    try:
-        spec = load_spec(spec_path)
-    except SpecError as exc:
-        raise click.BadParameter(str(exc), param_hint="SPEC.yaml") from None
+    spec = _load(spec_path)
     if spec.tune is None:
         raise click.BadParameter("the spec has no `tune:` section (docs/sweep.md)", param_hint="SPEC.yaml")
     if trials is not None:
         spec.tune.trials = trials
     out_dir = out_dir or Path(f"tune-{spec.name}")
     con = _console()
-    try:
+    with _ray_session("tune: "):
         out = run_tune(
             spec, spec_path, out_dir, workers=workers, address=address, log_dir=log_dir, console=con
         )
-    except (ValueError, RayUnavailable) as exc:
-        raise CliError(f"tune: {exc}", 1) from None
-    finally:
-        from services.task_cli.sweep.pool import shutdown
-
-        shutdown()
     print_tune(out, con)
     if out["interrupted"]:
         sys.exit(EXIT_INTERRUPTED)

@@ -14,8 +14,10 @@ from __future__ import annotations
 import collections
 import logging
 import os
+import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from services.task_cli.sweep.spec import Flight
@@ -239,6 +241,21 @@ class Pool:
 def _first_line(exc: BaseException) -> str:
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     return (lines[0] if lines else type(exc).__name__)[:500]
+
+
+def ray_pids() -> list[int]:
+    """Pids of this machine's Ray processes by their command line: raylet, GCS, agents, monitors
+    and the Python workers (the ones that fly are among them; Linux ``/proc``)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if re.search(r"ray::|raylet|gcs_server|/ray/", cmd):
+                out.append(int(d))
+    return out
 
 
 def shutdown() -> None:

@@ -80,6 +80,16 @@ class ExplicitScenario(_Model):
     weather: Weather = Field(default_factory=Weather)
     sim_seed: int = 0
 
+    @classmethod
+    def of(cls, sc: Scenario) -> ExplicitScenario:
+        """The spec entry of a flight's scenario (e.g. the thesis' cases in a held-back set)."""
+        return cls(name=sc.name, start=sc.start, tag=sc.tag_id, depth=sc.depth, x=sc.x, y=sc.y,
+                   yaw_deg=sc.yaw_deg)
+
+    def scenario(self) -> Scenario:
+        return Scenario(self.name, self.start, tag_id=self.tag, depth=self.depth, x=self.x, y=self.y,
+                        yaw_deg=self.yaw_deg)
+
 
 class RandomScenarios(_Model):
     count: int = Field(0, ge=0, le=1_000_000)
@@ -188,6 +198,10 @@ def load_spec(path: str | Path) -> SweepSpec:
         raise SpecError(f"{p}: {exc}") from None
 
 
+# The goal of a Scenario, field for field as a Flight carries it.
+GOAL_FIELDS = ("tag_id", "depth", "x", "y", "yaw_deg")
+
+
 class Flight(_Model):
     """One flight, complete: what a worker needs to fly it and what a JSON line says it was."""
 
@@ -210,15 +224,7 @@ class Flight(_Model):
     hold_s: float
 
     def to_scenario(self) -> Scenario:
-        return Scenario(
-            self.scenario,
-            self.start,
-            tag_id=self.tag_id,
-            depth=self.depth,
-            x=self.x,
-            y=self.y,
-            yaw_deg=self.yaw_deg,
-        )
+        return Scenario(self.scenario, self.start, **{k: getattr(self, k) for k in GOAL_FIELDS})
 
     def stack_key(self) -> tuple[str, tuple[str, ...], str | None]:
         """Flights with the same key can share one running stack."""
@@ -241,8 +247,7 @@ def scenario_for(
     """(scenario, feature set, sim arguments of its weather) of scenario seed ``seed``."""
     if 0 <= seed < len(spec.scenarios):
         e = spec.scenarios[seed]
-        sc = Scenario(e.name, e.start, tag_id=e.tag, depth=e.depth, x=e.x, y=e.y, yaw_deg=e.yaw_deg)
-        return sc, e.features, e.weather.sim_args(e.sim_seed)
+        return e.scenario(), e.features, e.weather.sim_args(e.sim_seed)
     r = spec.random
     tags = tags if tags is not None else world_tags(spec.world)
     missing = [t for t in r.tags if t not in tags]
@@ -327,11 +332,7 @@ def flight_for(
         variant=variant,
         scenario=sc.name,
         start=sc.start,
-        tag_id=sc.tag_id,
-        depth=sc.depth,
-        x=sc.x,
-        y=sc.y,
-        yaw_deg=sc.yaw_deg,
+        **{k: getattr(sc, k) for k in GOAL_FIELDS},
         features=features,
         profile=profile,
         params=params,

@@ -113,17 +113,7 @@ def holdout_spec(spec: SweepSpec) -> SweepSpec:
             raise ValueError(
                 f"tune.holdout.thesis_cases: no case {name!r} (known: {sorted(THESIS_SCENARIOS)})"
             )
-        cases.append(
-            ExplicitScenario(
-                name=sc.name,
-                start=sc.start,
-                tag=sc.tag_id,
-                depth=sc.depth,
-                x=sc.x,
-                y=sc.y,
-                yaw_deg=sc.yaw_deg,
-            )
-        )
+        cases.append(ExplicitScenario.of(sc))
     return spec.model_copy(
         update={
             "name": f"{spec.name}-holdout",
