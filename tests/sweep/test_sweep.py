@@ -95,6 +95,14 @@ def test_small_sweep_two_workers_loopback_and_refly(pool, small: tuple[Path, lis
         gt = r["ground_truth"]
         assert gt["settling_time_s"] is not None and gt["rest_position_error_mm"] is not None
         assert gt["rest_after_result_s"] >= 0.9  # the rest error is taken after the hold, not at success
+        # what the flight cost, per process of the worker and its stack (CPU s from /proc)
+        assert {"worker", "router", "sim", "detector", "controller"} <= set(r["cpu_s"]), r["cpu_s"]
+        assert r["cpu_s"]["sim"] > 0 and 0 < r["fly_wall_s"] <= r["wall_s"]
+        assert r["lockstep_misses"] is not None and r["lockstep_misses"] >= 0
+    # each worker started its stack once (before its first flight) and kept it for the others
+    started = [r for r in recs if r["stack_start_s"] is not None]
+    assert sorted(r["worker_pid"] for r in started) == sorted({r["worker_pid"] for r in recs})
+    assert all(r["stack_start_s"] > 0 and r["stack_start_cpu_s"] > 0 for r in started)
     # every socket of Ray's processes (and ours) while the flights ran was on loopback
     assert all(n > 0 for n, _ in sockets)
     assert [off for _, off in sockets if off] == []
@@ -109,6 +117,7 @@ def test_small_sweep_two_workers_loopback_and_refly(pool, small: tuple[Path, lis
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=180)
     assert p.returncode == 0, p.stderr
     demo = json.loads(p.stdout.strip().splitlines()[-1])
+    assert worst["lockstep_misses"] == 0  # every frame waited for its command: nothing the wall clock decided
     # (to 1e-9: each episode's sim clock starts where the last ended, time differences can differ
     # in the last float digit; the frames served must be the same)
     assert demo["iterations"] == worst["result"]["iterations"]
@@ -192,9 +201,16 @@ def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None
     spec = SweepSpec.model_validate({
         **SMALL, "scenarios": [], "random": {**SMALL["random"], "count": 1},
         "tune": {"trials": 2, "params": {"lambda/zero": {"min": 1.2, "max": 2.0}, "lambda/w": {"max": 2.0}},
+                 "objective": "mean", "enqueue": [{"lambda/zero": 1.9, "lambda/w": 1.7}],
                  "holdout": {"thesis_cases": [], "count": 1, "compare": ["default"]}}})
     out = run_tune(spec, tmp_path / "spec.yaml", tmp_path, pool=pool, progress=False)
     assert len(out["trials"]) == 2
+    # the base profile first, then the spec's candidate; the objective is the mean settling time
+    by_number = {t["trial"]: t for t in out["trials"]}
+    assert by_number[0]["params"] == {"lambda/zero": 1.5, "lambda/w": 1.0}  # `default`'s values
+    assert by_number[1]["params"] == {"lambda/zero": 1.9, "lambda/w": 1.7}
+    assert not by_number[0]["bad"], by_number[0]  # `default` flies the short set well within 10 mm
+    assert by_number[0]["value"] == pytest.approx(by_number[0]["mean_settling_s"])
     w = out["space"]["lambda/w"]  # {max: 2} within the running controller's descriptor: (0, 100]
     assert w["high"] == 2.0 and 0.0 < w["low"] < 1e-3
     tuned = Path(out["profile"])

@@ -73,6 +73,9 @@ def _init_local(ray: Any, workers: int | None, env: dict[str, str], attempts: in
     for attempt in range(1, attempts + 1):
         try:
             ray.init(
+                # "local": a new instance, never the cluster of a `ray start` on this machine or of
+                # RAY_ADDRESS (ray.init() would join it: its addresses, not loopback)
+                address="local",
                 num_cpus=workers or os.cpu_count() or 1,
                 _node_ip_address=LOOPBACK,
                 include_dashboard=False,

@@ -135,6 +135,12 @@ class TuneSpec(_Model):
     seed: int = 0
     base_profile: str = "default"
     params: dict[str, dict[str, float] | list[Any]] = Field(default_factory=dict)
+    objective: str = Field("median", pattern="^(median|mean|max)$",
+                           description="settling time statistic over the set to minimise (mean: every "
+                           "flight counts; the median of a few ignores the slowest)")
+    enqueue: list[dict[str, Any]] = Field(default_factory=list,
+                                          description="trials to fly first after the base profile's "
+                                          "(known candidates, e.g. another profile's gains)")
     holdout: Holdout = Field(default_factory=Holdout)
 
 

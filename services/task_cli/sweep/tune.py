@@ -1,13 +1,16 @@
 """``ibvs tune``: Optuna (TPE, ask/tell) over the controller's parameters, trials on the Ray workers.
 
 A trial is the spec's scenario set flown with the base profile plus the trial's parameters. Its
-objective (minimised), in sim seconds:
+objective (minimised), in sim seconds, with S the ``tune.objective`` statistic (median, mean or
+max) of the flights' settling times:
 
-    median settling time over the set          when every flight is good (SUCCEEDED and at rest
+    S                                          when every flight is good (SUCCEEDED and at rest
                                                within ``final_error_limit_mm`` of the goal),
-    PENALTY_S + PENALTY_PER_BAD_S * (bad flights) + that median   otherwise (any infeasible
-                                               trial ranks below every feasible one: fewer bad
-                                               flights first, then the faster).
+    PENALTY_S + PENALTY_PER_BAD_S * (bad flights) + S   otherwise (any infeasible trial ranks
+                                               below every feasible one: fewer bad flights
+                                               first, then the faster).
+
+The first trial is the base profile itself, then the spec's ``tune.enqueue`` candidates, then TPE.
 
 Up to one trial per worker is open at a time; its flights interleave with the others' on the pool.
 The best trial becomes a profile YAML (the base profile's values + the trial's), which is flown,
@@ -33,8 +36,14 @@ PENALTY_S = 1000.0
 PENALTY_PER_BAD_S = 100.0
 
 
-def objective(records: list[dict[str, Any]], limit_mm: float) -> tuple[float, dict[str, Any]]:
-    """(value to minimise, its figures) of one trial's flights (see the module doc)."""
+STATS = {"median": statistics.median, "mean": statistics.fmean, "max": max}
+
+
+def objective(
+    records: list[dict[str, Any]], limit_mm: float, stat: str = "median"
+) -> tuple[float, dict[str, Any]]:
+    """(value to minimise, its figures) of one trial's flights (see the module doc); ``stat``: the
+    settling statistic (``tune.objective``)."""
     from services.task_cli.sweep.report import good
 
     bad = [r["id"] for r in records if not good(r, limit_mm)]
@@ -43,13 +52,15 @@ def objective(records: list[dict[str, Any]], limit_mm: float) -> tuple[float, di
         for r in records
         if r.get("ground_truth") and r["ground_truth"].get("settling_time_s") is not None
     ]
-    median = statistics.median(settle) if settle else None
-    if not bad and median is not None:
-        value = median
+    figure = STATS[stat](settle) if settle else None
+    if not bad and figure is not None:
+        value = figure
     else:  # a flight that never settled counts its goal timeout
         worst = max((r["flight"]["timeout_s"] for r in records), default=0.0)
-        value = PENALTY_S + PENALTY_PER_BAD_S * len(bad) + (median if median is not None else worst)
-    return float(value), {"median_settling_s": median, "bad": bad, "n": len(records)}
+        value = PENALTY_S + PENALTY_PER_BAD_S * len(bad) + (figure if figure is not None else worst)
+    return float(value), {f"{stat}_settling_s": figure, "bad": bad, "n": len(records),
+                          "settling_s": {r["id"].split("-", 1)[-1]: (r.get("ground_truth") or {}).get(
+                              "settling_time_s") for r in records}}
 
 
 def search_space(tune: TuneSpec, descriptors: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -181,6 +192,11 @@ def run_tune(
         study.enqueue_trial(
             {k: described["params"][k] for k in space if _within(described["params"][k], space[k])}
         )  # the base profile first
+        for extra in tune.enqueue:  # then the spec's candidates (a key outside the space: an error)
+            unknown = set(extra) - set(space)
+            if unknown:
+                raise ValueError(f"tune.enqueue: {sorted(unknown)} not in tune.params")
+            study.enqueue_trial(extra)
         open_trials: dict[int, tuple[Any, dict[str, Any], list[dict[str, Any]], int]] = {}
         asked = 0
 
@@ -206,7 +222,7 @@ def run_tune(
                 recs.append(rec)
                 if len(recs) < total:
                     continue
-                value, figures = objective(recs, limit)
+                value, figures = objective(recs, limit, tune.objective)
                 study.tell(trial, value)
                 del open_trials[number]
                 trials_log.append({"trial": number, "value": value, "params": params, **figures})
@@ -225,7 +241,7 @@ def run_tune(
         note = (
             f"ibvs tune {spec_path.name} ({datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC): "
             f"trial {best.number} of {len(study.trials)}\n"
-            f"objective {best.value:.3f} (median settling s over {len(base)} flights if all good, "
+            f"objective {best.value:.3f} ({tune.objective} settling s over {len(base)} flights if all good, "
             f"else {PENALTY_S:g} + {PENALTY_PER_BAD_S:g} per bad flight + the median)\n"
             f"base profile {tune.base_profile}; tuned: {', '.join(sorted(best_params))}"
         )
