@@ -86,6 +86,7 @@ class FlightReport:
     wall_s: float = 0.0
     feedback_count: int = 0
     reset_stamp: float = 0.0  # sim time of the episode's start
+    result_stamp: float | None = None  # sim time of the result (acceptance + duration_s)
     realtime_factor: float | None = None  # sim seconds flown per wall second (lockstep: pipeline speed)
     features: str = "moments"  # the goal's feature set
     path_length_m: float | None = None  # camera path (ground truth), acceptance to the result
@@ -209,6 +210,7 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
         return
     rep.settling_time_s = metrics.settling_time(errors, ep.t_accept)
     t_end = ep.accept_stamp + rep.duration_s
+    rep.result_stamp = t_end if ep.result is not None else None
     at_end = min(errors, key=lambda e: abs(e.stamp - t_end))
     rep.final_position_error_mm = at_end.position_m * 1000.0
     rep.final_yaw_error_deg = abs(at_end.yaw_deg)

@@ -17,7 +17,7 @@ from typing import Any
 from schemas import ROBOT, Diagnostics, DiagnosticsRequest, ParamsRequest, ParamsResponse, Result
 from services.common.bus import Node
 from services.common.protocol import GoalEvent
-from services.task_cli.flight import FlightReport, fly
+from services.task_cli.flight import FlightReport, fly, rest_error
 from services.task_cli.stack import Stack, StackConfig
 from services.task_cli.sweep import cpu
 from services.task_cli.sweep.spec import Flight
@@ -83,16 +83,19 @@ def fly_flight(node: Node, flight: Flight, on_event: Any = None) -> tuple[Flight
 
 
 def ground_truth(rep: FlightReport, hold_s: float) -> dict[str, Any]:
-    """The report's ground-truth figures plus the error where the robot came to rest: the last
-    state, ``hold_s`` sim s after the result (success fires while it may still drift)."""
+    """The report's ground-truth figures plus the error where the robot came to rest: the first
+    state ``hold_s`` sim s after the result (success fires while it may still drift); the last
+    state when the flight has none that late (no result: no hold)."""
     out = rep.summary()
     out["rest_position_error_mm"] = out["rest_yaw_error_deg"] = out["rest_after_result_s"] = None
     if rep.errors and rep.status != "NO_REPLY":
-        last = rep.errors[-1]
-        out["rest_position_error_mm"] = last.position_m * 1000.0
-        out["rest_yaw_error_deg"] = abs(last.yaw_deg)
-        t_end = rep.errors[0].stamp + rep.duration_s  # errors start at acceptance
-        out["rest_after_result_s"] = last.stamp - t_end
+        t_end = rep.result_stamp if rep.result_stamp is not None else rep.errors[0].stamp + rep.duration_s
+        # not simply the last state: the sim goes on while the states are collected, so how many
+        # came after the hold is the wall clock's doing (the figure differed between two runs)
+        rest = rest_error(rep.errors, t_end, hold_s) or rep.errors[-1]
+        out["rest_position_error_mm"] = rest.position_m * 1000.0
+        out["rest_yaw_error_deg"] = abs(rest.yaw_deg)
+        out["rest_after_result_s"] = rest.stamp - t_end
     return out
 
 
