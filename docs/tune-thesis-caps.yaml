@@ -11,17 +11,16 @@ name: thesis-caps
 profiles: [default]
 timeout_s: 20
 hold_s: 2.0
-# 5 mm at rest: under gusts (sigma 0.2 m/s) nothing comes to rest within 2 mm (the first tune:
-# 2.2 mm at best), and an infeasible set leaves the search nothing to rank but bad flights
-final_error_limit_mm: 5.0
+final_error_limit_mm: 2.0
+# The tuning set: the large case and one calm random start (seed 103: 1.0 m to fly). The disturbed
+# starts are in the held-back set only: under gusts of sigma 0.2 m/s (the speed cap) nothing comes
+# to rest within a few mm (default: ABORTED at 20 s, 7 mm off, in the first attempt of this tune),
+# so they cannot be a feasibility constraint, and each costs a 20 s timeout per trial.
 scenarios:
   - {name: large, start: [-0.9, -0.5, 2.0, 18.0]}
-  - name: large-windy
-    start: [-0.9, -0.5, 2.0, 18.0]
-    weather: {noise: 0.1, wind: [0.3, 0.0], gust: 0.2}
 random:
-  count: 2
-  first_seed: 100
+  count: 1
+  first_seed: 103
   tags: [0]
   altitude_m: [1.0, 2.0]
   radius: [0.0, 0.5]
@@ -36,18 +35,17 @@ tune:
   trials: 30
   seed: 0
   base_profile: default
-  objective: mean   # every flight of the set counts (the median of four ignored the large case)
+  objective: max   # the slowest flight of the set: the large case (the random one must stay good)
   params:
     lambda/zero: {min: 1.0, max: 6.0}
-    lambda/inf: {min: 0.3, max: 1.2}
-    lambda/slope: {min: 1.0, max: 40.0}
-    k/d: {min: 0.0, max: 0.4}
-    k/i: {min: 0.0, max: 2.0}
-  enqueue:   # after `default` itself: the `fast` profile's gain shape (damped high gain) at the caps
-    - {lambda/zero: 4.0, lambda/inf: 1.2, lambda/slope: 20.0, k/d: 0.2, k/i: 0.0}
-    - {lambda/zero: 3.0, lambda/inf: 0.8, lambda/slope: 10.0, k/d: 0.15, k/i: 1.0}
-  holdout:
+    lambda/inf: {min: 0.3, max: 3.0}   # the gain where the command leaves the cap: high = brake late
+    lambda/slope: {min: 0.0, max: 40.0}
+    k/d: {min: 0.0, max: 0.3}
+  enqueue:   # after `default` itself: a higher gain undamped, a little damped
+    - {lambda/zero: 3.0, lambda/inf: 1.5, lambda/slope: 10.0, k/d: 0.0}
+    - {lambda/zero: 2.5, lambda/inf: 1.0, lambda/slope: 5.0, k/d: 0.05}
+  holdout:   # large, small, 4 random starts (seeds 50001 and 50002 disturbed)
     thesis_cases: [large, small]
-    count: 6
+    count: 4
     first_seed: 50000
     compare: [default, thesis]

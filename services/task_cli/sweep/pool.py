@@ -66,10 +66,11 @@ def init_ray(workers: int | None, address: str | None = None) -> int:
     return workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
-def _init_local(ray: Any, workers: int | None, env: dict[str, str], attempts: int = 2) -> None:
-    """Start local Ray; once more if it fails: on an overloaded machine Ray 2.x's raylet can die
-    waiting (15 s, hard-coded) for its dashboard agent's port file ("The current node timed out
-    during startup"; Ray issue 65983)."""
+def _init_local(ray: Any, workers: int | None, env: dict[str, str], attempts: int = 3) -> None:
+    """Start local Ray, up to ``attempts`` times: on an overloaded machine Ray 2.x's raylet can die
+    waiting (15 s, hard-coded) for its dashboard agent's port file, or the driver gives up on the
+    node after 30 s (hard-coded: "The current node timed out during startup"; Ray issue 65983);
+    at load ~20 on 2 cores two attempts in a row failed."""
     for attempt in range(1, attempts + 1):
         try:
             ray.init(
