@@ -260,10 +260,14 @@ def tune_command(
         spec.tune.trials = trials
     out_dir = out_dir or Path(f"tune-{spec.name}")
     con = _console()
-    with _ray_session("tune: "):
-        out = run_tune(
-            spec, spec_path, out_dir, workers=workers, address=address, log_dir=log_dir, console=con
-        )
+    try:
+        with _ray_session("tune: "):
+            out = run_tune(
+                spec, spec_path, out_dir, workers=workers, address=address, log_dir=log_dir, console=con
+            )
+    except KeyboardInterrupt:
+        con.print(f"interrupted: every finished trial's flights are in {out_dir / 'trials.jsonl'}")
+        sys.exit(EXIT_INTERRUPTED)
     print_tune(out, con)
     if out["interrupted"]:
         sys.exit(EXIT_INTERRUPTED)

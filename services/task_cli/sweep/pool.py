@@ -179,7 +179,11 @@ class Pool:
             self._dispatch()
             if not self._running:
                 return
-            done, _ = ray.wait(list(self._running), num_returns=1)
+            # in steps of 1 s: a Ctrl-C is raised here between them (one ray.wait without a
+            # timeout did not return to Python for it: `ibvs tune` went on after SIGINT)
+            done, _ = ray.wait(list(self._running), num_returns=1, timeout=1.0)
+            if not done:
+                continue
             ref = done[0]
             i, job = self._running.pop(ref)
             slot = self.slots[i]

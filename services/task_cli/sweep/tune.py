@@ -259,6 +259,10 @@ def run_tune(
         if (hold_dir / JSONL).exists():
             (hold_dir / JSONL).unlink()
         outcome = run_flights(hold_flights, hold_dir, progress=progress, pool=pool)
+    except KeyboardInterrupt:  # Ctrl-C during the search: every trial so far is in trials.jsonl
+        own = False
+        pool.close(graceful=False)
+        raise
     finally:
         if own:
             pool.close()
