@@ -175,6 +175,20 @@ def wait_until(cond, timeout: float) -> bool:
     return cond()
 
 
+def test_rejected_parameters_are_the_flights_result(pool, small: tuple[Path, list], tmp_path: Path) -> None:
+    """A combination the controller refuses (lambda/inf above lambda/zero) is a record with the
+    reason, tried once, not a fault of the worker (it was retried on another one, stack restarts
+    and all, when the controller's refusal came as an error reply)."""
+    from services.task_cli.sweep.run import run_flights
+
+    _, flights = small
+    bad = flights[0].model_copy(update={"id": "bad", "params": {"lambda/zero": 1.5, "lambda/inf": 2.0}})
+    out = run_flights([bad], tmp_path, pool=pool, progress=False)
+    (rec,) = out.records
+    assert rec["status"] == "PARAMS_REJECTED" and "lambda/inf" in rec["message"], rec
+    assert rec["attempts"] == 1 and rec["faults"] == [] and out.replaced_workers == 0
+
+
 def test_resume_skips_finished_flights(pool, small: tuple[Path, list], tmp_path: Path) -> None:
     from services.task_cli.sweep.run import JSONL, SweepError, read_jsonl, run_flights
 

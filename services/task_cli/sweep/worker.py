@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas import ROBOT, Diagnostics, DiagnosticsRequest, ParamsRequest, ParamsResponse, Result
-from services.common.bus import Node
+from services.common.bus import CallError, Node
 from services.common.protocol import GoalEvent
 from services.task_cli.flight import FlightReport, fly, rest_error
 from services.task_cli.stack import Stack, StackConfig
@@ -42,10 +42,16 @@ def stack_config(flight: Flight, robot: str, log_dir: Path | None = None) -> Sta
 
 
 def set_params(node: Node, changes: dict[str, Any]) -> ParamsResponse:
-    """Set controller parameters (``servo/params``); an empty set just reads them."""
-    return node.call(
-        node.keys.servo_params, ParamsRequest(set=changes, requester="ibvs sweep"), ParamsResponse, timeout=10
-    )
+    """Set controller parameters (``servo/params``); an empty set just reads them. A set the
+    controller rejects (its error reply "rejected: <why>", nothing applied) is ``ok=False`` with
+    the reason: the flight's result, not a fault of the worker."""
+    try:
+        req = ParamsRequest(set=changes, requester="ibvs sweep")
+        return node.call(node.keys.servo_params, req, ParamsResponse, timeout=10)
+    except CallError as exc:
+        if exc.no_server or not exc.reason.startswith("rejected"):
+            raise
+        return ParamsResponse(ok=False, message=exc.reason)
 
 
 def lockstep_misses(node: Node) -> int | None:
