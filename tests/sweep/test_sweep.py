@@ -18,7 +18,7 @@ import pytest
 from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import Result
-from services.task_cli.sweep.spec import SweepSpec, expand
+from services.task_cli.sweep.spec import Flight, SweepSpec, expand
 
 # A local Ray starts in ~5 s on a quiet machine but took minutes on an overloaded one (its first
 # start can fail and is retried: services/task_cli/sweep/pool.py), which the module fixture pays.
@@ -206,10 +206,14 @@ def test_resume_skips_finished_flights(pool, small: tuple[Path, list], tmp_path:
     assert {r["id"] for r in recs[:2]} == {f.id for f in flights[:2]}  # the earlier lines kept as they were
 
 
+def out_records(tune_dir: Path) -> list[dict]:
+    from services.task_cli.sweep.run import JSONL, read_jsonl
+
+    return read_jsonl(tune_dir / "holdout" / JSONL)
+
+
 def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None:
-    from services.common.cli_session import cli_node
     from services.controller.params import Params
-    from services.task_cli.stack import Stack, StackConfig
     from services.task_cli.sweep.tune import run_tune
 
     spec = SweepSpec.model_validate({
@@ -232,12 +236,10 @@ def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None
     assert Params.load(tuned)["lambda/zero"] == pytest.approx(best["lambda/zero"])
     assert set(out["compare"]) == {"default", "tuned"}
     assert out["compare"]["tuned"]["summary"]["n"] == 1
-    # `ibvs up --profile FILE`'s path: the controller started with the file serves its values
-    with Stack(StackConfig(mode="lockstep", profile=str(tuned), log_level="WARNING")) as stack, \
-            cli_node(stack.settings, "test") as node:
-        from services.task_cli.sweep.worker import set_params
-
-        running = set_params(node, {}).params
+    # `ibvs up --profile FILE`'s path: the controller started with the file (`controller --profile
+    # FILE`, on the worker's stack that flew the held-back flight with it) serves its values
+    flown = next(r for r in out_records(tmp_path) if r["flight"]["profile"] == str(tuned.resolve()))
+    running = pool.describe(Flight.model_validate(flown["flight"]))["params"]
     assert running["lambda/zero"] == pytest.approx(best["lambda/zero"])
     assert running["lambda/w"] == pytest.approx(best["lambda/w"])
     bad = tmp_path / "bad.yaml"

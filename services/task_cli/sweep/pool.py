@@ -226,7 +226,11 @@ class Pool:
         }
 
     def describe(self, flight: Flight) -> dict[str, Any]:
-        return self._ray.get(self.slots[0].actor.describe.remote(flight.model_dump(mode="json")), timeout=300)
+        """The running controller's values and descriptors on ``flight``'s stack: a worker that has
+        it running answers (no stack start), else the first worker starts one."""
+        i = next((i for i, s in enumerate(self.slots) if s.key == flight.stack_key()), 0)
+        self.slots[i].key = flight.stack_key()
+        return self._ray.get(self.slots[i].actor.describe.remote(flight.model_dump(mode="json")), timeout=300)
 
     def close(self, graceful: bool = True) -> None:
         """Stop every worker (graceful: let each stop its stack first)."""
