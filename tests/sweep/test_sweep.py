@@ -246,3 +246,15 @@ def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None
     bad.write_text("lambda/zero: -1\n")
     p = subprocess.run(ibvs_cmd("up", "--profile", str(bad)), capture_output=True, text=True, cwd=REPO)
     assert p.returncode == 2 and "lambda/zero" in p.stderr
+
+
+def test_shipped_tuned_profile_is_default_with_the_tuned_gains() -> None:
+    """`caps-tuned` (docs/sweep.md, the tune of the target) is `default` but for the four searched
+    gains, on the thesis' caps: what was measured is what ships."""
+    from services.controller.params import Params
+
+    tuned, default = (Params.load(profile=p, environ={}).values for p in ("caps-tuned", "default"))
+    changed = {k for k in default if tuned[k] != default[k]}
+    assert changed == {"lambda/zero", "lambda/inf", "lambda/slope", "k/d"}
+    assert tuned["v_max"] == default["v_max"] == 0.2 and tuned["w_max"] == default["w_max"] == 0.2
+    assert tuned["lambda/zero"] == pytest.approx(3.1182739966945237, abs=0)
