@@ -40,6 +40,9 @@ tune:                          # `ibvs tune` only
   trials: 24
   seed: 0
   base_profile: default        # the tuned profile = this one + the best values
+  objective: median            # of the set's settling times: median, mean (every flight counts) or max
+  enqueue:                     # candidates flown right after the base profile's own values
+    - {lambda/zero: 2.5, lambda/inf: 1.0}
   params:                      # {min, max} within the running controller's ranges; {} = its range
     lambda/zero: {min: 1.0, max: 4.0}
     lambda/inf: {min: 0.3, max: 1.2}
