@@ -6,6 +6,7 @@ zenoh -> ROS 2 (node ``/<robot>/ibvs_bridge``; topics relative to the ``/<robot>
 wire key                  ROS 2 topic                          type (QoS)
 ========================  ===================================  =====================================
 camera/image              camera/image_raw                     sensor_msgs/Image (sensor data)
+camera/image (on request) camera/image_raw/compressed          sensor_msgs/CompressedImage (sensor data)
 camera/info               camera/camera_info                   sensor_msgs/CameraInfo (reliable)
 imu                       imu                                  sensor_msgs/Imu (sensor data)
 state (ground truth)      odom, and /tf map -> base_link       nav_msgs/Odometry (reliable)
@@ -116,7 +117,10 @@ class Stream:
 class Bridge:
     """The node's wiring; every conversion is in :mod:`services.ros2.convert`."""
 
-    def __init__(self, bus: Node, ros: rclpy.node.Node) -> None:
+    def __init__(self, bus: Node, ros: rclpy.node.Node, compressed: str | None = None,
+                 quality: int | None = None) -> None:
+        """``compressed``: also offer ``camera/image_raw/compressed`` (jpeg or png, image_transport's
+        name and format); ``quality``: its JPEG quality (1-100) or PNG level (0-9)."""
         self.bus = bus
         self.ros = ros
         self.keys = bus.keys
@@ -136,6 +140,13 @@ class Bridge:
                                                     topic, qos)
 
         pub("camera/image_raw", convert.IMAGE, qos_profile_sensor_data)
+        camera: list[tuple[str, Callable[[object], object]]] = [("camera/image_raw", convert.image)]
+        if compressed is not None:
+            fmt, q = convert.compression(compressed, quality)  # a bad one fails here, at start
+            import cv2  # noqa: F401  (likewise a missing OpenCV, not at the first frame)
+            topic = f"camera/image_raw/{convert.COMPRESSED_SUFFIX}"
+            pub(topic, convert.COMPRESSED_IMAGE, qos_profile_sensor_data)
+            camera.append((topic, lambda m: convert.compressed_image(m, fmt, q)))  # type: ignore[arg-type]
         pub("camera/camera_info", convert.CAMERA_INFO, RELIABLE)
         pub("imu", convert.IMU, qos_profile_sensor_data)
         pub("odom", convert.ODOMETRY, RELIABLE)
@@ -151,7 +162,7 @@ class Bridge:
                                                           durability=DurabilityPolicy.TRANSIENT_LOCAL))
         c = convert
         self.streams = [
-            Stream("camera/image", Image, [("camera/image_raw", c.image)]),
+            Stream("camera/image", Image, camera),
             Stream("camera/info", CameraInfo, [("camera/camera_info", c.camera_info)]),
             Stream("imu", Imu, [("imu", c.imu)]),
             Stream("state", State, [("odom", c.odometry), ("/tf", lambda m: c.tf_body(m))]),  # type: ignore[arg-type]
@@ -411,12 +422,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot", help="robot namespace (IBVS_ROBOT)")
     ap.add_argument("--endpoint", help="zenoh router (IBVS_ENDPOINT)")
     ap.add_argument("--zenoh-config", help="zenoh client config file (IBVS_ZENOH_CONFIG)")
+    ap.add_argument("--compressed", choices=convert.COMPRESSED_FORMATS,
+                    help="also publish camera/image_raw/compressed (sensor_msgs/CompressedImage)")
+    ap.add_argument("--quality", type=int, default=None,
+                    help=f"its JPEG quality 1-100 (default {convert.JPEG_QUALITY}) or PNG level 0-9 "
+                         f"(default {convert.PNG_LEVEL})")
     ap.add_argument("--log-level", default="INFO")
     a = ap.parse_args(argv)
     setup_logging(a.log_level)
+    if a.quality is not None and a.compressed is None:
+        ap.error("--quality is the --compressed images' quality: give --compressed too")
     settings = BusSettings.from_env(a.robot, a.endpoint, a.zenoh_config)
     with bus_and_ros(SERVICE_NAME, settings, "ibvs_bridge", f"/{settings.robot}", threads=8) as (bus, ros):
-        bridge = Bridge(bus, ros)
+        try:
+            bridge = Bridge(bus, ros, a.compressed, a.quality)
+        except ValueError as exc:
+            log.error("%s", exc)
+            return 2
         bus.ready()
         log.info("bridging %s to ROS 2 namespace /%s (domain %s, %s)", settings.keys.ns, settings.robot,
                  os.environ.get("ROS_DOMAIN_ID", "0"), bridge.tf)

@@ -50,6 +50,7 @@ FRAMES = {"world": MAP, "body": BASE_LINK, "heading": BASE_STABILIZED, "camera_o
 
 # ROS 2 type names (the ``pkg/msg/Name`` form both rclpy's type support and rosbag2 use).
 IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 IMU = "sensor_msgs/msg/Imu"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
@@ -126,6 +127,41 @@ def image(img: Image) -> Ros:
     return Ros(IMAGE, {"header": header(img.header.stamp, frame(img.header.frame_id or "camera_optical")),
                        "height": img.height, "width": img.width, "encoding": "mono8", "is_bigendian": 0,
                        "step": img.width, "data": img.data})
+
+
+COMPRESSED_FORMATS = ("jpeg", "png")
+COMPRESSED_SUFFIX = "compressed"  # image_transport's: <image topic>/compressed
+JPEG_QUALITY = 80  # compressed_image_transport's default jpeg_quality
+PNG_LEVEL = 3  # ... and png_level (zlib level, 0-9)
+
+
+def compression(fmt: str, quality: int | None = None) -> tuple[str, int]:
+    """(format, quality) checked, the quality defaulted: JPEG quality 1-100, PNG zlib level 0-9.
+    ValueError with the reason for another format or an out-of-range quality."""
+    if fmt not in COMPRESSED_FORMATS:
+        raise ValueError(f"compressed format {fmt!r}: one of {', '.join(COMPRESSED_FORMATS)}")
+    lo, hi, default = (1, 100, JPEG_QUALITY) if fmt == "jpeg" else (0, 9, PNG_LEVEL)
+    q = default if quality is None else int(quality)
+    if not lo <= q <= hi:
+        raise ValueError(f"{fmt} {'quality' if fmt == 'jpeg' else 'level'} {q} is not in {lo}..{hi}")
+    return fmt, q
+
+
+def compressed_image(img: Image, fmt: str = "jpeg", quality: int | None = None) -> Ros:
+    """sensor_msgs/CompressedImage of a mono8 frame, as ROS 2's compressed_image_transport makes
+    it: OpenCV's imencode, ``format`` = "mono8; jpeg compressed " (the input encoding, the codec,
+    and no target encoding for a mono image); ``quality`` as :func:`compression` checks it."""
+    import cv2  # here: only a bridge or an export asked for compressed images needs OpenCV
+
+    fmt, q = compression(fmt, quality)
+    flag = cv2.IMWRITE_JPEG_QUALITY if fmt == "jpeg" else cv2.IMWRITE_PNG_COMPRESSION
+    px = np.frombuffer(img.data, np.uint8).reshape(img.height, img.width)
+    ok, buf = cv2.imencode(".jpg" if fmt == "jpeg" else ".png", px, [flag, q])
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {img.width}x{img.height} frame as {fmt}")
+    hdr = header(img.header.stamp, frame(img.header.frame_id or "camera_optical"))
+    return Ros(COMPRESSED_IMAGE, {"header": hdr, "format": f"mono8; {fmt} compressed ",
+                                  "data": buf.tobytes()})
 
 
 def camera_info(info: CameraInfo) -> Ros:

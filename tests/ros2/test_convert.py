@@ -118,3 +118,42 @@ def test_image_roundtrip_through_cdr() -> None:
     back = convert.image_from_ros(NS(width=m.width, height=m.height, encoding=m.encoding, step=m.step,
                                      data=m.data, header=m.header), seq=1)
     assert back == img
+
+
+def test_compressed_image_jpeg_and_png_decode_to_the_frame() -> None:
+    import cv2
+
+    yy, xx = np.mgrid[0:48, 0:64]
+    px = ((xx * 4 + yy * 2) % 256).astype(np.uint8)  # smooth ramps: JPEG keeps them closely
+    img = Image(header=Header(stamp=2.25, seq=7, frame_id="camera_optical"), width=64, height=48,
+                data=px.tobytes())
+    for fmt, q in (("jpeg", None), ("png", 9)):
+        m = roundtrip(convert.compressed_image(img, fmt, q))
+        assert m.format == f"mono8; {fmt} compressed "  # compressed_image_transport's format
+        assert m.header.frame_id == "camera_optical_frame" and m.header.stamp.nanosec == 250_000_000
+        back = cv2.imdecode(np.asarray(m.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert back.shape == (48, 64)
+        if fmt == "png":
+            assert (back == px).all()  # lossless
+        else:
+            assert np.abs(back.astype(int) - px).mean() < 3.0
+    assert convert.compression("jpeg") == ("jpeg", convert.JPEG_QUALITY)
+    assert convert.compression("png") == ("png", convert.PNG_LEVEL)
+    for fmt, q, why in (("webp", None, "one of jpeg, png"), ("jpeg", 0, "1..100"), ("png", 10, "0..9")):
+        with pytest.raises(ValueError, match=why):
+            convert.compression(fmt, q)
+
+
+def test_newest_only_drops_repeats_and_older_frames_but_takes_a_restarted_clock() -> None:
+    from services.ros2.newest import CLOCK_JUMP_S, NewestOnly
+
+    f = NewestOnly()
+    taken = []
+    for t in (1.0, 1.0, 1.033, 1.0, 1.066, 1.066, 1.066 - CLOCK_JUMP_S - 0.01, 0.1):
+        if f.admit(t):
+            f.took(t)
+            taken.append(t)
+    assert taken == [1.0, 1.033, 1.066, 1.066 - CLOCK_JUMP_S - 0.01, 0.1]
+    assert (f.stale, f.clock_jumps) == (3, 1)
+    # a frame the caller could not use (took() not called) leaves the newest as it was
+    assert f.admit(5.0) and f.admit(5.0) and f.stale == 3
