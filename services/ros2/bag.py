@@ -7,12 +7,20 @@ The project's own types (``ibvs_interfaces``) are registered from the interface 
 ``.msg``/``.action`` files (ros2/ibvs_interfaces), so the bag's type definitions are the ones a
 ROS 2 user builds. Topics are those of the bridge (``/<robot>/camera/image_raw``, ``/tf``, ...)
 and ``tf2_msgs/msg/TFMessage`` is written under its real name (rosbags knows it).
+
+On request the camera is ``sensor_msgs/CompressedImage`` (JPEG or PNG, image_transport's topic
+``.../camera/image_raw/compressed``) instead of raw images, and a ROS 1 bag (``ibvs export --ros1``,
+for the thesis' ROS 1 tools) is the same rosbag2 converted by ``rosbags``' own converter (the
+ROS 1 types: std_msgs/Header with its seq, 0 here; message definitions and md5sums in the bag).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import re
+import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +59,8 @@ def typestore() -> Typestore:
         goal, result, feedback = re.split(r"^---\s*$", p.read_text(), flags=re.M)
         for part, text in (("Goal", goal), ("Result", result), ("Feedback", feedback)):
             types.update(get_types_from_msg(_qualify(text), f"{PKG}/action/{p.stem}_{part}"))
+            # ROS 1 has no action types in bags: actionlib's generated messages (ServoFeedback.msg)
+            types.update(get_types_from_msg(_qualify(text), f"{PKG}/msg/{p.stem}{part}"))
     ts.register(types)
     return ts
 
@@ -101,12 +111,19 @@ class BagStats:
     types: dict[str, str] = field(default_factory=dict)  # topic -> type name
 
 
-def ros_messages(robot: str, items: Iterable[tuple[int, str, object]]) -> Iterator[tuple[int, str, Ros]]:
+def ros_messages(robot: str, items: Iterable[tuple[int, str, object]], compressed: str | None = None,
+                 quality: int | None = None) -> Iterator[tuple[int, str, Ros]]:
     """(time ns, ROS 2 topic, tree) for (time ns, wire key suffix, wire message), in order: the
     streams as the bridge publishes them, /tf from ground truth, /tf_static once camera/info and
-    sim/world are both known (and again when either changes)."""
+    sim/world are both known (and again when either changes). ``compressed`` (jpeg or png): the
+    camera as CompressedImage on image_raw/compressed instead (``quality`` as convert.compression)."""
     ns = f"/{robot}"
-    simple = {"camera/image": ("camera/image_raw", convert.image), "camera/info": ("camera/camera_info",
+    camera: tuple[str, object] = ("camera/image_raw", convert.image)
+    if compressed is not None:
+        fmt, q = convert.compression(compressed, quality)
+        camera = (f"camera/image_raw/{convert.COMPRESSED_SUFFIX}",
+                  functools.partial(convert.compressed_image, fmt=fmt, quality=q))
+    simple = {"camera/image": camera, "camera/info": ("camera/camera_info",
               convert.camera_info), "imu": ("imu", convert.imu), "tags": ("tags", convert.tag_detections),
               "cmd_vel": ("cmd_vel", convert.twist_stamped),
               "servo/feedback": ("servo/feedback", convert.servo_feedback),
@@ -128,20 +145,56 @@ def ros_messages(robot: str, items: Iterable[tuple[int, str, object]]) -> Iterat
             yield t_ns, "/tf_static", convert.tf_static(info, world)
 
 
-def write_bag(out: Path, robot: str, items: Iterable[tuple[int, str, object]]) -> BagStats:
-    """Write the rosbag2 folder ``out`` (must not exist: rosbag2's own rule)."""
+def ros1_type(type_name: str) -> str:
+    """The name a type has in a ROS 1 bag: ``pkg/action/Servo_Feedback`` -> ``pkg/msg/ServoFeedback``
+    (actionlib's), others unchanged (the bag writer drops the ``/msg/``)."""
+    pkg, kind, name = type_name.split("/")
+    return f"{pkg}/msg/{name.replace('_', '')}" if kind == "action" else type_name
+
+
+def write_bag(out: Path, robot: str, items: Iterable[tuple[int, str, object]], compressed: str | None = None,
+              quality: int | None = None, *, for_ros1: bool = False) -> BagStats:
+    """Write the rosbag2 folder ``out`` (must not exist: rosbag2's own rule); ``for_ros1``: the
+    action types under their ROS 1 names (:func:`ros1_type`)."""
     ts = typestore()
     stats = BagStats(out)
     conns: dict[str, object] = {}
     w = Writer(out, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
-    # zstd MCAP chunks ("storage" compression): still one plain .mcap that every MCAP reader opens
-    w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    if not for_ros1:  # (a ROS 1 bag's intermediate is read once, at once: not worth compressing)
+        # zstd MCAP chunks ("storage" compression): still one plain .mcap that every MCAP reader opens
+        w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     with w:
-        for t_ns, topic, tree in ros_messages(robot, items):
+        for t_ns, topic, tree in ros_messages(robot, items, compressed, quality):
+            if for_ros1:
+                tree = Ros(ros1_type(tree.type), tree.fields)
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, tree.type, typestore=ts)
                 stats.types[topic] = tree.type
                 stats.messages[topic] = 0
             w.write(conns[topic], t_ns, ts.serialize_cdr(build(ts, tree), tree.type))  # type: ignore[arg-type]
             stats.messages[topic] += 1
+    return stats
+
+
+def write_bag1(out: Path, robot: str, items: Iterable[tuple[int, str, object]], compressed: str | None = None,
+               quality: int | None = None) -> BagStats:
+    """Write the ROS 1 bag ``out`` (a ``.bag`` file that must not exist): the rosbag2 of
+    :func:`write_bag` in a temporary folder beside it, converted by ``rosbags.convert``."""
+    from rosbags.convert import convert as rosbags_convert
+
+    if out.suffix != ".bag":
+        raise ValueError(f"{out}: a ROS 1 bag's name ends in .bag")
+    if out.exists():
+        raise FileExistsError(f"{out} exists")
+    with tempfile.TemporaryDirectory(prefix=".ros2-", dir=out.parent) as tmp:
+        stats = write_bag(Path(tmp) / "bag", robot, items, compressed, quality, for_ros1=True)
+        # into ROS 1 Noetic's own types (std_msgs/Header with seq, CameraInfo's D K R P: their
+        # md5sums are what rosbag and rospy check); the types Noetic lacks (tf2_msgs, ours) are
+        # copied over. The converter prints a line per type it migrates: not for our users.
+        noetic = get_typestore(Stores.ROS1_NOETIC)
+        with contextlib.redirect_stdout(io.StringIO()):
+            rosbags_convert([Path(tmp) / "bag"], out, dst_storage="", dst_version=2, compress=None,
+                            compress_mode="file", default_typestore=None, typestore=noetic, exclude_topics=[],
+                            include_topics=[], exclude_msgtypes=[], include_msgtypes=[])
+    stats.path = out
     return stats

@@ -162,7 +162,15 @@ def _read(path: Path, **kw: object):  # type: ignore[no-untyped-def]
 @click.option("--ros2", "ros2_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="A rosbag2 folder to write (MCAP storage, cdr, metadata.yaml; must not exist): "
                    "the ROS 2 bridge's topics and standard types (docs/ros2.md).")
-def export_command(run: Path, csv_dir: Path | None, ros2_dir: Path | None) -> None:
+@click.option("--ros1", "ros1_bag", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="A ROS 1 bag to write (FILE.bag, must not exist): the --ros2 bag converted by rosbags.")
+@click.option("--compressed", type=click.Choice(["jpeg", "png"]), default=None,
+              help="--ros2/--ros1: the camera as sensor_msgs/CompressedImage (camera/image_raw/compressed) "
+                   "instead of raw images.")
+@click.option("--quality", type=int, default=None,
+              help="--compressed: JPEG quality 1-100 (default 80) or PNG level 0-9 (default 3).")
+def export_command(run: Path, csv_dir: Path | None, ros2_dir: Path | None, ros1_bag: Path | None,
+                   compressed: str | None, quality: int | None) -> None:
     """Export a recording to one CSV per channel (dotted column names) and/or a rosbag2.
 
     \b
@@ -171,9 +179,23 @@ def export_command(run: Path, csv_dir: Path | None, ros2_dir: Path | None) -> No
     detection.* cells for a frame without detections).
     --ros2: sensor_msgs/Image, CameraInfo, Imu, nav_msgs/Odometry, geometry_msgs/TwistStamped,
     tf2_msgs/TFMessage, ibvs_interfaces/TagDetections and Servo feedback/result, as `ibvs ros2`.
+    --ros1: the same topics and types in a ROS 1 bag (rosbag info, rqt_bag, the thesis' tools).
     """
-    if csv_dir is None and ros2_dir is None:
-        raise click.UsageError("give --csv DIR and/or --ros2 DIR")
+    if csv_dir is None and ros2_dir is None and ros1_bag is None:
+        raise click.UsageError("give --csv DIR, --ros2 DIR and/or --ros1 FILE.bag")
+    if (compressed or quality is not None) and ros2_dir is None and ros1_bag is None:
+        raise click.UsageError("--compressed/--quality are for --ros2 and --ros1")
+    if quality is not None and compressed is None:
+        raise click.UsageError("--quality is the --compressed images' quality: give --compressed too")
+    if ros1_bag is not None and ros1_bag.suffix != ".bag":
+        raise click.UsageError(f"--ros1 {ros1_bag}: a ROS 1 bag's name ends in .bag")
+    if compressed is not None:
+        from services.ros2.convert import compression
+
+        try:
+            compression(compressed, quality)
+        except ValueError as exc:
+            raise click.UsageError(str(exc)) from None
     rec = _read(run)
     if csv_dir is not None:
         from services.task_cli.record import export_csv
@@ -182,19 +204,22 @@ def export_command(run: Path, csv_dir: Path | None, ros2_dir: Path | None) -> No
         for topic, path in files.items():
             click.echo(f"{path}  ({len(rec.topics[topic])} messages)")
     if ros2_dir is not None:
-        _export_ros2(rec, ros2_dir)
+        _export_ros(rec, ros2_dir, 2, compressed, quality)
+    if ros1_bag is not None:
+        _export_ros(rec, ros1_bag, 1, compressed, quality)
 
 
-def _export_ros2(rec: object, out: Path) -> None:
-    from services.ros2.bag import write_bag
+def _export_ros(rec: object, out: Path, version: int, compressed: str | None, quality: int | None) -> None:
+    from services.ros2.bag import write_bag, write_bag1
 
     if out.exists():
-        _fail(f"{out} exists: a rosbag2 is written to a new folder", EXIT_FAILED)
+        _fail(f"{out} exists: a {'rosbag2 folder' if version == 2 else 'ROS 1 bag'} is written anew",
+              EXIT_FAILED)
     items = sorted(((e.log_time_ns, rec.suffix(topic), e.msg) for topic, entries in rec  # type: ignore[attr-defined]
                     for e in entries), key=lambda x: x[0])
     robot = rec.namespace.rsplit("/", 1)[-1] or "uav"  # type: ignore[attr-defined]
     try:
-        stats = write_bag(out, robot, items)
+        stats = (write_bag if version == 2 else write_bag1)(out, robot, items, compressed, quality)
     except OSError as exc:
         _fail(f"writing {out} failed: {exc}", EXIT_FAILED)
     for topic, n in sorted(stats.messages.items()):

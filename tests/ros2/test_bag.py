@@ -102,3 +102,54 @@ def test_rosbag2_read_by_rosbags_and_rclpy(recording: Path, node: Node, spawn, t
             assert ros["transforms"]["len"] == len(ours.transforms)
         if item["type"] == "ibvs_interfaces/action/Servo_Feedback":
             assert ros["phase"] == ours.phase and ros["features"]["len"] == len(ours.features)
+
+
+def test_ros1_bag_and_compressed_images(recording: Path, node: Node, spawn, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """`--ros1 FILE.bag`: a ROS 1 bag read back by rosbags from its own message definitions, the
+    standard types with ROS 1 Noetic's md5sums (what rosbag and rospy check); `--ros2 DIR
+    --compressed png`: the camera as CompressedImage that decodes to the wire's pixels."""
+    import cv2
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag1 = tmp_path / "run.bag"
+    proc = spawn("export", str(recording), "--ros1", str(bag1))
+    assert proc.wait(60) == 0, spawn.log_of(proc)
+    rec = read_recording(recording)
+    ns = f"/{node.keys.robot}"
+    noetic = get_typestore(Stores.ROS1_NOETIC)
+    with AnyReader([bag1]) as r:
+        assert not r.is2
+        conns = {c.topic: c for c in r.connections}
+        assert conns[f"{ns}/camera/image_raw"].msgcount == FRAMES
+        assert conns[f"{ns}/odom"].msgcount == len(rec.get("state"))
+        standard = [c for c in conns.values() if c.msgtype in noetic.fielddefs]
+        assert {c.msgtype for c in standard} >= {"sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo",
+                                                 "sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry",
+                                                 "geometry_msgs/msg/TwistStamped"}
+        for c in standard:
+            assert c.digest == noetic.generate_msgdef(c.msgtype, ros_version=1)[1], c.msgtype
+        decoded: dict[str, list] = {}
+        for conn, _t, raw in r.messages():
+            decoded.setdefault(conn.topic, []).append(r.deserialize(raw, conn.msgtype))
+    img, wire_img = decoded[f"{ns}/camera/image_raw"][1], rec.messages("camera/image")[1]
+    assert img.data.tobytes() == wire_img.data and img.header.seq == 0  # ROS 1's Header has a seq
+    assert img.header.stamp.sec + img.header.stamp.nanosec * 1e-9 == pytest.approx(wire_img.header.stamp)
+    fb = decoded[f"{ns}/servo/feedback"][-1]
+    assert fb.phase == rec.messages("servo/feedback")[-1].phase
+    tf = decoded["/tf"][0].transforms
+    assert {(t.header.frame_id, t.child_frame_id) for t in tf} == {("map", "base_link")}
+
+    bag2 = tmp_path / "run_png"
+    proc = spawn("export", str(recording), "--ros2", str(bag2), "--compressed", "png")
+    assert proc.wait(60) == 0, spawn.log_of(proc)
+    ts = typestore()
+    with Reader(bag2) as r:
+        topics = {c.topic: c.msgtype for c in r.connections}
+        assert topics[f"{ns}/camera/image_raw/compressed"] == "sensor_msgs/msg/CompressedImage"
+        assert f"{ns}/camera/image_raw" not in topics
+        frames = [ts.deserialize_cdr(raw, c.msgtype) for c, _t, raw in r.messages()
+                  if c.topic.endswith("/compressed")]
+    assert len(frames) == FRAMES and frames[1].format == "mono8; png compressed "
+    px = cv2.imdecode(frames[1].data, cv2.IMREAD_UNCHANGED)
+    assert px.tobytes() == wire_img.data  # PNG: lossless
