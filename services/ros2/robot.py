@@ -4,7 +4,10 @@ ROS 2 -> zenoh (the camera and the vehicle of docs/robot.md, one process, token 
 
 - ``--image-topic`` sensor_msgs/Image (mono8, rgb8, bgr8, ...: made mono8) -> ``camera/image``;
   subscribed best-effort with depth 1, so a publisher flooding it leaves one frame waiting, never a
-  backlog (the newest frame is what the detector wants);
+  backlog (the newest frame is what the detector wants); a frame not newer than the last one (a
+  second publisher, a re-sent frame) is dropped (:mod:`services.ros2.newest`); counters
+  ``ros_frames`` (taken from ROS 2), ``stale_frames``, ``bad_ros_messages``, ``frames_published``
+  in ``diag/robot``;
 - ``--info-topic`` sensor_msgs/CameraInfo -> ``camera/info`` (published every second and served:
   :class:`~services.robot.contract.CameraContract`); the mount, which CameraInfo does not carry,
   from ``--mount``;
@@ -35,10 +38,11 @@ from sensor_msgs.msg import Image as RosImage
 from sensor_msgs.msg import Imu as RosImu
 
 from schemas import ROBOT, CameraInfo, Imu, Pose, RobotInfo, Twist
-from services.common.bus import BusSettings, Node, RateLimitedLog
+from services.common.bus import BusSettings, Node, RateLimitedLog, ServeError
 from services.common.logs import setup_logging
 from services.robot.contract import CameraContract, VehicleContract
 from services.ros2 import convert
+from services.ros2.newest import NewestOnly
 from services.ros2.rclpy_sink import build
 from services.ros2.session import bus_and_ros
 
@@ -67,8 +71,10 @@ class Ros2Robot:
         self.seq = 0
         self.imu_seq = 0
         self.bad = 0
+        self.frames_in = 0  # images taken from the subscription (what depth 1 let through)
+        self.newest = NewestOnly()
         self._warn = RateLimitedLog(log, 2.0)
-        self.camera = CameraContract(bus, lambda: self.info)  # type: ignore[arg-type, return-value]
+        self.camera = CameraContract(bus, self._info_or_refuse)
         self.pub_imu = bus.publisher(bus.keys.imu, Imu, reliable=False)
         info = RobotInfo(name=a.name, kind="ros2", max_speed=a.max_speed, max_yaw_rate=a.max_yaw_rate,
                          clock="monotonic", provides=[], watchdog_s=a.watchdog)
@@ -76,12 +82,21 @@ class Ros2Robot:
         self.stopped = True  # no command yet: the drone holds (its driver's own default)
         self._mutex = threading.Lock()
         bus.counters["bad_ros_messages"] = lambda: self.bad
+        bus.counters["ros_frames"] = lambda: self.frames_in
+        bus.counters["stale_frames"] = lambda: self.newest.stale
+        bus.counters["frames_published"] = lambda: self.seq
         cmd_cls = TwistStamped if a.cmd_type == "twist_stamped" else RosTwist
         self.pub_cmd = ros.create_publisher(cmd_cls, a.cmd_topic, RELIABLE)
         ros.create_subscription(RosImage, a.image_topic, self._on_image, LATEST)
         ros.create_subscription(RosCameraInfo, a.info_topic, self._on_info, RELIABLE)
         ros.create_subscription(RosImu, a.imu_topic, self._on_imu, QoSProfile(depth=50,
                                 reliability=ReliabilityPolicy.BEST_EFFORT))
+
+    def _info_or_refuse(self) -> CameraInfo:
+        """camera/info until the drone's first CameraInfo: a clear refusal, not a handler crash."""
+        if self.info is None:
+            raise ServeError(f"no sensor_msgs/CameraInfo on {self.a.info_topic} yet")
+        return self.info
 
     # -- ROS 2 -> zenoh (the executor's threads) ----------------------------------------------------
     def _bad(self, what: str, exc: Exception) -> None:
@@ -102,12 +117,21 @@ class Ros2Robot:
         self.info = info
 
     def _on_image(self, m: RosImage) -> None:
+        self.frames_in += 1
         if self.info is None:
             return  # no intrinsics yet: the detector could not use it
+        t = convert.seconds(m.header.stamp)
+        jumps = self.newest.clock_jumps
+        if not self.newest.admit(t):
+            return  # seen before: nothing new for the detector (counted)
+        if self.newest.clock_jumps != jumps:
+            log.warning("camera stamps went back from %.3f to %.3f s: a restarted clock, taken",
+                        self.newest.last_s, t)
         try:
             img = convert.image_from_ros(m, self.seq)
         except ValueError as exc:
             return self._bad("image", exc)
+        self.newest.took(t)
         self.seq += 1
         self.camera.publish(img)
 

@@ -24,6 +24,7 @@ from services.ros2.rclpy_sink import message_class
 
 TYPES = {
     "camera/image_raw": "sensor_msgs/msg/Image",
+    "camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
     "camera/camera_info": "sensor_msgs/msg/CameraInfo",
     "imu": "sensor_msgs/msg/Imu",
     "odom": "nav_msgs/msg/Odometry",
@@ -35,7 +36,7 @@ TYPES = {
     "servo/feedback": "ibvs_interfaces/action/Servo_Feedback",
     "servo/result": "ibvs_interfaces/action/Servo_Result",
 }
-SENSOR = {"camera/image_raw", "imu"}
+SENSOR = {"camera/image_raw", "camera/image_raw/compressed", "imu"}
 
 
 _NODES: list = []
@@ -72,6 +73,13 @@ def summary(topic: str, m: object) -> dict:
     """A few fields per type, for the test to check against the wire."""
     if topic == "camera/image_raw":
         return {"w": m.width, "h": m.height, "enc": m.encoding, "step": m.step, "n": len(m.data),
+                "frame": m.header.frame_id, "t": m.header.stamp.sec + m.header.stamp.nanosec * 1e-9}
+    if topic == "camera/image_raw/compressed":
+        import cv2
+        import numpy as np
+
+        px = cv2.imdecode(np.asarray(m.data, np.uint8), cv2.IMREAD_UNCHANGED)  # as image_transport would
+        return {"format": m.format, "n": len(m.data), "shape": list(px.shape) if px is not None else None,
                 "frame": m.header.frame_id, "t": m.header.stamp.sec + m.header.stamp.nanosec * 1e-9}
     if topic == "camera/camera_info":
         return {"k": list(m.k), "d": list(m.d), "model": m.distortion_model, "frame": m.header.frame_id}
@@ -172,8 +180,9 @@ def servo(a: argparse.Namespace) -> dict:
 
         def on_fb(fb, rec=rec) -> None:
             rec["feedback"] += 1
+            rec["t_last_fb"] = time.monotonic()  # CLOCK_MONOTONIC: the test's clock too
             if rec.get("t_first_fb") is None:
-                rec["t_first_fb"] = time.monotonic()
+                rec["t_first_fb"] = rec["t_last_fb"]
             if not rec["phases"] or rec["phases"][-1] != fb.feedback.phase:
                 rec["phases"].append(fb.feedback.phase)
 
@@ -302,16 +311,16 @@ def deserialize(a: argparse.Namespace) -> dict:
 
 
 def latency(a: argparse.Namespace) -> dict:
-    """Wall latency of each image on ``camera/image_raw``: receipt time.time() - header stamp (the
-    bench stamps its frames with time.time()). Stops after ``--frames`` or ``--seconds``."""
+    """Wall latency of each image on ``--topic`` (camera/image_raw or its /compressed): receipt
+    time.time() - header stamp (the bench stamps its frames with time.time()). Stops after
+    ``--frames`` or ``--seconds``."""
     node = make_node("ibvs_bench_latency")
     lat: list[float] = []
 
     def cb(m: object) -> None:
         lat.append(time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))  # type: ignore[attr-defined]
 
-    node.create_subscription(message_class("sensor_msgs/msg/Image"), full(a.ns, "camera/image_raw"), cb,
-                             qos_profile_sensor_data)
+    node.create_subscription(message_class(TYPES[a.topic]), full(a.ns, a.topic), cb, qos_profile_sensor_data)
     print("listening", file=sys.stderr, flush=True)
     deadline = time.monotonic() + a.seconds
     while time.monotonic() < deadline and len(lat) < a.frames:
@@ -340,10 +349,14 @@ def drone_cmd(a: argparse.Namespace) -> dict:
         commander = Commander(bus.session, bus.keys)
         pub = bus.publisher(bus.keys.cmd_vel, Twist)
 
+        known = threading.Condition()
+
         def on_frame(img: Image) -> None:
-            seqs[round(img.header.stamp * 1e9)] = img.header.seq
-            if len(seqs) > 512:
-                seqs.pop(next(iter(seqs)))
+            with known:
+                seqs[round(img.header.stamp * 1e9)] = img.header.seq
+                if len(seqs) > 512:
+                    seqs.pop(next(iter(seqs)))
+                known.notify_all()
 
         bus.subscriber(bus.keys.camera_image, Image, on_message=on_frame)
         node = make_node("ibvs_test_drone")
@@ -351,7 +364,9 @@ def drone_cmd(a: argparse.Namespace) -> dict:
         def on_cmd(m: TwistStamped) -> None:
             n["in"] += 1
             ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-            seq = seqs.get(ns)
+            with known:  # on a loaded box the command can overtake our own copy of its frame
+                known.wait_for(lambda: ns == 0 or ns in seqs, timeout=1.0)
+                seq = seqs.get(ns)
             if seq is None:
                 n["unknown"] += 1  # e.g. the watchdog's zero command: stamp 0
                 seq = 0
@@ -368,6 +383,56 @@ def drone_cmd(a: argparse.Namespace) -> dict:
         while not stop.is_set():
             rclpy.spin_once(node, timeout_sec=0.05)
         commander.undeclare()
+    return n
+
+
+def flood(a: argparse.Namespace) -> dict:
+    """A second publisher on a camera topic, as fast as it can until SIGTERM: the newest frame of
+    the drone (namespace ``--ns``, taken from zenoh, so that its own flood cannot hide a new frame
+    from it) as ``ibvs ros2`` publishes it, again and again (a re-sending driver), alternating with
+    junk the robot cannot use (a 16UC1 image, a mono8 one whose bytes do not fit its size) stamped
+    just after it. Counts what it sent."""
+    import signal
+
+    from sensor_msgs.msg import Image as RosImage
+
+    from schemas import Image
+    from services.common.bus import BusSettings, Node
+    from services.ros2 import convert
+    from services.ros2.rclpy_sink import build
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    newest: list = [None]
+    n = {"frames": 0, "junk": 0}
+    with Node("flood", BusSettings.from_env(a.ns, a.endpoint), liveliness=False, handle_signals=False,
+              wait_s=10) as bus:
+        bus.subscriber(bus.keys.camera_image, Image,
+                       on_message=lambda img: newest.__setitem__(0, build(convert.image(img))))
+        node = make_node("ibvs_test_flood")
+        pub = node.create_publisher(RosImage, a.topic, qos_profile_sensor_data)
+        deep = RosImage(height=480, width=640, encoding="16UC1", step=1280)
+        deep.data = bytes(640 * 480 * 2)
+        short = RosImage(height=480, width=640, encoding="mono8", step=640)
+        short.data = bytes(640 * 100)
+        print("flooding", file=sys.stderr, flush=True)
+        i = 0
+        while not stop.is_set():
+            m = newest[0]
+            if m is None:
+                stop.wait(0.01)
+                continue
+            if i % 2 == 0:
+                pub.publish(m)
+                n["frames"] += 1
+            else:
+                j = deep if i % 4 == 1 else short
+                j.header.frame_id = m.header.frame_id
+                ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec + 1000
+                j.header.stamp.sec, j.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+                pub.publish(j)
+                n["junk"] += 1
+            i += 1
     return n
 
 
@@ -411,15 +476,20 @@ def main() -> None:
     p = sp.add_parser("deserialize")
     p.add_argument("folder")
     p = sp.add_parser("latency")
+    p.add_argument("--topic", default="camera/image_raw",
+                   choices=("camera/image_raw", "camera/image_raw/compressed"))
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--seconds", type=float, default=30.0)
+    p = sp.add_parser("flood")
+    p.add_argument("--topic", required=True)
+    p.add_argument("--endpoint", required=True)
     p = sp.add_parser("drone-cmd")
     p.add_argument("--topic", required=True)
     p.add_argument("--endpoint", required=True)
     a = ap.parse_args()
     rclpy.init()
     out = {"listen": listen, "servo": servo, "params": params, "deserialize": deserialize,
-           "drone-cmd": drone_cmd, "latency": latency, "rejects": rejects}[a.cmd](a)
+           "drone-cmd": drone_cmd, "flood": flood, "latency": latency, "rejects": rejects}[a.cmd](a)
     json.dump(out, sys.stdout)
     sys.stdout.flush()
     close_all()
