@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 
@@ -19,6 +20,9 @@ from schemas import Goal, Pose, Quaternion, ResetResponse, Vector3
 from services.common.bus import BusSettings, Node, wait_for_liveliness
 from services.common.operator import reset_request
 from services.common.protocol import ActionClient, GoalEvent
+
+if TYPE_CHECKING:
+    from services.task_cli.stack import Stack
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -52,6 +56,24 @@ def start_router() -> tuple[subprocess.Popen, str]:
             return proc, line.split("listening on ", 1)[1].strip()
     proc.kill()
     raise RuntimeError("router did not start")
+
+
+def kill_router(stack: Stack) -> None:
+    """SIGKILL the stack's router (a crash: no goodbye to its clients) and forget it."""
+    router = stack.child("router")
+    router.proc.send_signal(signal.SIGKILL)
+    router.proc.wait(5)
+    stack.children.remove(router)
+
+
+def start_router_again(stack: Stack, timeout: float = 20.0) -> None:
+    """A new router on the killed one's endpoint (its clients reconnect by themselves); returns
+    once it listens."""
+    child = stack._spawn("router", ["router", "--endpoint", stack.endpoint])
+    deadline = time.monotonic() + timeout
+    while "listening on" not in child.log_path.read_text():
+        assert time.monotonic() < deadline, child.tail()
+        time.sleep(0.05)
 
 
 def stop_proc(proc: subprocess.Popen, timeout: float = 5.0) -> int | None:

@@ -48,16 +48,27 @@ def ros_side(*args: str, timeout: float = 120.0, ns: str = "uav") -> dict:
     return json.loads(r.stdout)
 
 
-def start_bridge(endpoint: str, robot: str, log: Path) -> subprocess.Popen:
-    """``ibvs ros2`` as a user runs it (the click command re-executes under .venv-ros2)."""
+def start_bridge(endpoint: str, robot: str, log: Path, *args: str) -> subprocess.Popen:
+    """``ibvs ros2 ARGS`` as a user runs it (the click command re-executes under .venv-ros2)."""
     ros2_python()
     f = log.open("w")
     env = ros_env(IBVS_ENDPOINT=endpoint, IBVS_ROBOT=robot)
-    return subprocess.Popen([sys.executable, "-m", "services.task_cli.cli", "ros2"], stdout=f,
+    return subprocess.Popen([sys.executable, "-m", "services.task_cli.cli", "ros2", *args], stdout=f,
                             stderr=subprocess.STDOUT, env=env, cwd=REPO, start_new_session=True)
 
 
-def udp_sockets(pid: int) -> list[str]:
-    """Local addresses of the UDP sockets of process ``pid`` (``ss -uanp``)."""
-    out = subprocess.run(["ss", "-uanp"], capture_output=True, text=True, check=True).stdout
-    return sorted(line.split()[3] for line in out.splitlines() if f"pid={pid}," in line)
+def sockets(pid: int) -> list[tuple[str, str]]:
+    """(udp | tcp, local address) of every UDP and TCP socket of process ``pid`` (``ss -tuanp``:
+    IPv4 and IPv6, listening or not)."""
+    out = subprocess.run(["ss", "-tuanp"], capture_output=True, text=True, check=True).stdout
+    return sorted((line.split()[0], line.split()[4]) for line in out.splitlines() if f"pid={pid}," in line)
+
+
+# Where a loopback-only ROS 2 process may have sockets: 127.0.0.1, and the Fast DDS discovery
+# multicast group, which the profile joins on lo only (services/ros2/fastdds_loopback.xml).
+LOOPBACK = ("127.0.0.1:", "239.255.0.1:")
+
+
+def beyond_loopback(pid: int) -> list[tuple[str, str]]:
+    """The sockets of ``pid`` bound anywhere but :data:`LOOPBACK` (0.0.0.0, [::], a host address)."""
+    return [s for s in sockets(pid) if not s[1].startswith(LOOPBACK)]

@@ -7,19 +7,22 @@ checked with ``ss -uanp``.
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
 import time
 from collections.abc import Iterator
 
 import pytest
-from ibvs_testing import stop_proc
-from ros2_testing import ros_side, start_bridge, udp_sockets
+from ibvs_testing import kill_router, start_router_again, stop_proc
+from ros2_testing import ROS_SIDE, beyond_loopback, ros2_python, ros_env, ros_side, sockets, start_bridge
 
 from schemas import (
     CameraInfo,
     CameraInfoRequest,
     Diagnostics,
     DiagnosticsRequest,
+    Feedback,
     Pose,
     ResetRequest,
     ResetResponse,
@@ -34,7 +37,9 @@ from services.common.cli_session import cli_node
 from services.task_cli import metrics
 from services.task_cli.stack import Stack, StackConfig
 
-TYPES = {"camera/image_raw": "sensor_msgs/msg/Image", "camera/camera_info": "sensor_msgs/msg/CameraInfo",
+TYPES = {"camera/image_raw": "sensor_msgs/msg/Image",
+         "camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
+         "camera/camera_info": "sensor_msgs/msg/CameraInfo",
          "imu": "sensor_msgs/msg/Imu", "odom": "nav_msgs/msg/Odometry",
          "tags": "ibvs_interfaces/msg/TagDetections", "cmd_vel": "geometry_msgs/msg/TwistStamped",
          "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
@@ -48,8 +53,10 @@ LARGE = "-0.9,-0.5,2.0,18"  # the thesis' large displacement (x, y, z, yaw deg)
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory) -> Iterator[tuple[Stack, object]]:
     log = tmp_path_factory.mktemp("ros2") / "bridge.log"
-    with Stack(StackConfig(mode="lockstep", log_level="INFO")) as s:
-        bridge = start_bridge(s.endpoint, s.config.robot, log)
+    # stale timeout 15 s: the controller keeps a goal through the router restart of the last test
+    cfg = StackConfig(mode="lockstep", log_level="INFO", env={"IBVS_CTRL_STALE_TIMEOUT": "15.0"})
+    with Stack(cfg) as s:
+        bridge = start_bridge(s.endpoint, s.config.robot, log, "--compressed", "jpeg")
         try:
             with cli_node(s.settings) as node:
                 assert wait_for_liveliness(node.session, node.keys.alive("ros2"), 60), log.read_text()
@@ -75,8 +82,8 @@ def bridge_subscriptions(s: Stack) -> float:
 
 def test_topics_types_rates_frames_and_loopback(stack) -> None:
     s, bridge = stack
-    topics = ["camera/image_raw", "camera/camera_info", "imu", "odom", "tags", "cmd_vel", "diagnostics",
-              "/tf", "/tf_static"]
+    topics = ["camera/image_raw", "camera/image_raw/compressed", "camera/camera_info", "imu", "odom", "tags",
+              "cmd_vel", "diagnostics", "/tf", "/tf_static"]
     out = ros_side("listen", "--topics", ",".join(topics), "--seconds", "4")
     t = out["topics"]
     for name in topics:
@@ -87,6 +94,11 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
     img = t["camera/image_raw"]["sample"]
     assert (img["w"], img["h"], img["enc"], img["step"], img["n"]) == (640, 480, "mono8", 640, 640 * 480)
     assert img["frame"] == "camera_optical_frame"
+    # --compressed jpeg: image_transport's topic and format, decoded by OpenCV to the same frame size
+    jpg = t["camera/image_raw/compressed"]
+    assert jpg["rate_hz"] > 5
+    assert jpg["sample"]["format"] == "mono8; jpeg compressed " and jpg["sample"]["shape"] == [480, 640]
+    assert jpg["sample"]["frame"] == "camera_optical_frame" and 0 < jpg["sample"]["n"] < 640 * 480 // 4
     with cli_node(s.settings) as node:
         info = node.call(node.keys.camera_info, CameraInfoRequest(), CameraInfo, timeout=5)
     ci = t["camera/camera_info"]["sample"]
@@ -100,10 +112,11 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
     assert ["base_link", "camera_optical_frame"] in static and ["map", "tag_0"] in static
     assert {f"{s.config.robot}/{n}" for n in ("robot", "detector", "controller", "ros2")} <= set(
         t["diagnostics"]["sample"]["names"])
-    # loopback only: every UDP socket of the bridge is on 127.0.0.1 (or the multicast group on lo)
-    socks = udp_sockets(bridge.pid)
-    assert socks, "the bridge has no UDP socket?"
-    assert all(a.startswith(("127.0.0.1:", "239.255.0.1:")) for a in socks), socks
+    # loopback only: every UDP socket of the bridge (DDS) is on 127.0.0.1 or the multicast group
+    # joined on lo, and so is its TCP one (zenoh)
+    socks = sockets(bridge.pid)
+    assert {p for p, _ in socks} == {"udp", "tcp"}, socks
+    assert not beyond_loopback(bridge.pid), socks
     # the listener is gone: nobody listens, so the bridge drops its zenoh subscribers
     deadline = time.monotonic() + 10
     while bridge_subscriptions(s) != 0 and time.monotonic() < deadline:
@@ -174,3 +187,36 @@ def test_parameters_validated_by_the_controller(stack) -> None:
     # refused by the controller itself, with its reason
     assert not bad_choice["ok"] and "sideways" in bad_choice["reason"], bad_choice
     assert out["get"][2] == "current" and out["get_after"] == [pytest.approx(0.2), out["get"][1], "current"]
+
+
+def test_bridge_rides_out_a_router_restart(stack) -> None:
+    """Last in the module: it restarts the module's router. A Servo goal from rclpy is in flight
+    when the router is killed; a new one comes up on the same port. The bridge reconnects by
+    itself: the goal gets feedback again and SUCCEEDS (the bridge's zenoh ActionClient rode the
+    outage out), the topics flow again and a new goal reaches the controller (refused with its
+    reason: the goal path is back)."""
+    s, bridge = stack
+    reset(s)
+    with cli_node(s.settings) as node:
+        fb = node.subscriber(node.keys.servo_feedback, Feedback)
+        client = subprocess.Popen([str(ros2_python()), str(ROS_SIDE), "servo", "--tag", "0", "--depth", "1.0",
+                                   "--timeout", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  env=ros_env(), text=True)
+        seen, deadline = 0, time.monotonic() + 60
+        while seen < 10:  # the goal is flying
+            assert client.poll() is None and time.monotonic() < deadline, client.communicate()
+            seen += fb.recv(timeout=1) is not None
+    kill_router(s)
+    time.sleep(1.0)  # an outage, not a blip
+    start_router_again(s)
+    t_back = time.monotonic()
+    out, err = client.communicate(timeout=240)
+    assert client.returncode == 0, err[-3000:]
+    (g,) = json.loads(out)["goals"]
+    assert g["ros_status"] == SUCCEEDED and g["status"] == "SUCCEEDED", g
+    assert g["t_last_fb"] > t_back, g  # feedback through the bridge after the router came back
+    assert bridge.poll() is None
+    t = ros_side("listen", "--topics", "camera/image_raw,/tf", "--seconds", "3")["topics"]
+    assert t["camera/image_raw"]["count"] > 0 and t["/tf"]["count"] > 0, t
+    (bad,) = ros_side("rejects", "--bad", "tag=999")["goals"]
+    assert not bad["accepted"] and any("outside the 36h11 family" in r for r in bad["reasons"]), bad

@@ -13,7 +13,7 @@ import time
 
 import msgpack
 import pytest
-from ibvs_testing import GOAL, GoalRunner, reset
+from ibvs_testing import GOAL, GoalRunner, kill_router, reset, start_router_again
 
 from schemas import (
     CameraInfo,
@@ -87,19 +87,11 @@ def test_router_killed_and_restarted_mid_flight():
             reset(node, *THESIS_SCENARIOS["small"].start)
             run = GoalRunner(ActionClient(node.session, node.keys))
             run.wait_feedback(10)
-            router = stack.child("router")
-            router.proc.send_signal(signal.SIGKILL)
-            router.proc.wait(5)
+            kill_router(stack)
             last = run.join(30)
             assert last.kind == "lost" and "server lost" in last.text, last
         # the same port again: services reconnect by themselves
-        stack.children.remove(router)
-        port_cfg = StackConfig(endpoint=stack.endpoint)
-        child = stack._spawn("router", ["router", "--endpoint", port_cfg.endpoint])
-        deadline = time.monotonic() + 20
-        while "listening on" not in child.log_path.read_text():
-            assert time.monotonic() < deadline, child.tail()
-            time.sleep(0.05)
+        start_router_again(stack)
         stack.wait_ready(30)
         with cli_node(stack.settings, "test2", wait_s=10) as node:
             rep = fly(node, THESIS_SCENARIOS["small"], goal=GOAL)

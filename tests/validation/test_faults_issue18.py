@@ -13,7 +13,7 @@ import time
 import msgpack
 import pytest
 import zenoh
-from ibvs_testing import REPO, GoalRunner, ibvs_cmd, reset
+from ibvs_testing import REPO, GoalRunner, ibvs_cmd, kill_router, reset, start_router_again
 
 from schemas import (
     Diagnostics,
@@ -262,16 +262,9 @@ def test_router_restart_is_ridden_out_and_the_result_is_shown_after_the_fact():
             reset(node, *THESIS_SCENARIOS["large"].start)
             run = GoalRunner(ActionClient(node.session, node.keys))
             run.wait_feedback(10)
-            router = stack.child("router")
-            router.proc.send_signal(signal.SIGKILL)
-            router.proc.wait(5)
+            kill_router(stack)
             t_kill = time.monotonic()
-            stack.children.remove(router)
-            child = stack._spawn("router", ["router", "--endpoint", stack.endpoint])
-            deadline = time.monotonic() + 20
-            while "listening on" not in child.log_path.read_text():
-                assert time.monotonic() < deadline, child.tail()
-                time.sleep(0.05)
+            start_router_again(stack)
             last = run.join(120)
             kinds = run.kinds()
             assert last.kind == "result" and last.result.status == "SUCCEEDED", (last, kinds[-5:])
