@@ -48,6 +48,7 @@ TYPES = {"camera/image_raw": "sensor_msgs/msg/Image",
 # action_msgs/GoalStatus
 SUCCEEDED, CANCELED, ABORTED = 4, 5, 6
 LARGE = "-0.9,-0.5,2.0,18"  # the thesis' large displacement (x, y, z, yaw deg)
+SMALL = "-0.2,0.2,1.4,10"  # and its small one
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +197,7 @@ def test_bridge_rides_out_a_router_restart(stack) -> None:
     outage out), the topics flow again and a new goal reaches the controller (refused with its
     reason: the goal path is back)."""
     s, bridge = stack
-    reset(s)
+    reset(s, SMALL)  # a short flight: the outage is what this test is about
     with cli_node(s.settings) as node:
         fb = node.subscriber(node.keys.servo_feedback, Feedback)
         client = subprocess.Popen([str(ros2_python()), str(ROS_SIDE), "servo", "--tag", "0", "--depth", "1.0",
@@ -216,7 +217,7 @@ def test_bridge_rides_out_a_router_restart(stack) -> None:
     assert g["ros_status"] == SUCCEEDED and g["status"] == "SUCCEEDED", g
     assert g["t_last_fb"] > t_back, g  # feedback through the bridge after the router came back
     assert bridge.poll() is None
-    t = ros_side("listen", "--topics", "camera/image_raw,/tf", "--seconds", "3")["topics"]
+    t = ros_side("listen", "--topics", "camera/image_raw,/tf", "--seconds", "2")["topics"]
     assert t["camera/image_raw"]["count"] > 0 and t["/tf"]["count"] > 0, t
     (bad,) = ros_side("rejects", "--bad", "tag=999")["goals"]
     assert not bad["accepted"] and any("outside the 36h11 family" in r for r in bad["reasons"]), bad
