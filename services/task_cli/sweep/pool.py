@@ -14,8 +14,10 @@ from __future__ import annotations
 import collections
 import logging
 import os
+import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from services.task_cli.sweep.spec import Flight
@@ -64,13 +66,17 @@ def init_ray(workers: int | None, address: str | None = None) -> int:
     return workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
-def _init_local(ray: Any, workers: int | None, env: dict[str, str], attempts: int = 2) -> None:
-    """Start local Ray; once more if it fails: on an overloaded machine Ray 2.x's raylet can die
-    waiting (15 s, hard-coded) for its dashboard agent's port file ("The current node timed out
-    during startup"; Ray issue 65983)."""
+def _init_local(ray: Any, workers: int | None, env: dict[str, str], attempts: int = 3) -> None:
+    """Start local Ray, up to ``attempts`` times: on an overloaded machine Ray 2.x's raylet can die
+    waiting (15 s, hard-coded) for its dashboard agent's port file, or the driver gives up on the
+    node after 30 s (hard-coded: "The current node timed out during startup"; Ray issue 65983);
+    at load ~20 on 2 cores two attempts in a row failed."""
     for attempt in range(1, attempts + 1):
         try:
             ray.init(
+                # "local": a new instance, never the cluster of a `ray start` on this machine or of
+                # RAY_ADDRESS (ray.init() would join it: its addresses, not loopback)
+                address="local",
                 num_cpus=workers or os.cpu_count() or 1,
                 _node_ip_address=LOOPBACK,
                 include_dashboard=False,
@@ -173,7 +179,11 @@ class Pool:
             self._dispatch()
             if not self._running:
                 return
-            done, _ = ray.wait(list(self._running), num_returns=1)
+            # in steps of 1 s: a Ctrl-C is raised here between them (one ray.wait without a
+            # timeout did not return to Python for it: `ibvs tune` went on after SIGINT)
+            done, _ = ray.wait(list(self._running), num_returns=1, timeout=1.0)
+            if not done:
+                continue
             ref = done[0]
             i, job = self._running.pop(ref)
             slot = self.slots[i]
@@ -216,7 +226,11 @@ class Pool:
         }
 
     def describe(self, flight: Flight) -> dict[str, Any]:
-        return self._ray.get(self.slots[0].actor.describe.remote(flight.model_dump(mode="json")), timeout=300)
+        """The running controller's values and descriptors on ``flight``'s stack: a worker that has
+        it running answers (no stack start), else the first worker starts one."""
+        i = next((i for i, s in enumerate(self.slots) if s.key == flight.stack_key()), 0)
+        self.slots[i].key = flight.stack_key()
+        return self._ray.get(self.slots[i].actor.describe.remote(flight.model_dump(mode="json")), timeout=300)
 
     def close(self, graceful: bool = True) -> None:
         """Stop every worker (graceful: let each stop its stack first)."""
@@ -239,6 +253,21 @@ class Pool:
 def _first_line(exc: BaseException) -> str:
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     return (lines[0] if lines else type(exc).__name__)[:500]
+
+
+def ray_pids() -> list[int]:
+    """Pids of this machine's Ray processes by their command line: raylet, GCS, agents, monitors
+    and the Python workers (the ones that fly are among them; Linux ``/proc``)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if re.search(r"ray::|raylet|gcs_server|/ray/", cmd):
+                out.append(int(d))
+    return out
 
 
 def shutdown() -> None:
