@@ -18,7 +18,7 @@ import pytest
 from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import Result
-from services.task_cli.sweep.spec import SweepSpec, expand
+from services.task_cli.sweep.spec import Flight, SweepSpec, expand
 
 # A local Ray starts in ~5 s on a quiet machine but took minutes on an overloaded one (its first
 # start can fail and is retried: services/task_cli/sweep/pool.py), which the module fixture pays.
@@ -59,15 +59,9 @@ def small(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
 
 def ray_sockets() -> tuple[int, list[str]]:
     """(number of sockets of Ray's processes and ours, those not on 127.0.0.1), from ss."""
-    pids = {os.getpid()}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                cmd = Path(f"/proc/{d}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if re.search(r"ray::|raylet|gcs_server|/ray/", cmd):
-                pids.add(int(d))
+    from services.task_cli.sweep.pool import ray_pids
+
+    pids = {os.getpid(), *ray_pids()}
     n, off = 0, []
     for proto in ("-tanp", "-uanp"):
         out = subprocess.run(["ss", proto], capture_output=True, text=True, check=True).stdout
@@ -101,6 +95,14 @@ def test_small_sweep_two_workers_loopback_and_refly(pool, small: tuple[Path, lis
         gt = r["ground_truth"]
         assert gt["settling_time_s"] is not None and gt["rest_position_error_mm"] is not None
         assert gt["rest_after_result_s"] >= 0.9  # the rest error is taken after the hold, not at success
+        # what the flight cost, per process of the worker and its stack (CPU s from /proc)
+        assert {"worker", "router", "sim", "detector", "controller"} <= set(r["cpu_s"]), r["cpu_s"]
+        assert r["cpu_s"]["sim"] > 0 and 0 < r["fly_wall_s"] <= r["wall_s"]
+        assert r["lockstep_misses"] is not None and r["lockstep_misses"] >= 0
+    # each worker started its stack once (before its first flight) and kept it for the others
+    started = [r for r in recs if r["stack_start_s"] is not None]
+    assert sorted(r["worker_pid"] for r in started) == sorted({r["worker_pid"] for r in recs})
+    assert all(r["stack_start_s"] > 0 and r["stack_start_cpu_s"] > 0 for r in started)
     # every socket of Ray's processes (and ours) while the flights ran was on loopback
     assert all(n > 0 for n, _ in sockets)
     assert [off for _, off in sockets if off] == []
@@ -115,6 +117,7 @@ def test_small_sweep_two_workers_loopback_and_refly(pool, small: tuple[Path, lis
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=180)
     assert p.returncode == 0, p.stderr
     demo = json.loads(p.stdout.strip().splitlines()[-1])
+    assert worst["lockstep_misses"] == 0  # every frame waited for its command: nothing the wall clock decided
     # (to 1e-9: each episode's sim clock starts where the last ended, time differences can differ
     # in the last float digit; the frames served must be the same)
     assert demo["iterations"] == worst["result"]["iterations"]
@@ -172,6 +175,20 @@ def wait_until(cond, timeout: float) -> bool:
     return cond()
 
 
+def test_rejected_parameters_are_the_flights_result(pool, small: tuple[Path, list], tmp_path: Path) -> None:
+    """A combination the controller refuses (lambda/inf above lambda/zero) is a record with the
+    reason, tried once, not a fault of the worker (it was retried on another one, stack restarts
+    and all, when the controller's refusal came as an error reply)."""
+    from services.task_cli.sweep.run import run_flights
+
+    _, flights = small
+    bad = flights[0].model_copy(update={"id": "bad", "params": {"lambda/zero": 1.5, "lambda/inf": 2.0}})
+    out = run_flights([bad], tmp_path, pool=pool, progress=False)
+    (rec,) = out.records
+    assert rec["status"] == "PARAMS_REJECTED" and "lambda/inf" in rec["message"], rec
+    assert rec["attempts"] == 1 and rec["faults"] == [] and out.replaced_workers == 0
+
+
 def test_resume_skips_finished_flights(pool, small: tuple[Path, list], tmp_path: Path) -> None:
     from services.task_cli.sweep.run import JSONL, SweepError, read_jsonl, run_flights
 
@@ -189,18 +206,29 @@ def test_resume_skips_finished_flights(pool, small: tuple[Path, list], tmp_path:
     assert {r["id"] for r in recs[:2]} == {f.id for f in flights[:2]}  # the earlier lines kept as they were
 
 
+def out_records(tune_dir: Path) -> list[dict]:
+    from services.task_cli.sweep.run import JSONL, read_jsonl
+
+    return read_jsonl(tune_dir / "holdout" / JSONL)
+
+
 def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None:
-    from services.common.cli_session import cli_node
     from services.controller.params import Params
-    from services.task_cli.stack import Stack, StackConfig
     from services.task_cli.sweep.tune import run_tune
 
     spec = SweepSpec.model_validate({
         **SMALL, "scenarios": [], "random": {**SMALL["random"], "count": 1},
         "tune": {"trials": 2, "params": {"lambda/zero": {"min": 1.2, "max": 2.0}, "lambda/w": {"max": 2.0}},
+                 "objective": "mean", "enqueue": [{"lambda/zero": 1.9, "lambda/w": 1.7}],
                  "holdout": {"thesis_cases": [], "count": 1, "compare": ["default"]}}})
     out = run_tune(spec, tmp_path / "spec.yaml", tmp_path, pool=pool, progress=False)
     assert len(out["trials"]) == 2
+    # the base profile first, then the spec's candidate; the objective is the mean settling time
+    by_number = {t["trial"]: t for t in out["trials"]}
+    assert by_number[0]["params"] == {"lambda/zero": 1.5, "lambda/w": 1.0}  # `default`'s values
+    assert by_number[1]["params"] == {"lambda/zero": 1.9, "lambda/w": 1.7}
+    assert not by_number[0]["bad"], by_number[0]  # `default` flies the short set well within 10 mm
+    assert by_number[0]["value"] == pytest.approx(by_number[0]["mean_settling_s"])
     w = out["space"]["lambda/w"]  # {max: 2} within the running controller's descriptor: (0, 100]
     assert w["high"] == 2.0 and 0.0 < w["low"] < 1e-3
     tuned = Path(out["profile"])
@@ -208,15 +236,25 @@ def test_tune_writes_a_profile_the_controller_runs(pool, tmp_path: Path) -> None
     assert Params.load(tuned)["lambda/zero"] == pytest.approx(best["lambda/zero"])
     assert set(out["compare"]) == {"default", "tuned"}
     assert out["compare"]["tuned"]["summary"]["n"] == 1
-    # `ibvs up --profile FILE`'s path: the controller started with the file serves its values
-    with Stack(StackConfig(mode="lockstep", profile=str(tuned), log_level="WARNING")) as stack, \
-            cli_node(stack.settings, "test") as node:
-        from services.task_cli.sweep.worker import set_params
-
-        running = set_params(node, {}).params
+    # `ibvs up --profile FILE`'s path: the controller started with the file (`controller --profile
+    # FILE`, on the worker's stack that flew the held-back flight with it) serves its values
+    flown = next(r for r in out_records(tmp_path) if r["flight"]["profile"] == str(tuned.resolve()))
+    running = pool.describe(Flight.model_validate(flown["flight"]))["params"]
     assert running["lambda/zero"] == pytest.approx(best["lambda/zero"])
     assert running["lambda/w"] == pytest.approx(best["lambda/w"])
     bad = tmp_path / "bad.yaml"
     bad.write_text("lambda/zero: -1\n")
     p = subprocess.run(ibvs_cmd("up", "--profile", str(bad)), capture_output=True, text=True, cwd=REPO)
     assert p.returncode == 2 and "lambda/zero" in p.stderr
+
+
+def test_shipped_tuned_profile_is_default_with_the_tuned_gains() -> None:
+    """`caps-tuned` (docs/sweep.md, the tune of the target) is `default` but for the four searched
+    gains, on the thesis' caps: what was measured is what ships."""
+    from services.controller.params import Params
+
+    tuned, default = (Params.load(profile=p, environ={}).values for p in ("caps-tuned", "default"))
+    changed = {k for k in default if tuned[k] != default[k]}
+    assert changed == {"lambda/zero", "lambda/inf", "lambda/slope", "k/d"}
+    assert tuned["v_max"] == default["v_max"] == 0.2 and tuned["w_max"] == default["w_max"] == 0.2
+    assert tuned["lambda/zero"] == pytest.approx(3.1182739966945237, abs=0)
