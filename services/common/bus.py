@@ -9,7 +9,9 @@
   below (inserted as one object: 100 ms doubling to 1 s) a client reconnects by itself within
   ~0.2 s of a router restart, its subscribers re-declared; shared memory, zenoh's default for
   same-host payloads >= 3 KB, is reported upstream to drop samples silently when a receiver is
-  descheduled for > 100 ms, and containers fall back to TCP anyway.
+  descheduled for > 100 ms, and containers fall back to TCP anyway. With no config file, the
+  credentials of a closed bus this user's ``ibvs up`` made for that endpoint are used
+  (:mod:`services.common.credentials`).
 - :class:`Node`: a session, the service's liveliness token ``alive/<service>``, typed publishers,
   subscribers and queryables, and SIGINT/SIGTERM ending in a clean close.
 
@@ -96,11 +98,17 @@ def make_config(settings: BusSettings | None = None, *, mode: str = "client",
     """A zenoh config for this project. A config file, when given, is the base; our settings for
     scouting, retry and shared memory are applied on top unless the file sets the endpoints."""
     s = settings or BusSettings.from_env()
-    if s.config_file is not None:
+    config_file = s.config_file
+    if config_file is None and mode == "client":
+        # a closed bus made by this user's `ibvs up` on that endpoint: log in as `tools`
+        from services.common.credentials import find_client_file
+
+        config_file = find_client_file(s.endpoint)
+    if config_file is not None:
         try:
-            cfg = zenoh.Config.from_file(str(s.config_file))
+            cfg = zenoh.Config.from_file(str(config_file))
         except Exception as exc:
-            raise BusError(f"cannot read zenoh config file {s.config_file}: {exc}") from None
+            raise BusError(f"cannot read zenoh config file {config_file}: {exc}") from None
         try:
             has_endpoints = bool(json.loads(cfg.get_json("connect/endpoints")))
         except Exception:
@@ -145,7 +153,8 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
             if deadline is not None and time.monotonic() >= deadline:
                 if _port_open(s.endpoint):  # something listens: a router that refused our credentials
                     raise BusError(f"the zenoh router at {s.endpoint} refused this session "
-                                   f"({_zenoh_reason(exc)}): it may require a user and password; give "
+                                   f"({_zenoh_reason(exc)}): it requires a user and password (a "
+                                   f"closed bus of another user, or a deployment's); give "
                                    f"the right ones in a config file (--zenoh-config / {ENV_ZENOH_CONFIG}, "
                                    f"docs/deploy.md)") from None
                 raise BusError(f"no zenoh router at {s.endpoint} ({_zenoh_reason(exc)})") from None
@@ -455,7 +464,9 @@ class Server(Generic[M]):
                     reply_err(query, f"malformed request: {exc}")
                     continue
                 try:
-                    reply(query, self.handler(req))
+                    # under our own key: a wildcard query's key (`diag/*`) is not the server's,
+                    # and the router's access list allows a service to reply on its keys only
+                    query.reply(self.key, encode(self.handler(req)))
                     self.served += 1
                 except ServeError as exc:
                     reply_err(query, str(exc))

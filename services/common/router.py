@@ -1,6 +1,8 @@
 """An in-process zenoh router (no zenohd binary exists on these machines).
 
-Plain (``ibvs router``): one loopback listener, no authentication, the single-host default.
+Plain (``ibvs router``): one loopback listener, no authentication. Closed (``ibvs router --users
+FILE``, what plain ``ibvs up`` runs): user/password checked on every session against FILE and the
+services' access list (:func:`services.common.security.local_acl`: least privilege per service).
 With a role (``ibvs router --role onboard|ground --secrets DIR``, see
 :mod:`services.common.security` and docs/deploy.md) the router also carries the host-to-host link
 over TLS: the onboard one listens on it, the ground one connects to it (retrying forever, so that
@@ -41,16 +43,24 @@ def peer_routers(session: zenoh.Session) -> list[str]:
 
 
 def router_config(endpoint: str, *, role: str | None = None, secrets: str | Path | None = None,
-                  link: str | None = None) -> zenoh.Config:
+                  link: str | None = None, users: str | Path | None = None) -> zenoh.Config:
     """The router's config: ``endpoint`` (the local listener) and, with ``role``, the link
     (``onboard``: a TLS listen endpoint; ``ground``: the onboard TLS endpoint to connect to).
     Shared memory follows ``IBVS_SHM`` as in the clients (a frame only travels by shared memory
     when every hop, the router included, has it on)."""
     shm = BusSettings.from_env().shm
     listen: list[str] = [endpoint]
+    from services.common.security import HostSecrets, SecurityError, local_acl
+
     if role is None:
-        return make_config(BusSettings(endpoint=endpoint, shm=shm), mode="router", listen=listen)
-    from services.common.security import HostSecrets, SecurityError
+        cfg = make_config(BusSettings(endpoint=endpoint, shm=shm), mode="router", listen=listen)
+        if users is not None:
+            if not Path(users).is_file():
+                raise SecurityError(f"{users} is missing: the router's user:password file")
+            auth = {"dictionary_file": str(Path(users).resolve())}
+            cfg.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+            cfg.insert_json5("access_control", json.dumps(local_acl()))
+        return cfg
 
     if secrets is None:
         raise SecurityError(f"--role {role} needs --secrets DIR/{role} (made by `ibvs certs`)")
@@ -73,10 +83,10 @@ def router_config(endpoint: str, *, role: str | None = None, secrets: str | Path
 
 
 def open_router(endpoint: str, *, role: str | None = None, secrets: str | Path | None = None,
-                link: str | None = None) -> tuple[zenoh.Session, list[str]]:
+                link: str | None = None, users: str | Path | None = None) -> tuple[zenoh.Session, list[str]]:
     """Open a router session listening on ``endpoint`` (plus the link, see :func:`router_config`)
     and return it with its locators, the local listener's first."""
-    session = zenoh.open(router_config(endpoint, role=role, secrets=secrets, link=link))
+    session = zenoh.open(router_config(endpoint, role=role, secrets=secrets, link=link, users=users))
     locators = listening_locators(session) or [endpoint]
     proto = endpoint.split("/", 1)[0] + "/"
     locators.sort(key=lambda loc: not loc.startswith(proto))  # stable: the local kind first
@@ -84,14 +94,15 @@ def open_router(endpoint: str, *, role: str | None = None, secrets: str | Path |
 
 
 def run_router(endpoint: str, stop: threading.Event, *, role: str | None = None,
-               secrets: str | Path | None = None, link: str | None = None) -> None:
+               secrets: str | Path | None = None, link: str | None = None,
+               users: str | Path | None = None) -> None:
     """Serve until ``stop`` is set. Prints ``listening on <locator>`` once ready (stdout, one
     line per locator, the local listener first, flushed) so that a parent can read the real port."""
-    session, locators = open_router(endpoint, role=role, secrets=secrets, link=link)
+    session, locators = open_router(endpoint, role=role, secrets=secrets, link=link, users=users)
     try:
         for loc in locators:
             print(f"listening on {loc}", flush=True)  # noqa: T201 - the contract with callers
-        where = f" ({role}, link {link})" if role else ""
+        where = f" ({role}, link {link})" if role else " (closed: users and access list)" if users else ""
         log.info("zenoh router up on %s%s", ", ".join(locators), where)
         linked: bool | None = None
         while not stop.wait(0.5):

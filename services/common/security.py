@@ -10,7 +10,9 @@ Two hosts, two routers (see docs/deploy.md):
 
 Users (one dictionary file per router, ``user:password`` lines, made by :mod:`services.common.certs`):
 
-- ``onboard``: the on-board services; everything.
+- the on-board services, one user each (:data:`SERVICE_USERS`: ``robot`` the sim, ``camera``,
+  ``vehicle``, ``detector``, ``controller``, ``supervisor``, ``tools``), each allowed only what its
+  role needs by :data:`GRANTS` (least privilege: a compromised detector cannot put ``cmd_vel``);
 - ``ground``: the ground router's link to the onboard one; the operator's rights (no more: a
   stolen ground station cannot put ``cmd_vel`` or ``camera/*``, nor serve ``servo/goal``).
 - ``operator``: reads every stream, queries the read-only services, and queries ``servo/goal``,
@@ -34,8 +36,60 @@ from pathlib import Path
 ROLES = ("onboard", "ground")
 USERS = ("onboard", "ground", "operator", "observer")
 # Each host's folder (made by `ibvs certs`): which users its router accepts, which client files it holds.
-HOST_USERS = {"onboard": ("onboard", "ground", "operator", "observer"), "ground": ("operator", "observer")}
-HOST_CLIENTS = {"onboard": ("onboard",), "ground": ("ground", "operator", "observer")}
+# -- least privilege (issue 27): one credential per service, each allowed what its role needs --------
+
+# The roles, and the users (one credential each) that hold them. ``robot`` is the sim: one process
+# that is both the camera and the vehicle (docs/robot.md); a camera driver and an autopilot driver
+# (mavlink, ros2) log in as ``camera`` and ``vehicle``. ``supervisor`` is `ibvs up`'s own session (it
+# ends a dead controller's goal with ABORTED); ``tools`` every `ibvs` command of the same user, the
+# web view, Foxglove, the recorder.
+CAMERA, VEHICLE, DETECTOR, CONTROLLER, SUPERVISOR, TOOLS = (
+    "camera", "vehicle", "detector", "controller", "supervisor", "tools")
+SERVICE_ROLES = (CAMERA, VEHICLE, DETECTOR, CONTROLLER, SUPERVISOR, TOOLS)
+SERVICE_USERS: dict[str, tuple[str, ...]] = {
+    "robot": (CAMERA, VEHICLE), CAMERA: (CAMERA,), VEHICLE: (VEHICLE,), DETECTOR: (DETECTOR,),
+    CONTROLLER: (CONTROLLER,), SUPERVISOR: (SUPERVISOR,), TOOLS: (TOOLS,)}
+ANYONE = SERVICE_ROLES
+
+# THE table: which roles may do what on each key of schemas/keys.py (by its `Keys` attribute, so a
+# renamed key is renamed here too, and tests/deploy/test_trust.py fails when a key is missing):
+# ``put`` publish samples; ``serve`` declare the queryable and reply; ``ask`` query it.
+# Everything not here is denied. Every local session may read every stream and watch liveliness.
+GRANTS: dict[str, dict[str, tuple[str, ...]]] = {
+    "put": {
+        "camera_image": (CAMERA,), "camera_info": (CAMERA,),
+        "imu": (VEHICLE,), "state": (VEHICLE,), "robot_info": (VEHICLE,),
+        "tags": (DETECTOR,),
+        "cmd_vel": (CONTROLLER,), "servo_feedback": (CONTROLLER,),
+        "servo_result": (CONTROLLER, SUPERVISOR),  # the supervisor: a dead controller's goal ABORTED
+    },
+    "serve": {
+        "camera_info": (CAMERA,),
+        "robot_info": (VEHICLE,), "command_lease": (VEHICLE,), "command_takeover": (VEHICLE,),
+        "vehicle_command": (VEHICLE,), "sim_reset": (VEHICLE,), "sim_world": (VEHICLE,),
+        "sim_resume": (VEHICLE,),
+        "servo_goal": (CONTROLLER,), "servo_cancel": (CONTROLLER,), "servo_status": (CONTROLLER,),
+        "servo_params": (CONTROLLER,),
+    },
+    "ask": {
+        "command_lease": (CONTROLLER,), "command_takeover": (CONTROLLER,),  # who commands the vehicle
+        "camera_info": ANYONE, "robot_info": ANYONE, "sim_world": ANYONE, "servo_status": ANYONE,
+        "servo_goal": (TOOLS,), "servo_cancel": (TOOLS,), "servo_params": (TOOLS,),
+        "sim_reset": (TOOLS,), "sim_resume": (TOOLS,), "vehicle_command": (TOOLS,),
+    },
+}
+# Liveliness tokens ``alive/<name>`` and ``diag/<name>`` queryables, per role (``commander/*``: the
+# controller's bid for the lease). Tools may declare any other name (alive/view, alive/foxglove ...).
+TOKENS: dict[str, tuple[str, ...]] = {
+    CAMERA: ("camera", "robot"), VEHICLE: ("vehicle", "robot"), DETECTOR: ("detector",),
+    CONTROLLER: ("controller",), SUPERVISOR: ("supervisor",), TOOLS: ()}
+# zenoh message kinds of each act (ingress, from the acting session)
+ACTS = {"put": ["put", "delete"], "serve": ["declare_queryable", "reply"], "ask": ["query"]}
+
+# Each host's folder (made by `ibvs certs`): which users its router accepts, which client files it holds.
+HOST_USERS = {"onboard": (*SERVICE_USERS, "ground", "operator", "observer"),
+              "ground": ("operator", "observer")}
+HOST_CLIENTS = {"onboard": tuple(SERVICE_USERS), "ground": ("ground", "operator", "observer")}
 
 # The link's lease: a cut link is noticed after this long (zenoh's default is 10 s; keep-alives go
 # 4 times per lease). Short enough that the ground client reports a lost server in seconds.
@@ -68,6 +122,77 @@ def _keys(suffixes: tuple[str, ...]) -> list[str]:
     return [f"ibvs/*/{s}" for s in suffixes]
 
 
+def key_of(attr: str) -> str:
+    """``cmd_vel`` -> ``ibvs/*/cmd_vel``: a key of :class:`schemas.keys.Keys`, for every robot."""
+    from schemas.keys import Keys
+
+    k = Keys("R")
+    return "ibvs/*/" + getattr(k, attr)[len(k.ns) + 1:]
+
+
+def service_rules() -> tuple[list[dict], list[dict], list[dict]]:
+    """(rules, subjects, policies) of the on-board services' users, from :data:`GRANTS`."""
+    rules: list[dict] = [
+        # every local session receives what it subscribed or asked for (``**`` does not match the
+        # admin space's ``@`` chunks: named on its own), reads every stream and watches liveliness
+        {"id": "local-receive", "permission": "allow", "flows": ["egress"], "messages": ALL_MESSAGES,
+         "key_exprs": ["**", "@/**"]},
+        {"id": "local-read", "permission": "allow", "flows": ["ingress"],
+         "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+         "key_exprs": ["ibvs/**"]},
+        {"id": "local-diag", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
+         "key_exprs": ["ibvs/*/diag/**"]},
+    ]
+    policies: list[dict] = [{"id": "local", "rules": ["local-receive", "local-read", "local-diag"],
+                             "subjects": list(SERVICE_ROLES)}]
+    for role in SERVICE_ROLES:
+        ids = []
+        for act, table in GRANTS.items():
+            keys = sorted(key_of(a) for a, roles in table.items() if role in roles)
+            if keys:
+                rules.append({"id": f"{role}-{act}", "permission": "allow", "flows": ["ingress"],
+                              "messages": ACTS[act], "key_exprs": keys})
+                ids.append(f"{role}-{act}")
+        names = TOKENS[role]
+        if role == CONTROLLER:
+            rules.append({"id": f"{role}-token", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["liveliness_token"],
+                          "key_exprs": ["ibvs/*/commander/*", *(f"ibvs/*/alive/{n}" for n in names)]})
+        elif names:
+            rules.append({"id": f"{role}-token", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["liveliness_token"],
+                          "key_exprs": [f"ibvs/*/alive/{n}" for n in names]})
+        else:  # tools: their own names, never a service's (deny wins over allow)
+            rules.append({"id": f"{role}-token", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["liveliness_token"], "key_exprs": ["ibvs/*/alive/*"]})
+            rules.append({"id": f"{role}-no-service-token", "permission": "deny", "flows": ["ingress"],
+                          "messages": ["liveliness_token", "declare_queryable", "reply"],
+                          "key_exprs": sorted({f"ibvs/*/{kind}/{n}" for kind in ("alive", "diag")
+                                               for r in SERVICE_ROLES for n in TOKENS[r]})})
+            rules.append({"id": f"{role}-diag", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_queryable", "reply"], "key_exprs": ["ibvs/*/diag/*"]})
+            rules.append({"id": f"{role}-admin", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["query"], "key_exprs": ["@/*/router", "@/*/router/**"]})
+            ids += [f"{role}-no-service-token", f"{role}-diag", f"{role}-admin"]
+        ids.append(f"{role}-token")
+        if names:
+            rules.append({"id": f"{role}-diag", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_queryable", "reply"],
+                          "key_exprs": [f"ibvs/*/diag/{n}" for n in names]})
+            ids.append(f"{role}-diag")
+        policies.append({"id": role, "rules": ids, "subjects": [role]})
+    subjects = [{"id": role, "usernames": sorted(u for u, rs in SERVICE_USERS.items() if role in rs)}
+                for role in SERVICE_ROLES]
+    return rules, subjects, policies
+
+
+def local_acl() -> dict:
+    """zenoh ``access_control`` of a single-host router (plain `ibvs up`): the service users only."""
+    rules, subjects, policies = service_rules()
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
 def _rules() -> list[dict]:
     return [
         {"id": "everything", "permission": "allow", "flows": ["ingress", "egress"],
@@ -94,12 +219,15 @@ OPERATOR_RULES = [*READER_RULES, "operate"]
 
 def acl(role: str) -> dict:
     """zenoh ``access_control`` for the router of ``role`` (default deny)."""
-    if role == "onboard":
-        subjects = [{"id": "onboard", "usernames": ["onboard"]},
-                    {"id": "operator", "usernames": ["ground", "operator"]},
-                    {"id": "observer", "usernames": ["observer"]}]
-        full = "onboard"
-    elif role == "ground":
+    if role == "onboard":  # the services' users (least privilege), plus the ground's
+        rules, subjects, policies = service_rules()
+        return {"enabled": True, "default_permission": "deny", "rules": rules + _rules()[1:],
+                "subjects": subjects + [{"id": "operator", "usernames": ["ground", "operator"]},
+                                        {"id": "observer", "usernames": ["observer"]}],
+                "policies": policies + [
+                    {"id": "operator", "rules": OPERATOR_RULES, "subjects": ["operator"]},
+                    {"id": "observer", "rules": READER_RULES, "subjects": ["observer"]}]}
+    if role == "ground":
         # The uplink is the ground router's own outgoing TLS session (it listens on TCP only, so no
         # client can arrive over TLS); it brings the onboard traffic in.
         subjects = [{"id": "uplink", "link_protocols": ["tls"]},
@@ -152,15 +280,15 @@ class HostSecrets:
     def router_overrides(self) -> dict[str, object]:
         """zenoh config entries (key -> JSON value) for this host's router."""
         if self.role == "onboard":
-            user, password = self.credentials("onboard")
             tls = {"listen_certificate": str(self.cert), "listen_private_key": str(self.key),
                    "root_ca_certificate": str(self.ca)}
         else:
-            user, password = self.credentials("ground")
             tls = {"root_ca_certificate": str(self.ca), "verify_name_on_connect": True}
+        auth: dict[str, str] = {"dictionary_file": str(self.users)}
+        if self.role == "ground":  # it logs in to the onboard link; the onboard router logs in nowhere
+            auth["user"], auth["password"] = self.credentials("ground")
         out: dict[str, object] = {
-            "transport/auth/usrpwd": {"user": user, "password": password,
-                                      "dictionary_file": str(self.users)},
+            "transport/auth/usrpwd": auth,
             "transport/link/tls": tls,
             "transport/link/tx/lease": LINK_LEASE_MS,
             "access_control": acl(self.role),

@@ -22,8 +22,13 @@ from services.common.logs import setup_logging
               help="This host's folder made by `ibvs certs` (DIR/onboard or DIR/ground).")
 @click.option("--link", default=None, metavar="tls/HOST:PORT",
               help="The host-to-host TLS endpoint (onboard: listen on it; ground: connect to it).")
+@click.option("--users", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Closed bus on one host: check every session's user:password against this file "
+                   "(made by `ibvs up`, services/common/credentials.py) and apply the services' "
+                   "access list (docs/deploy.md, \"Who may do what\").")
 @click.option("--log-level", envvar="IBVS_LOG_LEVEL", default="INFO", show_default=True)
-def command(endpoint: str, role: str | None, secrets: Path | None, link: str | None, log_level: str) -> None:
+def command(endpoint: str, role: str | None, secrets: Path | None, link: str | None, users: Path | None,
+            log_level: str) -> None:
     """Run a zenoh router; prints 'listening on <locator>' once ready."""
     setup_logging(log_level, "router")
     stop = threading.Event()
@@ -33,7 +38,10 @@ def command(endpoint: str, role: str | None, secrets: Path | None, link: str | N
     from services.common.security import SecurityError
 
     try:
-        run_router(endpoint, stop, role=role, secrets=secrets, link=link)
+        if role is not None and users is not None:
+            raise SecurityError("--users is for a single-host router: a --role router's users "
+                                "are in --secrets")
+        run_router(endpoint, stop, role=role, secrets=secrets, link=link, users=users)
     except SecurityError as exc:
         raise click.UsageError(str(exc)) from None
     except Exception as exc:

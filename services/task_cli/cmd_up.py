@@ -113,12 +113,15 @@ def parse_services(text: str) -> tuple[str, ...]:
                    "5 exits within 60 s, or 3 in a row before it became ready, and it is given up and "
                    "reported; the router and the other services stay up. never: the first exit stops "
                    "everything (fail-fast).")
+@click.option("--insecure", is_flag=True,
+              help="The old open bus: no credentials, no access list; any local user or process may "
+                   "send goals and put cmd_vel (default: closed, credentials made for this run).")
 @click.argument("driver_args", nargs=-1, type=click.UNPROCESSED)
 def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str, world: Path | None,
             params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
             secrets: Path | None, link: str | None, join: str | None, robots: int,
-            zenoh_config: Path | None, supersample: int, dry_run: bool, restart: str) -> None:
+            zenoh_config: Path | None, supersample: int, dry_run: bool, restart: str, insecure: bool) -> None:
     """Start router + robot + detector + controller; Ctrl-C or SIGTERM stops them all.
 
     Options not listed here go to the robot's driver (e.g. `--source`, `--calibration` of
@@ -135,6 +138,11 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
         from services.task_cli.cmd_sim_tools import parse_pose4
 
         parse_pose4(start)  # fail early, with one line
+    if insecure and (role is not None or zenoh_config is not None):
+        raise click.UsageError("--insecure opens the bus: it makes no sense with --role or --zenoh-config")
+    if insecure:
+        click.echo("ibvs: warning: --insecure: the bus is open to every local user and process "
+                   "(no credentials, no access list)", err=True)
     if log_dir is None:
         log_dir = default_log_dir()
     stop = threading.Event()
@@ -145,6 +153,7 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
                               role=role, secrets=secrets, link=link, start_router=join is None,
                               robots=robots, zenoh_config=zenoh_config, driver=driver, services=parts,
                               restart=RestartPolicy(mode=restart),  # type: ignore[arg-type]
+                              insecure=insecure,
                               controller_args=("--dry-run",) if dry_run else (),
                               driver_args=(("--supersample", str(supersample)) if supersample > 1 else ())
                               + tuple(driver_args)))
@@ -188,6 +197,10 @@ def ready_line(stack: Stack, mode: str) -> str:
     router = f"router on {stack.endpoint}" if c.start_router else f"joined {stack.endpoint}"
     if c.role is not None and c.start_router:
         router += f" ({c.role}, link {c.link}: " + ("listening" if c.role == "onboard" else "dialing") + ")"
+    elif stack.credentials is not None:
+        router += f" (closed: credentials in {stack.credentials.folder})"
+    elif c.insecure:
+        router += " (INSECURE: open to every local user)"
     if not stack.service_names:
         return f"ready: {router}; tools attach here. logs in {stack.log_dir}. Ctrl-C stops it."
     robots = ", ".join(stack.robot_names)

@@ -8,6 +8,12 @@ with ``subprocess`` (forking after ``zenoh.open()`` hangs), each in its own sess
 parent-death signal, their output in one log file each. Ready = every service's liveliness token
 is up. :meth:`Stack.stop` SIGTERMs the services, then the router, and SIGKILLs what is left.
 
+Closed by default (issue 27): the stack makes credentials for the run
+(:class:`services.common.credentials.RunCredentials`, one user per service), starts the router with
+them and the services' access list, and gives each child its own file (``ZENOH_CONFIG``); its own
+sessions, and every tool of the same user on that endpoint, log in as ``tools``.
+``StackConfig.insecure``: the old open bus.
+
 ``StackConfig.restart``: ``never`` (the default: the first exit is the stack's failure, what the
 tests want) or ``on-failure`` (``ibvs up``'s default: :mod:`services.task_cli.supervisor` starts a
 service that exited again, gives a crash loop up, and never takes the router down for it).
@@ -30,6 +36,7 @@ from pathlib import Path
 
 from schemas import PIPELINE, ROBOT, Keys
 from services.common.bus import DEFAULT_ENDPOINT, BusSettings, Node, wait_for_liveliness
+from services.common.credentials import RunCredentials, find_run
 from services.robot import drivers
 from services.task_cli.supervisor import RestartPolicy, Supervisor
 
@@ -76,6 +83,7 @@ class StackConfig:
     robots: int = 1  # N > 1: robots <robot>0..<robot>N-1, each its own services, tag and namespace
     zenoh_config: Path | None = None  # client config (credentials) of the services and the stack
     restart: RestartPolicy = field(default_factory=RestartPolicy)  # mode never: fail-fast
+    insecure: bool = False  # the old open bus: no credentials, no access list
 
 
 @dataclass
@@ -90,6 +98,13 @@ class Child:
         except OSError:
             return ""
         return "\n".join(collections.deque(lines, maxlen=n))
+
+
+def service_user(argv: Sequence[str], token: str) -> str:
+    """The user a child logs in as: its role's token (``camera``, ``vehicle``, ``detector``,
+    ``controller``), except the sim, which is the whole robot (``robot``: it also publishes the
+    ground truth ``state``) even when an autopilot driver beside it is the vehicle."""
+    return "robot" if argv and argv[0] == "sim" else token
 
 
 def ibvs_argv(*args: str) -> list[str]:
@@ -108,6 +123,7 @@ class Stack:
         self.endpoint = self.config.endpoint
         self._tmp: tempfile.TemporaryDirectory | None = None
         self.supervisor: Supervisor | None = None  # restart mode on-failure only
+        self.credentials: RunCredentials | None = None  # this run's, when it starts a closed router
         if self.config.log_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="ibvs-stack-")
             self.log_dir = Path(self._tmp.name)
@@ -117,10 +133,35 @@ class Stack:
 
     @property
     def settings(self) -> BusSettings:
+        """The first robot's, as ``tools`` (the stack's own sessions and the tests' clients)."""
         return self.settings_for(self.robot_names[0])
 
-    def settings_for(self, robot: str) -> BusSettings:
-        return BusSettings(robot=robot, endpoint=self.endpoint, config_file=self.client_config)
+    def settings_for(self, robot: str, user: str = "tools") -> BusSettings:
+        """Connect to this stack as ``user`` (a service user of :mod:`services.common.security`:
+        a test that stands in for the camera logs in as ``camera``)."""
+        return BusSettings(robot=robot, endpoint=self.endpoint, config_file=self.credential(user))
+
+    @property
+    def closed(self) -> bool:
+        """True when this stack makes its run's credentials (plain `ibvs up`): not insecure, no
+        deployment role, no given client config, and it starts its router."""
+        c = self.config
+        return not c.insecure and c.role is None and c.zenoh_config is None and c.start_router
+
+    def credential(self, user: str) -> Path | None:
+        """``user``'s client file: the given ``--zenoh-config`` (every user), the deployment's
+        (``--role onboard``), this run's, or the run of the router it joins; None on an open bus."""
+        c = self.config
+        if c.zenoh_config is not None:
+            return Path(c.zenoh_config)
+        if c.role == "onboard" and c.secrets is not None:
+            from services.common.security import HostSecrets
+
+            return HostSecrets(c.role, Path(c.secrets).resolve()).client_file(user)
+        run = self.credentials
+        if run is None and not c.start_router and not c.insecure:
+            run = find_run(self.endpoint)
+        return run.client_file(user) if run is not None else None
 
     @property
     def robot_names(self) -> list[str]:
@@ -132,15 +173,8 @@ class Stack:
 
     @property
     def client_config(self) -> Path | None:
-        """The services' zenoh client config: the onboard credentials for role onboard."""
-        c = self.config
-        if c.zenoh_config is not None:
-            return Path(c.zenoh_config)
-        if c.role == "onboard" and c.secrets is not None:
-            from services.common.security import HostSecrets
-
-            return HostSecrets(c.role, Path(c.secrets).resolve()).client_file("onboard")
-        return None
+        """The tools' zenoh client config (see :meth:`credential`)."""
+        return self.credential("tools")
 
     @property
     def service_names(self) -> list[str]:
@@ -151,12 +185,15 @@ class Stack:
         return service if self.config.robots == 1 else f"{service}.{robot}"
 
     # -- start -----------------------------------------------------------------------------------
-    def _spawn(self, name: str, args: list[str], robot: str | None = None, append: bool = False) -> Child:
+    def _spawn(self, name: str, args: list[str], robot: str | None = None, append: bool = False,
+               user: str | None = None) -> Child:
+        """Start one child; ``user``: the service user whose credential it gets (None: the router)."""
         log_path = self.log_dir / f"{name}.log"
         env = {**os.environ, "IBVS_ENDPOINT": self.endpoint, "IBVS_ROBOT": robot or self.robot_names[0],
                "IBVS_LOG_LEVEL": self.config.log_level, **self.config.env}
-        if self.client_config is not None:
-            env["ZENOH_CONFIG"] = str(self.client_config)
+        cred = self.credential(user) if user is not None else None
+        if cred is not None:
+            env["ZENOH_CONFIG"] = str(cred)
         env.setdefault("MUJOCO_GL", "egl")
         with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
@@ -174,12 +211,17 @@ class Stack:
                 args += ["--secrets", str(Path(self.config.secrets).resolve())]
             if self.config.link is not None:
                 args += ["--link", self.config.link]
+        elif self.closed:
+            self.credentials = RunCredentials.make()
+            args += ["--users", str(self.credentials.users)]
         child = self._spawn("router", args)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for line in child.log_path.read_text(errors="replace").splitlines():
                 if line.startswith("listening on "):
                     self.endpoint = line.split("listening on ", 1)[1].strip()
+                    if self.credentials is not None:  # now this user's tools find it
+                        self.credentials.publish(self.endpoint)
                     return
             if child.proc.poll() is not None:
                 raise StackError(f"router exited with {child.proc.returncode}:\n{child.tail()}")
@@ -240,8 +282,8 @@ class Stack:
         if self.config.restart.mode != "never" and plan:  # a ground router has nothing to supervise
             self.supervisor = Supervisor(self, self.config.restart)
             self.supervisor.attach()
-        for name, argv, robot, _token in plan:
-            child = self._spawn(name, argv, robot)
+        for name, argv, robot, token in plan:
+            child = self._spawn(name, argv, robot, user=service_user(argv, token))
             if self.supervisor is not None:
                 self.supervisor.watch(child)
         return self
@@ -289,9 +331,9 @@ class Stack:
     def restart(self, name: str) -> Child:
         """Start a service again (fault tests: detector killed, then back; the supervisor)."""
         self.children = [c for c in self.children if c.name != name or c.proc.poll() is None]
-        for child, argv, robot, _token in self.plan():
+        for child, argv, robot, token in self.plan():
             if child == name:
-                return self._spawn(name, argv, robot, append=True)
+                return self._spawn(name, argv, robot, append=True, user=service_user(argv, token))
         raise KeyError(name)
 
     respawn = restart
@@ -324,6 +366,9 @@ class Stack:
 
     def close(self) -> None:
         self.stop()
+        if self.credentials is not None:
+            self.credentials.remove()
+            self.credentials = None
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

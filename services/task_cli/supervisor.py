@@ -147,7 +147,8 @@ class Supervisor:
         from services.common.bus import Node
 
         self._plan = self.stack.plan()  # (child, argv, robot, token), once
-        node = Node("supervisor", self.stack.settings, handle_signals=False, wait_s=20)
+        node = Node("supervisor", self.stack.settings_for(self.stack.robot_names[0], "supervisor"),
+                    handle_signals=False, wait_s=20)
         node.__enter__()
         self._node = node
         self._result_pub = node.publisher(node.keys.servo_result, Result)
