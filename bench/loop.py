@@ -65,8 +65,9 @@ def goals_forever(node, stop: threading.Event) -> list[str]:
     return results
 
 
-def run_rate(rate: float, seconds: float, log, supersample: int = 1) -> dict:
-    cfg = StackConfig(mode="realtime", log_level="WARNING",
+def run_rate(rate: float, seconds: float, log, supersample: int = 1, insecure: bool = False) -> dict:
+    """One window; ``insecure``: the open bus (bench/trust.py compares it with the closed default)."""
+    cfg = StackConfig(mode="realtime", log_level="WARNING", insecure=insecure,
                       driver_args=("--camera-rate", str(rate), "--supersample", str(supersample)))
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         r = node.call(node.keys.sim_reset, ResetRequest(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18)),

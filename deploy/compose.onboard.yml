@@ -29,7 +29,6 @@ x-bus-env: &bus-env
   IBVS_ENDPOINT: tcp/router:7447
   IBVS_ROBOT: ${IBVS_ROBOT:-uav}
   IBVS_LOG_LEVEL: ${IBVS_LOG_LEVEL:-INFO}
-  ZENOH_CONFIG: /secrets/onboard.json5   # the onboard services' credentials
 
 services:
   router:
@@ -57,6 +56,7 @@ services:
     command: sim --mode realtime
     environment:
       <<: *bus-env
+      ZENOH_CONFIG: /secrets/robot.json5   # one credential per service (least privilege, docs/deploy.md)
       MUJOCO_GL: ${IBVS_MUJOCO_GL:-egl}
 
   detector:
@@ -64,9 +64,11 @@ services:
     command: detector --family 36h11
     environment:
       <<: *bus-env
+      ZENOH_CONFIG: /secrets/detector.json5
 
   controller:
     <<: *service
     command: controller
     environment:
       <<: *bus-env
+      ZENOH_CONFIG: /secrets/controller.json5

@@ -11,8 +11,10 @@ Layout (``OUT``)::
     OUT/ca.key                 the CA's private key: keep it off both hosts
     OUT/onboard/               copy to the onboard host
         ca.pem onboard.pem onboard.key
-        users.txt              user:password of onboard, ground, operator, observer (its router checks them)
-        onboard.json5          credentials of the on-board services
+        users.txt              user:password of the service users, ground, operator, observer (its router
+                               checks them)
+        robot.json5 camera.json5 vehicle.json5 detector.json5 controller.json5 supervisor.json5
+        tools.json5            one credential per on-board service (least privilege) and the tools
     OUT/ground/                copy to the ground station
         ca.pem
         users.txt              user:password of operator, observer (the ground router checks them)

@@ -34,8 +34,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROLES = ("onboard", "ground")
-USERS = ("onboard", "ground", "operator", "observer")
-# Each host's folder (made by `ibvs certs`): which users its router accepts, which client files it holds.
 # -- least privilege (issue 27): one credential per service, each allowed what its role needs --------
 
 # The roles, and the users (one credential each) that hold them. ``robot`` is the sim: one process
@@ -86,8 +84,9 @@ TOKENS: dict[str, tuple[str, ...]] = {
 # zenoh message kinds of each act (ingress, from the acting session)
 ACTS = {"put": ["put", "delete"], "serve": ["declare_queryable", "reply"], "ask": ["query"]}
 
+USERS = (*SERVICE_USERS, "ground", "operator", "observer")  # every user of a split deployment
 # Each host's folder (made by `ibvs certs`): which users its router accepts, which client files it holds.
-HOST_USERS = {"onboard": (*SERVICE_USERS, "ground", "operator", "observer"),
+HOST_USERS = {"onboard": USERS,
               "ground": ("operator", "observer")}
 HOST_CLIENTS = {"onboard": tuple(SERVICE_USERS), "ground": ("ground", "operator", "observer")}
 

@@ -197,15 +197,14 @@ def ready_line(stack: Stack, mode: str) -> str:
     router = f"router on {stack.endpoint}" if c.start_router else f"joined {stack.endpoint}"
     if c.role is not None and c.start_router:
         router += f" ({c.role}, link {c.link}: " + ("listening" if c.role == "onboard" else "dialing") + ")"
-    elif stack.credentials is not None:
-        router += f" (closed: credentials in {stack.credentials.folder})"
-    elif c.insecure:
-        router += " (INSECURE: open to every local user)"
+    # after the endpoint's ";": scripts read "router on <endpoint>;"
+    bus = (f"; bus closed: credentials in {stack.credentials.folder}" if stack.credentials is not None
+           else "; bus INSECURE: open to every local user" if c.insecure else "")
     if not stack.service_names:
-        return f"ready: {router}; tools attach here. logs in {stack.log_dir}. Ctrl-C stops it."
+        return f"ready: {router}{bus}; tools attach here. logs in {stack.log_dir}. Ctrl-C stops it."
     robots = ", ".join(stack.robot_names)
     names = [f"{c.driver} robot ({mode})" if s == "robot" else s for s in stack.service_names]
-    return (f"ready: {router}; {', '.join(names)} alive (robot{'s' if c.robots > 1 else ''} "
+    return (f"ready: {router}{bus}; {', '.join(names)} alive (robot{'s' if c.robots > 1 else ''} "
             f"{robots}); logs in {stack.log_dir}. Ctrl-C stops all.")
 
 

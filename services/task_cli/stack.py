@@ -203,18 +203,24 @@ class Stack:
         self.children.append(child)
         return child
 
-    def _start_router(self, timeout: float = 20.0) -> None:
-        args = ["router", "--endpoint", self.config.endpoint]
+    def router_args(self, endpoint: str | None = None) -> list[str]:
+        """The router's ``ibvs`` command line (``endpoint``: another than the configured one, e.g.
+        the resolved port for a router started again by a test)."""
+        args = ["router", "--endpoint", endpoint or self.config.endpoint]
         if self.config.role is not None:
             args += ["--role", self.config.role]
             if self.config.secrets is not None:
                 args += ["--secrets", str(Path(self.config.secrets).resolve())]
             if self.config.link is not None:
                 args += ["--link", self.config.link]
-        elif self.closed:
-            self.credentials = RunCredentials.make()
+        elif self.credentials is not None:
             args += ["--users", str(self.credentials.users)]
-        child = self._spawn("router", args)
+        return args
+
+    def _start_router(self, timeout: float = 20.0) -> None:
+        if self.closed and self.credentials is None:
+            self.credentials = RunCredentials.make()
+        child = self._spawn("router", self.router_args())
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             for line in child.log_path.read_text(errors="replace").splitlines():
@@ -362,13 +368,13 @@ class Stack:
             codes[c.name] = c.proc.returncode
         if self.supervisor is not None:
             self.supervisor.stop()
+        if self.credentials is not None:  # the router is gone: they open nothing any more
+            self.credentials.remove()
+            self.credentials = None
         return codes
 
     def close(self) -> None:
         self.stop()
-        if self.credentials is not None:
-            self.credentials.remove()
-            self.credentials = None
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

@@ -116,7 +116,7 @@ class Witness:
 
     def __init__(self, split: Split) -> None:
         s = BusSettings(robot=ROBOT, endpoint=split.onboard.endpoint,
-                        config_file=split.on.client_file("onboard"))
+                        config_file=split.on.client_file("tools"))
         self.node = Node("witness", s, liveliness=False, handle_signals=False, wait_s=10)
         self.node.__enter__()
         self.marked = 0

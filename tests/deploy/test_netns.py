@@ -231,7 +231,7 @@ with Node("t", BusSettings(endpoint=sys.argv[1], config_file=sys.argv[2]), livel
 
 def onboard_sim_counters(pair: NetPair, secrets: Path) -> dict:
     r = subprocess.run(["ip", "netns", "exec", pair.ns["onboard"], sys.executable, "-c", SIM_COUNTERS, LOCAL,
-                        str(secrets / "onboard" / "onboard.json5")], capture_output=True, text=True,
+                        str(secrets / "onboard" / "tools.json5")], capture_output=True, text=True,
                        cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
@@ -266,7 +266,7 @@ def test_link_cut_mid_flight(hosts: tuple[NetPair, Path], tmp_path: Path) -> Non
     deadline = time.monotonic() + 60
     while True:
         r = pair.run("onboard", "task", "status", "--json", "--zenoh-config",
-                     str(secrets / "onboard" / "onboard.json5"))
+                     str(secrets / "onboard" / "tools.json5"))
         st = json.loads(r.stdout) if r.returncode == 0 else {}
         last = st.get("last_result") or {}
         if last.get("goal_id") == accepted["goal_id"]:

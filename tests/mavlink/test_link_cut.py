@@ -41,9 +41,11 @@ def test_link_cut_mid_flight(relay, tmp_path) -> None:
 
 
 def _fly_and_cut(pipeline, spawn, relay, env) -> None:
+    # each with its own credential of the pipeline's closed bus (the sim is the robot, the driver the vehicle)
     spawn("sim", "--mavlink", f"udpout://127.0.0.1:{relay.port}", "--start", "-0.2,0.2,1.4,10",
-          "--width", "320", "--height", "240")
-    spawn("vehicle", "mavlink", "--connect", f"udpin://127.0.0.1:{relay.driver_port}", "--system-id", "1")
+          "--width", "320", "--height", "240", env={"ZENOH_CONFIG": str(pipeline.credential("robot"))})
+    spawn("vehicle", "mavlink", "--connect", f"udpin://127.0.0.1:{relay.driver_port}", "--system-id", "1",
+          env={"ZENOH_CONFIG": str(pipeline.credential("vehicle"))})
     with cli_node(pipeline.settings, "test", wait_s=10) as node:
         spawn.wait_alive(node, "camera", timeout=90)
         spawn.wait_alive(node, "vehicle", timeout=90)

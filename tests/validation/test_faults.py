@@ -95,7 +95,7 @@ def test_router_killed_and_restarted_mid_flight():
         # the same port again: services reconnect by themselves
         stack.children.remove(router)
         port_cfg = StackConfig(endpoint=stack.endpoint)
-        child = stack._spawn("router", ["router", "--endpoint", port_cfg.endpoint])
+        child = stack._spawn("router", stack.router_args(port_cfg.endpoint))
         deadline = time.monotonic() + 20
         while "listening on" not in child.log_path.read_text():
             assert time.monotonic() < deadline, child.tail()
@@ -174,10 +174,15 @@ def test_fuzz_every_key_then_a_goal_succeeds():
         rng = random.Random(7)
         sent = 0
         per_key = 10_000 // (len(goods) + len(queried))
+        # each key from the one user the access list lets write it (a buggy camera, detector ...):
+        # the bus is closed, so the tools' session could not put them
+        writer = {k.camera_image: "camera", k.camera_info: "camera", k.imu: "vehicle", k.tags: "detector",
+                  k.cmd_vel: "controller"}
         for key, good in goods.items():
-            for _ in range(per_key):
-                node.session.put(key, _mutations(rng, good))
-                sent += 1
+            with cli_node(stack.settings_for(stack.config.robot, writer[key]), "fuzz-" + writer[key]) as w:
+                for _ in range(per_key):
+                    w.session.put(key, _mutations(rng, good))
+                    sent += 1
         for key in queried:
             for _ in range(per_key // 20):  # queries are round trips: fewer, still every mutation class
                 for _r in node.session.get(key, payload=_mutations(rng, goods[k.cmd_vel]), timeout=2):

@@ -86,12 +86,18 @@ def test_megabyte_strings_are_refused_with_short_reasons_and_short_logs(stack):
     assert log.stat().st_size - size0 < 20_000  # was 52 MB for ten such goals
 
 
+def as_controller(stack, name: str):
+    """A session with the controller's own credential: the access list lets it put cmd_vel and ask
+    for the lease (a compromised or second controller); only the lease stands in its way."""
+    return cli_node(stack.settings_for(stack.config.robot, "controller"), name)
+
+
 def test_a_rogue_cmd_vel_publisher_cannot_move_the_robot(stack):
-    with cli_node(stack.settings, "t-rogue") as node:
+    with cli_node(stack.settings, "t-rogue") as node, as_controller(stack, "t-rogue-pub") as rogue:
         reset(node, 0.0, 0.0, 1.5, 0.0)
         states = node.subscriber(node.keys.state, State, latest_only=True)
         tags = node.subscriber(node.keys.tags, TagDetections, latest_only=True)
-        pub = node.publisher(node.keys.cmd_vel, Twist)
+        pub = rogue.publisher(rogue.keys.cmd_vel, Twist)
         time.sleep(1.0)
         st0 = states.recv(timeout=5)
         assert st0 is not None
@@ -126,16 +132,16 @@ def test_rogue_tokens_forged_commanders_replays_and_lease_requests_cannot_take_t
     from schemas import LeaseGrant, LeaseRequest
     from services.robot.commander import twist_mac
 
-    with cli_node(stack.settings, "t-rogue-lease") as node:
+    with cli_node(stack.settings, "t-rogue-lease") as node, as_controller(stack, "t-rogue-ctl") as ctl:
         d0 = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters
-        rogue = node.session.liveliness().declare_token(node.keys.commander("0" * 20 + "-rogue"))
-        grant = node.call(node.keys.command_lease, LeaseRequest(commander="0" * 20 + "-rogue"), LeaseGrant)
+        rogue = ctl.session.liveliness().declare_token(ctl.keys.commander("0" * 20 + "-rogue"))
+        grant = ctl.call(ctl.keys.command_lease, LeaseRequest(commander="0" * 20 + "-rogue"), LeaseGrant)
         assert not grant.granted and grant.secret == "" and "holds the robot" in grant.reason
         holder = grant.holder
         assert holder and holder != "0" * 20 + "-rogue"
         seen: list[Twist] = []
         node.subscriber(node.keys.cmd_vel, Twist, on_message=seen.append)
-        pub = node.publisher(node.keys.cmd_vel, Twist)
+        pub = ctl.publisher(ctl.keys.cmd_vel, Twist)
         stop = threading.Event()
         sent = [0]
 
@@ -174,7 +180,8 @@ def test_a_second_controller_is_refused_stays_available_and_never_answers_beside
     the one that commands the robot (its servo/* queryables are complete, the refused one's are
     not), so exactly one answers; with --takeover, a third takes command and the others refuse
     goals with the reason; once it stops, the first takes the lease back."""
-    env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
+    env = {**os.environ, "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot,
+           "ZENOH_CONFIG": str(stack.credential("controller"))}
     second_log = (tmp_path / "second.log").open("w")
     second = subprocess.Popen(ibvs_cmd("controller"), stdout=second_log, stderr=subprocess.STDOUT,
                               env=env, cwd=REPO)
@@ -267,7 +274,7 @@ def test_router_restart_is_ridden_out_and_the_result_is_shown_after_the_fact():
             router.proc.wait(5)
             t_kill = time.monotonic()
             stack.children.remove(router)
-            child = stack._spawn("router", ["router", "--endpoint", stack.endpoint])
+            child = stack._spawn("router", stack.router_args(stack.endpoint))
             deadline = time.monotonic() + 20
             while "listening on" not in child.log_path.read_text():
                 assert time.monotonic() < deadline, child.tail()

@@ -1,0 +1,371 @@
+"""Closed by default and least privilege (issue 27 parts 3-4), on a default stack.
+
+A default :class:`Stack` (what plain `ibvs up` runs) makes credentials for the run, starts its
+router with them and the services' access list, and gives each service its own. Here: a client
+with no credentials, another run's file, a wrong password and another user of the machine are
+refused; each service's credential trying what its role may not do (the detector puts cmd_vel,
+the tools put camera/image, the camera bids for the lease ...) is denied: a witness on the bus
+never receives it, no impostor answers, and the robot's ground truth does not move. Allowed
+acts pass beside them (so that the checks can fail), and the same user's `ibvs task send`
+flies with no flags.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import stat
+import subprocess
+import sys
+import sysconfig
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from ibvs_testing import REPO, ibvs_cmd, stop_proc
+
+from schemas import (
+    Header,
+    Image,
+    LeaseRequest,
+    State,
+    StatusRequest,
+    TagDetections,
+    Twist,
+    Vector3,
+    encode,
+)
+from schemas.keys import Keys
+from services.common import security
+from services.common.bus import BusSettings, Node, make_config
+from services.common.certs import make_secrets
+from services.common.credentials import RunCredentials, find_client_file, runtime_root
+from services.common.security import GRANTS, SERVICE_USERS, HostSecrets, key_of
+from services.task_cli.stack import Stack, StackConfig
+
+MARK = 0.777  # the attacker's samples carry this: a witness that sees it was reached
+
+
+# -- the table ---------------------------------------------------------------------------------------
+
+
+def test_every_key_has_its_writers_in_the_one_table() -> None:
+    """Every key of schemas/keys.py is published or served by someone in GRANTS (a new key that
+    nobody may write would be dropped by the router in silence), and names a real key."""
+    k = Keys("uav")
+    keys = {name for name in dir(Keys) if isinstance(getattr(Keys, name), property)} - {"ns", "all"}
+    written = set(GRANTS["put"]) | set(GRANTS["serve"])
+    assert keys - written == set(), f"keys nobody may write: {sorted(keys - written)}"
+    for table in GRANTS.values():
+        for attr, roles in table.items():
+            assert getattr(k, attr).startswith("ibvs/uav/") and key_of(attr).startswith("ibvs/*/")
+            assert set(roles) <= set(security.SERVICE_ROLES), (attr, roles)
+    # the writers the issue names, and nobody else
+    assert GRANTS["put"]["cmd_vel"] == ("controller",)
+    assert GRANTS["ask"]["command_lease"] == GRANTS["ask"]["command_takeover"] == ("controller",)
+    assert GRANTS["put"]["tags"] == ("detector",)
+    assert {GRANTS["put"][a] for a in ("camera_image", "camera_info")} == {("camera",)}
+    assert {GRANTS["put"][a] for a in ("imu", "robot_info", "state")} == {("vehicle",)}
+
+
+def test_run_credentials_are_private_and_found_by_endpoint(tmp_path: Path) -> None:
+    run = RunCredentials.make(tmp_path / "ibvs")
+    assert stat.S_IMODE((tmp_path / "ibvs").stat().st_mode) == 0o700
+    assert stat.S_IMODE(run.folder.stat().st_mode) == 0o700
+    files = sorted(p.name for p in run.folder.iterdir())
+    assert files == sorted(["users.txt", *(f"{u}.json5" for u in SERVICE_USERS)])
+    assert {stat.S_IMODE(p.stat().st_mode) for p in run.folder.iterdir()} == {0o600}
+    lines = run.users.read_text().splitlines()
+    assert len({line.split(":", 1)[1] for line in lines}) == len(SERVICE_USERS)  # a password each
+    assert find_client_file("tcp/127.0.0.1:7999", root=tmp_path / "ibvs") is None  # not published yet
+    run.publish("tcp/127.0.0.1:7999")
+    assert find_client_file("tcp/127.0.0.1:7999", root=tmp_path / "ibvs") == run.client_file("tools")
+    assert find_client_file("tcp/127.0.0.1:7998", root=tmp_path / "ibvs") is None
+    run.remove()
+    assert not run.folder.exists() and find_client_file("tcp/127.0.0.1:7999", root=tmp_path / "ibvs") is None
+
+
+def test_the_onboard_secrets_hold_one_credential_per_service(tmp_path: Path) -> None:
+    root = make_secrets(tmp_path / "s", ("127.0.0.1",))
+    host = HostSecrets.load("onboard", root / "onboard")
+    users = {line.split(":", 1)[0] for line in host.users.read_text().splitlines()}
+    assert users == {*SERVICE_USERS, "ground", "operator", "observer"}
+    for u in SERVICE_USERS:
+        assert host.credentials(u)[0] == u
+    assert not (root / "onboard" / "onboard.json5").exists()  # no shared all-powerful user on board
+
+
+# -- a default stack ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def stack() -> Iterator[Stack]:
+    with Stack(StackConfig(mode="lockstep", log_level="WARNING")) as s:
+        yield s
+
+
+def session_config(endpoint: str, user: str | None = None, password: str | None = None) -> zenoh.Config:
+    """A client config with explicit credentials (none: none), no lookup of this user's run."""
+    cfg = zenoh.Config()
+    for key, v in {"mode": "client", "connect/endpoints": [endpoint], "connect/timeout_ms": 1500,
+                   "scouting/multicast/enabled": False, "scouting/gossip/enabled": False,
+                   "scouting/delay": 0, "transport/shared_memory/enabled": False}.items():
+        cfg.insert_json5(key, json.dumps(v))
+    if user is not None:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    return cfg
+
+
+class Witness:
+    """A tools session (reads everything): marked samples received, tokens, the robot's pose."""
+
+    def __init__(self, stack: Stack) -> None:
+        self.node = Node("witness", stack.settings, liveliness=False, handle_signals=False, wait_s=10)
+        self.node.__enter__()
+        self.k = self.node.keys
+        self.marked: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.states: list[State] = []
+        def foreign(key: str):
+            return lambda m: self._mark(key, MARK if m.header.frame_id == "attacker" else 0.0)
+
+        self.node.subscriber(self.k.cmd_vel, Twist, on_message=lambda m: self._mark("cmd_vel", m.linear.x))
+        self.node.subscriber(self.k.camera_image, Image, on_message=foreign("camera/image"))
+        self.node.subscriber(self.k.tags, TagDetections, on_message=foreign("tags"))
+        self.node.subscriber(self.k.state, State, on_message=self._state)
+        time.sleep(0.3)
+
+    def _mark(self, key: str, x: float) -> None:
+        if abs(x - MARK) < 1e-9:
+            with self._lock:
+                self.marked[key] = self.marked.get(key, 0) + 1
+
+    def _state(self, m: State) -> None:
+        with self._lock:
+            self.states.append(m)
+
+    def position(self) -> Vector3:
+        deadline = time.monotonic() + 10
+        while True:
+            with self._lock:
+                if self.states:
+                    return self.states[-1].body.position
+            assert time.monotonic() < deadline, "no state from the sim"
+            time.sleep(0.05)
+
+    def tokens(self, key: str) -> list[str]:
+        assert self.node.session is not None
+        return [str(r.ok.key_expr) for r in self.node.session.liveliness().get(key, timeout=2) if r.ok]
+
+    def close(self) -> None:
+        self.node.close()
+
+
+@pytest.fixture
+def witness(stack: Stack) -> Iterator[Witness]:
+    w = Witness(stack)
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def login(stack: Stack, user: str) -> zenoh.Session:
+    return zenoh.open(make_config(stack.settings_for(stack.config.robot, user)))
+
+
+def marked_sample(key: str) -> bytes:
+    h = Header(stamp=0.0, seq=0, frame_id="attacker")
+    if key == "cmd_vel":
+        return encode(Twist(header=h, linear=Vector3(x=MARK, z=MARK)))
+    if key == "camera/image":
+        return encode(Image(header=h, width=4, height=2, data=bytes(8)))
+    return encode(TagDetections(header=h))
+
+
+def far(p: Vector3, q: Vector3) -> float:
+    return math.dist((p.x, p.y, p.z), (q.x, q.y, q.z))
+
+
+@pytest.mark.parametrize("who", ["no credentials", "another run's file", "wrong password", "unknown user"])
+def test_sessions_without_this_runs_credentials_are_refused(stack: Stack, tmp_path: Path, who: str) -> None:
+    if who == "another run's file":
+        other = RunCredentials.make(tmp_path / "other")
+        cfg = make_config(BusSettings(endpoint=stack.endpoint, config_file=other.client_file("tools")))
+    else:
+        user, pw = {"no credentials": (None, None), "wrong password": ("tools", "not-the-password"),
+                    "unknown user": ("mallory", "x")}[who]
+        cfg = session_config(stack.endpoint, user, pw)
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(cfg)
+    zenoh.open(make_config(stack.settings)).close()  # this run's tools are let in
+
+
+# (user, key, act): what each role may not do. act "put": a marked sample; "token": a liveliness
+# token; "serve": an impostor queryable; "ask": a query that would change who commands the robot.
+FORBIDDEN = [
+    ("detector", "cmd_vel", "put"),
+    ("camera", "cmd_vel", "put"),
+    ("tools", "cmd_vel", "put"),
+    ("tools", "camera/image", "put"),
+    ("controller", "camera/image", "put"),
+    ("vehicle", "tags", "put"),
+    ("camera", "commander/0-rogue", "token"),
+    ("tools", "alive/controller", "token"),
+    ("detector", "servo/goal", "serve"),
+    ("tools", "command/lease", "serve"),
+    ("camera", "command/lease", "ask"),
+    ("tools", "command/takeover", "ask"),
+]
+
+
+@pytest.mark.parametrize("user, key, act", FORBIDDEN, ids=[f"{u} {a}s {k}" for u, k, a in FORBIDDEN])
+def test_each_service_may_do_only_what_its_role_needs(stack: Stack, witness: Witness, user: str, key: str,
+                                                      act: str) -> None:
+    k = witness.k
+    full = f"{k.ns}/{key}"
+    p0 = witness.position()
+    tokens_before = witness.tokens(f"{k.ns}/{key}") if act == "token" else []
+    with login(stack, user) as sess:
+        if act == "put":
+            for _ in range(30):
+                sess.put(full, marked_sample(key))
+                time.sleep(1 / 30)
+            time.sleep(0.5)
+            assert witness.marked.get(key, 0) == 0, f"{user}'s {key} reached the bus"
+        elif act == "token":
+            tok = sess.liveliness().declare_token(full)
+            time.sleep(0.5)
+            assert witness.tokens(full) == tokens_before, f"{user}'s token {key} went through"
+            tok.undeclare()
+        elif act == "serve":
+            def impostor(q: zenoh.Query) -> None:
+                with q:
+                    q.reply(q.key_expr, b"impostor")
+
+            qbl = sess.declare_queryable(full, impostor)
+            time.sleep(0.5)
+            assert witness.node.session is not None
+            got = [r.ok.payload.to_bytes() for r in witness.node.session.get(
+                full, payload=b"\xc1", timeout=3, consolidation=zenoh.ConsolidationMode.NONE) if r.ok]
+            assert b"impostor" not in got, f"{user}'s impostor answered {key}"
+            qbl.undeclare()
+        else:  # ask
+            got = list(sess.get(full, payload=encode(LeaseRequest(commander="0-rogue")), timeout=3,
+                                consolidation=zenoh.ConsolidationMode.NONE))
+            assert got == [], f"{user}'s {key} was answered: {got}"
+    assert far(witness.position(), p0) < 0.01, f"{user}: the robot moved"
+
+
+def test_the_same_acts_pass_for_their_role(stack: Stack, witness: Witness) -> None:
+    """The witness can see a breach: the detector's tags, the controller's lease bid and the tools'
+    status query pass (nothing here moves the robot: no goal runs)."""
+    k = witness.k
+    with login(stack, "detector") as det:
+        for _ in range(10):
+            det.put(k.tags, marked_sample("tags"))
+            time.sleep(0.02)
+    with login(stack, "controller") as ctl:
+        replies = [r for r in ctl.get(k.command_lease, payload=encode(LeaseRequest(commander="0-test")),
+                                      timeout=5) if r.ok]
+        assert len(replies) == 1  # answered (refused: the stack's controller holds the robot)
+    with login(stack, "tools") as tools:
+        status = [r for r in tools.get(k.servo_status, payload=encode(StatusRequest()), timeout=5) if r.ok]
+        assert len(status) == 1
+    time.sleep(0.3)
+    assert witness.marked.get("tags", 0) >= 1
+
+
+def test_the_same_users_task_send_flies_with_no_flags(stack: Stack, witness: Witness) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"}
+    env.update(IBVS_ENDPOINT=stack.endpoint, IBVS_ROBOT=stack.config.robot)
+    p0 = witness.position()
+    r = subprocess.run(ibvs_cmd("task", "send", "--tag", "0", "--depth", "1.2"), capture_output=True,
+                       text=True, timeout=120, env=env, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "SUCCEEDED" in r.stdout, r.stdout[-2000:]
+    assert far(witness.position(), p0) > 0.05  # it flew
+
+
+def python_for_another_user(uid: int) -> list[str]:
+    """An interpreter that user ``uid`` may run with this project's packages (this venv's python may
+    live in root's home, which nobody else can enter): ``sys.executable``, else the system's
+    python of the same version."""
+    paths = os.pathsep.join([str(REPO), sysconfig.get_paths()["purelib"]])
+    for exe in (sys.executable, f"/usr/bin/python{sys.version_info.major}.{sys.version_info.minor}"):
+        try:
+            r = subprocess.run([exe, "-c", "import zenoh, services.task_cli.cli"], user=uid, group=uid,
+                               extra_groups=[], env={"PYTHONPATH": paths, "PATH": "/usr/bin:/bin"},
+                               capture_output=True, timeout=60, cwd="/")
+        except OSError:
+            continue
+        if r.returncode == 0:
+            return [exe, paths]
+    pytest.skip("no Python interpreter that another user may run with this project's packages")
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="running a client as another user needs root")
+def test_another_user_of_the_machine_is_refused(stack: Stack, witness: Witness) -> None:
+    """User nobody, pointed at this user's folder (same HOME): it cannot read it, so it logs in with
+    nothing, and its goal is refused at the router's door."""
+    assert stat.S_IMODE(runtime_root().stat().st_mode) == 0o700
+    exe, paths = python_for_another_user(65534)
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": paths, "HOME": str(Path.home()),
+           "PYTHONDONTWRITEBYTECODE": "1", "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
+    p0 = witness.position()
+    r = subprocess.run([exe, "-m", "services.task_cli.cli", "task", "send", "--tag", "0", "--depth", "1.5"],
+                       capture_output=True, text=True, timeout=120, env=env, cwd="/", user=65534, group=65534,
+                       extra_groups=[])
+    assert r.returncode == 7, (r.returncode, r.stderr[-2000:])
+    assert "refused this session" in r.stderr, r.stderr[-2000:]
+    assert far(witness.position(), p0) < 0.01, "the robot moved"
+
+
+# -- ibvs up ---------------------------------------------------------------------------------------
+
+
+def _up(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen, str, Path]:
+    log = tmp_path / "up.log"
+    proc = subprocess.Popen(ibvs_cmd("up", "--mode", "lockstep", "--services", "robot", "--endpoint",
+                                     "tcp/127.0.0.1:0", "--log-level", "WARNING",
+                                     "--log-dir", str(tmp_path / "logs"), *extra),
+                            stdout=log.open("w"), stderr=subprocess.STDOUT, cwd=REPO)
+    deadline = time.monotonic() + 90
+    while "ready:" not in (text := log.read_text()):
+        assert proc.poll() is None and time.monotonic() < deadline, text
+        time.sleep(0.1)
+    line = next(li for li in text.splitlines() if li.startswith("ready:"))
+    return proc, line, log
+
+
+def test_ibvs_up_is_closed_by_default_and_cleans_up(tmp_path: Path) -> None:
+    proc, line, _log = _up(tmp_path)
+    try:
+        endpoint = line.split("router on ", 1)[1].split(";")[0]
+        folder = Path(line.split("credentials in ", 1)[1].split(";", 1)[0])
+        assert stat.S_IMODE(folder.stat().st_mode) == 0o700 and folder.parent == runtime_root()
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(session_config(endpoint))
+        r = subprocess.run(ibvs_cmd("health", "robot", "--endpoint", endpoint, "--timeout", "20"),
+                           capture_output=True, text=True, timeout=60, cwd=REPO,
+                           env={k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"})
+        assert r.returncode == 0, r.stdout + r.stderr  # the same user's tool, no flags
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(30) == 0
+    assert not folder.exists() and find_client_file(endpoint) is None  # nothing left behind
+
+
+def test_ibvs_up_insecure_is_open_and_says_so(tmp_path: Path) -> None:
+    proc, line, log = _up(tmp_path, "--insecure")
+    try:
+        assert "INSECURE" in line and "--insecure: the bus is open" in log.read_text()
+        endpoint = line.split("router on ", 1)[1].split(";")[0]
+        zenoh.open(session_config(endpoint)).close()  # anyone gets in
+    finally:
+        stop_proc(proc)
