@@ -341,7 +341,7 @@ def service_real_recall(timeout_s: float = 20.0) -> dict:
         return {"skipped": "no ../shared/realdata"}
     res: dict = {}
     with Stack(StackConfig(services=("detector",), log_level="WARNING")) as stack, \
-            cli_node(stack.settings, "bench-detector") as node:
+            cli_node(stack.settings_for(stack.config.robot, "camera"), "bench-detector") as node:
         sub = node.subscriber(node.keys.tags, TagDetections, depth=64)
         pub = node.publisher(node.keys.camera_image, Image, reliable=True)
         for seq, (kind, img, ref) in enumerate(photos):

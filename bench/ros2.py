@@ -38,7 +38,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from ros2_testing import ROS_SIDE, ros2_python, ros_env, ros_side, start_bridge  # noqa: E402
 
 from schemas import Header, Image  # noqa: E402
-from services.common.bus import BusSettings, Node, wait_for_liveliness  # noqa: E402
+from services.common.bus import Node, wait_for_liveliness  # noqa: E402
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
@@ -67,7 +67,7 @@ def image_path(frames: int, rate: float, tmp: Path) -> dict:
         robot = s.config.robot
         bridge = start_bridge(s.endpoint, robot, tmp / "bridge.log")
         try:
-            with Node("bench", BusSettings(robot=robot, endpoint=s.endpoint), liveliness=False,
+            with Node("bench", s.settings_for(robot, "camera"), liveliness=False,  # it is the camera
                       handle_signals=False, wait_s=10) as node:
                 assert wait_for_liveliness(node.session, node.keys.alive("ros2"), 60), "no bridge"
                 pub = node.publisher(node.keys.camera_image, Image, reliable=False)
