@@ -69,7 +69,7 @@ def kill_router(stack: Stack) -> None:
 def start_router_again(stack: Stack, timeout: float = 20.0) -> None:
     """A new router on the killed one's endpoint (its clients reconnect by themselves); returns
     once it listens."""
-    child = stack._spawn("router", ["router", "--endpoint", stack.endpoint])
+    child = stack._spawn("router", stack.router_args(stack.endpoint))  # closed stacks: --users too
     deadline = time.monotonic() + timeout
     while "listening on" not in child.log_path.read_text():
         assert time.monotonic() < deadline, child.tail()
