@@ -53,10 +53,15 @@ class Drone:
     tmp: Path
 
 
-def ros2_proc(*args: str, log: Path) -> subprocess.Popen:
+def ros2_proc(*args: str, log: Path, **env: str) -> subprocess.Popen:
     """tests/ros2/ros_side.py ARGS under .venv-ros2 (JSON on stdout when it ends)."""
     return subprocess.Popen([str(ros2_python()), str(ROS_SIDE), *args], stdout=subprocess.PIPE,
-                            stderr=log.open("w"), env=ros_env(), text=True)
+                            stderr=log.open("w"), env=ros_env(**env), text=True)
+
+
+def _login(stack: Stack, user: str) -> dict[str, str]:
+    cred = stack.credential(user)
+    return {"ZENOH_CONFIG": str(cred)} if cred is not None else {}
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +71,9 @@ def drone(tmp_path_factory) -> Iterator[Drone]:
     with Stack(drone_cfg) as sim:
         bridge = start_bridge(sim.endpoint, "drone", tmp / "bridge.log")
         cmd = ros2_proc("--ns", "drone", "drone-cmd", "--topic", "/drone/cmd_vel_in",
-                        "--endpoint", sim.endpoint, log=tmp / "drone.log")
+                        "--endpoint", sim.endpoint, log=tmp / "drone.log",
+                        # it stands in for the drone's controller: it puts cmd_vel (closed bus)
+                        **_login(sim, "controller"))
         try:
             with cli_node(sim.settings) as node:
                 assert wait_for_liveliness(node.session, node.keys.alive("ros2"), 60)
