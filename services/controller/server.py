@@ -27,6 +27,7 @@ the robot whenever there is one (zenoh's BEST_MATCHING: complete queryables firs
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
@@ -60,6 +61,8 @@ log = logging.getLogger("ibvs.controller")
 
 STALE_REPEAT_S = 0.1
 NEEDED_PARTS = ("robot", "camera", "vehicle", "detector")  # tokens whose loss ends a goal (abort_on_loss)
+LOSS_CONFIRM_S = 0.3  # a token's loss is decided this long after it (the link watched meanwhile)
+LINK_GRACE_S = 3.0  # a loss this soon after our own router link was down is the router's, not the part's
 
 
 def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> Feedback:
@@ -106,6 +109,8 @@ class ControllerService:
         self.last_cmd_nonzero = False
         self.goal_wall = 0.0
         self.lost_part: str | None = None  # a needed part's token went away during the goal
+        self.lost_t = 0.0  # when (monotonic s)
+        self.link_down_t = -math.inf  # when this controller last saw itself without a router
         self.errors = 0
         self.bad_camera_info = 0
         self._warn = RateLimitedLog(log)
@@ -162,25 +167,39 @@ class ControllerService:
             self.roles_seen.add(part)
         needed = NEEDED_PARTS if not self.dry_run else tuple(p for p in NEEDED_PARTS if p != "vehicle")
         if not alive and part in needed and self.handle is not None and self.params["abort_on_loss"]:
-            self.lost_part = part
+            self.lost_part, self.lost_t = part, time.monotonic()
             self.tags_sub.wake()
 
     def _link_lost(self) -> bool:
-        """True when this controller's own session has no router: a token gone then says nothing
-        about the part (a router restart drops every token, then brings them back)."""
+        """True when this controller's own session has no router now."""
         try:
             return not list(self.node.session.info.routers_zid())
         except Exception:
             return True
 
+    def _watch_link(self, now: float) -> None:
+        """Sampled every loop pass (<= 50 ms apart): when the link was last seen down."""
+        if self._link_lost():
+            self.link_down_t = now
+
     def _part_loss(self) -> None:
-        """ABORTED at once, naming the part whose token went away (crash-only: a restarted part
-        starts afresh, the goal does not ride on it; ``abort_on_loss`` false rides it out)."""
-        part, self.lost_part = self.lost_part, None
-        h = self.handle
+        """ABORTED, naming the part whose token went away (crash-only: a restarted part starts
+        afresh, the goal does not ride on it; ``abort_on_loss`` false rides it out). A token gone
+        with this controller's own router link says nothing about the part: a router restart drops
+        every token, and the deletions can come as the link goes or only when it is back (the new
+        router does not know a part that has not reconnected yet). So a loss is decided
+        LOSS_CONFIRM_S after it, and ridden out (stale_timeout decides) when the link was seen down
+        from LINK_GRACE_S before it until then."""
+        now = time.monotonic()
+        self._watch_link(now)
+        part, h = self.lost_part, self.handle
         if part is None or h is None:
+            self.lost_part = None
             return
-        if self._link_lost():  # every token goes when the router does: ride it out (stale_timeout)
+        if now - self.lost_t < LOSS_CONFIRM_S:
+            return  # decided on a later pass, the link watched meanwhile
+        self.lost_part = None
+        if self.link_down_t >= self.lost_t - LINK_GRACE_S:
             log.warning("goal %s: %s's token went with the router link: riding it out", h.goal_id, part)
             return
         role = {"robot": "the robot (camera/image and imu)", "camera": "the robot's camera (camera/image)",
