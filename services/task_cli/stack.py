@@ -195,8 +195,10 @@ class Stack:
         if cred is not None:
             env["ZENOH_CONFIG"] = str(cred)
         env.setdefault("MUJOCO_GL", "egl")
-        # one host: camera frames by shared memory (services/common/shm.py); IBVS_SHM=0 turns it off
-        env.setdefault(ENV_SHM, "1")
+        # Camera frames by shared memory (services/common/shm.py) only when asked: IBVS_SHM=1. Off by
+        # default: after a router restart a subscriber without shared memory (the ROS 2 bridge) got
+        # no more frames in a CI run, not yet understood (docs/speed.md).
+        env.setdefault(ENV_SHM, os.environ.get(ENV_SHM, "0"))
         with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
                                     stdin=subprocess.DEVNULL, start_new_session=True,

@@ -218,13 +218,14 @@ def _trajectory(rep) -> list[tuple]:
 def test_lockstep_flight_bit_for_bit_through_the_whole_stack():
     """Same start, same controller: the same flight, float for float, in a second episode of the
     same stack and in a fresh stack (sim, detector and controller are all in the loop). The first
-    stack runs the defaults (frames by shared memory, the detector's refresh deferred), the fresh
-    one the pipeline before them (TCP, IBVS_SHM=0, --no-defer-refresh): neither changes a bit."""
+    stack runs frames by shared memory (IBVS_SHM=1) and the detector's refresh deferred (the lockstep
+    default), the fresh one the pipeline before them (TCP, --no-defer-refresh): neither changes a bit."""
     from services.task_cli.flight import Scenario
 
     sc = Scenario("repro", (-0.3, 0.2, 1.5, 12.0))
     reps = []
-    with Stack(StackConfig(mode="lockstep")) as stack, cli_node(stack.settings, "repro") as node:
+    shm = StackConfig(mode="lockstep", env={"IBVS_SHM": "1"})
+    with Stack(shm) as stack, cli_node(stack.settings, "repro") as node:
         reps += [fly(node, sc, goal=GOAL, hold_s=0.5) for _ in range(2)]
         diag = node.call(node.keys.diag("detector"), DiagnosticsRequest(), Diagnostics, timeout=10)
         frames = next(c for c in diag.channels if c.key == node.keys.camera_image)
