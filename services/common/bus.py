@@ -7,8 +7,8 @@
   scouting delay makes every ``open()`` sleep 500 ms; multicast and gossip scouting are useless
   with explicit endpoints (and Docker networks carry no multicast); with the ``connect/retry``
   below (inserted as one object: 100 ms doubling to 1 s) a client reconnects by itself within
-  ~0.2 s of a router restart, its subscribers re-declared; shared memory (``IBVS_SHM``, on in the
-  stacks ``ibvs up`` starts) carries only the buffers that :mod:`services.common.shm` allocates
+  ~0.2 s of a router restart, its subscribers re-declared; shared memory (``IBVS_SHM=1``; off by
+  default) carries only the buffers that :mod:`services.common.shm` allocates
   (camera frames: ``Node.publisher(..., shm=True)``): zenoh's implicit promotion of every payload
   >= 3 KB is off, the path of the silent drops reported upstream (see that module). With no config
   file, the credentials of a closed bus this user's ``ibvs up`` made for that endpoint are used
@@ -429,8 +429,11 @@ def query_payload(query: zenoh.Query) -> bytes:
     return p.to_bytes() if p is not None else b""
 
 
-def reply(query: zenoh.Query, msg: BaseModel) -> None:
-    query.reply(query.key_expr, encode(msg))
+def reply(query: zenoh.Query, msg: BaseModel, key: str | None = None) -> None:
+    """``msg`` under ``key`` (default: the query's key; a server gives its own: a wildcard query's
+    key, e.g. ``diag/*``, is not the server's, and the router's access list allows a service to
+    reply on its keys only)."""
+    query.reply(key if key is not None else query.key_expr, encode(msg))
 
 
 def reply_err(query: zenoh.Query, reason: str) -> None:
@@ -488,9 +491,7 @@ class Server(Generic[M]):
                     reply_err(query, f"malformed request: {exc}")
                     continue
                 try:
-                    # under our own key: a wildcard query's key (`diag/*`) is not the server's,
-                    # and the router's access list allows a service to reply on its keys only
-                    query.reply(self.key, encode(self.handler(req)))
+                    reply(query, self.handler(req), key=self.key)
                     self.served += 1
                 except ServeError as exc:
                     reply_err(query, str(exc))
