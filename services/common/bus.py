@@ -50,6 +50,7 @@ from schemas import (
     encode,
 )
 from schemas.codec import encode_parts
+from services.common.shm import MIN_BYTES as SHM_MIN_BYTES
 from services.common.shm import ShmWriter
 
 log = logging.getLogger(__name__)
@@ -244,9 +245,6 @@ class TypedPublisher(Generic[M]):
             pass
 
 
-SHM_CHECK_BYTES = 3072  # smaller payloads never come by shared memory (services/common/shm.py)
-
-
 def _in_shm(payload: zenoh.ZBytes) -> bool:
     """The payload came in a shared-memory buffer (zenoh's ``as_shm`` is marked unstable: a
     build without it only loses the counter, never the message)."""
@@ -285,7 +283,7 @@ class TypedSubscriber(Generic[M]):
     def _callback(self, sample: zenoh.Sample) -> None:
         try:
             payload = sample.payload
-            if len(payload) >= SHM_CHECK_BYTES and _in_shm(payload):
+            if len(payload) >= SHM_MIN_BYTES and _in_shm(payload):  # smaller: never by shm
                 self.shm += 1
             msg = decode(payload.to_bytes(), self.model)
         except DecodeError as exc:

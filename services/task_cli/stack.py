@@ -172,11 +172,6 @@ class Stack:
         return [r] if n == 1 else [f"{r}{i}" for i in range(n)]
 
     @property
-    def client_config(self) -> Path | None:
-        """The tools' zenoh client config (see :meth:`credential`)."""
-        return self.credential("tools")
-
-    @property
     def service_names(self) -> list[str]:
         """Services to run (none on the ground: its tools attach to the router)."""
         return [] if self.config.role == "ground" else list(self.config.services)
@@ -198,7 +193,7 @@ class Stack:
         # Camera frames by shared memory (services/common/shm.py) only when asked: IBVS_SHM=1. Off by
         # default: after a router restart a subscriber without shared memory (the ROS 2 bridge) got
         # no more frames in a CI run, not yet understood (docs/speed.md).
-        env.setdefault(ENV_SHM, os.environ.get(ENV_SHM, "0"))
+        env.setdefault(ENV_SHM, "0")
         with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
                                     stdin=subprocess.DEVNULL, start_new_session=True,
