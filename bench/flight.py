@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import random
 import statistics
 import sys
@@ -45,6 +44,7 @@ from services.task_cli.flight import (  # noqa: E402
     rest_error,
 )
 from services.task_cli.stack import Stack, StackConfig  # noqa: E402
+from services.task_cli.sweep.cpu import cpu_s, machine_cpu_s  # noqa: E402
 from services.task_cli.sweep.spec import tag_in_view  # noqa: E402  (the default camera's view, shared with ibvs sweep)
 
 # "Wind gusts on" for the disturbed random set: a 0.3 m/s mean wind along x plus Ornstein-Uhlenbeck
@@ -425,20 +425,6 @@ SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...]]] = {
 }
 
 
-def _cpu_s(pid: int) -> float:
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (float(f[11]) + float(f[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _host_busy() -> tuple[float, float]:
-    f = [float(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-    idle = f[3] + (f[4] if len(f) > 4 else 0.0)
-    return sum(f) - idle, sum(f)
-
-
 def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
     """One lockstep flight of ``scenario`` on a fresh stack in ``variant``: wall, sim/wall, CPU ms per
     camera frame of each process (load-insensitive, unlike the wall), frames by shared memory."""
@@ -452,11 +438,11 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
             return node.call(node.keys.diag(service), DiagnosticsRequest(), Diagnostics, timeout=10)
 
         f0 = diag("robot").counters.get("frames_published", 0.0)
-        c0 = {c.name: _cpu_s(c.proc.pid) for c in stack.children}
-        h0 = _host_busy()
+        c0 = {c.name: (cpu_s(c.proc.pid) or 0.0) for c in stack.children}
+        h0 = machine_cpu_s()
         rep = fly(node, scenario, goal=scenario.goal(timeout_s=60.0), hold_s=0.5)
-        c1 = {c.name: _cpu_s(c.proc.pid) for c in stack.children}
-        h1 = _host_busy()
+        c1 = {c.name: (cpu_s(c.proc.pid) or 0.0) for c in stack.children}
+        h1 = machine_cpu_s()
         frames = diag("robot").counters.get("frames_published", 0.0) - f0
         subs = {c.key: c.shm for c in diag("detector").channels if c.kind == "sub"}
         shm = subs.get(node.keys.camera_image, 0)

@@ -36,6 +36,7 @@ from services.common.bus import ENV_SHM, BusSettings, Node, wait_for_liveliness 
 from services.robot.commander import Commander  # noqa: E402
 from services.sim.camera import CameraConfig  # noqa: E402
 from services.sim.simulator import Simulator  # noqa: E402
+from services.task_cli.sweep.cpu import cpu_s  # noqa: E402
 
 SIZES = [(320, 240), (640, 480), (1280, 960)]
 
@@ -145,9 +146,8 @@ def stop(proc: subprocess.Popen) -> None:
 
 
 def proc_cpu_s(pid: int) -> float:
-    """utime + stime of a process, s."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (float(fields[11]) + float(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """utime + stime of a process, s (0 once it is gone)."""
+    return cpu_s(pid) or 0.0
 
 
 def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480, shm: bool = False) -> dict:
