@@ -5,6 +5,7 @@ The fixtures built on them are in conftest.py.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -15,8 +16,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
+import zenoh
 
-from schemas import Goal, Pose, Quaternion, ResetResponse, Vector3
+from schemas import Goal, Pose, Quaternion, ResetResponse, State, Vector3
 from services.common.bus import BusSettings, Node, wait_for_liveliness
 from services.common.operator import reset_request
 from services.common.protocol import ActionClient, GoalEvent
@@ -195,3 +197,41 @@ def simulator_or_skip(**kwargs: object):  # noqa: ANN201 - services.sim.simulato
             pytest.fail(f"no offscreen OpenGL in CI: {exc!r}")
         pytest.skip(f"no offscreen OpenGL here: {exc!r}")
     return sim
+
+
+def session_config(endpoint: str, user: str | None = None, password: str | None = None,
+                   ca: Path | None = None) -> zenoh.Config:
+    """A plain zenoh client config with explicit credentials (none: none) and, for TLS, the CA: no
+    lookup of this user's run (what an attacker, or another user, would open)."""
+    cfg = zenoh.Config()
+    for k, v in {"mode": "client", "connect/endpoints": [endpoint], "connect/timeout_ms": 1500,
+                 "scouting/multicast/enabled": False, "scouting/gossip/enabled": False,
+                 "scouting/delay": 0, "transport/shared_memory/enabled": False}.items():
+        cfg.insert_json5(k, json.dumps(v))
+    if user is not None:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+    if ca is not None:
+        cfg.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": str(ca)}))
+    return cfg
+
+
+class StateLog:
+    """The sim's ground truth as it arrives (``on_state`` is a subscriber callback): did the robot move?"""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.states: list[State] = []
+
+    def on_state(self, m: State) -> None:
+        with self._lock:
+            self.states.append(m)
+
+    def position(self, timeout: float = 10.0) -> Vector3:
+        """The newest body position (world, m)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                if self.states:
+                    return self.states[-1].body.position
+            assert time.monotonic() < deadline, "no state from the sim"
+            time.sleep(0.05)

@@ -11,7 +11,6 @@ the operator's goal SUCCEEDS; the observer reads the streams and the status.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import socket
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from ibvs_testing import StateLog, session_config
 
 from schemas import (
     CameraInfo,
@@ -71,20 +71,6 @@ class Split:
         return (self.on if user == "onboard" else self.gr).credentials(user)
 
 
-def session_config(endpoint: str, user: str | None, password: str | None,
-                   ca: Path | None = None) -> zenoh.Config:
-    cfg = zenoh.Config()
-    for k, v in {"mode": "client", "connect/endpoints": [endpoint], "connect/timeout_ms": 1500,
-                 "scouting/multicast/enabled": False, "scouting/gossip/enabled": False,
-                 "scouting/delay": 0, "transport/shared_memory/enabled": False}.items():
-        cfg.insert_json5(k, json.dumps(v))
-    if user is not None:
-        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
-    if ca is not None:
-        cfg.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": str(ca)}))
-    return cfg
-
-
 @pytest.fixture(scope="module")
 def split(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Split]:
     root = make_secrets(tmp_path_factory.mktemp("secrets"), ("127.0.0.1",))
@@ -111,22 +97,21 @@ def split(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Split]:
         onboard.close()
 
 
-class Witness:
+class Witness(StateLog):
     """On board (onboard credentials): what reaches cmd_vel and camera/*, and the robot's pose."""
 
     def __init__(self, split: Split) -> None:
+        super().__init__()
         s = BusSettings(robot=ROBOT, endpoint=split.onboard.endpoint,
                         config_file=split.on.client_file("tools"))
         self.node = Node("witness", s, liveliness=False, handle_signals=False, wait_s=10)
         self.node.__enter__()
         self.marked = 0
         self.foreign_camera = 0
-        self.states: list[State] = []
-        self._lock = threading.Lock()
         self.node.subscriber(K.cmd_vel, Twist, on_message=self._cmd)
         self.node.subscriber(K.camera_image, Image, on_message=self._img)
         self.node.subscriber(K.camera_info, CameraInfo, on_message=self._info)
-        self.node.subscriber(K.state, State, on_message=self._state)
+        self.node.subscriber(K.state, State, on_message=self.on_state)
 
     def _cmd(self, m: Twist) -> None:
         if abs(m.linear.x - MARK) < 1e-9:
@@ -139,19 +124,6 @@ class Witness:
     def _info(self, m: CameraInfo) -> None:
         if m.header.frame_id == "attacker":
             self.foreign_camera += 1
-
-    def _state(self, m: State) -> None:
-        with self._lock:
-            self.states.append(m)
-
-    def position(self) -> Vector3:
-        deadline = time.monotonic() + 5
-        while True:
-            with self._lock:
-                if self.states:
-                    return self.states[-1].body.position
-            assert time.monotonic() < deadline, "no state from the sim"
-            time.sleep(0.05)
 
     def close(self) -> None:
         self.node.close()

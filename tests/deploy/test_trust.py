@@ -12,7 +12,6 @@ flies with no flags.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -20,14 +19,13 @@ import stat
 import subprocess
 import sys
 import sysconfig
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
-from ibvs_testing import REPO, ibvs_cmd, stop_proc
+from ibvs_testing import REPO, StateLog, ibvs_cmd, session_config, stop_proc
 
 from schemas import (
     Header,
@@ -109,54 +107,29 @@ def stack() -> Iterator[Stack]:
         yield s
 
 
-def session_config(endpoint: str, user: str | None = None, password: str | None = None) -> zenoh.Config:
-    """A client config with explicit credentials (none: none), no lookup of this user's run."""
-    cfg = zenoh.Config()
-    for key, v in {"mode": "client", "connect/endpoints": [endpoint], "connect/timeout_ms": 1500,
-                   "scouting/multicast/enabled": False, "scouting/gossip/enabled": False,
-                   "scouting/delay": 0, "transport/shared_memory/enabled": False}.items():
-        cfg.insert_json5(key, json.dumps(v))
-    if user is not None:
-        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
-    return cfg
-
-
-class Witness:
+class Witness(StateLog):
     """A tools session (reads everything): marked samples received, tokens, the robot's pose."""
 
     def __init__(self, stack: Stack) -> None:
+        super().__init__()
         self.node = Node("witness", stack.settings, liveliness=False, handle_signals=False, wait_s=10)
         self.node.__enter__()
         self.k = self.node.keys
         self.marked: dict[str, int] = {}
-        self._lock = threading.Lock()
-        self.states: list[State] = []
+
         def foreign(key: str):
             return lambda m: self._mark(key, MARK if m.header.frame_id == "attacker" else 0.0)
 
         self.node.subscriber(self.k.cmd_vel, Twist, on_message=lambda m: self._mark("cmd_vel", m.linear.x))
         self.node.subscriber(self.k.camera_image, Image, on_message=foreign("camera/image"))
         self.node.subscriber(self.k.tags, TagDetections, on_message=foreign("tags"))
-        self.node.subscriber(self.k.state, State, on_message=self._state)
+        self.node.subscriber(self.k.state, State, on_message=self.on_state)
         time.sleep(0.3)
 
     def _mark(self, key: str, x: float) -> None:
         if abs(x - MARK) < 1e-9:
             with self._lock:
                 self.marked[key] = self.marked.get(key, 0) + 1
-
-    def _state(self, m: State) -> None:
-        with self._lock:
-            self.states.append(m)
-
-    def position(self) -> Vector3:
-        deadline = time.monotonic() + 10
-        while True:
-            with self._lock:
-                if self.states:
-                    return self.states[-1].body.position
-            assert time.monotonic() < deadline, "no state from the sim"
-            time.sleep(0.05)
 
     def tokens(self, key: str) -> list[str]:
         assert self.node.session is not None
