@@ -101,17 +101,21 @@ def test_a_size_change_is_a_discontinuity(flight) -> None:
     assert tracker.stats.full == full + 1
 
 
-def test_a_new_tag_outside_the_window_shows_up_within_2_frames() -> None:
-    """Tag 3 stays in view; tag 7 appears far from it at frame k: it must be reported at frame
-    k or k + 1, whatever k is."""
+def _tag_7_appears() -> tuple[np.ndarray, np.ndarray]:
+    """Two 640x480 frames: tag 3 alone, then tag 3 and tag 7 far from it (outside its window)."""
     from services.detector.synthetic import render
 
     rng = np.random.default_rng(5)
     bg = np.full((480, 640), 140.0)
     one = [dict(id=3, center=(120.0, 120.0), size_px=60.0)]
     two = one + [dict(id=7, center=(520.0, 380.0), size_px=60.0)]
-    a = render(rng, one, noise=0.0, bg=bg).image
-    b = render(rng, two, noise=0.0, bg=bg).image
+    return render(rng, one, noise=0.0, bg=bg).image, render(rng, two, noise=0.0, bg=bg).image
+
+
+def test_a_new_tag_outside_the_window_shows_up_within_2_frames() -> None:
+    """Tag 3 stays in view; tag 7 appears far from it at frame k: it must be reported at frame
+    k or k + 1, whatever k is."""
+    a, b = _tag_7_appears()
     for k in range(2, 6):
         tracker = TagTracker(Detector())
         seen = None
@@ -150,14 +154,7 @@ def test_deferred_refresh_reports_the_same_corners_and_searches_off_the_frames_p
 
 def test_deferred_refresh_finds_a_new_tag_within_3_frames() -> None:
     """As the test above for the service's mode: tag 7 appears at frame k, reported by k + 2."""
-    from services.detector.synthetic import render
-
-    rng = np.random.default_rng(5)
-    bg = np.full((480, 640), 140.0)
-    one = [dict(id=3, center=(120.0, 120.0), size_px=60.0)]
-    two = one + [dict(id=7, center=(520.0, 380.0), size_px=60.0)]
-    a = render(rng, one, noise=0.0, bg=bg).image
-    b = render(rng, two, noise=0.0, bg=bg).image
+    a, b = _tag_7_appears()
     for k in range(2, 6):
         tracker = TagTracker(Detector(), defer_refresh=True)
         seen = None
