@@ -370,8 +370,7 @@ class Simulator:
         tag in front of the camera, 4 px wider on each side (the edge fit's profiles and the
         decoder's margin ring stay inside): what ``CameraConfig.supersample_tags`` integrates."""
         p_body, r_body = self.body_pose()
-        r_world_opt = r_body @ self._r_body_opt
-        p_cam = p_body + r_body @ self._t_body_cam
+        p_cam, r_world_opt = self.camera_pose()
         cam = self.cam
         out = []
         for t in self.world.tags:
@@ -382,11 +381,9 @@ class Simulator:
             sq = np.array(t.corners_world())
             face = ctr + (sq - ctr) * np.array([k, k, 0.0])
             face[:, 2] = sq[:, 2]
-            q = (face - p_cam) @ r_world_opt  # optical frame
-            if (q[:, 2] <= cam.fx * 1e-6).any():
+            if (((face - p_cam) @ r_world_opt[:, 2]) <= cam.fx * 1e-6).any():  # optical z: behind
                 continue
-            u = cam.fx * q[:, 0] / q[:, 2] + cam.cx
-            v = cam.fy * q[:, 1] / q[:, 2] + cam.cy
+            u, v = cam.project(face, r_body, p_body).T  # pinhole (windowed: no lens)
             x0, y0 = math.floor(u.min()) - 4, math.floor(v.min()) - 4
             x1, y1 = math.ceil(u.max()) + 5, math.ceil(v.max()) + 5
             if x1 <= 0 or y1 <= 0 or x0 >= cam.width or y0 >= cam.height:
