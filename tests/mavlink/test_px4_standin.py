@@ -87,11 +87,15 @@ def settle(face, sim, seconds: float, clock: Clock, gcs=None, seen: dict | None 
                 seen[m.get_type()] = m
 
 
-@pytest.mark.xfail(strict=False, reason="failed once in a clean-clone CI run (2026-12-17) in the full suite; "
-                   "cause not examined yet (closing note)")
 def test_px4_rules_and_failsafe(rig) -> None:
     face, gcs, sim, clock = rig
     gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    # the face's udpin link learns the GCS's address from this heartbeat, on its receive thread: a
+    # heartbeat ticked out before that goes nowhere, and the test's clock would not send another
+    deadline = time.monotonic() + 5.0
+    while face.stats.received == 0:
+        assert time.monotonic() < deadline, "the stand-in never received the GCS heartbeat"
+        time.sleep(0.01)
     settle(face, sim, 0.05, clock)  # the first heartbeat goes out
     hb = recv(gcs, "HEARTBEAT", pred=lambda m: m.get_srcSystem() == 1)
     assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR

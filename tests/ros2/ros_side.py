@@ -127,9 +127,13 @@ def listen(a: argparse.Namespace) -> dict:
         else:
             qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         subs.append(node.create_subscription(message_class(TYPES[t]), full(a.ns, t), cb(t), qos))
-    deadline = time.monotonic() + a.seconds
+    t0 = time.monotonic()
+    deadline = t0 + a.seconds
     while time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
+        with lock:
+            if a.until and all(out[t]["count"] >= a.until for t in a.topics):
+                break
     graph = {n: ts for n, ts in node.get_topic_names_and_types()}
     for t in a.topics:
         o = out[t]
@@ -137,7 +141,7 @@ def listen(a: argparse.Namespace) -> dict:
         o["rate_hz"] = ((o["count"] - 1) / (o["last"] - o["first"])
                         if o["count"] > 1 and o["last"] > o["first"] else 0.0)
         o.pop("first"), o.pop("last")
-    return {"topics": out, "graph": graph}
+    return {"topics": out, "graph": graph, "elapsed_s": time.monotonic() - t0}
 
 
 def servo(a: argparse.Namespace) -> dict:
@@ -460,6 +464,8 @@ def main() -> None:
     p = sp.add_parser("listen")
     p.add_argument("--topics", type=lambda s: s.split(","), required=True)
     p.add_argument("--seconds", type=float, default=5.0)
+    p.add_argument("--until", type=int, default=0,
+                   help="stop early once every topic has this many messages (0: listen --seconds)")
     p = sp.add_parser("servo")
     p.add_argument("--tag", type=int, default=0)
     p.add_argument("--family", default="36h11")

@@ -75,10 +75,13 @@ def reset(s: Stack, start: str = LARGE) -> None:
     assert r.ok, r.message
 
 
-def bridge_subscriptions(s: Stack) -> float:
+def bridge_diag(s: Stack) -> Diagnostics:
     with cli_node(s.settings) as node:
-        d = node.call(node.keys.diag("ros2"), DiagnosticsRequest(), Diagnostics, timeout=5)
-    return d.counters["zenoh_subscriptions"]
+        return node.call(node.keys.diag("ros2"), DiagnosticsRequest(), Diagnostics, timeout=5)
+
+
+def bridge_subscriptions(s: Stack) -> float:
+    return bridge_diag(s).counters["zenoh_subscriptions"]
 
 
 def test_topics_types_rates_frames_and_loopback(stack) -> None:
@@ -190,8 +193,6 @@ def test_parameters_validated_by_the_controller(stack) -> None:
     assert out["get"][2] == "current" and out["get_after"] == [pytest.approx(0.2), out["get"][1], "current"]
 
 
-@pytest.mark.xfail(strict=False, reason="clean-clone CI (2026-12-17): after the router restart the "
-                   "bridge got no camera frames while /tf flowed, twice; passes alone; cause not found yet")
 def test_bridge_rides_out_a_router_restart(stack) -> None:
     """Last in the module: it restarts the module's router. A Servo goal from rclpy is in flight
     when the router is killed; a new one comes up on the same port. The bridge reconnects by
@@ -219,7 +220,10 @@ def test_bridge_rides_out_a_router_restart(stack) -> None:
     assert g["ros_status"] == SUCCEEDED and g["status"] == "SUCCEEDED", g
     assert g["t_last_fb"] > t_back, g  # feedback through the bridge after the router came back
     assert bridge.poll() is None
-    t = ros_side("listen", "--topics", "camera/image_raw,/tf", "--seconds", "2")["topics"]
-    assert t["camera/image_raw"]["count"] > 0 and t["/tf"]["count"] > 0, t
+    # a new ROS 2 process: DDS discovery, then the bridge's demand timer declares the zenoh
+    # subscribers; on a loaded box that alone took most of a 2 s window, so wait for the frames
+    out = ros_side("listen", "--topics", "camera/image_raw,/tf", "--seconds", "30", "--until", "3")
+    t = out["topics"]
+    assert t["camera/image_raw"]["count"] >= 3 and t["/tf"]["count"] >= 3, (out, bridge_diag(s))
     (bad,) = ros_side("rejects", "--bad", "tag=999")["goals"]
     assert not bad["accepted"] and any("outside the 36h11 family" in r for r in bad["reasons"]), bad
