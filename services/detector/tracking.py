@@ -11,14 +11,19 @@ The whole frame is searched:
 - when the stream is not continuous: the first frame, a frame of another size than the previous
   one, a frame whose seq does not follow the previous one, or whose stamp step differs from the
   previous step (a reset jumps the sim clock; a skipped or dropped frame changes the step);
-- when the window lost a tag of the previous frame (the same frame is searched again, whole);
+- when the window lost a tag of the previous frame, or a tag it found comes within
+  ``EDGE_GUARD_PX`` of a side of the window inside the frame (the same frame is searched again,
+  whole): there the window cuts into the tag or into the neighbourhood adaptive thresholding
+  looks at, and the quad is not the full frame's (a tag that moved more than the margin, as at a
+  reset that the stamps did not show, was found with a corner on the window's side, 6 px off);
 - every ``refresh`` frames (tags coming into view): with the default 2, a tag that enters the
   view outside the window is found on the frame it enters or the next one (it waited up to 15
   frames with refresh 15). Cost measured in bench/detector.py (``tracking``);
 - when the window would cover most of the frame anyway.
 
 Deterministic: the output is a function of the frames since the last discontinuity, and every
-episode of a lockstep flight starts with one (its first frame's stamp jumps a camera period).
+episode of a simulated flight starts with one (the sim stamps its first frame two camera periods
+after the last one of the previous episode).
 
 ``defer_refresh=True`` (the detector service in a lockstep stack): a refresh is taken off the
 frame's critical path. The frame is searched in the window, its tags go out, and the whole-frame
@@ -40,6 +45,10 @@ from schemas import Header, TagDetection
 from services.detector.detect import Detector, Roi, corners_array
 
 STAMP_TOL_S = 1e-6  # two stamp steps within this are the same step (sim stamps are exact multiples)
+# A window search's tag must keep this far from the window's sides inside the frame: OpenCV's
+# adaptive threshold looks at up to half its largest window around a pixel (13 px -> 6; 5 px on the
+# 1/2 image -> 5), and the quad's contour must not touch the cut.
+EDGE_GUARD_PX = 8
 
 
 @dataclass
@@ -47,6 +56,7 @@ class TrackerStats:
     full: int = 0  # frames searched whole (first, discontinuity, refresh, wide window)
     window: int = 0  # frames searched in a window only
     lost: int = 0  # window searches that lost a tag and searched the whole frame again
+    edge: int = 0  # window searches with a tag at the window's side: searched whole again
     deferred: int = 0  # refreshes done after the frame's tags went out (defer_refresh), in `full` too
 
 
@@ -137,6 +147,9 @@ class TagTracker:
             if {d.id for d in self._prev} - {d.id for d in dets}:
                 self.stats.lost += 1
                 dets = None
+            elif at_window_side(dets, roi, w, h):
+                self.stats.edge += 1
+                dets = None
             else:
                 self.stats.window += 1
                 self._since_full += 1
@@ -148,3 +161,17 @@ class TagTracker:
             self._since_full = 1
         self._prev = dets
         return dets
+
+
+def at_window_side(dets: list[TagDetection], roi: Roi, width: int, height: int,
+                   guard: float = EDGE_GUARD_PX) -> bool:
+    """Whether a tag's corner lies within ``guard`` px of a side of ``roi`` that is inside the
+    frame (a side on the frame's own border cuts nothing the full frame has)."""
+    x0, y0, x1, y1 = roi
+    for d in dets:
+        c = corners_array(d)
+        (u0, v0), (u1, v1) = c.min(axis=0), c.max(axis=0)
+        if ((x0 > 0 and u0 < x0 + guard) or (y0 > 0 and v0 < y0 + guard)
+                or (x1 < width and u1 > x1 - 1 - guard) or (y1 < height and v1 > y1 - 1 - guard)):
+            return True
+    return False

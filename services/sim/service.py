@@ -359,7 +359,7 @@ class SimService:
             pending.done.set()
             return
         self.stats.resets += 1
-        if self.face is not None:  # a reset jumps the sim clock by a frame: camera stamps follow
+        if self.face is not None:  # a reset jumps the sim clock (two frames): camera stamps follow
             self._stamp_offset = time.monotonic() - t
         log.info("reset to (%.3f, %.3f, %.3f) yaw %.3f rad: episode %d at t=%.3f s", r.x, r.y, r.z, r.yaw,
                  self.sim.episode, t)

@@ -217,7 +217,10 @@ class Simulator:
         if why is not None:
             raise ValueError(why)
         if not _first:
-            self._t0 = self.time + self.frame_period  # the clock never goes backwards
+            # the clock never goes backwards, and the new episode's first frame comes two camera
+            # periods after the last frame: a discontinuity that a consumer of the stamps sees
+            # (one period, as before, made the step regular when the reset came between frames)
+            self._t0 = self.time + 2 * self.frame_period
             self.stats.resets += 1
         self._n = 0
         m, d = self.model, self.data

@@ -101,6 +101,31 @@ def test_a_size_change_is_a_discontinuity(flight) -> None:
     assert tracker.stats.full == full + 1
 
 
+def test_a_tag_cut_by_the_window_side_is_searched_whole_again() -> None:
+    """A turned tag that moved farther than the margin between two continuous frames: the window
+    still finds it, with a corner on its side, off from the full frame's (0.03 px here; 6 px in a
+    sweep's flight, when a reset did not show in the stamps). The tracker distrusts it and reports
+    the full frame's corners."""
+    from services.detector.synthetic import render
+    from services.detector.tracking import at_window_side
+
+    bg = np.full((480, 640), 140.0)
+    tag = dict(id=3, size_px=60.0, yaw=0.5)
+    a = render(np.random.default_rng(5), [dict(tag, center=(320.0, 200.0))], noise=0.0, bg=bg).image
+    b = render(np.random.default_rng(5), [dict(tag, center=(320.0, 244.0))], noise=0.0, bg=bg).image
+    tracker, full = TagTracker(Detector()), Detector()
+    tracker.detect(Header(stamp=0.0, seq=0), a)
+    tracker.detect(Header(stamp=1 / 30, seq=1), a)
+    roi = tracker.window(640, 480)
+    cut = full.detect(b, roi)
+    want = full.detect(b)
+    assert [d.id for d in cut] == [3] and at_window_side(cut, roi, 640, 480)
+    assert not np.array_equal(corners_array(cut[0]), corners_array(want[0]))  # what the guard is for
+    got = tracker.detect(Header(stamp=2 / 30, seq=2), b)
+    assert tracker.stats.edge == 1 and tracker.stats.window == 0
+    assert [corners_array(d).tolist() for d in got] == [corners_array(d).tolist() for d in want]
+
+
 def _tag_7_appears() -> tuple[np.ndarray, np.ndarray]:
     """Two 640x480 frames: tag 3 alone, then tag 3 and tag 7 far from it (outside its window)."""
     from services.detector.synthetic import render

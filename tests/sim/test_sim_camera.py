@@ -207,6 +207,8 @@ def test_frames_imu_and_state_share_the_exact_stamp():
         s.reset(0.0, 0.0, 1.0, 0.0)
         g = s.frame()
         assert g.seq == f.seq + 1 and g.stamp > f.stamp  # seqs and time never go back on reset
+        # the new episode's first frame is two camera periods after the last: not a regular step
+        assert g.stamp - f.stamp == pytest.approx(2 * s.frame_period, abs=1e-9)
 
 
 def test_large_image_sizes_render():
