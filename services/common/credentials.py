@@ -62,10 +62,15 @@ class RunCredentials:
     link: Path | None = None
 
     @classmethod
-    def make(cls, root: Path | None = None) -> RunCredentials:
-        """A new folder with a random password (24 URL-safe characters) per service user."""
+    def make(cls, root: Path | None = None, name: str | None = None) -> RunCredentials:
+        """A new folder (``run-XXXXXXXX``, or ``name``: it must not exist yet) with a random
+        password (24 URL-safe characters) per service user."""
         root = _private_dir(root or runtime_root())
-        folder = Path(tempfile.mkdtemp(prefix="run-", dir=root))  # 0700 by mkdtemp
+        if name is None:
+            folder = Path(tempfile.mkdtemp(prefix="run-", dir=root))  # 0700 by mkdtemp
+        else:
+            folder = root / name
+            folder.mkdir(mode=0o700)  # FileExistsError: never mixed with an older run's files
         passwords = {u: secrets.token_urlsafe(18) for u in SERVICE_USERS}
         _write_private(folder / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()))
         for user, pw in passwords.items():

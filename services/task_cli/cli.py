@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "world": "services.task_cli.cmd_sim_tools:world_command",
     "up": "services.task_cli.cmd_up:command",
     "certs": "services.task_cli.cmd_certs:command",
+    "credentials": "services.task_cli.cmd_credentials:command",  # docker-compose.yml's init service
     "demo": "services.task_cli.cmd_demo:command",
     "record": "services.task_cli.cmd_record:record_command",
     "export": "services.task_cli.cmd_record:export_command",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import signal
 import threading
 from pathlib import Path
@@ -26,11 +27,21 @@ from services.common.logs import setup_logging
               help="Closed bus on one host: check every session's user:password against this file "
                    "(made by `ibvs up`, services/common/credentials.py) and apply the services' "
                    "access list (docs/deploy.md, \"Who may do what\").")
+@click.option("--insecure", is_flag=True, envvar="IBVS_INSECURE",
+              help="Ignore --users: the old open bus, with a warning (env IBVS_INSECURE: what "
+                   "docker-compose.yml's IBVS_INSECURE=1 sets).")
 @click.option("--log-level", envvar="IBVS_LOG_LEVEL", default="INFO", show_default=True)
 def command(endpoint: str, role: str | None, secrets: Path | None, link: str | None, users: Path | None,
-            log_level: str) -> None:
+            insecure: bool, log_level: str) -> None:
     """Run a zenoh router; prints 'listening on <locator>' once ready."""
     setup_logging(log_level, "router")
+    if insecure and role is not None:
+        raise click.UsageError("--insecure opens a single-host bus: a --role router always authenticates")
+    if insecure:
+        logging.getLogger("ibvs.router").warning(
+            "insecure (IBVS_INSECURE): no users and no access list: the bus is open to every local "
+            "user and process%s", f" ({users} ignored)" if users else "")
+        users = None
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

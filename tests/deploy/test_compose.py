@@ -45,9 +45,11 @@ DOCKERIGNORE = REPO / ".dockerignore"
 ENTRYPOINT = REPO / "deploy" / "docker-entrypoint.sh"
 APT_LIST = REPO / "deploy" / "apt-packages.txt"
 DOCS = REPO / "docs" / "docker.md"
+INIT = "credentials"  # the one-shot service that makes the run's credentials
 
 # Environment variables read by a dependency rather than by our code: name -> (package, file in it).
-THIRD_PARTY_ENV = {"MUJOCO_GL": ("mujoco", "rendering/classic/gl_context.py")}
+# ("", the module itself): HOME, for Path.home() in runtime_root() (the credentials service).
+THIRD_PARTY_ENV = {"MUJOCO_GL": ("mujoco", "rendering/classic/gl_context.py"), "HOME": ("posixpath", "")}
 
 # Every optional setting given (values a user could really set); the files are created in a
 # temporary IBVS_CONFIG_DIR so that `click.Path(exists=True)` options see real files.
@@ -155,8 +157,14 @@ def raw_compose() -> dict[str, Any]:
     return yaml.safe_load(COMPOSE.read_text())
 
 
+# Variables of the host user's shell that the file reads and the user does not set: HOME (always
+# there; the default of XDG_RUNTIME_DIR) and XDG_RUNTIME_DIR (set on systemd hosts), where the
+# credentials go.
+HOST_ENV = ("HOME", "XDG_RUNTIME_DIR")
+
+
 def compose(env: Mapping[str, str] | None = None) -> tuple[dict[str, Any], Interpolation]:
-    interp = Interpolation(env or {})
+    interp = Interpolation({"HOME": str(Path.home()), **(env or {})})
     return interp.walk(raw_compose()), interp
 
 
@@ -284,8 +292,11 @@ def test_services_and_policies() -> None:
         assert "profiles" not in s, f"{name} must start with a plain `docker compose up`"
     for name, s in services.items():
         assert s.get("init") is True, f"{name}: init (tini) forwards SIGTERM and reaps children"
-        if name != "router":
+        if name not in ("router", INIT):
             assert s["depends_on"]["router"]["condition"] == "service_healthy", name
+    # the credentials first, once: the router starts when they are made
+    assert services["router"]["depends_on"] == {INIT: {"condition": "service_completed_successfully"}}
+    assert services[INIT]["restart"] == "no" and "profiles" not in services[INIT]
     for name in STACK:  # each from its own liveliness token / diag reply (the router: its admin space)
         test = services[name]["healthcheck"]["test"]
         token = {"sim": "robot"}.get(name, name)  # the sim's token names its role (docs/robot.md)
@@ -309,7 +320,7 @@ def test_each_service_reaches_the_router_by_its_compose_hostname() -> None:
     doc, _ = compose()
     services = doc["services"]
     for name, s in services.items():
-        if name == "router":
+        if name in ("router", INIT):  # INIT has no network at all
             continue
         env = env_of(s)
         assert env.get("IBVS_ENDPOINT") == "tcp/router:7447", name
@@ -335,14 +346,18 @@ def test_down_leaves_nothing_behind() -> None:
     for name, net in (doc.get("networks") or {}).items():
         assert not (net or {}).get("external"), f"network {name} is external"
     for name, s in doc["services"].items():
-        bind_mounts(s, REPO)  # asserts: short-syntax bind mounts only
+        mounts = bind_mounts(s, REPO)  # asserts: short-syntax bind mounts only
         for v in s.get("volumes") or []:
+            # but the credentials service's: it writes the run's folder into the host user's
+            if name == INIT:
+                assert mounts == {"/host": Path.home()}, mounts
+                continue
             assert v.endswith(":ro"), f"{name}: {v} is mounted read-only"
 
 
 # -- commands ---------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("service", ["router", "sim", "detector", "controller", "task"])
+@pytest.mark.parametrize("service", ["credentials", "router", "sim", "detector", "controller", "task"])
 def test_service_command_parses_with_defaults(service: str) -> None:
     doc, _ = compose()
     s = doc["services"][service]
@@ -487,8 +502,12 @@ def env_vars_read_by_project() -> dict[str, str]:
 def third_party_reads(name: str) -> bool:
     pkg, rel = THIRD_PARTY_ENV[name]
     spec = importlib.util.find_spec(pkg)
-    assert spec is not None and spec.submodule_search_locations, pkg
-    src = Path(next(iter(spec.submodule_search_locations))) / rel
+    assert spec is not None, pkg
+    if rel:
+        assert spec.submodule_search_locations, pkg
+        src = Path(next(iter(spec.submodule_search_locations))) / rel
+    else:  # a stdlib module: its __file__ (find_spec says "frozen" for posixpath)
+        src = Path(importlib.import_module(pkg).__file__ or "")
     return bool(re.search(rf"""environ(?:\.get\(|\[)\s*['"]{name}['"]""", src.read_text()))
 
 
@@ -727,3 +746,152 @@ def test_health_of_the_router(settings) -> None:
         dead = dataclasses.replace(settings, endpoint=f"tcp/127.0.0.1:{sock.getsockname()[1]}")
     r = health(dead, "router", timeout=1.0)
     assert r.returncode == 1 and "unhealthy: no zenoh router" in r.stderr, r
+
+
+# -- closed by default: the run's credentials, one file per container ----------------------------
+
+# compose service -> the user whose file it reads (the router: users.txt, the dictionary)
+CONTAINER_FILES = {"router": "router", "sim": "robot", "detector": "detector", "controller": "controller",
+                   "task": "tools"}
+
+
+@pytest.mark.parametrize("xdg", [None, "/run/user/1234"], ids=["HOME", "XDG_RUNTIME_DIR"])
+def test_every_container_mounts_the_folder_the_credentials_service_makes(
+        xdg: str | None, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The credentials container's runtime_root() (its XDG_RUNTIME_DIR / HOME, seen through /host)
+    is the host user's, and every service mounts the folder it makes for the router's host port."""
+    from services.common.compose_credentials import folder_name
+    from services.common.credentials import runtime_root
+
+    doc, _ = compose({"IBVS_ROUTER_PORT": "17447", **({"XDG_RUNTIME_DIR": xdg} if xdg else {})})
+    init = doc["services"][INIT]
+    if xdg:
+        monkeypatch.setenv("XDG_RUNTIME_DIR", xdg)
+    else:
+        monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    host_root = runtime_root()
+    inside = env_of(init)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", inside["XDG_RUNTIME_DIR"])
+    monkeypatch.setenv("HOME", inside["HOME"])
+    init_root = runtime_root()
+    top = bind_mounts(init, REPO)["/host"]
+    assert top / init_root.relative_to("/host") == host_root, (top, init_root, host_root)
+    args = command_args(init)
+    assert args[args.index("--owner-of") + 1] == "/host"
+    endpoint = args[args.index("--publish") + 1]
+    assert endpoint == "tcp/127.0.0.1:17447"  # what the host's tools connect to: IBVS_ROUTER_PORT
+    for name in CONTAINER_FILES:
+        assert bind_mounts(doc["services"][name], REPO)["/secrets"] == host_root / folder_name(endpoint), name
+
+
+def test_each_container_runs_as_its_own_uid_and_reads_its_own_file() -> None:
+    from services.common.compose_credentials import COMPOSE_UIDS
+    from services.common.security import SERVICE_USERS
+
+    doc, _ = compose()
+    services = doc["services"]
+    for name, user in CONTAINER_FILES.items():
+        s = services[name]
+        uid = COMPOSE_UIDS[user]
+        assert s["user"] == f"{uid}:{uid}", name
+        if name != "router":
+            assert user in SERVICE_USERS and env_of(s)["ZENOH_CONFIG"] == f"/secrets/{user}.json5", name
+    assert len({services[n]["user"] for n in CONTAINER_FILES}) == len(CONTAINER_FILES)
+    # the router checks every session against the dictionary; its health check logs in as tools
+    router = services["router"]
+    args = command_args(router)
+    assert args[args.index("--users") + 1] == "/secrets/users.txt"
+    test = router["healthcheck"]["test"]
+    assert test[test.index("--zenoh-config") + 1] == "/secrets/tools.json5"
+    assert router["group_add"] == [str(COMPOSE_UIDS["tools"])]  # tools.json5: 0640, that group
+    # the one-shot maker: root for chown only, no network
+    init = services[INIT]
+    assert init["user"] == "0:0" and init["cap_drop"] == ["ALL"], init
+    assert set(init["cap_add"]) == {"CHOWN", "DAC_OVERRIDE", "FOWNER"} and init["network_mode"] == "none"
+    # IBVS_INSECURE reaches both the maker and the router (click flags: "0" is off)
+    for name in (INIT, "router"):
+        assert env_of(services[name])["IBVS_INSECURE"] == "0", name
+        assert env_of(compose({"IBVS_INSECURE": "1"})[0]["services"][name])["IBVS_INSECURE"] == "1"
+
+
+def _owner(path: Path) -> tuple[int, int, int]:
+    st = path.lstat()
+    return st.st_uid, st.st_gid, stat.S_IMODE(st.st_mode)
+
+
+def test_compose_credentials_layout_kept_remade_and_insecure(tmp_path: Path) -> None:
+    """The credentials service's work on a real folder: owners and modes (as root, with the real
+    uids; else this user's), the host tools' link, kept on a second run, remade when incomplete,
+    none when insecure, and a folder Docker made root-owned given back to the host user."""
+    from services.common.compose_credentials import COMPOSE_UIDS, ROUTER, compose_credentials, folder_name
+    from services.common.credentials import find_client_file
+
+    as_root = os.geteuid() == 0
+    uids = COMPOSE_UIDS if as_root else dict.fromkeys(COMPOSE_UIDS, os.getuid())
+    top = tmp_path / "home"
+    root = top / ".config" / "ibvs"
+    endpoint = "tcp/127.0.0.1:17447"
+    top.mkdir()
+    if as_root:
+        os.chown(top, 1234, 1235)  # the host user, not root
+        (root / folder_name(endpoint)).mkdir(parents=True)  # what Docker makes for a missing bind source
+    host_uid, host_gid, _ = _owner(top)
+    folder = compose_credentials(root, endpoint, top, uids=uids)
+    assert folder == root / folder_name(endpoint)
+    assert _owner(top / ".config")[:2] == (host_uid, host_gid)
+    assert _owner(root) == (host_uid, host_gid, 0o700)
+    assert _owner(folder) == (host_uid, host_gid, 0o711)
+    expect = {"users.txt": (uids[ROUTER], uids[ROUTER], 0o400),
+              **{f"{u}.json5": (uids[u], uids[u], 0o400) for u in ("robot", "detector", "controller")},
+              "tools.json5": (host_uid, uids["tools"], 0o640),
+              **{f"{u}.json5": (host_uid, host_gid, 0o600) for u in ("camera", "vehicle", "supervisor")}}
+    assert {p.name: _owner(p) for p in folder.iterdir()} == expect
+    link = root / "tcp-127.0.0.1-17447"
+    assert _owner(link)[:2] == (host_uid, host_gid)
+    assert find_client_file(endpoint, root=root) == folder / "tools.json5"
+
+    users = (folder / "users.txt").read_text()
+    compose_credentials(root, endpoint, top, uids=uids)  # `compose run`, a second `up`: kept
+    assert (folder / "users.txt").read_text() == users
+    (folder / "detector.json5").unlink()
+    compose_credentials(root, endpoint, top, uids=uids)  # incomplete: made anew
+    assert (folder / "users.txt").read_text() != users and (folder / "detector.json5").is_file()
+
+    compose_credentials(root, endpoint, top, uids=uids, insecure=True)
+    assert not link.is_symlink() and not (folder / "users.txt").exists()
+    assert {p.read_text() for p in folder.iterdir()} == {"{}\n"}
+    assert find_client_file(endpoint, root=root) is None
+    compose_credentials(root, endpoint, top, uids=uids)  # closed again: new credentials
+    assert find_client_file(endpoint, root=root) == folder / "tools.json5"
+
+
+@pytest.mark.parametrize("insecure", ["0", "1"])
+def test_router_insecure_opens_the_bus_with_a_warning(tmp_path: Path, insecure: str) -> None:
+    """docker-compose.yml's router: `--users` always, IBVS_INSECURE=1 ignores it and says so."""
+    import zenoh
+    from ibvs_testing import ibvs_cmd, session_config, stop_proc
+
+    from services.common.credentials import RunCredentials
+
+    run = RunCredentials.make(tmp_path / "ibvs")
+    env = {**os.environ, "IBVS_INSECURE": insecure}
+    proc = subprocess.Popen(ibvs_cmd("router", "--endpoint", "tcp/127.0.0.1:0", "--users", str(run.users)),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO, env=env)
+    try:
+        lines: list[str] = []
+        assert proc.stdout is not None
+        while not (lines and lines[-1].startswith("listening on ")):
+            line = proc.stdout.readline()
+            assert line, "".join(lines)
+            lines.append(line)
+        endpoint = lines[-1].split("listening on ", 1)[1].strip()
+        warned = [ln for ln in lines if "WARNING" in ln and "open to every local user" in ln]
+        if insecure == "1":
+            assert warned, lines
+            zenoh.open(session_config(endpoint)).close()  # no credentials: let in
+        else:
+            assert not warned, lines
+            with pytest.raises(zenoh.ZError):
+                zenoh.open(session_config(endpoint))
+    finally:
+        stop_proc(proc)
