@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import sysconfig
 import threading
 import time
 from pathlib import Path
@@ -235,3 +236,33 @@ class StateLog:
                     return self.states[-1].body.position
             assert time.monotonic() < deadline, "no state from the sim"
             time.sleep(0.05)
+
+
+def python_for_another_user(uid: int) -> list[str]:
+    """An interpreter that user ``uid`` may run with this project's packages (this venv's python may
+    live in root's home, which nobody else can enter): ``sys.executable``, else the system's
+    python of the same version. Returns [exe, PYTHONPATH]."""
+    paths = os.pathsep.join([str(REPO), sysconfig.get_paths()["purelib"]])
+    for exe in (sys.executable, f"/usr/bin/python{sys.version_info.major}.{sys.version_info.minor}"):
+        try:
+            r = subprocess.run([exe, "-c", "import zenoh, services.task_cli.cli"], user=uid, group=uid,
+                               extra_groups=[], env={"PYTHONPATH": paths, "PATH": "/usr/bin:/bin"},
+                               capture_output=True, timeout=60, cwd="/")
+        except OSError:
+            continue
+        if r.returncode == 0:
+            return [exe, paths]
+    pytest.skip("no Python interpreter that another user may run with this project's packages")
+
+
+def ibvs_as_another_user(endpoint: str, robot: str, *args: str,
+                         uid: int = 65534) -> subprocess.CompletedProcess:
+    """``ibvs ARGS`` as user ``uid`` (nobody; needs root), pointed at this user's folders (same HOME
+    and XDG_RUNTIME_DIR): what another user of the machine would run."""
+    exe, paths = python_for_another_user(uid)
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": paths, "HOME": str(Path.home()),
+           "PYTHONDONTWRITEBYTECODE": "1", "IBVS_ENDPOINT": endpoint, "IBVS_ROBOT": robot}
+    if os.environ.get("XDG_RUNTIME_DIR"):
+        env["XDG_RUNTIME_DIR"] = os.environ["XDG_RUNTIME_DIR"]
+    return subprocess.run([exe, "-m", "services.task_cli.cli", *args], capture_output=True, text=True,
+                          timeout=120, env=env, cwd="/", user=uid, group=uid, extra_groups=[])

@@ -17,15 +17,13 @@ import os
 import signal
 import stat
 import subprocess
-import sys
-import sysconfig
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
-from ibvs_testing import REPO, StateLog, ibvs_cmd, session_config, stop_proc
+from ibvs_testing import REPO, StateLog, ibvs_as_another_user, ibvs_cmd, session_config, stop_proc
 
 from schemas import (
     Header,
@@ -265,35 +263,14 @@ def test_the_same_users_task_send_flies_with_no_flags(stack: Stack, witness: Wit
     assert far(witness.position(), p0) > 0.05  # it flew
 
 
-def python_for_another_user(uid: int) -> list[str]:
-    """An interpreter that user ``uid`` may run with this project's packages (this venv's python may
-    live in root's home, which nobody else can enter): ``sys.executable``, else the system's
-    python of the same version."""
-    paths = os.pathsep.join([str(REPO), sysconfig.get_paths()["purelib"]])
-    for exe in (sys.executable, f"/usr/bin/python{sys.version_info.major}.{sys.version_info.minor}"):
-        try:
-            r = subprocess.run([exe, "-c", "import zenoh, services.task_cli.cli"], user=uid, group=uid,
-                               extra_groups=[], env={"PYTHONPATH": paths, "PATH": "/usr/bin:/bin"},
-                               capture_output=True, timeout=60, cwd="/")
-        except OSError:
-            continue
-        if r.returncode == 0:
-            return [exe, paths]
-    pytest.skip("no Python interpreter that another user may run with this project's packages")
-
-
 @pytest.mark.skipif(os.geteuid() != 0, reason="running a client as another user needs root")
 def test_another_user_of_the_machine_is_refused(stack: Stack, witness: Witness) -> None:
     """User nobody, pointed at this user's folder (same HOME): it cannot read it, so it logs in with
     nothing, and its goal is refused at the router's door."""
     assert stat.S_IMODE(runtime_root().stat().st_mode) == 0o700
-    exe, paths = python_for_another_user(65534)
-    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": paths, "HOME": str(Path.home()),
-           "PYTHONDONTWRITEBYTECODE": "1", "IBVS_ENDPOINT": stack.endpoint, "IBVS_ROBOT": stack.config.robot}
     p0 = witness.position()
-    r = subprocess.run([exe, "-m", "services.task_cli.cli", "task", "send", "--tag", "0", "--depth", "1.5"],
-                       capture_output=True, text=True, timeout=120, env=env, cwd="/", user=65534, group=65534,
-                       extra_groups=[])
+    r = ibvs_as_another_user(stack.endpoint, stack.config.robot, "task", "send", "--tag", "0",
+                             "--depth", "1.5")
     assert r.returncode == 7, (r.returncode, r.stderr[-2000:])
     assert "refused this session" in r.stderr, r.stderr[-2000:]
     assert far(witness.position(), p0) < 0.01, "the robot moved"
