@@ -1,7 +1,9 @@
 """The docker compose stack for real: `make compose-test` (deploy/compose_test.sh).
 
-Build, `up -d --wait`, flights from the host and from `compose run`, a killed detector, a
-restarted router, `down`; on a fresh project name and a free router port. Run by
+Build, `up -d --wait`, closed by default (a client with no credentials, another user of the host
+and the detector's credential putting `cmd_vel` are refused; each container reads only its own
+file), flights from the host (no flags: the run's tools credential) and from `compose run`, a
+killed detector, a restarted router, `down`; on a fresh project name and a free router port. Run by
 `make compose-test` (IBVS_COMPOSE_TEST=1, after it made sure an engine, the compose plugin and a
 base image are there); `make test` skips it. The steps depend on each other: the class runs them
 in order on one stack. Figures (times, sizes, flight results, flights flown again) are printed at
@@ -116,8 +118,22 @@ class Stack:
             time.sleep(0.5)
 
     # -- the host's `ibvs` ----------------------------------------------------------------------
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def credentials(self) -> Path:
+        """The folder the `credentials` service made for this run (this user's runtime root)."""
+        from services.common.compose_credentials import folder_name
+        from services.common.credentials import runtime_root
+
+        return runtime_root() / folder_name(self.endpoint)
+
     def host_env(self) -> dict[str, str]:
-        return {**defaults_env(), "IBVS_ENDPOINT": f"tcp/127.0.0.1:{self.port}", "IBVS_ROBOT": "uav"}
+        """The host's `ibvs`: no ZENOH_CONFIG, no flags (it finds the run's tools credential)."""
+        env = {**defaults_env(), "IBVS_ENDPOINT": self.endpoint, "IBVS_ROBOT": "uav"}
+        env.pop("ZENOH_CONFIG", None)
+        return env
 
     def ibvs(self, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         from ibvs_testing import ibvs_cmd
@@ -177,6 +193,19 @@ class Stack:
     def down(self) -> None:
         self.save_logs()
         self.compose("--profile", "tools", "down", "--remove-orphans", "--timeout", "10", timeout=180)
+        self.remove_credentials()
+
+    def remove_credentials(self) -> None:
+        """What a user does to rotate them; here: a test port's folder and link are not kept."""
+        import shutil
+
+        from services.common.credentials import endpoint_slug
+
+        folder = self.credentials()
+        link = folder.parent / endpoint_slug(self.endpoint)
+        if link.is_symlink() and os.readlink(link) == folder.name:
+            link.unlink()
+        shutil.rmtree(folder, ignore_errors=True)
 
     def leftovers(self) -> dict[str, list[str]]:
         label = f"label=com.docker.compose.project={self.project}"
@@ -205,6 +234,7 @@ def stack() -> Any:
     finally:
         if st.leftovers()["containers"]:
             st.down()
+        st.remove_credentials()
         after = set(docker("ps", "-aq", "--no-trunc").stdout.split())
         assert others <= after, f"containers of others are gone: {others - after}"
         print_figures(st.figures)
@@ -216,7 +246,7 @@ def print_figures(fig: dict[str, Any]) -> None:
         Path(out).write_text(json.dumps(fig, indent=2) + "\n")
     lines = [f"compose-test figures (project {fig['project']}, base {fig['base_image']}, "
              f"sim {fig['sim_mode']}):"]
-    for k in ("build_s", "image_size_mb", "up_to_healthy_s", "robot_stopped_after_kill_s",
+    for k in ("build_s", "image_size_mb", "up_to_healthy_s", "closed_checks_s", "robot_stopped_after_kill_s",
               "robot_stopped_after_kill_sim_s",
               "detector_back_healthy_s", "crash_restart_healthy_s", "router_restart_healthy_s", "down_s",
               "flown_again"):
@@ -258,13 +288,78 @@ class TestLiveStack:
         script = ("import json, pathlib; st = [dict(l.split(':', 1) for l in (p / 'status').read_text()"
                   ".splitlines() if ':' in l) for p in pathlib.Path('/proc').glob('[0-9]*')]; "
                   "print(json.dumps([(d['Name'].strip(), int(d['Uid'].split()[0])) for d in st]))")
+        from services.common.compose_credentials import COMPOSE_UIDS
+
         for s in STACK:
             procs = json.loads(stack.compose("exec", "-T", s, "python", "-c", script).stdout)
             procs = [(name, uid) for name, uid in procs if not name.startswith("runc:")]
             assert procs and all(uid != 0 for _, uid in procs), f"{s}: processes {procs}"
             assert any(name in ("ibvs", "python", "python3") for name, _ in procs), procs
+            # each under its own uid, the owner of its own credential (least privilege)
+            own = COMPOSE_UIDS[{"sim": "robot"}.get(s, s)]
+            assert {uid for _, uid in procs} == {own}, f"{s}: processes {procs}, expected uid {own}"
+
+    def test_closed_by_default(self, stack: Stack) -> None:
+        """A default `docker compose up`: no credentials, another user of the host: refused; each
+        container reads only its own file; the detector's credential may put `tags` (seen by a
+        witness) but not `cmd_vel` (reaches nobody; the sim's ground truth does not move)."""
+        import zenoh
+        from ibvs_testing import StateLog, ibvs_as_another_user, session_config
+
+        from schemas import Header, State, TagDetections, Twist, Vector3, encode
+        from services.common.bus import BusSettings, make_config
+        from services.common.cli_session import cli_node
+
+        t0 = time.monotonic()
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(session_config(stack.endpoint))  # no credentials
+        # the detector's container: its own file, not the controller's, no listing of the folder
+        own = stack.compose("exec", "-T", "detector", "cat", "/secrets/detector.json5", check=False)
+        assert own.returncode == 0 and '"detector"' in own.stdout, own.stderr
+        for cmd in (["cat", "/secrets/controller.json5"], ["cat", "/secrets/users.txt"], ["ls", "/secrets"]):
+            r = stack.compose("exec", "-T", "detector", *cmd, check=False)
+            assert r.returncode != 0 and "Permission denied" in r.stderr, (cmd, r.stdout, r.stderr)
+
+        mark = 0.777
+        seen = {"cmd_vel": 0, "tags": 0}  # the marked samples a witness (the host's tools) received
+
+        def on_cmd_vel(m: Twist) -> None:
+            seen["cmd_vel"] += abs(m.linear.x - mark) < 1e-9
+
+        def on_tags(m: TagDetections) -> None:
+            seen["tags"] += m.header.frame_id == "attacker"
+
+        log = StateLog()
+        witness = BusSettings(robot="uav", endpoint=stack.endpoint)  # no file: the run's tools credential
+        with cli_node(witness, "compose-witness", wait_s=10) as node:
+            k = node.keys
+            node.subscriber(k.cmd_vel, Twist, on_message=on_cmd_vel)
+            node.subscriber(k.tags, TagDetections, on_message=on_tags)
+            node.subscriber(k.state, State, on_message=log.on_state)
+            time.sleep(0.5)
+            p0 = log.position()
+            h = Header(stamp=0.0, seq=0, frame_id="attacker")
+            detector = BusSettings(robot="uav", endpoint=stack.endpoint,
+                                   config_file=stack.credentials() / "detector.json5")
+            with zenoh.open(make_config(detector)) as sess:
+                for _ in range(30):
+                    sess.put(k.cmd_vel, encode(Twist(header=h, linear=Vector3(x=mark, z=mark))))
+                    sess.put(k.tags, encode(TagDetections(header=h)))
+                    time.sleep(1 / 30)
+            time.sleep(1.0)
+            p1 = log.position()
+        assert seen["tags"] > 0, "the witness missed the detector's allowed tags: it could not see a breach"
+        assert seen["cmd_vel"] == 0, f"the detector's cmd_vel reached the bus {seen['cmd_vel']} times"
+        moved = math.dist((p0.x, p0.y, p0.z), (p1.x, p1.y, p1.z))
+        assert moved < 0.01, f"the robot moved {moved:.3f} m"
+        if os.geteuid() == 0:  # another user of the host (nobody): cannot read the folder, refused
+            r = ibvs_as_another_user(stack.endpoint, "uav", "task", "send", "--tag", "0", "--depth", "1.5")
+            assert r.returncode == 7 and "refused this session" in r.stderr, (r.returncode, r.stderr[-2000:])
+        stack.figures["closed_checks_s"] = round(time.monotonic() - t0, 1)
 
     def test_goal_from_the_host(self, stack: Stack) -> None:
+        """The host's `ibvs task send` with no flags: the run's tools credential, found by itself."""
+        assert "ZENOH_CONFIG" not in stack.host_env()
         stack.fly_from_host()
 
     def test_goal_from_a_task_container(self, stack: Stack) -> None:
