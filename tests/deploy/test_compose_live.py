@@ -313,12 +313,17 @@ class TestLiveStack:
         t0 = time.monotonic()
         with pytest.raises(zenoh.ZError):
             zenoh.open(session_config(stack.endpoint))  # no credentials
-        # the detector's container: its own file, not the controller's, no listing of the folder
-        own = stack.compose("exec", "-T", "detector", "cat", "/secrets/detector.json5", check=False)
-        assert own.returncode == 0 and '"detector"' in own.stdout, own.stderr
-        for cmd in (["cat", "/secrets/controller.json5"], ["cat", "/secrets/users.txt"], ["ls", "/secrets"]):
-            r = stack.compose("exec", "-T", "detector", *cmd, check=False)
-            assert r.returncode != 0 and "Permission denied" in r.stderr, (cmd, r.stdout, r.stderr)
+        # the detector's container: its own file, not the controller's nor the router's, no listing
+        # of the folder (one `exec`: each costs a compose CLI start)
+        script = ("for f in detector.json5 controller.json5 users.txt; do "
+                  "if cat /secrets/$f >/dev/null 2>/tmp/err; then echo \"$f: read\"; "
+                  "else echo \"$f: $(cat /tmp/err)\"; fi; done; "
+                  "ls /secrets >/dev/null 2>/tmp/err || echo \"list: $(cat /tmp/err)\"")
+        r = stack.compose("exec", "-T", "detector", "sh", "-c", script)
+        got = dict(line.split(": ", 1) for line in r.stdout.splitlines())
+        assert got["detector.json5"] == "read", got
+        for what in ("controller.json5", "users.txt", "list"):
+            assert "Permission denied" in got.get(what, ""), got
 
         mark = 0.777
         seen = {"cmd_vel": 0, "tags": 0}  # the marked samples a witness (the host's tools) received
@@ -353,8 +358,8 @@ class TestLiveStack:
         moved = math.dist((p0.x, p0.y, p0.z), (p1.x, p1.y, p1.z))
         assert moved < 0.01, f"the robot moved {moved:.3f} m"
         if os.geteuid() == 0:  # another user of the host (nobody): cannot read the folder, refused
-            r = ibvs_as_another_user(stack.endpoint, "uav", "task", "send", "--tag", "0", "--depth", "1.5")
-            assert r.returncode == 7 and "refused this session" in r.stderr, (r.returncode, r.stderr[-2000:])
+            r = ibvs_as_another_user(stack.endpoint, "uav", "health", "router", "--timeout", "2")
+            assert r.returncode == 1 and "refused this session" in r.stderr, (r.returncode, r.stderr[-2000:])
         stack.figures["closed_checks_s"] = round(time.monotonic() - t0, 1)
 
     def test_goal_from_the_host(self, stack: Stack) -> None:
