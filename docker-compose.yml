@@ -70,6 +70,10 @@ x-service: &service
   depends_on:
     router:
       condition: service_healthy
+  labels:
+    # a switch to or from IBVS_INSECURE recreates every service (a label is part of its config):
+    # one still running would keep the session of the other kind, which the new router refuses
+    org.aerial-ibvs.insecure: ${IBVS_INSECURE:-0}
   volumes:
     - ${IBVS_CONFIG_DIR:-./deploy/config}:/config:ro
     - &secrets ${XDG_RUNTIME_DIR:-$HOME/.config}/ibvs/compose-tcp-127.0.0.1-${IBVS_ROUTER_PORT:-7447}:/secrets:ro

@@ -809,9 +809,15 @@ def test_each_container_runs_as_its_own_uid_and_reads_its_own_file() -> None:
     assert init["user"] == "0:0" and init["cap_drop"] == ["ALL"], init
     assert set(init["cap_add"]) == {"CHOWN", "DAC_OVERRIDE", "FOWNER"} and init["network_mode"] == "none"
     # IBVS_INSECURE reaches both the maker and the router (click flags: "0" is off)
+    insecure = compose({"IBVS_INSECURE": "1"})[0]["services"]
     for name in (INIT, "router"):
         assert env_of(services[name])["IBVS_INSECURE"] == "0", name
-        assert env_of(compose({"IBVS_INSECURE": "1"})[0]["services"][name])["IBVS_INSECURE"] == "1"
+        assert env_of(insecure[name])["IBVS_INSECURE"] == "1", name
+    # ... and changes every other container's config, so that a switch recreates them all (one
+    # left running would keep a session of the other kind, which the new router refuses)
+    for name in CONTAINER_FILES.keys() - {"router"}:
+        label = "org.aerial-ibvs.insecure"
+        assert (services[name]["labels"][label], insecure[name]["labels"][label]) == ("0", "1"), name
 
 
 def _owner(path: Path) -> tuple[int, int, int]:
