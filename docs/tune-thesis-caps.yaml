@@ -32,8 +32,8 @@ random:
     - {}
     - {noise: 0.1, wind: [0.3, 0.0], gust: 0.2, seeds: 10}
 tune:
-  trials: 30
-  seed: 0
+  trials: 60
+  seed: 1
   base_profile: default
   objective: max   # the slowest flight of the set: the large case (the random one must stay good)
   params:
@@ -41,9 +41,11 @@ tune:
     lambda/inf: {min: 0.3, max: 3.0}   # the gain where the command leaves the cap: high = brake late
     lambda/slope: {min: 0.0, max: 40.0}
     k/d: {min: 0.0, max: 0.3}
-  enqueue:   # after `default` itself: a higher gain undamped, a little damped
+  enqueue:   # after `default` itself: a higher gain undamped, a little damped, the first run's best
     - {lambda/zero: 3.0, lambda/inf: 1.5, lambda/slope: 10.0, k/d: 0.0}
     - {lambda/zero: 2.5, lambda/inf: 1.0, lambda/slope: 5.0, k/d: 0.05}
+    - {lambda/zero: 3.1182739966945237, lambda/inf: 2.0439141052799714, lambda/slope: 17.5034884505077,
+       k/d: 0.2675319002346239}
   holdout:   # large, small, 4 random starts (seeds 50001 and 50002 disturbed)
     thesis_cases: [large, small]
     count: 4

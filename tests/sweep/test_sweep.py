@@ -257,4 +257,4 @@ def test_shipped_tuned_profile_is_default_with_the_tuned_gains() -> None:
     changed = {k for k in default if tuned[k] != default[k]}
     assert changed == {"lambda/zero", "lambda/inf", "lambda/slope", "k/d"}
     assert tuned["v_max"] == default["v_max"] == 0.2 and tuned["w_max"] == default["w_max"] == 0.2
-    assert tuned["lambda/zero"] == pytest.approx(3.1182739966945237, abs=0)
+    assert tuned["lambda/zero"] == pytest.approx(2.8799278430905995, abs=0)
