@@ -191,8 +191,8 @@ class Stack:
             env["ZENOH_CONFIG"] = str(cred)
         env.setdefault("MUJOCO_GL", "egl")
         # Camera frames by shared memory (services/common/shm.py) only when asked: IBVS_SHM=1. Off by
-        # default: after a router restart a subscriber without shared memory (the ROS 2 bridge) got
-        # no more frames in a CI run, not yet understood (docs/speed.md).
+        # default: no gain on a loaded box, and not run through the router-restart tests since a
+        # CI run's ROS 2 bridge lost its frames there (docs/speed.md)
         env.setdefault(ENV_SHM, "0")
         with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
