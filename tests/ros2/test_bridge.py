@@ -90,6 +90,12 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
               "cmd_vel", "diagnostics", "/tf", "/tf_static"]
     out = ros_side("listen", "--topics", ",".join(topics), "--seconds", "4")
     t = out["topics"]
+    if t["/tf_static"]["count"] == 0:
+        # latched, published once the bridge has asked camera/info and sim/world (0.5 s each, once a
+        # second): on a loaded box that took longer than the 4 s window once; a late subscriber
+        # still gets it (transient local), so listen for it alone until it comes
+        t["/tf_static"] = ros_side("listen", "--topics", "/tf_static", "--seconds", "30", "--until", "1")[
+            "topics"]["/tf_static"]
     for name in topics:
         assert t[name]["types"] == [TYPES[name]], (name, t[name]["types"])
         assert t[name]["count"] > 0, (name, t[name])
