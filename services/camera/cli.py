@@ -27,6 +27,8 @@ def run_camera(settings: BusSettings, source: str, calibration: Path | None, rat
                mount: str | None, loop: bool, stats_period: float, speed: float = 1.0) -> int:
     """Open the source, check it against the calibration, serve it until it ends; the exit code.
     ``speed`` scales a file's own rate (``ibvs replay VIDEO``)."""
+    import cv2
+
     from services.camera.calibration import HOW_TO_CALIBRATE, CalibrationError, camera_info, load_calibration
     from services.camera.calibration import parse_mount as parse_mount_text
     from services.camera.capture import Capture
@@ -34,6 +36,9 @@ def run_camera(settings: BusSettings, source: str, calibration: Path | None, rat
     from services.camera.source import SourceError, classify, open_reader
     from services.common.bus import Node
 
+    # one thread: a frame's conversion to gray is ~0.2 ms, and OpenCV's pool spins on the other
+    # cores after it (as in the sim: services/sim/cli.py)
+    cv2.setNumThreads(1)
     if calibration is None:
         raise click.UsageError(f"a camera needs its calibration (--calibration FILE): the controller "
                                f"cannot servo on a guessed focal length; {HOW_TO_CALIBRATE}")

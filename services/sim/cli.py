@@ -94,6 +94,12 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         mavlink_urls: tuple[str, ...], settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
+    import cv2
+
+    # The renderer's colour conversion, flip and block means take ~0.2 ms a frame on one thread;
+    # OpenCV's pool (one worker per core) spun for ~1.4 ms of CPU a frame after them (measured
+    # per thread in a lockstep flight), CPU taken from the detector and the other robots.
+    cv2.setNumThreads(1)
     from services.common.lens import parse_distortion
     from services.sim.camera import CameraConfig
     from services.sim.disturbances import Disturbances, Wind
