@@ -425,6 +425,49 @@ SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...]]] = {
 }
 
 
+class StageClock:
+    """Where a lockstep frame's wall time goes, from outside: the arrival time of every ``tags``
+    and ``cmd_vel`` message at this observer (small messages; the observer gets each about when
+    its real subscriber does), and the detector's own ``processing_time_ms``. Per frame k:
+    tags(k) -> cmd_vel(k) is the controller with its hops; cmd_vel(k) -> tags(k + 1) is the sim
+    (command in, physics, render, the frame out), the frame's hop and the detector."""
+
+    def __init__(self, node) -> None:
+        from schemas import TagDetections, Twist
+
+        self.tags: dict[int, float] = {}
+        self.cmds: dict[int, float] = {}
+        self.detect_ms: list[float] = []
+
+        def on_tags(m: TagDetections) -> None:  # zenoh's thread: note and return
+            self.tags[m.header.seq] = time.perf_counter()
+            self.detect_ms.append(m.processing_time_ms)
+
+        def on_cmd(m: Twist) -> None:
+            self.cmds[m.header.seq] = time.perf_counter()
+
+        self._subs = [node.subscriber(node.keys.tags, TagDetections, on_message=on_tags),
+                      node.subscriber(node.keys.cmd_vel, Twist, on_message=on_cmd)]
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+
+    def summary(self) -> dict:
+        """Medians in wall ms."""
+        t, c = dict(self.tags), dict(self.cmds)
+        ks = sorted(k for k in t if k in c and k + 1 in t)
+
+        def med(xs: list[float]) -> float | None:
+            return round(statistics.median(xs), 3) if xs else None
+
+        return {"frames": len(ks),
+                "frame_ms": med([1e3 * (t[k + 1] - t[k]) for k in ks]),
+                "controller_ms": med([1e3 * (c[k] - t[k]) for k in ks]),
+                "sim_frame_detector_ms": med([1e3 * (t[k + 1] - c[k]) for k in ks]),
+                "detector_ms": med(self.detect_ms)}
+
+
 def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
     """One lockstep flight of ``scenario`` on a fresh stack in ``variant``: wall, sim/wall, CPU ms per
     camera frame of each process (load-insensitive, unlike the wall), frames by shared memory."""
@@ -440,7 +483,11 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
         f0 = diag("robot").counters.get("frames_published", 0.0)
         c0 = {c.name: (cpu_s(c.proc.pid) or 0.0) for c in stack.children}
         h0 = machine_cpu_s()
-        rep = fly(node, scenario, goal=scenario.goal(timeout_s=60.0), hold_s=0.5)
+        clock = StageClock(node)
+        try:
+            rep = fly(node, scenario, goal=scenario.goal(timeout_s=60.0), hold_s=0.5)
+        finally:
+            clock.close()
         c1 = {c.name: (cpu_s(c.proc.pid) or 0.0) for c in stack.children}
         h1 = machine_cpu_s()
         frames = diag("robot").counters.get("frames_published", 0.0) - f0
@@ -452,12 +499,17 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
            "frames": int(frames), "frames_by_shm": shm, "cpu_ms_per_frame": cpu,
            "pipeline_cpu_ms_per_frame": sum(cpu.values()),
            "host_busy_pct": 100.0 * (h1[0] - h0[0]) / max(1.0, h1[1] - h0[1]),
-           "rest_position_error_mm": rep.rest_position_error_mm, "iterations": rep.iterations}
+           "rest_position_error_mm": rep.rest_position_error_mm, "iterations": rep.iterations,
+           "stages_wall_ms": clock.summary()}
+    st = row["stages_wall_ms"]
     log(f"  {variant:<7} {rep.status:<10} {rep.wall_s:6.2f} s wall, "
         f"{rep.realtime_factor or 0:5.2f}x real time, "
         f"{int(frames)} frames ({shm} by shm), CPU ms/frame "
         + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items())
         + f" (host busy {row['host_busy_pct']:.0f} %)")
+    log(f"          wall ms per frame (medians): frame {st['frame_ms']}, tags -> cmd_vel (controller) "
+        f"{st['controller_ms']}, cmd_vel -> next tags (sim, frame hop, detector) "
+        f"{st['sim_frame_detector_ms']}, of which detection {st['detector_ms']}")
     return row
 
 
@@ -477,7 +529,9 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
             "pipeline_cpu_ms_per_frame": statistics.median(r["pipeline_cpu_ms_per_frame"] for r in rs),
             "cpu_ms_per_frame": {k: statistics.median(r["cpu_ms_per_frame"][k] for r in rs)
                                  for k in rs[0]["cpu_ms_per_frame"]},
-            "host_busy_pct": statistics.median(r["host_busy_pct"] for r in rs)}
+            "host_busy_pct": statistics.median(r["host_busy_pct"] for r in rs),
+            "stages_wall_ms": {k: statistics.median(r["stages_wall_ms"][k] or 0.0 for r in rs)
+                               for k in rs[0]["stages_wall_ms"]}}
     a, b = out["median"]["after"], out["median"]["before"]
     out["after_over_before"] = {"realtime_factor": a["realtime_factor"] / b["realtime_factor"],
                                 "pipeline_cpu_ms_per_frame": a["pipeline_cpu_ms_per_frame"]
