@@ -21,7 +21,7 @@ from schemas import (
     parts_alive,
     role_tokens,
 )
-from services.common.bus import Node
+from services.common.bus import CallError, Node
 from services.robot import drivers
 from services.robot.capabilities import capability_gap
 from services.robot.commander import Commander
@@ -129,8 +129,18 @@ def test_camera_contract_serves_and_repeats_camera_info(settings, node) -> None:
     node.subscriber(node.keys.camera_image, Image, on_message=frames.append)
     with Node("camera", settings, handle_signals=False, wait_s=10) as cam_node:
         cam = CameraContract(cam_node, info, info_period_s=0.1)
-        served = node.call(node.keys.camera_info, None, CameraInfo)
-        assert served == info
+        replies: list[CameraInfo] = []
+
+        def served() -> bool:  # the queryable reaches the router a moment after it is declared
+            try:
+                replies.append(node.call(node.keys.camera_info, None, CameraInfo, timeout=1.0))
+            except CallError as exc:
+                if not exc.no_server:
+                    raise
+            return bool(replies)
+
+        assert _until(served)
+        assert replies[0] == info
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.5:
             cam.periodic()
