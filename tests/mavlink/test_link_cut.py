@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import subprocess
 import time
 
 import pytest
 from ibvs_testing import Spawner, ibvs_cmd
-from mavlink_testing import UdpRelay, free_port
+from mavlink_testing import UdpRelay
 
 from schemas import State
 from services.common.cli_session import cli_node
@@ -22,8 +23,13 @@ from services.task_cli.stack import Stack, StackConfig
 
 @pytest.fixture
 def relay():
-    drv = free_port()
+    # the driver's port stays bound while the relay binds its own two ephemeral ports: released
+    # first, the kernel could hand it to one of them (a CI run: the driver's udpin "already in use")
+    hold = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    hold.bind(("127.0.0.1", 0))
+    drv = hold.getsockname()[1]
     r = UdpRelay(drv)
+    hold.close()
     r.driver_port = drv
     yield r
     r.close()
