@@ -32,8 +32,13 @@ setup: sysdeps $(BIN)/.installed
 demo: setup
 	$(BIN)/ibvs demo --plot demo.png
 
+# Two pytest-xdist workers, a test file at a time each (--dist loadfile: a file's module-scoped
+# router starts once). The tests mostly wait on processes starting and on timeouts: one worker
+# kept a 2-core box ~59 % busy (1111 s), two ~92 % (748 s), the same 688 tests green in both.
+# TEST_WORKERS=0 runs them in one process.
+TEST_WORKERS ?= 2
 test: setup
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint: setup
 	$(BIN)/ruff check schemas services tests bench
