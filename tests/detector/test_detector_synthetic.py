@@ -20,7 +20,7 @@ from services.detector.detect import (
     tag_yaw,
 )
 from services.detector.main import BadFrame, frame_to_array, process_frame
-from services.detector.synthetic import match, random_scene, render, tag_free_scene
+from services.detector.synthetic import match, radial_bias, random_scene, render, tag_free_scene
 
 cv2.setNumThreads(1)
 
@@ -58,6 +58,23 @@ def test_tag_at_the_image_border_is_found(detector: Detector) -> None:
     (d,) = detector.detect(scene.image)
     assert d.id == 9
     assert np.abs(corners_array(d) - scene.tags[0].corners).max() < 0.5
+
+
+@pytest.mark.parametrize("size_px", [28.0, 32.0, 36.0])
+def test_a_side_of_simple_slope_has_no_phase_bias(detector: Detector, size_px: float) -> None:
+    """A tag turned 36.87 deg (sides of slope 3:4: their pixel phases repeat every 5 px along the
+    side), 8 sub-pixel positions, pixel-area (supersampled) picture, no noise: the corners' radial
+    bias stays within 0.01 px. With one edge profile per 2 px of side the profiles met 3 of the
+    5 phases and the bias swung by 0.034-0.042 px at these sizes."""
+    rng = np.random.default_rng(0)
+    bg = np.full((480, 640), 110.0, np.float32)
+    worst = 0.0
+    for k in range(8):
+        scene = render(rng, [dict(id=0, center=(320 + 0.125 * k, 240 + 0.075 * k), size_px=size_px,
+                                  yaw=math.atan2(3.0, 4.0))], noise=0.0, bg=bg)
+        (d,) = detector.detect(scene.image)
+        worst = max(worst, abs(radial_bias(corners_array(d), scene.tags[0].corners)))
+    assert worst < 0.01, worst
 
 
 def test_edge_fit_refuses_what_it_cannot_fit() -> None:
