@@ -218,7 +218,9 @@ def render_frames(noise_sigma: float = 0.0, seed: int = 0) -> list[tuple[float, 
     return out
 
 
-PHASE_YAWS = (0.0, 1.0)  # deg: axis-aligned edges (one sub-pixel phase per side), slightly turned
+# deg: axis-aligned edges (one sub-pixel phase per side), slightly turned, the sides of simple
+# slope (1:2, 3:4, 1:1: their pixel phases repeat every few px along the side) and between
+PHASE_YAWS = (0.0, 1.0, 15.0, 26.57, 30.0, 36.87, 45.0, 60.0, 75.0)
 PHASE_STEPS = 8  # quarter-pixel steps of the tag in the picture
 
 
@@ -404,11 +406,13 @@ def detector_at(rev: str) -> object:
         sys.modules.update(saved)
 
 
-def bench_against(rev: str, scenes: list, free: list[np.ndarray], repeat: int) -> dict:
-    """The default config of revision ``rev`` against the working tree's, interleaved frame by frame
-    on the synthetic set (thread CPU time, medians), and whether every corner is bit-identical."""
-    old, new = detector_at(rev), Detector()
+def bench_against(rev: str, old: object, scenes: list, free: list[np.ndarray], repeat: int) -> dict:
+    """The default config of revision ``rev`` (``old``: :func:`detector_at`) against the working
+    tree's, interleaved frame by frame on the synthetic set (thread CPU time, medians), their corner
+    errors there, and whether every corner is bit-identical."""
+    new = Detector()
     times = time_interleaved({"before": old, "after": new}, [sc.image for sc in scenes], repeat)
+    acc = {k: bench_synthetic(d, scenes, free, times[k]) for k, d in (("before", old), ("after", new))}
     differ = 0
     for img in [sc.image for sc in scenes] + free:
         a, b = old.detect(img), new.detect(img)
@@ -418,7 +422,9 @@ def bench_against(rev: str, scenes: list, free: list[np.ndarray], repeat: int) -
     return {"rev": rev, "ms_median_before": round(ms["before"], 3), "ms_median_after": round(ms["after"], 3),
             "fps_before": round(1000.0 / ms["before"], 1), "fps_after": round(1000.0 / ms["after"], 1),
             "speedup": round(ms["before"] / ms["after"], 3), "frames_with_different_corners": differ,
-            "frames_compared": len(scenes) + len(free)}
+            "frames_compared": len(scenes) + len(free),
+            **{f"corner_err_{q}_px_{k}": acc[k][f"corner_err_{q}_px"]
+               for k in acc for q in ("median", "p95")}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -484,8 +490,9 @@ def main(argv: list[str] | None = None) -> int:
             t["real_recall_ok"] = t["real_matched"] >= t["real_matched_pupil_default"]
         report["targets"] = t
 
+    old_det = detector_at(args.against) if args.against else None
     if args.against:
-        report["against"] = bench_against(args.against, scenes, free, args.repeat)
+        report["against"] = bench_against(args.against, old_det, scenes, free, args.repeat)
     side = {n: d for n, d in dets.items() if n in ("opencv", "pupil-d1")}  # ours vs AprilTag 3
     if not args.no_rendered:
         try:
@@ -498,6 +505,8 @@ def main(argv: list[str] | None = None) -> int:
             report["noise"] = bench_noise(side, noisy[::4], args.repeat)
             report["tracking"] = bench_tracking(frames, args.repeat)
             report["phase"] = bench_phase(dets["opencv"]) if "opencv" in dets else None
+            if old_det is not None:
+                report["phase_against"] = bench_phase(old_det)
     if not args.no_service and "opencv" in results:
         report["service_real"] = service_real_recall()
     if "targets" in report:
@@ -581,15 +590,19 @@ def print_table(rep: dict) -> None:
             print("    depth " + " ".join(f"{y:>7}" for y in rb["yaws_deg"]))
             for z, row in zip(rb["depths_m"], r["table_px"], strict=True):
                 print(f"    {z:5.1f} " + " ".join("      -" if v is None else f"{v:+7.3f}" for v in row))
-    ph = rep.get("phase")
-    if ph:
-        print(f"\nworst |corner bias| over {ph['steps']} sub-pixel positions (px), opencv, "
-              f"by sim camera (supersample 1 = point-sampled, 2 = pixel area):")
-        heads = [f"S{s} yaw {y:g}" for s in ph["worst_px"] for y in ph["yaws_deg"]]
-        print("    depth " + " ".join(f"{h:>9}" for h in heads))
-        for i, z in enumerate(ph["depths_m"]):
-            cells = [t[i][j] for t in ph["worst_px"].values() for j in range(len(ph["yaws_deg"]))]
-            print(f"    {z:5.1f} " + " ".join(f"{v:>9.3f}" for v in cells))
+    against = f"--against {rep.get('against', {}).get('rev')}"
+    for key, who in (("phase_against", against), ("phase", "opencv")):
+        ph = rep.get(key)
+        if not ph:
+            continue
+        print(f"\nworst |radial corner bias| over {ph['steps']} sub-pixel positions (px), {who}, "
+              f"depth (m) x yaw (deg), by sim camera:")
+        for ss, table in ph["worst_px"].items():
+            worst = max(max(row) for row in table)
+            print(f"  supersample {ss} ({'point-sampled' if ss == '1' else 'pixel area'}): worst {worst:.3f}")
+            print("    depth " + " ".join(f"{y:>6g}" for y in ph["yaws_deg"]))
+            for z, row in zip(ph["depths_m"], table, strict=True):
+                print(f"    {z:5.1f} " + " ".join(f"{v:>6.3f}" for v in row))
     nz = rep.get("noise")
     if nz:
         print("noise sigma 0.1 renders: " + ", ".join(
@@ -620,7 +633,9 @@ def print_table(rep: dict) -> None:
         print(f"\nagainst {g['rev']} (default config, interleaved): {g['ms_median_before']} -> "
               f"{g['ms_median_after']} ms a frame ({g['fps_before']} -> {g['fps_after']} frames/s, "
               f"x{g['speedup']}); frames with different corners: {g['frames_with_different_corners']} "
-              f"of {g['frames_compared']}")
+              f"of {g['frames_compared']}; synthetic corner error median {g['corner_err_median_px_before']} "
+              f"-> {g['corner_err_median_px_after']} px, p95 {g['corner_err_p95_px_before']} -> "
+              f"{g['corner_err_p95_px_after']} px")
 
 
 if __name__ == "__main__":
