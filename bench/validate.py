@@ -138,8 +138,21 @@ def sweep_section(sweep: dict) -> str:
              "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
              "sensor does, brings that to <= 0.017 px (`services/detector/edges.py`); it costs about "
              "2.4x the render time (3.7 against 9 ms a frame here), so the default stays point-sampled.\n")
+    L.append(ROTATED_TAGS)
     L.append(TAGS_ONLY_CAMERA)
     return "\n".join(L) + "\n"
+
+
+# Measured once by hand (bench/detector.py --against, 2026-12-17), not re-run by this script.
+ROTATED_TAGS = """Rotated tags: the corners' worst radial bias over 8 sub-pixel positions of the tag, by depth and yaw (`python bench/detector.py --configs opencv --no-service --against <rev>`, its phase tables, both revisions in one run). The edge fit sampled one profile across each side per 2 px of side; on a side of simple slope the pixel lattice repeats every few pixels along the side (3:4, yaw 36.87 deg: every 5 px), the profiles met only some of its phases and the line fit kept their common error. One profile per pixel of side (`services/detector/edges.py`, since `9900108`):
+
+| camera | worst at yaw 36.87, 0.5-2.5 m (px) | worst at yaw 60 (px) | worst over yaw 0-75, 0.5-2.5 m (px) |
+|---|---|---|---|
+| point-sampled, before / after | 0.051 / 0.010 | 0.027 / 0.023 | 0.062 / 0.061 (yaw 45 at 2.5 m, yaw 0 at 1.5 m) |
+| pixel area (`--supersample 2`), before / after | 0.045 / 0.003 | 0.047 / 0.005 | 0.047 / 0.033 (yaw 45 at 1.5 m) |
+
+Synthetic corner error (median / p95) 0.0121 / 0.0469 -> 0.0079 / 0.0342 px, for 4.64 -> 4.82 ms a frame (same run). The yawed depth-sweep flights (goal yaw 35 deg) came to rest turned 0.033 -> 0.003 deg at 1.5 m and 0.027 -> 0.006 deg at 2 m with the pixel-area camera, 1.28 -> 1.13 mm at 2 m, 1.97 -> 1.66 mm at 2.5 m (point-sampled: 0.046 -> 0.003 deg at 1.5 m, 0.039 -> 0.006 deg at 2 m); the straight flights within 0.05 mm of before but one, 5.13 -> 4.82 mm at 2.5 m point-sampled. What is left is yaw 45 (sides of slope 1:1, 0.033 px at 1.5 m) and yaw 0 (<= 0.016 px): every profile of such a side sees the same one or two phases, so no spacing averages them out. On synthetic pixel-area frames (4x4 points a pixel) the same fit reaches <= 0.018 px at yaw 45 and <= 0.003 at yaw 0: the rest is the 2x2 points a pixel of `--supersample 2`.
+"""
 
 
 # Measured once by hand (bench/render.py, bench/flight.py --compare-tags, 2026-12-17), not re-run by
@@ -154,7 +167,7 @@ TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --sup
 | 2.0 | 2.89 | 9.68 | 6.46 | 1.50 |
 | 2.5 | 3.10 | 10.02 | 5.73 | 1.75 |
 
-Most of the 2x cost is the textured tag itself (its trilinear texture fetches), which the windows cannot avoid, plus ~0.5-1 ms per extra render pass; so the saving is 1.2x close up and 1.5-1.75x at 1.5-2.5 m, not the 2.4x of the whole frame. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg): point-sampled 0.41 / 0.006 at 1 m, 1.26 / 0.039 at 2 m; 2x whole frame 0.48 / 0.005, 1.28 / 0.027; 2x tags only 0.48 / 0.005, 1.28 / 0.027 (per flight within 0.04 mm of the whole-frame 2x). The default camera stays point-sampled.
+Most of the 2x cost is the textured tag itself (its trilinear texture fetches), which the windows cannot avoid, plus ~0.5-1 ms per extra render pass; so the saving is 1.2x close up and 1.5-1.75x at 1.5-2.5 m, not the 2.4x of the whole frame. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). The default camera stays point-sampled.
 """
 
 
