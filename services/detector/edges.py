@@ -27,7 +27,8 @@ pinhole projection, 5 depths 0.5-2.5 m x 7 yaws 0-90 deg, bench/detector.py ``re
    profiles see every phase and the line fit averages it out. A side of simple slope repeats its
    phases every few pixels (3:4, yaw 36.87 deg: every 5 px), and profiles 1.7 px apart (the former
    one per 2 px) met only 3 of them: the pixel-area camera's worst radial bias at yaw 36-38 deg
-   swung with the depth by +-0.045 px (1.3-1.7 m), against <= 0.003 px with one profile per pixel.
+   swung with the depth by +-0.045 px (1.3-1.7 m), against <= 0.003 px with one profile per pixel,
+   for ~0.13 ms more a frame (bench/detector.py --against).
 Result: every (depth, yaw) cell within +-0.015 px, table mean -0.0003 px (was -0.026 px; max
 cell 0.134 px).
 
@@ -53,7 +54,7 @@ from services.common.lens import Lens
 
 _EDGE_STEP = 0.25  # px between samples along the normal
 _EDGE_T = (0.12, 0.88)  # part of each side sampled (away from the corners)
-_EDGE_K = (6, 40)  # profiles per side: min, max (one per px of side; see refine_quad_edges)
+_EDGE_K = (6, 40)  # profiles per side: min, max (one per px of side: the module docstring, 3.)
 _SEARCH_CELLS = 0.9  # the profile spans +-0.9 cell: never past the white margin or the border
 _AREA_HALF_PX = 1.5  # half-width of the area correction's window (a sharp edge spans +-1 px)
 _NEXT = np.array([1, 2, 3, 0])
@@ -160,12 +161,7 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     cell = L_min / cells
     r = min(max(_SEARCH_CELLS * cell, 1.0), 4.0)
     offs = np.arange(-r, r + 1e-9, _EDGE_STEP)
-    # One profile per pixel of side. With one per 2 px (the former rule) the profiles' steps could
-    # beat against the pixel lattice along a side of simple slope (3:4, yaw 36.87 deg, repeats
-    # every 5 px: 1.7 px steps met 3 of its phases) and the fit kept those phases' common error:
-    # up to 0.045 px of radial bias at yaw 36-38 deg, 1.3-1.7 m, on the pixel-area camera; one
-    # per px: <= 0.003 px there, for ~0.1-0.3 ms more a frame (bench/detector.py).
-    k = int(min(max(L_min, _EDGE_K[0]), _EDGE_K[1]))
+    k = int(min(max(L_min, _EDGE_K[0]), _EDGE_K[1]))  # one profile per px of side: module doc, 3.
     t = _sample_t(k)
     P = c[:, None, :] + t[None, :, None] * side[:, None, :]  # (4, k, 2) sample points on the sides
     X = P[..., 0, None] + offs * n[:, None, 0, None]  # (4, k, m)
