@@ -211,7 +211,10 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
     rep.settling_time_s = metrics.settling_time(errors, ep.t_accept)
     t_end = ep.accept_stamp + rep.duration_s
     rep.result_stamp = t_end if ep.result is not None else None
-    at_end = min(errors, key=lambda e: abs(e.stamp - t_end))
+    # the first sample at or after the result (rest_error's rule): the nearest one would tie between the
+    # two state samples around a frame between them, and the tie fell by the stamps' last float digit
+    i_end = next((i for i, e in enumerate(errors) if e.stamp >= t_end - 1e-9), len(errors) - 1)
+    at_end = errors[i_end]
     rep.final_position_error_mm = at_end.position_m * 1000.0
     rep.final_yaw_error_deg = abs(at_end.yaw_deg)
     rep.final_angle_error_deg = at_end.angle_deg
@@ -221,7 +224,7 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
             rep.rest_position_error_mm = rest.position_m * 1000.0
             rep.rest_yaw_error_deg = abs(rest.yaw_deg)
             rep.rest_angle_error_deg = rest.angle_deg
-        st = min(flown, key=lambda s: abs(s.header.stamp - t_end))
+        st = flown[i_end]  # errors[i] is flown[i]'s
         rep.speed_at_result_m_s = math.sqrt(sum(v * v for v in st.linear_velocity.as_list()))
     rep.max_tilt_deg = max(_tilt_deg(s.body.orientation) for s in flown)
     rep.max_speed_m_s = max(math.sqrt(sum(v * v for v in s.linear_velocity.as_list())) for s in flown)
