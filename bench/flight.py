@@ -168,15 +168,35 @@ def distortion_variants(distortion: str) -> list[tuple[str, tuple[str, ...], tup
     return [("pinhole", (), ()), ("lens", lens, ()), ("lens-ignored", lens, ("--ignore-distortion",))]
 
 
+# -- a one-period camera-to-actuation latency (ibvs sim --latency), side by side with none ----------
+LATENCY_ONE_PERIOD = f"{1 / 30:.4f}"  # s: one period of the sim camera's 30 Hz
+
+
+def latency_variants() -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
+    """(name, sim args, controller args): lockstep as the stacks run it (the answer to frame k acts
+    from k's capture), and with one camera period of latency (from k + 1's: pipelined)."""
+    return [("no latency", (), ()), ("one period", ("--latency", LATENCY_ONE_PERIOD), ())]
+
+
 def distortion_compare(profile: str, scenarios: list[tuple[Scenario, bool]], distortion: str,
                        log=print) -> dict:
-    out: dict = {"profile": profile, "distortion": distortion, "at_rest_after_s": REST_S, "variants": {}}
-    for name, sim_args, ctl_args in distortion_variants(distortion):
+    return {**variants_compare(profile, scenarios, distortion_variants(distortion), log),
+            "distortion": distortion}
+
+
+def variants_compare(profile: str, scenarios: list[tuple[Scenario, bool]],
+                     variants: list[tuple[str, tuple[str, ...], tuple[str, ...]]], log=print) -> dict:
+    """The scenarios flown once per (name, sim args, controller args) variant, lockstep: per variant
+    the thesis cases and the random set's summary (at the result and at rest), and wall speed."""
+    out: dict = {"profile": profile, "at_rest_after_s": REST_S, "variants": {}}
+    for name, sim_args, ctl_args in variants:
         log(f"{name}: sim {' '.join(sim_args) or '(pinhole)'} controller {' '.join(ctl_args) or '(default)'}")
         rows = run_profile(profile, scenarios, variant=name, driver_args=sim_args, controller_args=ctl_args,
                            hold_s=REST_S + 0.2, log=log)
         flights = [{"scenario": r.rep.scenario, "status": r.rep.status,
                     "settling_time_s": r.rep.settling_time_s, "duration_s": r.rep.duration_s,
+                    "iterations": r.rep.iterations, "wall_s": r.rep.wall_s,
+                    "realtime_factor": r.rep.realtime_factor,
                     "error_mm": r.rep.final_position_error_mm,
                     "yaw_error_deg": r.rep.final_yaw_error_deg,
                     "at_rest_error_mm": (r.rep.rest_position_error_mm
@@ -199,6 +219,7 @@ def distortion_compare(profile: str, scenarios: list[tuple[Scenario, bool]], dis
                        "settling_median_s": stat("settling_time_s", statistics.median),
                        "failures": [f"{f['scenario']}: {f['status']}" for f in rand
                                     if f["status"] != "SUCCEEDED"]},
+            "realtime_factor_median": stat("realtime_factor", statistics.median, flights),
             "flights": flights}
     return out
 
@@ -208,10 +229,11 @@ def _cell(x, nd: int = 2) -> str:
 
 
 def print_distortion_table(res: dict) -> None:
-    """One column per camera variant, one row per figure."""
+    """One column per variant (camera, latency), one row per figure."""
     v = res["variants"]
     names = list(v)
-    print(f"\ndistortion {res['distortion']}, profile {res['profile']} (sim s, ground truth; at rest = "
+    what = f"distortion {res['distortion']}" if "distortion" in res else "variants"
+    print(f"\n{what}, profile {res['profile']} (sim s, ground truth; at rest = "
           f"{res['at_rest_after_s']:g} s after the result):")
     print(f"  {'':<30}" + "".join(f"{n:>16}" for n in names))
 
@@ -234,6 +256,7 @@ def print_distortion_table(res: dict) -> None:
         for n in names:
             for f in v[n]["random"]["failures"]:
                 print(f"      {n}: {f}")
+    row("speed: x real time, median", lambda d: d.get("realtime_factor_median"))
 
 
 def distortion_markdown(res: dict) -> str:
@@ -301,8 +324,8 @@ def main() -> None:
                          "success/coast_s=0 (the stop test before issue 24)")
     ap.add_argument("--speed-compare", action="store_true",
                     help="only: the large case in lockstep, pipeline before/after issue 24's speed work "
-                         "(TCP + refresh on the frame's path | shared memory + deferred refresh), "
-                         "alternating")
+                         "(TCP + refresh on the frame's path | shared memory + deferred refresh | that "
+                         "with one camera period of latency, pipelined), alternating")
     ap.add_argument("--rounds", type=int, default=2, help="flights per variant of --speed-compare")
     ap.add_argument("--hold-compare", action="store_true",
                     help="only: the large case in wind (--disturbance) without and with Goal.hold")
@@ -310,6 +333,10 @@ def main() -> None:
                     help="fly the thesis cases (or --only) and the random set with the pinhole camera, "
                          "the --distortion lens, and that lens ignored by the controller, side by side "
                          "(first of --profiles)")
+    ap.add_argument("--latency-compare", action="store_true",
+                    help="fly the thesis cases (or --only) and the random set in lockstep without and "
+                         f"with one camera period of latency (ibvs sim --latency {LATENCY_ONE_PERIOD}), "
+                         "side by side (first of --profiles)")
     ap.add_argument("--distortion", default=DEFAULT_DISTORTION,
                     help="the lens of --distortion-compare (ibvs sim --distortion; default %(default)s)")
     ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
@@ -317,7 +344,7 @@ def main() -> None:
     log = (lambda *a, **k: print(*a, **k, file=sys.stderr)) if args.json else print
     t0 = time.monotonic()
     if args.speed_compare:
-        log("lockstep speed, large case, before/after (alternating):")
+        log("lockstep speed, large case, before/after/pipelined (alternating):")
         res = speed_compare(args.rounds, log=log)
         if args.json:
             print(json.dumps(res))
@@ -341,8 +368,10 @@ def main() -> None:
         pass
     rand = [] if args.only else random_scenarios(args.random, args.seed, tags)
     profiles = [p for p in args.profiles.split(",") if p]
-    if args.distortion_compare:
-        res = distortion_compare(profiles[0], thesis + rand, args.distortion, log=log)
+    if args.distortion_compare or args.latency_compare:
+        flights = thesis + rand
+        res = (distortion_compare(profiles[0], flights, args.distortion, log=log) if args.distortion_compare
+               else variants_compare(profiles[0], flights, latency_variants(), log=log))
         res["wall_s"] = time.monotonic() - t0
         if args.json:
             print(json.dumps(res))
@@ -418,10 +447,14 @@ def main() -> None:
 
 # The pipeline before issue 24's speed work and after it, switched by the stack's environment and the
 # detector's flag: frames by TCP and the tracker's refresh on the frame's path, or frames through shared
-# memory (services/common/shm.py) and the refresh after the tags are out (services/detector/tracking.py).
-SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...]]] = {
-    "before": ({"IBVS_SHM": "0"}, ("--no-defer-refresh",)),
-    "after": ({"IBVS_SHM": "1"}, ()),  # a lockstep stack's defaults: --defer-refresh
+# memory (services/common/shm.py) and the refresh after the tags are out (services/detector/tracking.py);
+# "pipelined": after, with the sim's one camera period of latency (ibvs sim --latency: frame k + 1 is
+# rendered while k is detected; another flight, the answers acting one frame later).
+# name: (environment, detector arguments, sim arguments)
+SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...], tuple[str, ...]]] = {
+    "before": ({"IBVS_SHM": "0"}, ("--no-defer-refresh",), ()),
+    "after": ({"IBVS_SHM": "1"}, (), ()),  # a lockstep stack's defaults: --defer-refresh
+    "pipelined": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD)),
 }
 
 
@@ -473,9 +506,9 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
     camera frame of each process (load-insensitive, unlike the wall), frames by shared memory."""
     from schemas import Diagnostics, DiagnosticsRequest
 
-    env, det_args = SPEED_VARIANTS[variant]
+    env, det_args, sim_args = SPEED_VARIANTS[variant]
     cfg = StackConfig(mode="lockstep", profile="default", env=env, detector_args=det_args,
-                      log_level="WARNING")
+                      driver_args=sim_args, log_level="WARNING")
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         def diag(service: str) -> Diagnostics:
             return node.call(node.keys.diag(service), DiagnosticsRequest(), Diagnostics, timeout=10)
@@ -500,9 +533,10 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
            "pipeline_cpu_ms_per_frame": sum(cpu.values()),
            "host_busy_pct": 100.0 * (h1[0] - h0[0]) / max(1.0, h1[1] - h0[1]),
            "rest_position_error_mm": rep.rest_position_error_mm, "iterations": rep.iterations,
+           "final_position_error_mm": rep.final_position_error_mm,
            "stages_wall_ms": clock.summary()}
     st = row["stages_wall_ms"]
-    log(f"  {variant:<7} {rep.status:<10} {rep.wall_s:6.2f} s wall, "
+    log(f"  {variant:<9} {rep.status:<10} {rep.wall_s:6.2f} s wall, "
         f"{rep.realtime_factor or 0:5.2f}x real time, "
         f"{int(frames)} frames ({shm} by shm), CPU ms/frame "
         + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items())
@@ -514,8 +548,9 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
 
 
 def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) -> dict:
-    """``before`` and ``after`` alternating, ``rounds`` each, on the large case: medians and the
-    after/before ratios from the same run."""
+    """``before``, ``after`` and ``pipelined`` alternating, ``rounds`` each, on the large case:
+    medians and the after/before and pipelined/after ratios from the same run (per frame: the
+    pipelined flight takes more frames to the goal)."""
     sc = scenario or THESIS_SCENARIOS["large"]
     runs: dict[str, list[dict]] = {v: [] for v in SPEED_VARIANTS}
     for _ in range(rounds):
@@ -536,13 +571,26 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
     out["after_over_before"] = {"realtime_factor": a["realtime_factor"] / b["realtime_factor"],
                                 "pipeline_cpu_ms_per_frame": a["pipeline_cpu_ms_per_frame"]
                                 / b["pipeline_cpu_ms_per_frame"]}
+    p = out["median"]["pipelined"]
+    pa, aa = p["stages_wall_ms"], a["stages_wall_ms"]
+    out["pipelined_over_after"] = {"realtime_factor": p["realtime_factor"] / a["realtime_factor"],
+                                   "frame_ms": pa["frame_ms"] / aa["frame_ms"]}
     trajs = {v: [r["iterations"] for r in rs] for v, rs in runs.items()}
-    out["same_iterations"] = len({i for xs in trajs.values() for i in xs}) == 1
+    # before and after fly the same flight; the pipelined one its own, the same every time
+    out["same_iterations"] = len({i for v in ("before", "after") for i in trajs[v]}) == 1
+    out["pipelined_reproducible"] = len({(r["iterations"], r["final_position_error_mm"])
+                                         for r in runs["pipelined"]}) == 1
     log(f"  medians: before {b['realtime_factor']:.2f}x real time, "
         f"{b['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; "
         f"after {a['realtime_factor']:.2f}x, {a['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after/before "
         f"{out['after_over_before']['realtime_factor']:.2f}x speed, "
         f"{out['after_over_before']['pipeline_cpu_ms_per_frame']:.2f}x CPU (target >= 10x real time)")
+    log(f"  pipelined (one period of latency): {p['realtime_factor']:.2f}x real time, "
+        f"frame {p['stages_wall_ms']['frame_ms']:.2f} ms; pipelined/after "
+        f"{out['pipelined_over_after']['realtime_factor']:.2f}x speed, "
+        f"{out['pipelined_over_after']['frame_ms']:.2f}x the wall per frame; "
+        f"{p['stages_wall_ms']['frames']:.0f} frames to the goal and 0.5 s after against "
+        f"{a['stages_wall_ms']['frames']:.0f}")
     return out
 
 

@@ -78,6 +78,10 @@ def parse_hide(text: str):  # -> TagHide
               help="Hide tag ID from the camera between T0 and T1 s of episode time (repeatable).")
 @click.option("--lockstep-timeout", type=float, default=2.0, show_default=True,
               help="Lockstep: wall s to wait for a frame's cmd_vel before going on (a miss).")
+@click.option("--latency", type=float, default=0.0, show_default=True, metavar="S",
+              help="Lockstep: sim s from a frame's capture until the cmd_vel answering it acts, "
+                   "rounded to physics steps, 0 .. one camera period. One period (0.0333 at 30 Hz) "
+                   "renders the next frame while this one is detected: faster (docs/speed.md).")
 @click.option("--stats-period", type=float, default=5.0, show_default=True,
               help="Wall s between stats log lines (frames, misses, drops, latency).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
@@ -90,7 +94,7 @@ def parse_hide(text: str):  # -> TagHide
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
         supersample: int, supersample_tags: bool, distortion: str | None, start: str, noise: float, wind: str,
         gust: float,
-        hide: tuple[str, ...], lockstep_timeout: float, stats_period: float, seed: int,
+        hide: tuple[str, ...], lockstep_timeout: float, latency: float, stats_period: float, seed: int,
         mavlink_urls: tuple[str, ...], settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
@@ -114,6 +118,11 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
     wv = _floats(wind, (2, 3), "--wind VX,VY[,VZ]")
     if lockstep_timeout <= 0 or not math.isfinite(lockstep_timeout):
         raise click.BadParameter("--lockstep-timeout must be > 0")
+    if not math.isfinite(latency) or latency < 0:
+        raise click.BadParameter(f"--latency {latency}: must be >= 0 s")
+    if latency > 0 and mode != "lockstep":
+        raise click.BadParameter("--latency is a lockstep option (in realtime the latency is the "
+                                 "pipeline's own)", param_hint="--latency")
     try:
         world = load_world(world_file)
         lens_model, coeffs = parse_distortion(distortion) if distortion else ("plumb_bob", ())
@@ -131,6 +140,11 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         sim = Simulator(world=world, camera=camera, disturbances=dist, seed=seed, start=(x, y, z, yaw))
     except ValueError as exc:
         raise click.ClickException(str(exc)) from None
+    latency_steps = round(latency / sim.dt)
+    if latency_steps > sim.steps_per_frame:
+        period = sim.steps_per_frame * sim.dt
+        sim.close()
+        raise click.BadParameter(f"--latency {latency}: at most one camera period ({period:.4f} s)")
     face = None
     if mavlink_urls:
         if mode != "realtime":
@@ -141,7 +155,7 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         # with a MAVLink face the sim is the camera; the MAVLink driver is the vehicle
         with Node(ROBOT if face is None else "camera", settings) as node:
             cfg = LoopConfig(mode=mode, lockstep_timeout_s=lockstep_timeout,  # type: ignore[arg-type]
-                             stats_period_s=max(0.1, stats_period))
+                             stats_period_s=max(0.1, stats_period), latency_steps=latency_steps)
             run_service(sim, node, cfg, face)
     except BusError as exc:
         raise click.ClickException(str(exc)) from None

@@ -60,6 +60,9 @@ class LoopConfig:
     info_period_s: float = 1.0  # wall s between camera/info publications
     stats_period_s: float = 5.0  # wall s between stats log lines
     max_frames: int | None = None  # stop after this many frames (benchmarks, tests)
+    # Lockstep: the command answering frame k acts this many physics steps after frame k's capture
+    # (0 .. steps_per_frame; see SimService._run_lockstep)
+    latency_steps: int = 0
 
 
 @dataclass
@@ -381,6 +384,9 @@ class SimService:
                  "world tags %s", self.cfg.mode, self.sim.camera.width, self.sim.camera.height,
                  self.sim.camera.rate_hz, self.sim.dt, self.sim.steps_per_frame,
                  [t.id for t in self.sim.world.tags])
+        if self.cfg.mode == "lockstep" and self.cfg.latency_steps:
+            log.info("lockstep latency: a frame's cmd_vel acts %d physics steps (%.1f ms) after its capture",
+                     self.cfg.latency_steps, 1e3 * self.cfg.latency_steps * self.sim.dt)
         if self.face is not None:
             if self.cfg.mode != "realtime":
                 raise ValueError("the MAVLink face runs in realtime only (as PX4 SITL would)")
@@ -412,15 +418,36 @@ class SimService:
         return self.node.stopped or (mf is not None and self.stats.frames_published >= mf)
 
     def _run_lockstep(self) -> None:
-        """Frame k is out: wait for its answer, apply it (or the newest, a miss), step to k+1."""
+        """Frame k is out: step on with the command in force for ``latency_steps`` (the answer to
+        k - 1: the camera-to-actuation latency), wait for frame k's answer, apply it (or the
+        newest, a miss), step to frame k + 1 and publish it.
+
+        With ``latency_steps == steps_per_frame`` (one camera period) frame k + 1 does not depend on
+        the answer to k: it is rendered while frame k is detected and held until that answer is in,
+        so one frame at a time is in the detector and controller, as with no latency, and the
+        flight is as reproducible. 0 (the default) is the loop without latency."""
+        sim, d = self.sim, self.cfg.latency_steps
+        spf = sim.steps_per_frame
+        if not 0 <= d <= spf:
+            raise ValueError(f"latency_steps {d}: 0 .. {spf} (one camera period)")
         while not self._done():
-            got = self._await_answer(self.sim.frame_seq)
+            k, n_k = sim.frame_seq, sim.step_index  # the last published frame and its step
+            ahead = None
+            if self._held is None:  # (paused: the clock stands still until sim/resume)
+                sim.advance(n_k + d, self._emit)  # with the answer to frame k - 1
+                if d == spf:
+                    ahead = sim.frame()  # frame k + 1, held until k's answer
+            got = self._await_answer(k)
             if self.node.stopped:
                 break
             if got.restarted:
                 continue  # the reset published the episode's first frame: wait for its answer
-            self._apply_answer(self.sim.frame_seq, got)
-            self._step_and_publish()
+            self._apply_answer(k, got)
+            if ahead is None:
+                sim.advance(sim.next_frame_step(), self._emit)
+                ahead = sim.frame()
+            self._publish_frame(ahead)
+            self._periodic()
 
     def _await_answer(self, k: int) -> _Wait:
         """Until the commander's cmd_vel for frame k, a reset/resume, or the lockstep timeout."""
@@ -493,12 +520,6 @@ class SimService:
         self._last_answered = k
         if self._accept(got.answer):
             self.stats.commands += 1
-
-    def _step_and_publish(self) -> None:
-        sim = self.sim
-        sim.advance(sim.next_frame_step(), self._emit)
-        self._publish_frame(sim.frame())
-        self._periodic()
 
     def _drain(self, k: int, deadline: float) -> None:
         """Before a paused reset: let the answer to frame k come back (or the lockstep timeout

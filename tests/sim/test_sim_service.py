@@ -152,11 +152,11 @@ def test_watchdog_and_bad_commands_in_realtime(spawn, node):
     assert stats and "malformed=3" in stats[-1] and "rejected=2" in stats[-1]
 
 
-def fly_lockstep(spawn, node, n_frames: int) -> tuple[State, Image]:
+def fly_lockstep(spawn, node, n_frames: int, *extra: str) -> tuple[State, Image]:
     """Answer every frame with a fixed command sequence; return the state and image of the last
     frame."""
     proc = spawn("sim", "--mode", "lockstep", "--start", "-0.2,0.2,1.4,10", "--lockstep-timeout", "30",
-                 *SMALL)
+                 *SMALL, *extra)
     spawn.wait_alive(node, "robot")
     states = Recorder(node, node.keys.state, State)
     frames = node.subscriber(node.keys.camera_image, Image, depth=256)
@@ -195,6 +195,67 @@ def test_lockstep_is_bit_identical(spawn, node):
     # exact float equality (stamps too, frame seqs may differ by when the reset came)
     assert a_state.model_dump(exclude={"header": {"seq"}}) == b_state.model_dump(exclude={"header": {"seq"}})
     assert a_img.data == b_img.data
+
+
+PERIOD = 1 / 30  # the sim camera's default rate
+
+
+def test_lockstep_with_one_period_of_latency_is_bit_identical(spawn, node):
+    """``--latency`` one camera period: the next frame is rendered while this one is answered; the
+    flight is as reproducible, one frame at a time still (fly_lockstep checks both)."""
+    a_state, a_img = fly_lockstep(spawn, node, 45, "--latency", f"{PERIOD:.4f}")
+    b_state, b_img = fly_lockstep(spawn, node, 45, "--latency", f"{PERIOD:.4f}")
+    c_state, _ = fly_lockstep(spawn, node, 45)
+    assert a_state.model_dump(exclude={"header": {"seq"}}) == b_state.model_dump(exclude={"header": {"seq"}})
+    assert a_img.data == b_img.data
+    assert a_state.body.position.x != c_state.body.position.x  # the same answers, acting later
+
+
+def first_moving_frame(spawn, node, latency: str) -> int:
+    """Answer frames 0..5 of an episode with zeros and frame 6 with vx = 0.5 m/s (then zeros);
+    the index (in the episode) of the first frame whose ground truth moves."""
+    spawn("sim", "--mode", "lockstep", "--start", "0,0,1.2,0", "--lockstep-timeout", "30", "--latency",
+          latency, *SMALL)
+    spawn.wait_alive(node, "robot")
+    states = Recorder(node, node.keys.state, State)
+    frames = node.subscriber(node.keys.camera_image, Image, depth=64)
+    pub = node.publisher(node.keys.cmd_vel, Twist)
+    cmdr = Commander(node.session, node.keys)
+    r = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2, yaw=0.0), ResetResponse)
+    assert r.ok
+    stamps: list[float] = []
+    while len(stamps) < 12:
+        img = frames.recv(timeout=20)
+        assert img is not None, "lockstep sim stopped publishing"
+        if img.header.stamp < r.stamp:
+            continue
+        i = len(stamps)
+        stamps.append(img.header.stamp)
+        pub.put(cmdr.stamp(twist(img.header.seq, img.header.stamp, vx=0.5 if i == 6 else 0.0)))
+    for i, t in enumerate(stamps):
+        st = states.wait(lambda s, t=t: s.header.stamp == t)
+        if abs(st.linear_velocity.x) > 1e-4:
+            spawn.stop_all()
+            return i
+    raise AssertionError("the command never moved the robot")
+
+
+def test_latency_delays_the_answer_by_one_period(spawn, node):
+    """Without latency frame 6's answer acts from frame 6's capture on, so frame 7 shows it; with
+    one period it acts from frame 7 on and frame 8 is the first to show it."""
+    assert first_moving_frame(spawn, node, "0") == 7
+    assert first_moving_frame(spawn, node, f"{PERIOD:.4f}") == 8
+
+
+@pytest.mark.parametrize(("args", "says"), [
+    (("--latency", "0.0333"), "lockstep option"),
+    (("--mode", "lockstep", "--latency", "0.05"), "at most one camera period (0.0333 s)"),
+    (("--mode", "lockstep", "--latency", "-1"), "must be >= 0 s"),
+])
+def test_latency_out_of_range_stops_start_up(spawn, args, says):
+    proc = spawn("sim", *args, *SMALL)
+    assert proc.wait(30) == 2
+    assert says in spawn.log_of(proc)
 
 
 def test_invalid_world_file_stops_start_up_naming_the_field(spawn, tmp_path):
