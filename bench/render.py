@@ -8,7 +8,10 @@ Each frame is timed as the calling thread's CPU time (``time.thread_time``) of `
 with Mesa's llvmpipe rasterizing in that same thread (``LP_NUM_THREADS=0``, set before GL starts):
 on a loaded box the wall time measures the other processes, and with llvmpipe's own worker threads
 the caller's CPU time misses the rasterization. Medians over the poses of each depth (yaw and
-lateral offset vary), the three cameras interleaved pose by pose.
+lateral offset vary), the cameras interleaved pose by pose. ``area tags`` skips the point-sampled
+pass when the view is ground and tags only (services/sim/render.py); ``tags+pass`` is the same
+camera rendering that pass anyway (``Simulator(skip_ground_pass=False)``, the same pixels): the
+column ``pass/skip`` is what skipping it saves.
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ from services.sim.world import TAG_TOP_Z  # noqa: E402
 
 CAMERAS = {"point": CameraConfig(), "area_frame": CameraConfig(supersample=2),
            "area_tags": CameraConfig(supersample=2, supersample_tags=True)}
+# the tags-only camera as it was before its ground-only frames (services/sim/render.py): the
+# point-sampled pass rendered every frame; the same pixels
+AREA_TAGS_PASS = "area_tags_pass"
 DEPTHS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m above the tag
 YAWS = (0.0, 17.0, 45.0, 80.0)  # deg
 OFFSETS = (0.0, 0.15)  # m, lateral (x = y)
@@ -41,6 +47,7 @@ OFFSETS = (0.0, 0.15)  # m, lateral (x = y)
 
 def run(repeat: int) -> dict:
     sims = {k: Simulator(camera=c) for k, c in CAMERAS.items()}
+    sims[AREA_TAGS_PASS] = Simulator(camera=CAMERAS["area_tags"], skip_ground_pass=False)
     try:
         rows = []
         for z in DEPTHS:
@@ -60,7 +67,8 @@ def run(repeat: int) -> dict:
             rows.append({"depth_m": z, "ms_median": med,
                          "area_frame_over_point": round(med["area_frame"] / med["point"], 2),
                          "area_tags_over_point": round(med["area_tags"] / med["point"], 2),
-                         "area_frame_over_area_tags": round(med["area_frame"] / med["area_tags"], 2)})
+                         "area_frame_over_area_tags": round(med["area_frame"] / med["area_tags"], 2),
+                         "area_tags_pass_over_area_tags": round(med[AREA_TAGS_PASS] / med["area_tags"], 2)})
     finally:
         for sim in sims.values():
             sim.close()
@@ -79,13 +87,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"sim camera render cost, {rep['image']}, thread CPU ms a frame (llvmpipe in-thread), median of "
           f"{len(YAWS) * len(OFFSETS)} poses per depth, load {rep['load_average_1min']}")
-    print(f"{'depth m':>7} {'point':>7} {'area frame':>10} {'area tags':>9} {'frame/point':>11} "
-          f"{'tags/point':>10} {'frame/tags':>10}")
+    print(f"{'depth m':>7} {'point':>7} {'area frame':>10} {'area tags':>9} {'tags+pass':>9} "
+          f"{'frame/point':>11} {'tags/point':>10} {'frame/tags':>10} {'pass/skip':>9}")
     for r in rep["depths"]:
         m = r["ms_median"]
         print(f"{r['depth_m']:>7.1f} {m['point']:>7.2f} {m['area_frame']:>10.2f} {m['area_tags']:>9.2f} "
-              f"{r['area_frame_over_point']:>11.2f} {r['area_tags_over_point']:>10.2f} "
-              f"{r['area_frame_over_area_tags']:>10.2f}")
+              f"{m[AREA_TAGS_PASS]:>9.2f} {r['area_frame_over_point']:>11.2f} "
+              f"{r['area_tags_over_point']:>10.2f} {r['area_frame_over_area_tags']:>10.2f} "
+              f"{r['area_tags_pass_over_area_tags']:>9.2f}")
     return 0
 
 

@@ -137,7 +137,8 @@ def sweep_section(sweep: dict) -> str:
              "error swings with the tag's sub-pixel position, up to 0.06 px at yaw 0, which is what the "
              "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
              "sensor does, brings that to <= 0.017 px (`services/detector/edges.py`); it costs about "
-             "2.4x the render time (3.7 against 9 ms a frame here), so the default stays point-sampled.\n")
+             "3.5x the render time over the whole frame, in windows around the tags (below) no more than "
+             "the point-sampled camera; the default is still point-sampled.\n")
     L.append(ROTATED_TAGS)
     L.append(TAGS_ONLY_CAMERA)
     return "\n".join(L) + "\n"
@@ -155,19 +156,20 @@ Synthetic corner error (median / p95) 0.0121 / 0.0469 -> 0.0079 / 0.0342 px, for
 """
 
 
-# Measured once by hand (bench/render.py, bench/flight.py --compare-tags, 2026-12-17), not re-run by
-# this script: kept as written so that a regeneration does not drop it.
-TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --supersample 2 --supersample-tags` renders the frame once point-sampled and again at 2x only in windows around the tags (printed face + 4 px; an off-centre GL frustum through the same fine-grid pixel centres), block-averaged and pasted in (`services/sim/render.py`). The tag pixels are those of the whole-frame 2x render (tested: > 99.9 % of window pixels within 1 gray level, corners within 0.01 px, tests/sim/test_sim_render.py). Render cost, thread CPU ms a frame with llvmpipe in the calling thread, median of 8 poses per depth, one run (`python bench/render.py`, load 27):
+# Measured once by hand (bench/render.py, bench/flight.py --compare-tags, the lockstep large case with
+# and without the camera, 2026-12-17), not re-run by this script: kept as written so that a
+# regeneration does not drop it.
+TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --supersample 2 --supersample-tags` renders the frame once point-sampled and again at 2x only in windows around the tags (printed face + 4 px; an off-centre GL frustum through the same fine-grid pixel centres), block-averaged and pasted in (`services/sim/render.py`). The tag pixels are those of the whole-frame 2x render (tested: > 99.9 % of window pixels within 1 gray level, corners within 0.01 px, tests/sim/test_sim_render.py). When the whole view is ground and tags (the simulator checks that the image's corner rays meet the ground plane), it skips the point-sampled pass and fills the frame with the ground's one gray level, learnt from the first such frame: the same pixels bit for bit (tests/sim/test_sim_render.py: views from 6 cm to 3 m, tilted up to 43 deg; a view reaching the horizon renders the pass). Render cost, thread CPU ms a frame with llvmpipe in the calling thread, median of 8 poses per depth, one run (`python bench/render.py`, load 0.4; "tags + pass": the same camera rendering the pass, as before):
 
-| depth (m) | point-sampled | 2x whole frame | 2x tags only | whole / tags |
-|---|---|---|---|---|
-| 0.5 | 4.44 | 14.52 | 12.03 | 1.21 |
-| 1.0 | 4.17 | 12.54 | 9.86 | 1.27 |
-| 1.5 | 3.13 | 10.11 | 6.27 | 1.61 |
-| 2.0 | 2.89 | 9.68 | 6.46 | 1.50 |
-| 2.5 | 3.10 | 10.02 | 5.73 | 1.75 |
+| depth (m) | point-sampled | 2x whole frame | 2x tags only | 2x tags + pass | tags / point-sampled |
+|---|---|---|---|---|---|
+| 0.5 | 3.86 | 13.09 | 5.64 | 11.14 | 1.46 |
+| 1.0 | 3.50 | 11.47 | 3.86 | 8.91 | 1.10 |
+| 1.5 | 3.29 | 11.14 | 2.50 | 7.57 | 0.76 |
+| 2.0 | 2.75 | 10.56 | 1.88 | 6.50 | 0.68 |
+| 2.5 | 2.98 | 10.56 | 1.68 | 6.60 | 0.56 |
 
-Most of the 2x cost is the textured tag itself (its trilinear texture fetches), which the windows cannot avoid, plus ~0.5-1 ms per extra render pass; so the saving is 1.2x close up and 1.5-1.75x at 1.5-2.5 m, not the 2.4x of the whole frame. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). The default camera stays point-sampled.
+What the tags-only camera costs is its windows: the textured tag at 2x (its trilinear texture fetches), 4x its area. In a flight it costs no more than the point-sampled camera: the lockstep large case (`ibvs sim --supersample 2 --supersample-tags` against the default, alternating, 2 flights each) took 12.85 against 13.07 ms a frame (medians) and 3.2 against 3.8 s of the sim's CPU, and came to rest 0.38 against 0.25 mm from the goal. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). The default camera is still the point-sampled one: making the tags-only camera the default changes every flight on this page, which is then to be regenerated with it.
 """
 
 

@@ -42,12 +42,13 @@ class CameraConfig:
     # real sensor's pixel integrates the light over its area. 1 = point-sampled (GL's default):
     # an edge's rendered profile is then aliased and axis-aligned tag edges lock to the pixel
     # grid (corner error up to +-0.06 px at yaw 0, depending on the sub-pixel position); 2 cuts
-    # that to <= 0.017 px for ~2.4x the render time (9 against 3.7 ms at 640x480; docs/validation.md).
+    # that to <= 0.017 px for ~3.5x the render time over the whole frame (docs/validation.md).
     supersample: int = 1
     # With supersample S > 1: integrate over the pixel area only in windows around the tags (the
     # printed face plus a 4 px margin), the rest of the frame point-sampled: the detector sees the
-    # same tag pixels as with the whole frame supersampled, for one 1x render plus the tags' area
-    # at S^2 (services.sim.render, windowed). A pinhole camera only (not with ``distortion``).
+    # same tag pixels as with the whole frame supersampled, for one 1x render (skipped when the
+    # view is ground and tags only) plus the tags' area at S^2 (services.sim.render, windowed):
+    # at 640x480 no more than the point-sampled camera. A pinhole camera only (not with ``distortion``).
     supersample_tags: bool = False
     # The lens (schemas.CameraInfo.distortion_model and its coefficients); () = a pinhole camera.
     distortion_model: str = "plumb_bob"

@@ -60,8 +60,8 @@ def parse_hide(text: str):  # -> TagHide
                    "integration: unbiased corners on axis-aligned tags; ~S^2 render time).")
 @click.option("--supersample-tags", is_flag=True,
               help="With --supersample S: integrate over the pixel area only around the tags (the "
-                   "same tag pixels, the rest point-sampled; cheaper when the tags fill little of "
-                   "the frame).")
+                   "same tag pixels, the rest point-sampled, or the ground's one level when the whole "
+                   "view is ground: at 640x480 no more than the point-sampled camera).")
 @click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
               help="A distorted lens, published in camera/info: plumb_bob:k1,k2,p1,p2[,k3], "
                    "rational_polynomial:k1,k2,p1,p2,k3,k4,k5,k6 or equidistant:k1,k2,k3,k4 (fisheye), "

@@ -20,6 +20,14 @@ pixel centres as the whole S x render), block-averaged and pasted in. The pixels
 are those of the whole-frame supersampled render (within 1 gray level: measured max 1, the
 projection matrices differ in rounding); the cost is one W x H render plus the windows' area at S^2.
 
+When the caller knows that everything outside the windows is plain ground (``render(windows,
+ground_only=True)``: the simulator checks that the whole view lies on the ground plane), the
+point-sampled pass is skipped: the frame is filled with the ground's gray level and only the windows
+are rendered. That level is learnt from the first such frame, rendered in full: its pixels outside
+the windows must all be one value (a flat ground under a directional light and ambient light is),
+else the renderer never skips the pass. The same pixels bit for bit (tests/sim/test_sim_render.py)
+for the windows' area at S^2 alone: ~1 ms instead of ~4 a frame here (``python bench/render.py``).
+
 ``lens_maps`` (:class:`services.sim.distortion.LensMaps`): the rendered pinhole image is flipped,
 then remapped to the distorted camera's image (which does the block mean itself when S > 1).
 """
@@ -37,12 +45,24 @@ from services.sim.distortion import LensMaps
 Window = tuple[int, int, int, int]  # x0, y0, x1, y1: output pixels, end exclusive, row 0 = top
 
 
+def _one_level_outside(img: np.ndarray, windows: Sequence[Window]) -> int | bool:
+    """The one gray level of ``img`` outside ``windows``, or False when there are several."""
+    outside = np.ones(img.shape, bool)
+    for x0, y0, x1, y1 in windows:
+        outside[y0:y1, x0:x1] = False
+    vals = img[outside]
+    if vals.size == 0 or (vals != vals[0]).any():
+        return False
+    return int(vals[0])
+
+
 class GrayRenderer:
     """``update(data, camera_id, option)``, then edit :attr:`scene` if needed, then ``render()``.
     The GL context is bound to the creating thread."""
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int, max_geom: int = 10000, *,
-                 supersample: int = 1, lens_maps: LensMaps | None = None, windowed: bool = False) -> None:
+                 supersample: int = 1, lens_maps: LensMaps | None = None, windowed: bool = False,
+                 skip_ground_pass: bool = True) -> None:
         if supersample < 1:
             raise ValueError(f"supersample {supersample}: must be >= 1")
         if windowed and lens_maps is not None:
@@ -75,6 +95,10 @@ class GrayRenderer:
             raise ValueError("multisampled offscreen buffers are not supported (set offsamples=0)")
         self._rgba = np.empty((height, width, 4), np.uint8)
         self._gray = np.empty((height, width), np.uint8)
+        # ground_only frames: the ground's gray level once learnt; False: not one level, never skip
+        self._ground: int | bool | None = None
+        self.skip_ground_pass = skip_ground_pass  # False: render the pass anyway (bench/render.py)
+        self.skipped_passes = 0  # point-sampled passes not rendered (ground_only frames)
 
     def update(self, data: mujoco.MjData, camera_id: int, option: mujoco.MjvOption) -> None:
         self._camera.fixedcamid = camera_id
@@ -93,17 +117,26 @@ class GrayRenderer:
         cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY, dst=gray)
         return gray
 
-    def _render_windowed(self, windows: Sequence[Window]) -> np.ndarray:
-        """One point-sampled W x H pass, then each window at S x (see the module docstring)."""
+    def _render_windowed(self, windows: Sequence[Window], ground_only: bool) -> np.ndarray:
+        """One point-sampled W x H pass (or, ``ground_only``, the ground's level), then each window
+        at S x (see the module docstring)."""
         W, H = self.frame_size
         S = self.supersample
-        mujoco.mjr_render(mujoco.MjrRect(0, 0, W, H), self.scene, self._mjr)
-        out = cv2.flip(self._read_gray(W, H), 0)
+        windows = [(max(0, x0), max(0, y0), min(W, x1), min(H, y1)) for x0, y0, x1, y1 in windows]
+        if not self.skip_ground_pass or any(x1 - x0 < 2 or y1 - y0 < 2 for x0, y0, x1, y1 in windows):
+            ground_only = False  # (a sliver of a tag at the border: only the full pass draws it)
+        if ground_only and self._ground is not None and self._ground is not False:
+            out = np.full((H, W), self._ground, np.uint8)
+            self.skipped_passes += 1
+        else:
+            mujoco.mjr_render(mujoco.MjrRect(0, 0, W, H), self.scene, self._mjr)
+            out = cv2.flip(self._read_gray(W, H), 0)
+            if ground_only and self._ground is None:
+                self._ground = _one_level_outside(out, windows)
         cams = [self.scene.camera[0], self.scene.camera[1]]
         saved = [(c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams]
         try:
             for x0, y0, x1, y1 in windows:
-                x0, y0, x1, y1 = max(0, x0), max(0, y0), min(W, x1), min(H, y1)
                 if x1 - x0 < 2 or y1 - y0 < 2:
                     continue
                 for c, (ctr, hw, bot, top) in zip(cams, saved, strict=True):
@@ -123,15 +156,16 @@ class GrayRenderer:
                 c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = ctr, hw, bot, top
         return out
 
-    def render(self, windows: Sequence[Window] = ()) -> np.ndarray:
+    def render(self, windows: Sequence[Window] = (), *, ground_only: bool = False) -> np.ndarray:
         """The scene as a new (H, W) uint8 array, row 0 = top. ``windows`` (x0, y0, x1, y1), pixels,
-        end exclusive: the parts a windowed renderer supersamples (ignored otherwise)."""
+        end exclusive: the parts a windowed renderer supersamples (ignored otherwise);
+        ``ground_only``: all outside them is plain ground (module docstring)."""
         if self._mjr is None or self._context is None:
             raise RuntimeError("render after close")
         gl = self._gl
         self._context.make_current()
         if self.windowed:
-            return self._render_windowed(windows)
+            return self._render_windowed(windows, ground_only)
         mujoco.mjr_render(self._rect, self.scene, self._mjr)
         gl.glBindFramebuffer(gl.GL_READ_FRAMEBUFFER, self._mjr.offFBO)
         gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)

@@ -127,7 +127,8 @@ class Simulator:
     """Physics, controller and camera. See the module docstring for a usage example.
 
     ``render=False`` skips the Renderer (controller tests, physics benchmarks): ``frame()`` then
-    returns a black image.
+    returns a black image. ``skip_ground_pass=False``: a windowed camera renders its point-sampled
+    pass even when the view is ground and tags only (the same pixels, slower; for bench/render.py).
     """
 
     def __init__(self, world: World | None = None, camera: CameraConfig | None = None,
@@ -135,7 +136,7 @@ class Simulator:
                  quad: QuadParams | None = None, seed: int = 0, dt_max: float = 0.002,
                  imu_rate_hz: float = 100.0, state_rate_hz: float = 50.0,
                  start: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0),
-                 render: bool = True) -> None:
+                 render: bool = True, skip_ground_pass: bool = True) -> None:
         self.world = world if world is not None else load_world()
         self.camera = camera or CameraConfig()
         self.disturbances = disturbances or Disturbances()
@@ -161,6 +162,15 @@ class Simulator:
         self._t_body_cam = np.array(self.cam.t_body_cam)
         self._r_body_opt = self.cam.R_body_opt
         self._renderer: GrayRenderer | None = None
+        # the windowed renderer's ground-only frames (_view_on_ground): the plane's half extent,
+        # GL's depth range, and whether the camera can see anything but the ground and the tags
+        g = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        self._ground_half = float(min(self.model.geom_size[g][:2]))
+        ext = float(self.model.stat.extent)
+        self._znear, self._zfar = self.model.vis.map.znear * ext, self.model.vis.map.zfar * ext
+        tag_geoms = set(self._tag_geom.values())
+        self._plain_world = all(i == g or i in tag_geoms or self.model.geom_group[i] == ROBOT_GEOM_GROUP
+                                for i in range(self.model.ngeom))
         self._scene_opt = mujoco.MjvOption()
         self._scene_opt.geomgroup[ROBOT_GEOM_GROUP] = 0  # the camera does not see the airframe
         self._scene_opt.sitegroup[:] = 0  # nor the sites (markers; ~0.1 ms per frame to draw)
@@ -171,7 +181,8 @@ class Simulator:
                 maps = LensMaps(self.cam.lens, (self.camera.width, self.camera.height), (rw, rh),
                                 self.camera.supersample)
             self._renderer = GrayRenderer(self.model, rh, rw, supersample=self.camera.supersample,
-                                         lens_maps=maps, windowed=self.camera.supersample_tags)
+                                         lens_maps=maps, windowed=self.camera.supersample_tags,
+                                         skip_ground_pass=skip_ground_pass)
         self._wind_on = self.disturbances.wind.enabled
         # episode state
         self.episode = -1
@@ -394,6 +405,25 @@ class Simulator:
             out.append((x0, y0, x1, y1))
         return out
 
+    def _view_on_ground(self) -> bool:
+        """Whether every pixel's ray meets the ground plane within its extent and the GL depth
+        range: then the view is ground and tags only (the world has nothing else; the airframe is
+        hidden), which lets a windowed renderer skip its point-sampled pass. The plane's part seen
+        is convex, so the image's four corner rays decide (pinhole: windowed has no lens)."""
+        if not self._plain_world:
+            return False
+        p, r = self.camera_pose()
+        cam = self.cam
+        u = np.array([-0.5, cam.width - 0.5, -0.5, cam.width - 0.5])
+        v = np.array([-0.5, -0.5, cam.height - 0.5, cam.height - 0.5])
+        d = r @ np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones(4)])  # (3, 4) world
+        if (d[2] >= -1e-9).any():
+            return False  # a corner ray at or above the horizon
+        t = -p[2] / d[2]  # depth (optical z) of the corner rays' ground points: GL clips by it
+        hit = p[:2, None] + t * d[:2]
+        return bool((np.abs(hit) <= self._ground_half - 1.0).all()
+                    and (t > 2 * self._znear).all() and (t < 0.9 * self._zfar).all())
+
     def render(self) -> np.ndarray:
         """The camera image at the current step: (H, W) uint8, row 0 = top. Camera noise is
         applied when configured. No side effect on the physics."""
@@ -411,7 +441,10 @@ class Simulator:
                 g = scn.geoms[i]
                 if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
                     g.rgba[3] = 0.0
-        gray = r.render(self._tag_windows(hidden) if r.windowed else ())
+        if r.windowed:
+            gray = r.render(self._tag_windows(hidden), ground_only=self._view_on_ground())
+        else:
+            gray = r.render()
         sigma = self.disturbances.camera_noise_sigma
         if sigma > 0.0:
             return add_noise(gray, sigma, self._noise_rng)

@@ -116,3 +116,45 @@ def test_tag_windows_supersampled_like_the_whole_frame() -> None:
     finally:
         for sim in sims.values():
             sim.close()
+
+
+def test_ground_only_frames_skip_the_point_sampled_pass_with_the_same_pixels() -> None:
+    """supersample_tags: when the whole view is ground and tags, the point-sampled pass is not
+    rendered (the ground's one gray level instead): the same pixels as with the pass, bit for bit;
+    a view reaching the horizon, or a tag's sliver at the border, renders the pass."""
+    import mujoco as mj
+
+    from services.sim.camera import CameraConfig
+    from services.sim.render import _one_level_outside
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z
+
+    cam = CameraConfig(supersample=2, supersample_tags=True)
+    fast, full = Simulator(camera=cam), Simulator(camera=cam, skip_ground_pass=False)
+    try:
+        seen_ground = 0
+        # (z, yaw, dx, roll, pitch): straight down at several depths, tilted, the horizon in view
+        for z, yaw, dx, roll, pitch in ((1.0, 0.3, 0.0, 0.0, 0.0), (0.4, 1.0, 0.05, 0.1, -0.2),
+                                        (2.5, 2.0, 0.6, -0.3, 0.25), (1.0, 0.0, 0.1, 0.75, 0.0),
+                                        (3.0, 0.5, 1.0, 0.0, 0.7), (0.06, 0.0, 0.0, 0.0, 0.0)):
+            q = np.zeros(4)
+            mj.mju_euler2Quat(q, np.array([roll, pitch, yaw]), "xyz")
+            imgs = []
+            for sim in (fast, full):
+                sim.reset(dx, -dx, TAG_TOP_Z + z, yaw)
+                sim.data.qpos[3:7] = q
+                imgs.append(sim.render())
+            on_ground = fast._view_on_ground()
+            seen_ground += on_ground
+            assert np.array_equal(imgs[0], imgs[1]), (z, yaw, roll, pitch)
+        assert fast._renderer.skipped_passes == seen_ground - 1  # the first one learnt the level
+        assert 2 <= seen_ground <= 5  # the 0.75 rad roll sees the horizon
+        assert full._renderer.skipped_passes == 0
+    finally:
+        fast.close()
+        full.close()
+    img = np.full((6, 8), 115, np.uint8)
+    img[1:3, 1:4] = 0
+    assert _one_level_outside(img, [(1, 1, 4, 3)]) == 115
+    img[5, 7] = 116  # a ground that is not one level: never skipped
+    assert _one_level_outside(img, [(1, 1, 4, 3)]) is False
