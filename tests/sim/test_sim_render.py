@@ -125,6 +125,7 @@ def test_ground_only_frames_skip_the_point_sampled_pass_with_the_same_pixels() -
     import mujoco as mj
 
     from services.sim.camera import CameraConfig
+    from services.sim.disturbances import Disturbances, TagHide
     from services.sim.render import _one_level_outside
     from services.sim.simulator import Simulator
     from services.sim.world import TAG_TOP_Z
@@ -150,6 +151,20 @@ def test_ground_only_frames_skip_the_point_sampled_pass_with_the_same_pixels() -
         assert fast._renderer.skipped_passes == seen_ground - 1  # the first one learnt the level
         assert 2 <= seen_ground <= 5  # the 0.75 rad roll sees the horizon
         assert full._renderer.skipped_passes == 0
+    finally:
+        fast.close()
+        full.close()
+    # a hidden tag (drawn transparent) is ground in both
+    hide = Disturbances(hide=(TagHide(0, 0.0, 100.0),))
+    fast, full = (Simulator(camera=cam, disturbances=hide, skip_ground_pass=skip) for skip in (True, False))
+    try:
+        for z in (1.0, 2.0):
+            imgs = []
+            for sim in (fast, full):
+                sim.reset(0.1, 0.0, TAG_TOP_Z + z, 0.2)
+                imgs.append(sim.render())
+            assert np.array_equal(imgs[0], imgs[1])
+        assert fast.hidden_tags() == [0] and fast._renderer.skipped_passes == 1
     finally:
         fast.close()
         full.close()
