@@ -237,7 +237,7 @@ def bench_phase(det: Detector, supersamples: tuple[int, ...] = (1, 2)) -> dict:
                  "worst_px": {}}
     for ss in supersamples:
         table = []
-        with Simulator(camera=CameraConfig(supersample=ss)) as sim:
+        with Simulator(camera=CameraConfig(supersample=ss, supersample_tags=False)) as sim:
             corners_w = np.array(sim.world.tag(0).corners_world())
             for z in BIAS_DEPTHS:
                 row = []

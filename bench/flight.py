@@ -663,25 +663,37 @@ def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3,
     return out
 
 
+def sweep_camera(res: dict) -> str:
+    """A depth sweep's sim camera in words."""
+    ss, tags = res.get("supersample"), res.get("supersample_tags")
+    if ss is None and tags is None:
+        return "default (pixel area around the tags)"
+    if ss == 1:
+        return "point-sampled (--supersample 1)"
+    where = "whole frame" if tags is False else "around the tags"
+    return f"pixel area {ss}x{ss} ({where})" if ss is not None else f"pixel area ({where})"
+
+
 def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tuple[str, ...] = (),
-                depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0, supersample: int = 1,
-                yawed: bool = False, params: dict | None = None, log=print, supersample_tags: bool = False
-                ) -> dict:
+                depths: tuple[float, ...] = SWEEP_DEPTHS, tolerance_m: float = 0.0,
+                supersample: int | None = None, yawed: bool = False, params: dict | None = None, log=print,
+                supersample_tags: bool | None = None) -> dict:
     """Lockstep flights to each goal depth from ``starts`` starts; per depth the final ground-truth
     position error (mm), its component along the optical axis (the depth error: > 0 = too far)
     and the issue's target. ``tolerance_m`` > 0: the goals' tolerance_translation (the profile
     scales it by depth^success/depth_exponent: the default profile's 1 mm is 6.25 mm at 2.5 m, more
-    than the issue's 5.5 mm bound there). ``supersample`` > 1: the sim's camera integrates each
-    pixel over its area (``ibvs sim --supersample``) instead of point-sampling it, with
-    ``supersample_tags`` only around the tags (``--supersample-tags``). ``yawed``: goals
+    than the issue's 5.5 mm bound there). ``supersample`` (None: the sim's default camera, 2 around
+    the tags): the sim camera's points per pixel side (``ibvs sim --supersample``; 1 = GL's point
+    sampling), ``supersample_tags`` True / False: only around the tags / over the whole frame
+    (``--supersample-tags`` / ``--supersample-frame``; None: the sim's default). ``yawed``: goals
     with a lateral offset and a yaw (:data:`YAWED_GOALS`). The error is where the camera stays:
     ground truth REST_S after the result (``FlightReport.rest_*``). ``params``: set on the
     controller before the flights."""
     rows = []
     overrides = {"tolerance_translation": tolerance_m} if tolerance_m > 0 else {}
-    driver_args = ("--supersample", str(supersample)) if supersample > 1 else ()
-    if supersample_tags and supersample > 1:
-        driver_args += ("--supersample-tags",)
+    driver_args: tuple[str, ...] = ("--supersample", str(supersample)) if supersample is not None else ()
+    if supersample_tags is not None:
+        driver_args += ("--supersample-tags" if supersample_tags else "--supersample-frame",)
     cfg = StackConfig(mode="lockstep", profile=profile, detector_args=detector_args, log_level="WARNING",
                       driver_args=driver_args)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
@@ -721,7 +733,7 @@ def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tup
         r["ok"] = all(f["status"] == "SUCCEEDED" for f in fl) and r["error_mm_max"] is not None \
             and r["error_mm_max"] <= r["target_mm"] and r["angle_deg_max"] <= SWEEP_MAX_ANGLE_DEG
     return {"profile": profile, "detector_args": list(detector_args), "supersample": supersample,
-            "supersample_tags": supersample_tags and supersample > 1, "starts": starts, "goal": overrides,
+            "supersample_tags": supersample_tags, "starts": starts, "goal": overrides,
             "yawed": yawed, "params": params or {},
             "measured": f"ground truth {REST_S:g} s (sim) after the result",
             "max_angle_deg": SWEEP_MAX_ANGLE_DEG,
@@ -738,10 +750,12 @@ def sweep_main(argv: list[str] | None = None) -> None:
     ap.add_argument("--tolerance", type=float, default=0.0,
                     help="goal tolerance_translation, m (default 0: the profile's)")
     ap.add_argument("--depths", default=",".join(str(d) for d in SWEEP_DEPTHS))
-    ap.add_argument("--supersample", type=int, default=1,
-                    help="the sim camera's points per pixel side (ibvs sim --supersample; default 1)")
+    ap.add_argument("--supersample", type=int, default=None,
+                    help="the sim camera's points per pixel side (ibvs sim --supersample; default: the "
+                         "sim's, 2 around the tags; 1 = point-sampled)")
     ap.add_argument("--compare-supersample", type=int, default=0, metavar="S",
-                    help="also fly the sweep with --supersample S, side by side in one run")
+                    help="also fly the sweep with --supersample S over the whole frame, side by side in "
+                         "one run")
     ap.add_argument("--compare-tags", action="store_true",
                     help="with --compare-supersample S: also fly it with --supersample-tags (pixel area "
                          "only around the tags), side by side")
@@ -765,7 +779,8 @@ def sweep_main(argv: list[str] | None = None) -> None:
         out["opencv"] = depth_sweep(args.profile, supersample=args.supersample, yawed=args.yawed, **kw)
     if args.compare_supersample > 0:
         out[f"opencv+supersample{args.compare_supersample}"] = depth_sweep(
-            args.profile, supersample=args.compare_supersample, yawed=args.yawed, **kw)
+            args.profile, supersample=args.compare_supersample, supersample_tags=False, yawed=args.yawed,
+            **kw)
         if args.compare_tags:
             out[f"opencv+supersample{args.compare_supersample}-tags"] = depth_sweep(
                 args.profile, supersample=args.compare_supersample, yawed=args.yawed, supersample_tags=True,
@@ -778,7 +793,7 @@ def sweep_main(argv: list[str] | None = None) -> None:
     for res in out.values():
         det = " ".join(res["detector_args"]) or "opencv"
         print(f"\ndepth sweep ({det} detector, profile {res['profile']} {res['params'] or ''}, sim "
-              f"supersample {res['supersample']}{' (tags only)' if res.get('supersample_tags') else ''}, "
+              f"camera {sweep_camera(res)}, "
               f"{res['starts']} starts per depth, goals "
               f"{'yawed + offset' if res['yawed'] else 'straight above'}; {res['measured']}):")
         for d, r in res["depths"].items():

@@ -65,10 +65,13 @@ def goals_forever(node, stop: threading.Event) -> list[str]:
     return results
 
 
-def run_rate(rate: float, seconds: float, log, supersample: int = 1, insecure: bool = False) -> dict:
-    """One window; ``insecure``: the open bus (bench/trust.py compares it with the closed default)."""
+def run_rate(rate: float, seconds: float, log, supersample: int | None = None,
+             insecure: bool = False) -> dict:
+    """One window; ``supersample`` None: the sim's default camera; ``insecure``: the open bus
+    (bench/trust.py compares it with the closed default)."""
+    ss = ("--supersample", str(supersample)) if supersample is not None else ()
     cfg = StackConfig(mode="realtime", log_level="WARNING", insecure=insecure,
-                      driver_args=("--camera-rate", str(rate), "--supersample", str(supersample)))
+                      driver_args=("--camera-rate", str(rate), *ss))
     with Stack(cfg) as stack, cli_node(stack.settings, "bench") as node:
         r = node.call(node.keys.sim_reset, ResetRequest(x=-0.9, y=-0.5, z=2.0, yaw=math.radians(18)),
                       ResetResponse, timeout=10)
@@ -106,7 +109,7 @@ def run_rate(rate: float, seconds: float, log, supersample: int = 1, insecure: b
         "latency_samples": int(s1.counters.get("latency_samples", 0)),
         "goal_results": results,
     }
-    ss = f" (supersample {supersample})" if supersample > 1 else ""
+    ss = f" (supersample {supersample})" if supersample is not None else ""
     log(f"  {rate:5.0f} Hz{ss}: published {row['frames_published']} ({row['frames_published_per_s']:.1f}/s), "
         f"answered {row['frames_answered']} ({row['frames_answered_late']} late), "
         f"dropped {row['frames_dropped_sim']} + skipped "
@@ -119,7 +122,8 @@ def target_met_60hz(rows: list[dict]) -> bool | None:
     """60 Hz sustained: every frame answered (the last may be in flight), none dropped or skipped,
     p99 latency <= 20 ms. None when 60 Hz was not run."""
     for row in rows:
-        if row["rate_hz"] == 60 and row.get("supersample", 1) == 1:
+        # the default camera: None, or 1 in rows measured before the default integrated pixel areas
+        if row["rate_hz"] == 60 and row.get("supersample") in (None, 1):
             return (row["frames_answered"] >= row["frames_published"] - 1 and row["frames_dropped_sim"] == 0
                     and row["frames_skipped_detector"] == 0 and (row["latency_ms_p99"] or 1e9) <= 20.0)
     return None
@@ -129,14 +133,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rates", default="30,60,100")
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--supersample", default="1",
-                    help="sim camera supersampling per rate, e.g. 1,2: each rate with each, side by side")
+    ap.add_argument("--supersample", default="default",
+                    help="sim camera supersampling per rate, e.g. 1,2: each rate with each, side by side "
+                         "(default: the sim's default camera, 2 around the tags)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
     log(f"realtime loop, 640x480, {args.seconds:g} s per rate (wall clock):")
-    rows = [run_rate(float(r), args.seconds, log, int(ss)) for r in args.rates.split(",")
-            for ss in args.supersample.split(",")]
+    rows = [run_rate(float(r), args.seconds, log, None if ss == "default" else int(ss))
+            for r in args.rates.split(",") for ss in args.supersample.split(",")]
     out = {"rows": rows, "target": "60 Hz sustained, no drops, p99 <= 20 ms"}
     met = target_met_60hz(rows)
     if met is not None:

@@ -35,8 +35,9 @@ from services.sim.camera import CameraConfig  # noqa: E402
 from services.sim.simulator import Simulator  # noqa: E402
 from services.sim.world import TAG_TOP_Z  # noqa: E402
 
-CAMERAS = {"point": CameraConfig(), "area_frame": CameraConfig(supersample=2),
-           "area_tags": CameraConfig(supersample=2, supersample_tags=True)}
+CAMERAS = {"point": CameraConfig(supersample=1),
+           "area_frame": CameraConfig(supersample=2, supersample_tags=False),
+           "area_tags": CameraConfig()}  # the default camera: 2x2 points a pixel, around the tags
 # the tags-only camera as it was before its ground-only frames (services/sim/render.py): the
 # point-sampled pass rendered every frame; the same pixels
 AREA_TAGS_PASS = "area_tags_pass"

@@ -90,9 +90,9 @@ def f(v, nd=2, unit=""):
     return "n/a" if v is None else f"{v:.{nd}f}{unit}"
 
 
-# (sim camera points per pixel side, goals with yaw + lateral offset): the straight goals with the
-# point-sampled camera (the default), the yawed goals with it and with the pixel-area camera
-SWEEP_RUNS = ((1, False), (2, False), (1, True), (2, True))
+# (sim camera points per pixel side, goals with yaw + lateral offset): the straight and the yawed
+# goals with the point-sampled camera (--supersample 1) and the default pixel-area one (None)
+SWEEP_RUNS = ((1, False), (None, False), (1, True), (None, True))
 
 
 def run_sweep(starts: int, log) -> dict:
@@ -121,11 +121,12 @@ def sweep_section(sweep: dict) -> str:
          "above the tag (yaw 0), and goals with a lateral offset of 8-15 % of the depth and a yaw of 35, "
          "-120, 170 deg (`YAWED_GOALS`). The final ground-truth error at rest (2 s after the result) "
          "against the target 0.2 % of the depth + 0.5 mm and 0.2 deg "
-         "(`python bench/flight.py --depth-sweep --compare-yawed`, each also with `--supersample 2`).\n",
+         "(`python bench/flight.py --depth-sweep --compare-yawed`, each also with `--supersample 1`).\n",
          "| goals, sim camera | " + " | ".join(f"{d} m" for d in sweep["runs"][0]["depths"]) + " | all within |",
          "|---|" + "---|" * (len(sweep["runs"][0]["depths"]) + 1)]
     for run in sweep["runs"]:
-        cam = ("point-sampled (default)" if run["supersample"] == 1 else
+        cam = ("point-sampled (`--supersample 1`)" if run["supersample"] == 1 else
+               "pixel area around the tags (default)" if run["supersample"] is None else
                f"`--supersample {run['supersample']}` (pixel area)")
         goals = "yawed + offset" if run.get("yawed") else "straight"
         cells = [f"{f(r['error_mm_max'])} / {r['target_mm']:.1f} mm, {f(r.get('angle_deg_max'), 3)} deg "

@@ -27,9 +27,10 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
 
 ``services.sim.camera``
     ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035,
-    supersample=1, supersample_tags=False, distortion_model="plumb_bob", distortion=())``
+    supersample=None, supersample_tags=None, distortion_model="plumb_bob", distortion=())``
     (``supersample`` S: each pixel the mean of S x S rendered points, a sensor's area integration;
-    1 is GL's point sampling; ``supersample_tags``: only in windows around the tags;
+    1 is GL's point sampling; ``supersample_tags``: only in windows around the tags; the default
+    is 2, around the tags, on a pinhole camera and 1 with a lens;
     ``distortion``: a lens, rendered as a wider pinhole image remapped by
     ``services.sim.distortion.LensMaps``, published in ``camera/info``);
     ``SimCamera.from_model(model, cfg)``: intrinsics, lens and mount read back from the compiled model.

@@ -26,6 +26,9 @@ from schemas import CameraInfo, Header, Pose, Quaternion, Vector3
 from services.common.lens import Lens
 
 CAMERA_NAME = "downward"
+# The sim camera's pixels integrate over their area (2 x 2 points), in windows around the tags: a
+# sensor's pixel, for no more render time than GL's point sampling (docs/validation.md)
+DEFAULT_SUPERSAMPLE = 2
 
 
 @dataclass(frozen=True)
@@ -42,14 +45,17 @@ class CameraConfig:
     # real sensor's pixel integrates the light over its area. 1 = point-sampled (GL's default):
     # an edge's rendered profile is then aliased and axis-aligned tag edges lock to the pixel
     # grid (corner error up to +-0.06 px at yaw 0, depending on the sub-pixel position); 2 cuts
-    # that to <= 0.017 px for ~3.5x the render time over the whole frame (docs/validation.md).
-    supersample: int = 1
+    # that to <= 0.017 px (docs/validation.md). None: the default, DEFAULT_SUPERSAMPLE on a pinhole
+    # camera, 1 with ``distortion`` (the lens remaps the whole frame: 2 would cost ~4x the render).
+    supersample: int | None = None
     # With supersample S > 1: integrate over the pixel area only in windows around the tags (the
     # printed face plus a 4 px margin), the rest of the frame point-sampled: the detector sees the
     # same tag pixels as with the whole frame supersampled, for one 1x render (skipped when the
     # view is ground and tags only) plus the tags' area at S^2 (services.sim.render, windowed):
-    # at 640x480 no more than the point-sampled camera. A pinhole camera only (not with ``distortion``).
-    supersample_tags: bool = False
+    # at 640x480 no more than the point-sampled camera. False: the whole frame at S^2 (~3.5x the
+    # render). A pinhole camera only (not with ``distortion``). None: the default, True when S > 1
+    # on a pinhole camera.
+    supersample_tags: bool | None = None
     # The lens (schemas.CameraInfo.distortion_model and its coefficients); () = a pinhole camera.
     distortion_model: str = "plumb_bob"
     distortion: tuple[float, ...] = ()
@@ -58,9 +64,14 @@ class CameraConfig:
         why = self.lens().problem(self.width, self.height)  # also: a wrong model or count
         if why is not None:  # before anything is built
             raise ValueError(why)
+        lens = any(self.distortion)
+        if self.supersample is None:  # the defaults (frozen: set once, here)
+            object.__setattr__(self, "supersample", 1 if lens else DEFAULT_SUPERSAMPLE)
+        if self.supersample_tags is None:
+            object.__setattr__(self, "supersample_tags", self.supersample > 1 and not lens)
         if not (1 <= self.supersample <= 4):
             raise ValueError(f"supersample {self.supersample}: must be 1..4")
-        if self.supersample_tags and any(self.distortion):
+        if self.supersample_tags and self.supersample > 1 and lens:
             raise ValueError("supersample_tags: a pinhole camera only (the lens remaps the whole frame)")
         if not (8 <= self.width <= 8192 and 8 <= self.height <= 8192):
             raise ValueError(f"camera size {self.width}x{self.height}: each side must be in 8..8192")

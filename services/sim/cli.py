@@ -55,13 +55,15 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--height", type=int, default=480, show_default=True, help="Image height, px.")
 @click.option("--fov", "fov_deg", type=float, default=100.0, show_default=True,
               help="Horizontal field of view, deg.")
-@click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
+@click.option("--supersample", type=click.IntRange(1, 4), default=None,
               help="Render SxS points per pixel and average them (a sensor pixel's area "
-                   "integration: unbiased corners on axis-aligned tags; ~S^2 render time).")
-@click.option("--supersample-tags", is_flag=True,
-              help="With --supersample S: integrate over the pixel area only around the tags (the "
-                   "same tag pixels, the rest point-sampled, or the ground's one level when the whole "
-                   "view is ground: at 640x480 no more than the point-sampled camera).")
+                   "integration: unbiased corners on axis-aligned tags). Default: 2 on a pinhole "
+                   "camera, 1 (GL's point sampling) with --distortion.")
+@click.option("--supersample-tags/--supersample-frame", default=None,
+              help="With S > 1: integrate over the pixel area only around the tags (the default on a "
+                   "pinhole camera: the same tag pixels, the rest point-sampled, or the ground's one "
+                   "level when the whole view is ground; at 640x480 no more than point sampling), or "
+                   "over the whole frame (~S^2 render time).")
 @click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
               help="A distorted lens, published in camera/info: plumb_bob:k1,k2,p1,p2[,k3], "
                    "rational_polynomial:k1,k2,p1,p2,k3,k4,k5,k6 or equidistant:k1,k2,k3,k4 (fisheye), "
@@ -92,8 +94,8 @@ def parse_hide(text: str):  # -> TagHide
                    "camera only (Node 'camera'); `ibvs vehicle mavlink` is its vehicle.")
 @bus_options
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
-        supersample: int, supersample_tags: bool, distortion: str | None, start: str, noise: float, wind: str,
-        gust: float,
+        supersample: int | None, supersample_tags: bool | None, distortion: str | None, start: str,
+        noise: float, wind: str, gust: float,
         hide: tuple[str, ...], lockstep_timeout: float, latency: float, stats_period: float, seed: int,
         mavlink_urls: tuple[str, ...], settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""

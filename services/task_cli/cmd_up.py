@@ -102,9 +102,9 @@ def parse_services(text: str) -> tuple[str, ...]:
                    "namespace ibvs/<robot>N and tag (id N).")
 @click.option("--zenoh-config", "zenoh_config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Client config of the services (credentials), e.g. with --join.")
-@click.option("--supersample", type=click.IntRange(1, 4), default=1, show_default=True,
-              help="The sim camera integrates each pixel over SxS points (`ibvs sim --supersample`): "
-                   "2 removes the pixel locking of axis-aligned tags for ~2.4x the render time.")
+@click.option("--supersample", type=click.IntRange(1, 4), default=None,
+              help="The sim camera integrates each pixel over SxS points (`ibvs sim --supersample`; "
+                   "default 2, around the tags); 1 is GL's point sampling.")
 @click.option("--dry-run", is_flag=True,
               help="The controller servos goals open loop without a vehicle (`ibvs controller --dry-run`).")
 @click.option("--restart", "restart", type=click.Choice(["on-failure", "never"]), default="on-failure",
@@ -121,7 +121,8 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
             params: Path | None, profile: str | None, start: str | None,
             robot: str, endpoint: str, log_dir: Path | None, log_level: str, role: str | None,
             secrets: Path | None, link: str | None, join: str | None, robots: int,
-            zenoh_config: Path | None, supersample: int, dry_run: bool, restart: str, insecure: bool) -> None:
+            zenoh_config: Path | None, supersample: int | None, dry_run: bool, restart: str,
+            insecure: bool) -> None:
     """Start router + robot + detector + controller; Ctrl-C or SIGTERM stops them all.
 
     Options not listed here go to the robot's driver (e.g. `--source`, `--calibration` of
@@ -155,7 +156,7 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
                               restart=RestartPolicy(mode=restart),  # type: ignore[arg-type]
                               insecure=insecure,
                               controller_args=("--dry-run",) if dry_run else (),
-                              driver_args=(("--supersample", str(supersample)) if supersample > 1 else ())
+                              driver_args=(("--supersample", str(supersample)) if supersample else ())
                               + tuple(driver_args)))
     code = 0
     try:

@@ -14,7 +14,11 @@ from ibvs_testing import simulator_or_skip
 
 @pytest.mark.parametrize("pose", [(-0.9, -0.5, 2.0, 18.0), (0.2, -0.1, 0.6, 170.0)])
 def test_gray_renderer_matches_mujoco_renderer(pose) -> None:
-    sim = simulator_or_skip()  # skips only without OpenGL (fails under CI)
+    """The point-sampled camera's pixels are mujoco.Renderer's (the pixel-area camera is that
+    camera's points, averaged: the tests below)."""
+    from services.sim.camera import CameraConfig
+
+    sim = simulator_or_skip(camera=CameraConfig(supersample=1))  # skips only without OpenGL (fails under CI)
     try:
         x, y, z, yaw = pose
         sim.reset(x, y, z, math.radians(yaw))
@@ -91,8 +95,8 @@ def test_tag_windows_supersampled_like_the_whole_frame() -> None:
     with pytest.raises(ValueError, match="pinhole"):
         CameraConfig(supersample=2, supersample_tags=True, distortion=(-0.2, 0.05, 0.0, 0.0))
     det = Detector()
-    cams = {"ss1": CameraConfig(), "ss2": CameraConfig(supersample=2),
-            "tags": CameraConfig(supersample=2, supersample_tags=True)}
+    cams = {"ss1": CameraConfig(supersample=1), "ss2": CameraConfig(supersample=2, supersample_tags=False),
+            "tags": CameraConfig()}  # the default camera
     sims = {k: Simulator(camera=c) for k, c in cams.items()}
     try:
         for z, yaw, dx in ((0.6, 0.3, 0.02), (1.5, 1.2, 0.25)):
