@@ -47,7 +47,10 @@ def settings(router: str) -> BusSettings:
 
 @pytest.fixture
 def node(settings: BusSettings) -> Iterator[Node]:
-    with Node("test", settings, liveliness=False, handle_signals=False, wait_s=10) as n:
+    # 30 s: a clean-clone CI run beside other work once took over 10 s to open this session on the
+    # starved 2-core box (tests/foxglove/test_recording_kinds.py, at setup); a router that is up
+    # answers in milliseconds, so only a broken one costs the wait
+    with Node("test", settings, liveliness=False, handle_signals=False, wait_s=30) as n:
         yield n
 
 
