@@ -163,7 +163,8 @@ def _sets(items: list[str]) -> dict:
 DEFAULT_DISTORTION = "plumb_bob:-0.3,0.09,0,0,0"
 def distortion_variants(distortion: str) -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
     """(name, sim args, controller args): the pinhole camera, the lens undistorted by the
-    controller, the lens the controller ignores (takes for a pinhole)."""
+    controller, the lens the controller ignores (takes for a pinhole). Each the sim's default camera:
+    the pinhole's pixels integrate their area around the tags, the lens' are point-sampled."""
     lens = ("--distortion", distortion)
     return [("pinhole", (), ()), ("lens", lens, ()), ("lens-ignored", lens, ("--ignore-distortion",))]
 
@@ -266,8 +267,10 @@ def distortion_markdown(res: dict) -> str:
     heads = {"pinhole": "pinhole camera", "lens": "lens, undistorted (default)",
              "lens-ignored": "lens, `--ignore-distortion`"}
     L = ["## A wide-angle lens (distortion)\n",
-         f"The same lockstep flights with three cameras, `{res['profile']}` profile and tolerances: the "
-         f"sim's pinhole camera; the lens `{res['distortion']}` (`ibvs sim --distortion`: barrel, k1 = -0.3, "
+         f"The same lockstep flights with three cameras, `{res['profile']}` profile and tolerances, each "
+         "the sim's default (the pinhole's pixels integrate their area around the tags, a lens camera's "
+         "are point-sampled): the sim's pinhole camera; the lens "
+         f"`{res['distortion']}` (`ibvs sim --distortion`: barrel, k1 = -0.3, "
          "113 deg of horizontal field where the pinhole's focal length sees 100) with the controller "
          "undistorting "
          "the corners; the same lens with `ibvs controller --ignore-distortion` (it takes the lens for "

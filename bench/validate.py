@@ -137,9 +137,9 @@ def sweep_section(sweep: dict) -> str:
              "texture at each pixel's centre) locks an axis-aligned tag edge to the pixel grid: the corner "
              "error swings with the tag's sub-pixel position, up to 0.06 px at yaw 0, which is what the "
              "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
-             "sensor does, brings that to <= 0.017 px (`services/detector/edges.py`); it costs about "
-             "3.5x the render time over the whole frame, in windows around the tags (below) no more than "
-             "the point-sampled camera; the default is still point-sampled.\n")
+             "sensor does, brings that to <= 0.017 px (`services/detector/edges.py`); over the whole frame "
+             "it costs about 3.5x the render time, in windows around the tags (below) no more than the "
+             "point-sampled camera: that is the sim's default camera.\n")
     L.append(ROTATED_TAGS)
     L.append(TAGS_ONLY_CAMERA)
     return "\n".join(L) + "\n"
@@ -160,7 +160,7 @@ Synthetic corner error (median / p95) 0.0121 / 0.0469 -> 0.0079 / 0.0342 px, for
 # Measured once by hand (bench/render.py, bench/flight.py --compare-tags, the lockstep large case with
 # and without the camera, 2026-12-17), not re-run by this script: kept as written so that a
 # regeneration does not drop it.
-TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --supersample 2 --supersample-tags` renders the frame once point-sampled and again at 2x only in windows around the tags (printed face + 4 px; an off-centre GL frustum through the same fine-grid pixel centres), block-averaged and pasted in (`services/sim/render.py`). The tag pixels are those of the whole-frame 2x render (tested: > 99.9 % of window pixels within 1 gray level, corners within 0.01 px, tests/sim/test_sim_render.py). When the whole view is ground and tags (the simulator checks that the image's corner rays meet the ground plane), it skips the point-sampled pass and fills the frame with the ground's one gray level, learnt from the first such frame: the same pixels bit for bit (tests/sim/test_sim_render.py: views from 6 cm to 3 m, tilted up to 43 deg; a view reaching the horizon renders the pass). Render cost, thread CPU ms a frame with llvmpipe in the calling thread, median of 8 poses per depth, one run (`python bench/render.py`, load 0.4; "tags + pass": the same camera rendering the pass, as before):
+TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --supersample 2 --supersample-tags` (now the default) renders the frame once point-sampled and again at 2x only in windows around the tags (printed face + 4 px; an off-centre GL frustum through the same fine-grid pixel centres), block-averaged and pasted in (`services/sim/render.py`). The tag pixels are those of the whole-frame 2x render (tested: > 99.9 % of window pixels within 1 gray level, corners within 0.01 px, tests/sim/test_sim_render.py). When the whole view is ground and tags (the simulator checks that the image's corner rays meet the ground plane), it skips the point-sampled pass and fills the frame with the ground's one gray level, learnt from the first such frame: the same pixels bit for bit (tests/sim/test_sim_render.py: views from 6 cm to 3 m, tilted up to 43 deg; a view reaching the horizon renders the pass). Render cost, thread CPU ms a frame with llvmpipe in the calling thread, median of 8 poses per depth, one run (`python bench/render.py`, load 0.4; "tags + pass": the same camera rendering the pass, as before):
 
 | depth (m) | point-sampled | 2x whole frame | 2x tags only | 2x tags + pass | tags / point-sampled |
 |---|---|---|---|---|---|
@@ -170,7 +170,7 @@ TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --sup
 | 2.0 | 2.75 | 10.56 | 1.88 | 6.50 | 0.68 |
 | 2.5 | 2.98 | 10.56 | 1.68 | 6.60 | 0.56 |
 
-What the tags-only camera costs is its windows: the textured tag at 2x (its trilinear texture fetches), 4x its area. In a flight it costs no more than the point-sampled camera: the lockstep large case (`ibvs sim --supersample 2 --supersample-tags` against the default, alternating, 2 flights each) took 12.85 against 13.07 ms a frame (medians) and 3.2 against 3.8 s of the sim's CPU, and came to rest 0.38 against 0.25 mm from the goal. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). The default camera is still the point-sampled one: making the tags-only camera the default changes every flight on this page, which is then to be regenerated with it.
+What the tags-only camera costs is its windows: the textured tag at 2x (its trilinear texture fetches), 4x its area. In a flight it costs no more than the point-sampled camera: the lockstep large case (`ibvs sim --supersample 2 --supersample-tags` against the point-sampled camera, then the default, alternating, 2 flights each) took 12.85 against 13.07 ms a frame (medians) and 3.2 against 3.8 s of the sim's CPU, and came to rest 0.38 against 0.25 mm from the goal. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). Since then the tags-only camera is the sim's default (`ibvs sim --supersample 1` for GL's point sampling; a lens camera stays point-sampled by default, its whole frame remapped), and every flight on this page was flown with it.
 """
 
 
@@ -248,6 +248,8 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
           f"{f(r.get('realtime_factor_median'), 1)} |")
     w("\nSettling worst is n/a when some flights never stayed inside the 1 cm / 0.5 deg band: deep goals "
       "(up to 2.5 m), where the detector's sub-pixel resolution is worth about 1 cm of depth.")
+    if flights.get("notes"):  # written by hand into figures.json about one run (not carried over)
+        w("\n" + flights["notes"])
     for prof, d in flights["profiles"].items():
         fails = d["random"]["failures"]
         if fails:
