@@ -26,7 +26,8 @@ point-sampled pass is skipped: the frame is filled with the ground's gray level 
 are rendered. That level is learnt from the first such frame, rendered in full: its pixels outside
 the windows must all be one value (a flat ground under a directional light and ambient light is),
 else the renderer never skips the pass. The same pixels bit for bit (tests/sim/test_sim_render.py)
-for the windows' area at S^2 alone: ~1 ms instead of ~4 a frame here (``python bench/render.py``).
+for the windows' area at S^2 alone: at 640x480 1.7-5.6 ms a frame instead of 6.5-11 (2.5-0.5 m
+above a tag, ``python bench/render.py``), less than the point-sampled camera's 2.8-3.9 from 1.5 m.
 
 ``lens_maps`` (:class:`services.sim.distortion.LensMaps`): the rendered pinhole image is flipped,
 then remapped to the distorted camera's image (which does the block mean itself when S > 1).
@@ -45,14 +46,14 @@ from services.sim.distortion import LensMaps
 Window = tuple[int, int, int, int]  # x0, y0, x1, y1: output pixels, end exclusive, row 0 = top
 
 
-def _one_level_outside(img: np.ndarray, windows: Sequence[Window]) -> int | bool:
-    """The one gray level of ``img`` outside ``windows``, or False when there are several."""
+def _one_level_outside(img: np.ndarray, windows: Sequence[Window]) -> int | None:
+    """The one gray level of ``img`` outside ``windows``, or None when there are several."""
     outside = np.ones(img.shape, bool)
     for x0, y0, x1, y1 in windows:
         outside[y0:y1, x0:x1] = False
     vals = img[outside]
     if vals.size == 0 or (vals != vals[0]).any():
-        return False
+        return None
     return int(vals[0])
 
 
@@ -95,8 +96,9 @@ class GrayRenderer:
             raise ValueError("multisampled offscreen buffers are not supported (set offsamples=0)")
         self._rgba = np.empty((height, width, 4), np.uint8)
         self._gray = np.empty((height, width), np.uint8)
-        # ground_only frames: the ground's gray level once learnt; False: not one level, never skip
-        self._ground: int | bool | None = None
+        # ground_only frames: the ground's gray level, learnt from the first (None: not one level)
+        self._ground: int | None = None
+        self._ground_learnt = False
         self.skip_ground_pass = skip_ground_pass  # False: render the pass anyway (bench/render.py)
         self.skipped_passes = 0  # point-sampled passes not rendered (ground_only frames)
 
@@ -125,14 +127,14 @@ class GrayRenderer:
         windows = [(max(0, x0), max(0, y0), min(W, x1), min(H, y1)) for x0, y0, x1, y1 in windows]
         if not self.skip_ground_pass or any(x1 - x0 < 2 or y1 - y0 < 2 for x0, y0, x1, y1 in windows):
             ground_only = False  # (a sliver of a tag at the border: only the full pass draws it)
-        if ground_only and self._ground is not None and self._ground is not False:
+        if ground_only and self._ground is not None:
             out = np.full((H, W), self._ground, np.uint8)
             self.skipped_passes += 1
         else:
             mujoco.mjr_render(mujoco.MjrRect(0, 0, W, H), self.scene, self._mjr)
             out = cv2.flip(self._read_gray(W, H), 0)
-            if ground_only and self._ground is None:
-                self._ground = _one_level_outside(out, windows)
+            if ground_only and not self._ground_learnt:
+                self._ground, self._ground_learnt = _one_level_outside(out, windows), True
         cams = [self.scene.camera[0], self.scene.camera[1]]
         saved = [(c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams]
         try:

@@ -176,4 +176,4 @@ def test_ground_only_frames_skip_the_point_sampled_pass_with_the_same_pixels() -
     img[1:3, 1:4] = 0
     assert _one_level_outside(img, [(1, 1, 4, 3)]) == 115
     img[5, 7] = 116  # a ground that is not one level: never skipped
-    assert _one_level_outside(img, [(1, 1, 4, 3)]) is False
+    assert _one_level_outside(img, [(1, 1, 4, 3)]) is None
