@@ -357,8 +357,13 @@ class Simulator:
     def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """(p_world_cam, R_world_opt): optical-frame pose in the world, from the body pose and
         the mount (exact at the current step)."""
+        _, _, p_cam, r_world_opt = self._poses()
+        return p_cam, r_world_opt
+
+    def _poses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(p_world_body, R_world_body, p_world_cam, R_world_opt) from one read of the body pose."""
         p, r = self.body_pose()
-        return p + r @ self._t_body_cam, r @ self._r_body_opt
+        return p, r, p + r @ self._t_body_cam, r @ self._r_body_opt
 
     def state(self) -> State:
         """Ground truth at the current step. For tests, recorders and plots only."""
@@ -379,12 +384,12 @@ class Simulator:
         t = self.episode_time
         return [h.tag_id for h in self.disturbances.hide if h.active(t)]
 
-    def _tag_windows(self, hidden: list[int]) -> list[tuple[int, int, int, int]]:
+    def _tag_windows(self, hidden: list[int], poses: tuple[np.ndarray, ...] | None = None
+                     ) -> list[tuple[int, int, int, int]]:
         """Pixel windows (x0, y0, x1, y1, end exclusive) around the printed face of every visible
         tag in front of the camera, 4 px wider on each side (the edge fit's profiles and the
         decoder's margin ring stay inside): what ``CameraConfig.supersample_tags`` integrates."""
-        p_body, r_body = self.body_pose()
-        p_cam, r_world_opt = self.camera_pose()
+        p_body, r_body, p_cam, r_world_opt = poses if poses is not None else self._poses()
         cam = self.cam
         out = []
         for t in self.world.tags:
@@ -405,14 +410,14 @@ class Simulator:
             out.append((x0, y0, x1, y1))
         return out
 
-    def _view_on_ground(self) -> bool:
+    def _view_on_ground(self, poses: tuple[np.ndarray, ...] | None = None) -> bool:
         """Whether every pixel's ray meets the ground plane within its extent and the GL depth
         range: then the view is ground and tags only (the world has nothing else; the airframe is
         hidden), which lets a windowed renderer skip its point-sampled pass. The plane's part seen
         is convex, so the image's four corner rays decide (pinhole: windowed has no lens)."""
         if not self._plain_world:
             return False
-        p, r = self.camera_pose()
+        _, _, p, r = poses if poses is not None else self._poses()
         cam = self.cam
         u = np.array([-0.5, cam.width - 0.5, -0.5, cam.width - 0.5])
         v = np.array([-0.5, -0.5, cam.height - 0.5, cam.height - 0.5])
@@ -442,7 +447,8 @@ class Simulator:
                 if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
                     g.rgba[3] = 0.0
         if r.windowed:
-            gray = r.render(self._tag_windows(hidden), ground_only=self._view_on_ground())
+            poses = self._poses()  # once a frame, for both
+            gray = r.render(self._tag_windows(hidden, poses), ground_only=self._view_on_ground(poses))
         else:
             gray = r.render()
         sigma = self.disturbances.camera_noise_sigma
