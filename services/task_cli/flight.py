@@ -211,9 +211,11 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
     rep.settling_time_s = metrics.settling_time(errors, ep.t_accept)
     t_end = ep.accept_stamp + rep.duration_s
     rep.result_stamp = t_end if ep.result is not None else None
-    # the first sample at or after the result (rest_error's rule): the nearest one would tie between the
+    # the first sample at or after the result (as rest_error): the nearest one would tie between the
     # two state samples around a frame between them, and the tie fell by the stamps' last float digit
-    i_end = next((i for i, e in enumerate(errors) if e.stamp >= t_end - 1e-9), len(errors) - 1)
+    i_end = _first_at_or_after(errors, t_end)
+    if i_end is None:
+        i_end = len(errors) - 1
     at_end = errors[i_end]
     rep.final_position_error_mm = at_end.position_m * 1000.0
     rep.final_yaw_error_deg = abs(at_end.yaw_deg)
@@ -239,12 +241,17 @@ def _score(rep: FlightReport, flown: list[State], tag: TagInfo, goal: Goal, ep: 
                                        for s in until_end) if until_end else None
 
 
+def _first_at_or_after(errors: list[metrics.PoseError], t: float) -> int | None:
+    """Index of the first sample stamped at or after ``t`` (1 ns of slack), None if none is."""
+    return next((i for i, e in enumerate(errors) if e.stamp >= t - 1e-9), None)
+
+
 def rest_error(errors: list[metrics.PoseError], t_result: float,
                rest_s: float = REST_S) -> metrics.PoseError | None:
     """The ground-truth error ``rest_s`` sim s after the result (the first sample at or after
     it), or None when the flight's states end before."""
-    t = t_result + rest_s - 1e-9
-    return next((e for e in errors if e.stamp >= t), None)
+    i = _first_at_or_after(errors, t_result + rest_s)
+    return None if i is None else errors[i]
 
 
 def fly(node: Node, scenario: Scenario, *, goal: Goal | None = None, hold_s: float = REST_S + 0.1,
