@@ -182,6 +182,7 @@ def fly_lockstep(spawn, node, n_frames: int, *extra: str) -> tuple[State, Image]
     st = states.wait(lambda s: s.header.stamp == last.header.stamp)
     # it waits: no further frame without an answer
     assert frames.recv(timeout=0.5) is None
+    cmdr.undeclare()  # else it renews its lease on the next sim of this test and holds it
     spawn.stop_all()
     stats = [ln for ln in spawn.log_of(proc).splitlines() if "stats:" in ln]
     assert stats and "misses=0" in stats[-1] and "stale=0" in stats[-1], stats
@@ -232,6 +233,7 @@ def first_moving_frame(spawn, node, latency: str) -> int:
         i = len(stamps)
         stamps.append(img.header.stamp)
         pub.put(cmdr.stamp(twist(img.header.seq, img.header.stamp, vx=0.5 if i == 6 else 0.0)))
+    cmdr.undeclare()  # else it renews its lease on the next sim of this test and holds it
     for i, t in enumerate(stamps):
         st = states.wait(lambda s, t=t: s.header.stamp == t)
         if abs(st.linear_velocity.x) > 1e-4:
