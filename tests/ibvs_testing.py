@@ -56,9 +56,17 @@ def start_router() -> tuple[subprocess.Popen, str]:
         if not line:
             break
         if line.startswith("listening on "):
+            # keep reading: a pipe nobody reads fills (64 kB) and then blocks the router's next
+            # log line, and with it the router (its clients' sessions time out at open)
+            threading.Thread(target=_drain, args=(proc.stdout,), daemon=True).start()
             return proc, line.split("listening on ", 1)[1].strip()
     proc.kill()
     raise RuntimeError("router did not start")
+
+
+def _drain(stream) -> None:
+    for _ in stream:
+        pass
 
 
 def kill_router(stack: Stack) -> None:

@@ -162,7 +162,8 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
                                    f"({_zenoh_reason(exc)}): it requires a user and password (a "
                                    f"closed bus of another user, or a deployment's); give "
                                    f"the right ones in a config file (--zenoh-config / {ENV_ZENOH_CONFIG}, "
-                                   f"docs/deploy.md)") from None
+                                   f"docs/deploy.md); or it listens but is too busy or hung to "
+                                   f"answer") from None
                 raise BusError(f"no zenoh router at {s.endpoint} ({_zenoh_reason(exc)})") from None
             if not warned:
                 # services wait forever and say so; commands fail after wait_s with one line

@@ -30,7 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,12 +50,19 @@ class StackError(RuntimeError):
     """A child failed to start or died; the message carries its last log lines."""
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    # PR_SET_PDEATHSIG: the kernel sends SIGTERM to the child if `ibvs up` itself dies.
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except OSError:
-        pass
+def _die_with(parent: int) -> Callable[[], None]:
+    """The child's pre-exec hook: PR_SET_PDEATHSIG, so that the kernel sends it SIGTERM if `ibvs up`
+    (``parent``) dies. The signal is armed only from the prctl on: a parent killed between the
+    fork and the prctl leaves a child that would outlive it, so the hook checks that its parent
+    is still ``parent`` once armed, and ends the child at once if not."""
+    def arm() -> None:  # pragma: no cover - runs in the child before exec
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
+        except OSError:
+            return
+        if os.getppid() != parent:
+            os._exit(1)
+    return arm
 
 
 @dataclass
@@ -197,7 +204,7 @@ class Stack:
         with log_path.open("a" if append else "w") as f:  # a restart keeps the crash's lines
             proc = subprocess.Popen(ibvs_argv(*args), stdout=f, stderr=subprocess.STDOUT, env=env,
                                     stdin=subprocess.DEVNULL, start_new_session=True,
-                                    preexec_fn=_die_with_parent)
+                                    preexec_fn=_die_with(os.getpid()))
         child = Child(name, proc, log_path)
         self.children.append(child)
         return child

@@ -149,7 +149,8 @@ def test_worker_killed_mid_sweep_is_retried_and_reported(pool, small: tuple[Path
     assert out.replaced_workers == 1 and [f["id"] for f in out.faults] == [fid]
     assert all(r["status"] == "SUCCEEDED" for r in out.records)
     # the dead worker's stack went with it (its services die with their parent)
-    assert wait_until(lambda: not stack_processes(f"sweep{pid}"), 20.0), stack_processes(f"sweep{pid}")
+    left = f"sweep{pid}"
+    assert wait_until(lambda: not stack_processes(left), 20.0), describe(stack_processes(left))
 
 
 def stack_processes(robot: str) -> list[int]:
@@ -163,6 +164,23 @@ def stack_processes(robot: str) -> list[int]:
                 continue
             if f"IBVS_ROBOT={robot}".encode() in env:
                 out.append(int(d))
+    return out
+
+
+def describe(pids: list[int]) -> list[str]:
+    """What each process is and does (a CI run once found one left 20 s after the kill: pid only)."""
+    out = []
+    for pid in pids:
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            status = dict(ln.split(":\t", 1) for ln in Path(f"/proc/{pid}/status").read_text().splitlines()
+                          if ":\t" in ln)
+            wchan = Path(f"/proc/{pid}/wchan").read_text()
+        except OSError as exc:
+            out.append(f"{pid}: gone ({exc})")
+            continue
+        out.append(f"{pid} ppid {status.get('PPid', '?').strip()} {status.get('State', '?').strip()} "
+                   f"wchan {wchan}: {cmd}")
     return out
 
 
