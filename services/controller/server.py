@@ -107,6 +107,10 @@ class ControllerService:
         self.last_stale_pub = 0.0
         self.last_out: StepOutput | None = None
         self.last_cmd_nonzero = False
+        # the last cmd_vel, when it went out before this controller held the lease (the vehicle
+        # refused it): sent again once the lease is won (_authority), since a lockstep sim waits for
+        # each frame's answer and would otherwise wait out its whole timeout (a miss)
+        self.refused: Twist | None = None
         self.goal_wall = 0.0
         self.lost_part: str | None = None  # a needed part's token went away during the goal
         self.lost_t = 0.0  # when (monotonic s)
@@ -142,6 +146,10 @@ class ControllerService:
         c = self.commander
         if c is None:
             return "controller starting"
+        if c.held and self.refused is not None:
+            tw, self.refused = self.refused, None
+            log.info("lease won: the answer to frame %d, refused before, sent again", tw.header.seq)
+            self._publish(tw)
         held = c.held or self.dry_run
         if held != self.commanding:
             self.commanding = held
@@ -376,6 +384,7 @@ class ControllerService:
 
     def _publish(self, tw: Twist) -> None:
         if self.commander is not None:
+            self.refused = None if self.commander.held or self.dry_run else tw
             tw = self.commander.stamp(tw)
         try:
             self.cmd_pub.put(tw)

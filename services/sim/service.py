@@ -201,6 +201,7 @@ class SimService:
         self._published_wall: dict[int, float] = {}  # frame seq -> wall time published
         self._episode_first_seq = 0
         self._last_answered = -1  # highest frame seq that got its command
+        self._seen_seq = -1  # highest frame seq that any sender answered (the commander or not)
         self._miss_log = RateLimitedLog(log, 5.0)
         self._register_counters()
         self._next_stats = time.monotonic() + cfg.stats_period_s
@@ -333,6 +334,7 @@ class SimService:
         """The queued commands of the commander; every other source's are counted and dropped."""
         out = []
         for wall, cmd in self.inbox.take_commands():
+            self._seen_seq = max(self._seen_seq, cmd.header.seq)
             if self.vehicle is not None and self.vehicle.from_commander(cmd):
                 out.append((wall, cmd))
             else:
@@ -524,9 +526,15 @@ class SimService:
     def _drain(self, k: int, deadline: float) -> None:
         """Before a paused reset: let the answer to frame k come back (or the lockstep timeout
         pass), so that no frame of the old episode is still in the detector or controller when
-        the client sends its goal (the goal must meet the new episode's first frame)."""
+        the client sends its goal (the goal must meet the new episode's first frame).
+
+        An answer to frame k that was not the commander's counts too: it left the pipeline all the
+        same. On a fresh stack the controller answers frame 0 before the vehicle has granted it the
+        lease; that answer is refused, and the first flight's reset waited out the whole lockstep
+        timeout for an answer already given (2 s of every fresh stack's first flight)."""
         while not self.node.stopped and time.monotonic() < deadline:
-            if any(cmd.header.seq == k for _, cmd in self._take_commands()):
+            self._take_commands()  # notes every sender's answer in _seen_seq
+            if self._seen_seq >= k:
                 return
             self.inbox.wait(min(0.05, max(0.0, deadline - time.monotonic())))
 

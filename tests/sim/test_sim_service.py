@@ -249,6 +249,34 @@ def test_latency_delays_the_answer_by_one_period(spawn, node):
     assert first_moving_frame(spawn, node, f"{PERIOD:.4f}") == 8
 
 
+def test_a_paused_reset_does_not_wait_for_an_answer_already_refused(spawn, node):
+    """A paused reset first lets the current frame's answer come back (no frame of the old episode
+    left in the pipeline). An answer the vehicle refused (not the commander's: on a fresh stack the
+    controller answers before it holds the lease) came back all the same: the reset must not wait
+    out the lockstep timeout for it (it did: 2 s of every fresh stack's first flight)."""
+    spawn("sim", "--mode", "lockstep", "--lockstep-timeout", "60", *SMALL)
+    spawn.wait_alive(node, "robot")
+    frames = node.subscriber(node.keys.camera_image, Image, depth=16)
+    r = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2), ResetResponse, timeout=10)
+    assert r.ok, r.message
+    img = frames.recv(timeout=20)
+    while img is not None and img.header.stamp < r.stamp:
+        img = frames.recv(timeout=20)
+    assert img is not None
+    node.publisher(node.keys.cmd_vel, Twist).put(twist(img.header.seq, img.header.stamp))  # no lease: refused
+
+    def foreign() -> float:
+        return node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters["foreign"]
+
+    deadline = time.monotonic() + 20
+    while foreign() < 1:
+        assert time.monotonic() < deadline, "the refused answer was not counted"
+        time.sleep(0.05)
+    paused = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2, paused=True), ResetResponse,
+                       timeout=20)  # not 60 s
+    assert paused.ok, paused.message
+
+
 @pytest.mark.parametrize(("args", "says"), [
     (("--latency", "0.0333"), "lockstep option"),
     (("--mode", "lockstep", "--latency", "0.05"), "at most one camera period (0.0333 s)"),
