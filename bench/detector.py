@@ -302,17 +302,24 @@ def bench_noise(dets: dict[str, Detector], frames: list, repeat: int) -> dict:
 def bench_tracking(frames: list, repeat: int) -> dict:
     """Cost of the service's window tracking: ms per frame on a stream of renders (one depth and
     yaw per 4 consecutive frames, so the tag moves a little), full-frame search vs the tracker
-    with refresh 15 (the former default) and 2 (a new tag shows up within 2 frames)."""
+    with refresh 15 (the former default) and 2 (a new tag shows up within 2 frames); and the lockstep
+    service's mode, the refresh deferred after the frame (its cost counted in the frame's), with the
+    refresh's corners left as the search found them (Detector.locate) and, as before, refined."""
     from schemas import Header
     from services.detector.tracking import TagTracker
 
     imgs = [f[2] for f in frames]
     out = {}
-    for name, refresh in (("full_frame", 0), ("refresh_15", 15), ("refresh_2", 2)):
+    variants = (("full_frame", 0, False, False), ("refresh_15", 15, False, False),
+                ("refresh_2", 2, False, False), ("deferred_2", 2, True, False),
+                ("deferred_2_refined", 2, True, True))
+    for name, refresh, defer, refined in variants:
         best = np.full(len(imgs), np.inf)
         for _ in range(repeat):
             det = Detector()
-            tr = TagTracker(det, refresh=refresh) if refresh else None
+            if refined:
+                det.locate = det.detect  # type: ignore[method-assign]  (the refresh before locate())
+            tr = TagTracker(det, refresh=refresh, defer_refresh=defer) if refresh else None
             for j, img in enumerate(imgs):
                 hdr = Header(stamp=j / 30.0, seq=j)
                 t0 = time.thread_time()
@@ -320,6 +327,7 @@ def bench_tracking(frames: list, repeat: int) -> dict:
                     det.detect(img)
                 else:
                     tr.detect(hdr, img)
+                    tr.finish_refresh()
                 best[j] = min(best[j], time.thread_time() - t0)
         out[name] = {"ms_mean": round(float(best.mean() * 1e3), 3),
                      "ms_median": round(float(np.median(best) * 1e3), 3)}

@@ -132,3 +132,15 @@ class Detector:
         # Deterministic order regardless of the backend's internal order.
         dets.sort(key=lambda d: (d.id, d.center.v, d.center.u))
         return dets
+
+    def locate(self, image: np.ndarray) -> list[TagDetection]:
+        """The tags of the whole frame with corners good to a pixel or two: where to search next
+        (:class:`~services.detector.tracking.TagTracker`'s deferred refresh), not a measurement.
+        A backend's ``locate`` when it has a cheaper one (opencv: no corner refinement), else
+        :meth:`detect`."""
+        locate = getattr(self._backend, "locate", None)
+        if locate is None:
+            return self.detect(image)
+        dets = locate(as_gray(image))
+        dets.sort(key=lambda d: (d.id, d.center.v, d.center.u))
+        return dets

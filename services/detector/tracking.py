@@ -31,7 +31,10 @@ search follows (:meth:`TagTracker.finish_refresh`, after the service published) 
 controller and the sim work on that frame: in lockstep this overlaps with them on the other core
 instead of adding ~1-2 ms to every other frame's loop, for one more window search per refresh.
 The tags reported are the same, with the same corners; only a tag coming into view outside the
-window is reported one frame later (at most ``refresh`` + 1 frames after it appears).
+window is reported one frame later (at most ``refresh`` + 1 frames after it appears). The deferred
+search only says where the next window goes, so it skips the corner refinement
+(:meth:`Detector.locate`: the edge fit was ~30 % of the detector's CPU in a lockstep flight); the
+window is grown by at least ``margin_px`` around those corners, which are within a pixel or two.
 Discontinuities and lost tags are still searched whole at once.
 """
 
@@ -128,7 +131,7 @@ class TagTracker:
         image, self._pending = self._pending, None
         if image is None:
             return
-        self._prev = self.detector.detect(image)
+        self._prev = self.detector.locate(image)  # only the next window: no corner refinement
         self.stats.full += 1
         self.stats.deferred += 1
         self._since_full = 1

@@ -38,6 +38,9 @@ class DetectorBackend(Protocol):
         """Tags in ``gray`` (2-D uint8, C-contiguous), corners on the full image."""
         ...
 
+    # Optional: ``locate(gray) -> list[TagDetection]``, the whole frame's tags with corners good to
+    # a pixel or two, cheaper than ``detect`` (a tracker's next window: Detector.locate).
+
 
 Factory = Callable[["Detector"], DetectorBackend]
 REGISTRY = Registry("detector_backends", BUILTIN, "detector backend")

@@ -148,6 +148,16 @@ class OpenCVBackend:
                 [np.asarray(c, dtype=np.float64).reshape(4, 2) + offset for c in rejected])
 
     def detect(self, image: np.ndarray, roi: Roi | None = None) -> list[TagDetection]:
+        return self._detect(image, roi, refine=True)
+
+    def locate(self, image: np.ndarray) -> list[TagDetection]:
+        """Where the tags are, for a tracker's next window (:meth:`Detector.locate`): the same
+        search and decoding as :meth:`detect` on the whole frame, the found quads' corners as the
+        search gave them (``refine`` not run: within a pixel or two). The edge fit is most of a
+        deferred refresh's cost in a flight and its corners were never published."""
+        return self._detect(image, None, refine=False)
+
+    def _detect(self, image: np.ndarray, roi: Roi | None, *, refine: bool) -> list[TagDetection]:
         n = self.decimate
         h, w = image.shape
         search = fit = image  # a noisy frame: quads searched on a blurred copy (NOISE_BLUR_ABOVE)
@@ -171,9 +181,9 @@ class OpenCVBackend:
         out = []
         for i, c in zip(ids, corners, strict=True):
             quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
-            if self.refine == "edges":
+            if refine and self.refine == "edges":
                 quad = self._refine_edges(fit, quad)
-            elif n > 1 and self.refine == "subpix":
+            elif refine and n > 1 and self.refine == "subpix":
                 quad = self._subpix(fit, quad)
             out.append(make_detection(int(i), quad, self.family))
         if self.decode_rejected and len(rejected):
