@@ -148,8 +148,13 @@ class ControllerService:
             return "controller starting"
         if c.held and self.refused is not None:
             tw, self.refused = self.refused, None
-            log.info("lease won: the answer to frame %d, refused before, sent again", tw.header.seq)
-            self._publish(tw)
+            # only the answer to the newest frame (the one a lockstep sim waits on). It is never an
+            # old goal's velocity: a goal aborts when its lease goes, and without frames the
+            # stale-input watchdog's zero (published, so refused, too) takes its place after stale_zero_s
+            last = self.last_header
+            if last is not None and tw.header.seq == last.seq:
+                log.info("lease won: the answer to frame %d, refused before, sent again", tw.header.seq)
+                self._publish(tw)
         held = c.held or self.dry_run
         if held != self.commanding:
             self.commanding = held
