@@ -128,10 +128,7 @@ class Detector:
         searched in that window only (backends with ``supports_roi``; the others search the whole
         frame). Corners are always refined and reported on the full image."""
         gray = as_gray(image)
-        dets = self._backend.detect(gray, roi if self._backend.supports_roi else None)
-        # Deterministic order regardless of the backend's internal order.
-        dets.sort(key=lambda d: (d.id, d.center.v, d.center.u))
-        return dets
+        return _in_order(self._backend.detect(gray, roi if self._backend.supports_roi else None))
 
     def locate(self, image: np.ndarray) -> list[TagDetection]:
         """The tags of the whole frame with corners good to a pixel or two: where to search next
@@ -141,6 +138,11 @@ class Detector:
         locate = getattr(self._backend, "locate", None)
         if locate is None:
             return self.detect(image)
-        dets = locate(as_gray(image))
-        dets.sort(key=lambda d: (d.id, d.center.v, d.center.u))
-        return dets
+        return _in_order(locate(as_gray(image)))
+
+
+def _in_order(dets: list[TagDetection]) -> list[TagDetection]:
+    """Deterministic order regardless of the backend's internal order: by id, then centre row
+    and column."""
+    dets.sort(key=lambda d: (d.id, d.center.v, d.center.u))
+    return dets
