@@ -564,6 +564,10 @@ class RobotInfo(Msg):
         "that says nothing offers none"))
     watchdog_s: Positive = Field(default=0.5, description=(
         "the vehicle stops (hovers) when no valid cmd_vel came for this long, seconds of its clock"))
+    command_latency_s: NonNeg = Field(default=0.0, le=1.0, description=(
+        "how long after a frame's capture its command starts to act, seconds (a lockstep sim's "
+        "--latency; a real vehicle's known camera-to-actuation delay; 0: none or not known). The "
+        "controller's stop test extrapolates the motion this much farther (success/coast_s)"))
     not_ready: Text = Field(default="", description=(
         "why the vehicle cannot fly a goal now ('' when it can; a sim always can): e.g. an autopilot "
         "not armed or not in offboard/guided mode. The controller rejects goals, and aborts the "

@@ -324,6 +324,10 @@ class ControllerService:
             pending.apply_ceilings(limits)
         log.info("robot %r: max speed %g m/s, max yaw rate %g rad/s: ceilings of %s", robot.name,
                  robot.max_speed, robot.max_yaw_rate, ", ".join(sorted(self.params.ceilings)))
+        if robot.command_latency_s != self.servo.command_latency_s:
+            log.info("robot %r: commands act %.1f ms after their frame's capture: the stop test looks "
+                     "that much farther", robot.name, 1e3 * robot.command_latency_s)
+            self.servo.set_command_latency(robot.command_latency_s)
         if clamped:
             log.warning("parameters above the robot's limits clamped: %s",
                         {k: f"{a:g} -> {b:g}" for k, (a, b) in clamped.items()})

@@ -142,11 +142,17 @@ class Servo:
         self.task: ServoTask | None = None
         self.law: Law = make_law(params["law"], params)
         self.cmd_frame_id = "body"
+        # the vehicle's camera-to-actuation delay (RobotInfo.command_latency_s): the last command
+        # still acts this long after the frame the stop test looks at
+        self.command_latency_s = 0.0
         self._reset_goal_state()
 
     # -- configuration -------------------------------------------------------------------------
     def set_camera(self, camera: ControllerCamera) -> None:
         self.camera = camera
+
+    def set_command_latency(self, latency_s: float) -> None:
+        self.command_latency_s = latency_s
 
     def apply_params(self, params: Params) -> None:
         """New parameters between frames; the running goal keeps its law (a new ``law`` applies
@@ -355,7 +361,8 @@ class Servo:
         times them (so that a window sweeping through the goal does not count): with 1 frame the
         thesis' instantaneous test; more frames average the detector's sub-pixel jumps, which at
         2 m are ~1 cm in an. At rest, not crossing: with ``success/coast_s`` > 0 the error where
-        the camera would stop on zero commands (:func:`predicted_error`) is within the tolerance
+        the camera would stop on zero commands (:func:`predicted_error`, over ``success/coast_s``
+        plus the vehicle's ``command_latency_s``) is within the tolerance
         too, unless ``success/coast_patience_s`` (sim s) have passed since the window test first
         held: in gusts the camera is never at rest, and a goal must end.
         Returns (ok, (mean |e| m, mean |e_theta| rad), predicted |e| m)."""
@@ -378,7 +385,8 @@ class Servo:
             ok = all(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) <= k * tol_t
                      and abs(v[3]) <= k * tol_r for _, v in w)
         coast = self.params["success/coast_s"]
-        pred = predicted_error(w, coast) if coast > 0.0 and n >= 2 else m_lin
+        # the stop test's horizon: the latency (the commands already sent act on), then the coast
+        pred = predicted_error(w, coast + self.command_latency_s) if coast > 0.0 and n >= 2 else m_lin
         if ok and self.first_pass is None:
             self.first_pass = t
         if ok and coast > 0.0 and n >= 2 and pred > tol_t:  # a slope needs two frames

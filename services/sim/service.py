@@ -190,8 +190,10 @@ class SimService:
         # stays, a test aid (it moves the vehicle under the stand-in autopilot's feet).
         self._stamp_offset = 0.0
         if face is None:
+            # the modelled latency is the vehicle's to tell (the controller's stop test reads it)
+            info = ROBOT_INFO.model_copy(update={"command_latency_s": cfg.latency_steps * sim.dt})
             self.vehicle: VehicleContract | None = VehicleContract(
-                node, ROBOT_INFO, on_command=self.inbox.on_command, info_period_s=cfg.info_period_s)
+                node, info, on_command=self.inbox.on_command, info_period_s=cfg.info_period_s)
             self.sub_cmd = self.vehicle.sub_cmd
             self.commander = self.vehicle.lock
             self.pub_imu = node.publisher(k.imu, Imu, express=False)

@@ -307,6 +307,26 @@ def test_success_waits_until_at_rest_not_while_crossing():
     assert [servo._converged(k / 30, (0.0, 0.0, 5e-4, 0.0), task)[0] for k in range(10)][-1]
 
 
+def test_the_stop_test_looks_past_the_vehicles_command_latency():
+    """A vehicle whose commands act L s after their frame (RobotInfo.command_latency_s: a lockstep
+    sim's --latency) goes on at the last command's velocity for L before it coasts: the predicted
+    stop moves L x the slope farther. Slow enough (1.5 mm/s) to pass within 1 mm without the
+    latency, it does not with 0.4 s of it."""
+    slow = [(0.0, 0.0, 5e-4 - k * 1.5e-3 / 30, 0.0) for k in range(10)]  # +0.5 to +0.05 mm
+    preds = {}
+    for latency, want in ((0.0, True), (0.4, False)):
+        servo, params = _servo_with(**{"success/coast_s": 0.4, "success/depth_exponent": 0.0,
+                                       "success_frames": 10, "tol/error/translation": 1e-3})
+        servo.set_command_latency(latency)
+        task = validate_goal(goal(), params, CAM)
+        servo.start(task)
+        ok, _, preds[latency] = [servo._converged(k / 30, e, task) for k, e in enumerate(slow)][-1]
+        assert ok is want, (latency, preds[latency])
+    window = [(k / 30, e) for k, e in enumerate(slow)]
+    assert preds[0.0] == pytest.approx(predicted_error(window, 0.4))
+    assert preds[0.4] == pytest.approx(predicted_error(window, 0.8))
+
+
 def test_never_at_rest_succeeds_after_the_patience():
     """Never at rest (frame-to-frame swings of +-1.5 mm, as gusts and noise make them): the
     window test holds (mean 0, every frame within 4x the 1 mm tolerance) but the line through the

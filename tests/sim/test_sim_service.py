@@ -249,6 +249,22 @@ def test_latency_delays_the_answer_by_one_period(spawn, node):
     assert first_moving_frame(spawn, node, f"{PERIOD:.4f}") == 8
 
 
+def test_robot_info_tells_the_modelled_latency(spawn, node):
+    """The vehicle states its camera-to-actuation delay (RobotInfo.command_latency_s), which the
+    controller's stop test looks past: one period, rounded to whole physics steps, with --latency;
+    0 without."""
+    from schemas import RobotInfo, RobotInfoRequest
+
+    spawn("sim", "--mode", "lockstep", "--latency", f"{PERIOD:.4f}", *SMALL)
+    spawn.wait_alive(node, "robot")
+    info = node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10)
+    assert info.command_latency_s == pytest.approx(PERIOD, abs=2e-3) and info.command_latency_s > 0.03, info
+    spawn.stop_all()
+    spawn("sim", "--mode", "lockstep", *SMALL)
+    spawn.wait_alive(node, "robot")
+    assert node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10).command_latency_s == 0.0
+
+
 def test_a_paused_reset_does_not_wait_for_an_answer_already_refused(spawn, node):
     """A paused reset first lets the current frame's answer come back (no frame of the old episode
     left in the pipeline). An answer the vehicle refused (not the commander's: on a fresh stack the
