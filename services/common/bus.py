@@ -27,7 +27,6 @@ import json
 import logging
 import os
 import re
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -52,6 +51,7 @@ from schemas import (
 from schemas.codec import encode_parts
 from services.common.shm import MIN_BYTES as SHM_MIN_BYTES
 from services.common.shm import ShmWriter
+from services.common.signals import StopOnSignals
 
 log = logging.getLogger(__name__)
 
@@ -539,16 +539,15 @@ class Node:
         self._entities: list = []
         self._token = None
         self.session: zenoh.Session | None = None
-        self._old_handlers: dict[int, object] = {}
+        self._signals: StopOnSignals | None = None
         self._t_open = time.monotonic()
         # service-specific counters for diag/<service>: name -> number or zero-argument callable
         self.counters: dict[str, float | int | Callable[[], float]] = {}
 
     # -- lifecycle -------------------------------------------------------------------------------
     def __enter__(self) -> Node:
-        if self.handle_signals and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        if self.handle_signals:  # (main thread only: StopOnSignals installs nothing elsewhere)
+            self._signals = StopOnSignals(self.stop_event, self._on_signal).install()
         self.session = open_session(self.settings, wait_s=self.wait_s, stop=self.stop_event)
         if self.liveliness:
             self._t_open = time.monotonic()
@@ -602,9 +601,8 @@ class Node:
         return Diagnostics(service=self.service, uptime_s=time.monotonic() - self._t_open,
                            channels=chans, counters=extra)
 
-    def _on_signal(self, signum: int, _frame: object) -> None:
+    def _on_signal(self, signum: int) -> None:  # on StopOnSignals' thread, before stop_event is set
         self.log.info("signal %d: stopping", signum)
-        self.stop_event.set()
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -626,9 +624,9 @@ class Node:
             except Exception:
                 self.log.exception("closing the session failed")
             self.session = None
-        for sig, old in self._old_handlers.items():
-            signal.signal(sig, old)  # type: ignore[arg-type]
-        self._old_handlers.clear()
+        if self._signals is not None:
+            self._signals.uninstall()
+            self._signals = None
 
     @property
     def stopped(self) -> bool:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import click
 
 from services.common.bus import DEFAULT_ENDPOINT, ENV_ENDPOINT
 from services.common.logs import setup_logging
+from services.common.signals import StopOnSignals
 
 
 @click.command("router")
@@ -43,8 +43,7 @@ def command(endpoint: str, role: str | None, secrets: Path | None, link: str | N
             "user and process%s", f" ({users} ignored)" if users else "")
         users = None
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    StopOnSignals(stop).install()  # SIGINT/SIGTERM: no lock taken in a signal handler (signals.py)
     from services.common.router import run_router
     from services.common.security import SecurityError
 

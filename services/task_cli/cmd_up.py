@@ -7,7 +7,6 @@ the controller against a robot started elsewhere."""
 
 from __future__ import annotations
 
-import signal
 import sys
 import tempfile
 import threading
@@ -18,6 +17,7 @@ import click
 
 from services.common.bus import DEFAULT_ENDPOINT, ENV_ENDPOINT, ENV_ROBOT
 from services.common.logs import setup_logging
+from services.common.signals import StopOnSignals
 from services.controller.cli import profile_option
 from services.controller.params import profile_names
 from services.task_cli.stack import Stack, StackConfig, StackError
@@ -147,8 +147,7 @@ def command(driver: str, services: str, driver_args: tuple[str, ...], mode: str,
     if log_dir is None:
         log_dir = default_log_dir()
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    StopOnSignals(stop).install()  # SIGINT/SIGTERM: no lock taken in a signal handler (signals.py)
     stack = Stack(StackConfig(endpoint=join or endpoint, robot=robot, mode=mode, world=world, params=params,
                               profile=profile, start=start, log_dir=log_dir, log_level=log_level,
                               role=role, secrets=secrets, link=link, start_router=join is None,
