@@ -35,13 +35,17 @@ def vehicle() -> None:
               help="Ceiling, rad/s; robot/info takes the smaller of it and the autopilot's.")
 @click.option("--watchdog", "watchdog_s", type=click.FloatRange(0.05, 5.0), default=0.5, show_default=True,
               help="s without a fresh cmd_vel before zero velocity is sent.")
+@click.option("--command-latency", "command_latency_s", type=click.FloatRange(0.0, 1.0), default=0.0,
+              show_default=True, help="s from a frame's capture until its command acts (camera, companion, "
+              "autopilot), if known: robot/info tells the controller, whose stop test looks that far.")
 @click.option("--system-id", type=click.IntRange(1, 255), default=None,
               help="The vehicle's MAVLink system id (default: the first autopilot heard).")
 @click.option("--source-system", type=click.IntRange(1, 255), default=1, show_default=True,
               help="Our own MAVLink system id (a companion usually shares the vehicle's).")
 @bus_options
 def mavlink_command(url: str, rate_hz: float, max_speed: float, max_yaw_rate: float, watchdog_s: float,
-                    system_id: int | None, source_system: int, settings: BusSettings) -> None:
+                    command_latency_s: float, system_id: int | None, source_system: int,
+                    settings: BusSettings) -> None:
     """Run the MAVLink vehicle driver (Node 'vehicle'). It never arms or changes mode by itself."""
     from services.common.bus import Node
     from services.mavlink.driver import DriverConfig, MavlinkDriver
@@ -54,7 +58,7 @@ def mavlink_command(url: str, rate_hz: float, max_speed: float, max_yaw_rate: fl
     except LinkError as exc:
         raise click.BadParameter(str(exc), param_hint="--connect") from None
     cfg = DriverConfig(rate_hz=rate_hz, max_speed=max_speed, max_yaw_rate=max_yaw_rate, watchdog_s=watchdog_s,
-                       system_id=system_id, name=f"mavlink {url}"[:64])
+                       command_latency_s=command_latency_s, system_id=system_id, name=f"mavlink {url}"[:64])
     log.info("MAVLink on %s", spec.device)
     try:
         with Node("vehicle", settings) as node:

@@ -47,6 +47,7 @@ class DriverConfig:
     max_speed: float = 1.0  # m/s: our own ceiling; robot/info is the smaller of it and the autopilot's
     max_yaw_rate: float = 1.0  # rad/s
     watchdog_s: float = 0.5  # s without a fresh cmd_vel -> zero velocity
+    command_latency_s: float = 0.0  # s from a frame's capture until its command acts, if known (RobotInfo)
     system_id: int | None = None  # the vehicle's system id (None: the first autopilot heard)
     name: str = "mavlink vehicle"
 
@@ -62,7 +63,8 @@ class MavlinkDriver:
         self.node, self.conn, self.cfg = node, conn, cfg
         self.vehicle = Vehicle(system_id=cfg.system_id)
         self._base = RobotInfo(name=cfg.name, max_speed=cfg.max_speed, max_yaw_rate=cfg.max_yaw_rate,
-                               kind="mavlink", clock="monotonic", provides=[], watchdog_s=cfg.watchdog_s)
+                               kind="mavlink", clock="monotonic", provides=[], watchdog_s=cfg.watchdog_s,
+                               command_latency_s=cfg.command_latency_s)
         self._vlock = threading.Lock()  # the Vehicle: receive thread writes, the others read
         self._send_lock = threading.Lock()  # pymavlink's sender (sequence numbers) is not thread-safe
         self._acks: dict[int, _Ack] = {}

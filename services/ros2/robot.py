@@ -77,7 +77,8 @@ class Ros2Robot:
         self.camera = CameraContract(bus, self._info_or_refuse)
         self.pub_imu = bus.publisher(bus.keys.imu, Imu, reliable=False)
         info = RobotInfo(name=a.name, kind="ros2", max_speed=a.max_speed, max_yaw_rate=a.max_yaw_rate,
-                         clock="monotonic", provides=[], watchdog_s=a.watchdog)
+                         clock="monotonic", provides=[], watchdog_s=a.watchdog,
+                         command_latency_s=a.command_latency)
         self.vehicle = VehicleContract(bus, info, on_command=self._on_command)
         self.stopped = True  # no command yet: the drone holds (its driver's own default)
         self._mutex = threading.Lock()
@@ -174,6 +175,14 @@ class Ros2Robot:
             self.camera.periodic(now)
 
 
+def _latency_s(text: str) -> float:
+    """--command-latency: seconds, 0 .. 1 (RobotInfo.command_latency_s)."""
+    v = float(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text}: 0 .. 1 s")
+    return v
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="ibvs ros2-robot", description=__doc__.split("\n")[0])
     ap.add_argument("--robot", help="zenoh robot namespace (IBVS_ROBOT)")
@@ -192,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-speed", type=float, default=1.0, help="ceiling, m/s")
     ap.add_argument("--max-yaw-rate", type=float, default=1.0, help="ceiling, rad/s")
     ap.add_argument("--watchdog", type=float, default=0.5, help="s without a valid cmd_vel -> zero velocity")
+    ap.add_argument("--command-latency", type=_latency_s, default=0.0,
+                    help="s from a frame's capture until its command acts, if known (0..1; robot/info: the "
+                    "controller's stop test looks that far)")
     ap.add_argument("--log-level", default="INFO")
     a = ap.parse_args(argv)
     setup_logging(a.log_level)

@@ -210,3 +210,16 @@ def test_round_trips_of_what_the_driver_sends() -> None:
     m = w("heartbeat", mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
           mavlink.MAV_STATE_ACTIVE)
     assert (m.type, m.autopilot) == (18, 8)
+
+
+def test_command_latency_out_of_range_stops_start_up() -> None:
+    """``ibvs vehicle mavlink --command-latency S`` (robot/info's command_latency_s): 0 .. 1 s, else
+    it stops before opening anything, with the reason."""
+    import subprocess
+
+    from ibvs_testing import ibvs_cmd
+
+    r = subprocess.run(ibvs_cmd("vehicle", "mavlink", "--command-latency", "2"), capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "--command-latency" in r.stderr, r.stderr
+    assert "0<=x<=1" in r.stderr.replace(" ", ""), r.stderr
