@@ -203,7 +203,7 @@ class SimService:
         self._published_wall: dict[int, float] = {}  # frame seq -> wall time published
         self._episode_first_seq = 0
         self._last_answered = -1  # highest frame seq that got its command
-        self._seen_seq = -1  # highest frame seq that any sender answered (the commander or not)
+        self._seen_seq = -1  # highest published frame's seq that any sender answered (commander or not)
         self._miss_log = RateLimitedLog(log, 5.0)
         self._register_counters()
         self._next_stats = time.monotonic() + cfg.stats_period_s
@@ -336,7 +336,8 @@ class SimService:
         """The queued commands of the commander; every other source's are counted and dropped."""
         out = []
         for wall, cmd in self.inbox.take_commands():
-            self._seen_seq = max(self._seen_seq, cmd.header.seq)
+            if cmd.header.seq in self._published_wall:  # (a seq of no published frame proves nothing)
+                self._seen_seq = max(self._seen_seq, cmd.header.seq)
             if self.vehicle is not None and self.vehicle.from_commander(cmd):
                 out.append((wall, cmd))
             else:
