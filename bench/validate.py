@@ -201,7 +201,7 @@ def write_report(flights: dict, loop: dict, plots: list, args, wall_s: float) ->
       + (f"--keep-loop`: the real-time loop table is kept from the run of "
          f"{loop.get('measured_on', 'an earlier date')}; `--loop-only` re-measures it" if args.loop_kept
          else f"--loop-seconds {args.loop_seconds:g}`")
-      + f") on {datetime.date.today().isoformat()}, "
+      + f") on {flights.get('measured_on', datetime.date.today().isoformat())}, "
       f"{wall_s / 60:.0f} min wall; the figures behind it are in `docs/validation/figures.json` "
       f"(`--report-only` rewrites this page from them).\n")
     w(f"Machine: {machine()}.\n")
@@ -372,6 +372,7 @@ def main() -> None:
     log("flight benchmark:")
     cmd = [sys.executable, str(ROOT / "bench" / "flight.py"), "--random", str(args.random), "--extras", "--json"]
     flights = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+    flights["measured_on"] = datetime.date.today().isoformat()  # the page says when it was flown
     if args.features_random > 0:
         log("feature sets x control laws:")
         comparison = features_bench.run(args.features_random, 1, log, plots=True)
