@@ -5,6 +5,7 @@ The fixtures built on them are in conftest.py.
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import signal
@@ -46,27 +47,61 @@ def ibvs_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.task_cli.cli", *args]
 
 
-def start_router() -> tuple[subprocess.Popen, str]:
+def start_router(attempts: int = 2) -> tuple[subprocess.Popen, str]:
+    """A plain router on a free loopback port: (process, endpoint), once a session opens on it.
+
+    Twice in clean-clone CI runs every test of one module failed at setup: the router's port was
+    open, but no session opened in 30 s (the handshake timed out), while the other modules' routers
+    worked. So a router that listens but opens no session within 10 s is killed and another one
+    started (``attempts`` in all; the tests themselves still need a working one). What it printed
+    goes into the error, and each retry is said on stderr."""
+    why = ""
+    for attempt in range(attempts):
+        proc, endpoint, out = _start_router_once()
+        why = _session_fails(endpoint, 10.0)
+        if why is None:
+            return proc, endpoint
+        proc.kill()
+        proc.wait(5)
+        why = f"the router on {endpoint} opened no session in 10 s ({why}); its output: {list(out)[-20:]}"
+        print(f"start_router: attempt {attempt + 1}: {why}", file=sys.stderr)  # noqa: T201
+    raise RuntimeError(why)
+
+
+def _start_router_once() -> tuple[subprocess.Popen, str, collections.deque]:
     proc = subprocess.Popen(ibvs_cmd("router", "--endpoint", "tcp/127.0.0.1:0", "--log-level", "WARNING"),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     deadline = time.monotonic() + 20
     assert proc.stdout is not None
+    out: collections.deque[str] = collections.deque(maxlen=200)
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
         if not line:
             break
+        out.append(line.rstrip())
         if line.startswith("listening on "):
             # keep reading: a pipe nobody reads fills (64 kB) and then blocks the router's next
             # log line, and with it the router (its clients' sessions time out at open)
-            threading.Thread(target=_drain, args=(proc.stdout,), daemon=True).start()
-            return proc, line.split("listening on ", 1)[1].strip()
+            threading.Thread(target=_drain, args=(proc.stdout, out), daemon=True).start()
+            return proc, line.split("listening on ", 1)[1].strip(), out
     proc.kill()
-    raise RuntimeError("router did not start")
+    raise RuntimeError(f"router did not start: {list(out)[-20:]}")
 
 
-def _drain(stream) -> None:
-    for _ in stream:
-        pass
+def _drain(stream, out: collections.deque) -> None:
+    for line in stream:
+        out.append(line.rstrip())
+
+
+def _session_fails(endpoint: str, timeout: float) -> str | None:
+    """None when a client session opens on ``endpoint`` within ``timeout`` s, else why not."""
+    from services.common.bus import BusError, open_session
+
+    try:
+        open_session(BusSettings(robot="health", endpoint=endpoint), wait_s=timeout).close()
+    except BusError as exc:
+        return str(exc)
+    return None
 
 
 def kill_router(stack: Stack) -> None:

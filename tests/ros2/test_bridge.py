@@ -96,6 +96,12 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
         # still gets it (transient local), so listen for it alone until it comes
         t["/tf_static"] = ros_side("listen", "--topics", "/tf_static", "--seconds", "30", "--until", "1")[
             "topics"]["/tf_static"]
+    if t["diagnostics"]["count"] == 0:
+        # 1 Hz, and only once the bridge's publisher has matched a subscriber (DDS discovery), each
+        # after a round of diag/* queries (0.5 s timeout each): a clean-clone CI run on the loaded
+        # box got none in the 4 s window once; listen for it alone until it comes
+        t["diagnostics"] = ros_side("listen", "--topics", "diagnostics", "--seconds", "30", "--until", "1")[
+            "topics"]["diagnostics"]
     for name in topics:
         assert t[name]["types"] == [TYPES[name]], (name, t[name]["types"])
         assert t[name]["count"] > 0, (name, t[name])
