@@ -73,6 +73,19 @@ def setpoint(gcs, vx=0.0, vy=0.0, vz=0.0, yaw_rate=0.0) -> None:
                                                vx, vy, vz, 0, 0, 0, 0, yaw_rate)
 
 
+def taken_setpoint(face, gcs, **kw: float) -> None:
+    """A setpoint, returning once the face has taken it in. Its receive thread stamps each setpoint
+    with the face's clock, which the test drives: advanced before the thread ran (a clean-clone CI
+    run on the loaded box), the clock went past COM_OF_LOSS_T with setpoints still queued, and the
+    failsafe fired 0.2 s early."""
+    n = face.stats.received
+    setpoint(gcs, **kw)
+    deadline = time.monotonic() + 5.0
+    while face.stats.received <= n:
+        assert time.monotonic() < deadline, "the stand-in never received the setpoint"
+        time.sleep(0.001)
+
+
 def settle(face, sim, seconds: float, clock: Clock, gcs=None, seen: dict | None = None) -> None:
     """Step the sim (and the face's clock) by ``seconds``, ticking the face at every imu sample;
     with ``gcs``, read what it received as it comes (the newest of each type into ``seen``), as
@@ -112,8 +125,7 @@ def test_px4_rules_and_failsafe(rig) -> None:
     # OFFBOARD before any setpoint: DENIED (PX4); arm; a setpoint; OFFBOARD accepted
     assert set_mode(gcs, PX4_OFFBOARD) == mavlink.MAV_RESULT_DENIED
     assert command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    setpoint(gcs)
-    time.sleep(0.2)
+    taken_setpoint(face, gcs)
     assert set_mode(gcs, PX4_OFFBOARD) == 0 and face.mode == "OFFBOARD" and face.armed
     # disarm in the air: DENIED without force
     assert command(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
@@ -121,7 +133,7 @@ def test_px4_rules_and_failsafe(rig) -> None:
     p0, _ = sim.body_pose()
     now: dict = {}
     for _ in range(20):
-        setpoint(gcs, vx=0.5)
+        taken_setpoint(face, gcs, vx=0.5)
         settle(face, sim, 0.1, clock, gcs, now)
     time.sleep(0.2)
     now.update(latest(gcs))
