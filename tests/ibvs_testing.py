@@ -104,6 +104,16 @@ def _session_fails(endpoint: str, timeout: float) -> str | None:
     return None
 
 
+def wait_until(cond, timeout: float, every: float = 0.05) -> bool:
+    """Poll ``cond()`` until it is true (True) or ``timeout`` s passed (its last value)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(every)
+    return bool(cond())
+
+
 def kill_router(stack: Stack) -> None:
     """SIGKILL the stack's router (a crash: no goodbye to its clients) and forget it."""
     router = stack.child("router")

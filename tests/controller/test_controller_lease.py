@@ -8,7 +8,7 @@ measured 2 s stall at the start of every fresh stack's first flight)."""
 
 from __future__ import annotations
 
-import time
+from ibvs_testing import wait_until
 
 from schemas import Diagnostics, DiagnosticsRequest, ResetRequest, ResetResponse
 from services.robot.commander import Commander
@@ -18,13 +18,6 @@ SMALL = ("--width", "320", "--height", "240")
 
 def robot_counters(node) -> dict[str, float]:
     return node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics, timeout=10).counters
-
-
-def wait_for(pred, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, what
-        time.sleep(0.05)
 
 
 def test_an_answer_refused_before_the_lease_is_sent_again_once_it_is_won(spawn, node):
@@ -40,11 +33,11 @@ def test_an_answer_refused_before_the_lease_is_sent_again_once_it_is_won(spawn, 
     # a reset publishes the episode's first frame, which both services now see
     r = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2, yaw=0.0), ResetResponse, timeout=10)
     assert r.ok, r.message
-    wait_for(lambda: robot_counters(node)["foreign"] >= 1, 20.0, "the controller's refused answer")
+    assert wait_until(lambda: robot_counters(node)["foreign"] >= 1, 20.0), "the controller's refused answer"
     c0 = robot_counters(node)
     holder.undeclare()  # released: the controller's commander asks again within 0.2 s
-    wait_for(lambda: robot_counters(node)["frames_published"] >= c0["frames_published"] + 5, 20.0,
-             f"the frames went on after the lease changed hands: {robot_counters(node)}")
+    assert wait_until(lambda: robot_counters(node)["frames_published"] >= c0["frames_published"] + 5, 20.0), \
+        f"the frames went on after the lease changed hands: {robot_counters(node)}"
     c1 = robot_counters(node)
     assert c1["misses"] == 0, c1  # every frame got its answer; none waited out the lockstep timeout
     assert "refused before, sent again" in spawn.log_of(ctrl), spawn.log_of(ctrl)[-2000:]

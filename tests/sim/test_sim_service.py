@@ -10,6 +10,7 @@ import time
 import msgpack
 import pytest
 import zenoh
+from ibvs_testing import wait_until
 
 from schemas import (
     CameraInfo,
@@ -284,10 +285,7 @@ def test_a_paused_reset_does_not_wait_for_an_answer_already_refused(spawn, node)
     def foreign() -> float:
         return node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics).counters["foreign"]
 
-    deadline = time.monotonic() + 20
-    while foreign() < 1:
-        assert time.monotonic() < deadline, "the refused answer was not counted"
-        time.sleep(0.05)
+    assert wait_until(lambda: foreign() >= 1, 20.0), "the refused answer was not counted"
     paused = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2, paused=True), ResetResponse,
                        timeout=20)  # not 60 s
     assert paused.ok, paused.message

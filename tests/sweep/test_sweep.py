@@ -10,12 +10,11 @@ import re
 import signal
 import subprocess
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from ibvs_testing import REPO, ibvs_cmd
+from ibvs_testing import REPO, ibvs_cmd, wait_until
 
 from schemas import Result
 from services.task_cli.sweep.spec import Flight, SweepSpec, expand
@@ -182,15 +181,6 @@ def describe(pids: list[int]) -> list[str]:
         out.append(f"{pid} ppid {status.get('PPid', '?').strip()} {status.get('State', '?').strip()} "
                    f"wchan {wchan}: {cmd}")
     return out
-
-
-def wait_until(cond, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.2)
-    return cond()
 
 
 def test_rejected_parameters_are_the_flights_result(pool, small: tuple[Path, list], tmp_path: Path) -> None:
