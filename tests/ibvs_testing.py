@@ -47,25 +47,24 @@ def ibvs_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "services.task_cli.cli", *args]
 
 
-def start_router(attempts: int = 2) -> tuple[subprocess.Popen, str]:
-    """A plain router on a free loopback port: (process, endpoint), once a session opens on it.
+def start_router() -> tuple[subprocess.Popen, str]:
+    """A plain router on a free loopback port: (process, endpoint), once a session opens on it
+    (10 s; else the error carries what the router printed).
 
-    Twice in clean-clone CI runs every test of one module failed at setup: the router's port was
-    open, but no session opened in 30 s (the handshake timed out), while the other modules' routers
-    worked. So a router that listens but opens no session within 10 s is killed and another one
-    started (``attempts`` in all; the tests themselves still need a working one). What it printed
-    goes into the error, and each retry is said on stderr."""
-    why = ""
-    for attempt in range(attempts):
-        proc, endpoint, out = _start_router_once()
-        why = _session_fails(endpoint, 10.0)
-        if why is None:
-            return proc, endpoint
+    Three clean-clone CI runs had every test of one module fail at setup this way: the port was
+    open, but no session opened. The cause, reproduced (about 1 router start in 100 on a box with
+    50 such links): a closed run killed earlier (the sweep test kills a worker that runs a stack)
+    left its credentials link on that port, so the test's client logged in as ``tools`` on an open
+    router, which zenoh refuses. services/common/credentials.py now ignores a run whose owner is
+    gone."""
+    proc, endpoint, out = _start_router_once()
+    why = _session_fails(endpoint, 10.0)
+    if why is not None:
         proc.kill()
         proc.wait(5)
-        why = f"the router on {endpoint} opened no session in 10 s ({why}); its output: {list(out)[-20:]}"
-        print(f"start_router: attempt {attempt + 1}: {why}", file=sys.stderr)  # noqa: T201
-    raise RuntimeError(why)
+        raise RuntimeError(f"the router on {endpoint} opened no session in 10 s ({why}); its output: "
+                           f"{list(out)[-20:]}")
+    return proc, endpoint
 
 
 def _start_router_once() -> tuple[subprocess.Popen, str, collections.deque]:

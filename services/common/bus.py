@@ -163,7 +163,7 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
                                    f"closed bus of another user, or a deployment's); give "
                                    f"the right ones in a config file (--zenoh-config / {ENV_ZENOH_CONFIG}, "
                                    f"docs/deploy.md); or it listens but is too busy or hung to "
-                                   f"answer") from None
+                                   f"answer{_implicit_login(s)}") from None
                 raise BusError(f"no zenoh router at {s.endpoint} ({_zenoh_reason(exc)})") from None
             if not warned:
                 # services wait forever and say so; commands fail after wait_s with one line
@@ -174,6 +174,18 @@ def open_session(settings: BusSettings | None = None, *, wait_s: float | None = 
                 raise BusError("stopped while waiting for the router") from None
             if stop is None:
                 time.sleep(0.2)
+
+
+def _implicit_login(s: BusSettings) -> str:
+    """What a refused session logged in with when no config file was given: a closed run's file
+    found by endpoint (an open router refuses a client with credentials too)."""
+    if s.config_file is not None:
+        return ""
+    from services.common.credentials import find_client_file
+
+    found = find_client_file(s.endpoint)
+    return (f"; it logged in with {found}, the file of this user's closed run on that endpoint: if "
+            f"that run has ended and this router is an open one, remove {found.parent}") if found else ""
 
 
 def _port_open(endpoint: str) -> bool:

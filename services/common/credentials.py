@@ -7,8 +7,15 @@ A run gets a folder of its own under :func:`runtime_root` (``$XDG_RUNTIME_DIR/ib
     run-XXXXXXXX/users.txt          the router's user:password dictionary (0600)
     run-XXXXXXXX/<user>.json5       one client file per service user (0600), see
                                     services.common.security.SERVICE_USERS
+    run-XXXXXXXX/owner              the pid (and start time) of the process that removes the run
+                                    when it ends (``ibvs up``, a :class:`Stack`)
     tcp-127.0.0.1-7447 -> run-XXXXXXXX     a link named after the router's endpoint, made once
                                     its port is known: a client of that endpoint finds tools.json5
+
+A run whose owner was killed (SIGKILL, a crash) leaves its folder and link behind. A later plain
+router that gets the same port would then see this user's tools log in as ``tools``, and zenoh
+refuses a client with credentials on a router without them (its handshake times out): so a run
+whose owner is gone is stale, and :func:`find_run` ignores it and removes its folder.
 
 :func:`find_client_file` is what :func:`services.common.bus.make_config` calls when no config file
 is given: a tool of the same user connects as ``tools`` (it reads everything, sends goals); a
@@ -86,9 +93,13 @@ class RunCredentials:
             raise KeyError(f"no credential for {user!r}: expected one of {', '.join(SERVICE_USERS)}")
         return self.folder / f"{user}.json5"
 
-    def publish(self, endpoint: str) -> Path:
+    def publish(self, endpoint: str, owner_pid: int | None = None) -> Path:
         """Name this run after the router's endpoint, so that tools of that endpoint find it (a
-        stale link left by a run that was killed is replaced)."""
+        stale link left by a run that was killed is replaced). ``owner_pid``: the process that
+        removes the run; once it is gone the run is stale. None: kept until removed (compose's,
+        made by a one-shot container)."""
+        if owner_pid is not None:
+            _write_private(self.folder / "owner", f"{owner_pid} {_start_time(owner_pid) or ''}\n")
         link = self.folder.parent / endpoint_slug(endpoint)
         tmp = self.folder.parent / f".{link.name}.{os.getpid()}"
         tmp.unlink(missing_ok=True)
@@ -96,6 +107,22 @@ class RunCredentials:
         os.replace(tmp, link)  # atomic: a tool never sees no link while a run is up
         self.link = link
         return link
+
+    def owner_gone(self) -> bool:
+        """True when the run names an owner process and that process has ended."""
+        try:
+            pid_text, _, start = (self.folder / "owner").read_text().strip().partition(" ")
+            pid = int(pid_text)
+        except (OSError, ValueError):
+            return False  # no owner named (compose's run), or not ours to read
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            pass  # a process of another user holds that pid now: checked by its start time
+        now = _start_time(pid)
+        return bool(start) and now is not None and now != start  # the pid was reused
 
     def remove(self) -> None:
         if self.link is not None:
@@ -108,8 +135,21 @@ class RunCredentials:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
+def _start_time(pid: int) -> str | None:
+    """When process ``pid`` started (Linux: field 22 of /proc/PID/stat, clock ticks since boot),
+    to tell it from a later process given the same pid; None where that cannot be read."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rpartition(")")[2].split()  # the command name, in parentheses, may hold spaces
+    return fields[19] if len(fields) > 19 else None
+
+
 def find_run(endpoint: str, root: Path | None = None) -> RunCredentials | None:
-    """The run whose router listens on ``endpoint``, when this user can read it."""
+    """The run whose router listens on ``endpoint``, when this user can read it and its owner
+    still runs (a stale run's folder is removed; its link then dangles until the next run on that
+    endpoint replaces it)."""
     link = (root or runtime_root()) / endpoint_slug(endpoint)
     try:
         folder = link.resolve(strict=True)
@@ -117,7 +157,11 @@ def find_run(endpoint: str, root: Path | None = None) -> RunCredentials | None:
             return None
     except (OSError, RuntimeError):  # absent, or a folder this user may not enter
         return None
-    return RunCredentials(folder)
+    run = RunCredentials(folder)
+    if run.owner_gone():
+        shutil.rmtree(folder, ignore_errors=True)  # only that dead run's: a newer run has its own
+        return None
+    return run
 
 
 def find_client_file(endpoint: str, user: str = TOOLS, root: Path | None = None) -> Path | None:

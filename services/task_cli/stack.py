@@ -233,7 +233,7 @@ class Stack:
                 if line.startswith("listening on "):
                     self.endpoint = line.split("listening on ", 1)[1].strip()
                     if self.credentials is not None:  # now this user's tools find it
-                        self.credentials.publish(self.endpoint)
+                        self.credentials.publish(self.endpoint, owner_pid=os.getpid())
                     return
             if child.proc.poll() is not None:
                 raise StackError(f"router exited with {child.proc.returncode}:\n{child.tail()}")

@@ -86,6 +86,54 @@ def test_run_credentials_are_private_and_found_by_endpoint(tmp_path: Path) -> No
     assert not run.folder.exists() and find_client_file("tcp/127.0.0.1:7999", root=tmp_path / "ibvs") is None
 
 
+
+def _ended_pid() -> int:
+    """The pid of a process that has ended (and been reaped)."""
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid
+
+
+def test_a_run_whose_owner_is_gone_is_stale(tmp_path: Path) -> None:
+    """A run names the process that removes it; a run whose owner was killed is not found, and its
+    folder goes. A run with no owner (compose's) stays."""
+    root = tmp_path / "ibvs"
+    live = RunCredentials.make(root)
+    live.publish("tcp/127.0.0.1:7901", owner_pid=os.getpid())
+    assert find_client_file("tcp/127.0.0.1:7901", root=root) == live.client_file("tools")
+    dead = RunCredentials.make(root)
+    dead.publish("tcp/127.0.0.1:7902", owner_pid=_ended_pid())
+    assert find_client_file("tcp/127.0.0.1:7902", root=root) is None
+    assert not dead.folder.exists()
+    reused = RunCredentials.make(root)  # the owner's pid now belongs to a later process
+    reused.publish("tcp/127.0.0.1:7903", owner_pid=os.getpid())
+    (reused.folder / "owner").write_text(f"{os.getpid()} 1\n")
+    assert find_client_file("tcp/127.0.0.1:7903", root=root) is None
+    kept = RunCredentials.make(root)
+    kept.publish("tcp/127.0.0.1:7904")
+    assert find_client_file("tcp/127.0.0.1:7904", root=root) == kept.client_file("tools")
+
+
+def test_a_plain_router_on_a_killed_runs_port_lets_the_tools_in(tmp_path: Path) -> None:
+    """A closed run that was killed left its link to its port; a plain router that later gets that
+    port must not see this user's tools log in with the dead run's credentials (zenoh times out a
+    client with credentials on a router without them: a CI run's router that "opened no
+    session")."""
+    from ibvs_testing import start_router
+
+    router, endpoint = start_router()
+    try:
+        stale = RunCredentials.make(tmp_path / "ibvs")
+        stale.publish(endpoint, owner_pid=_ended_pid())
+        env = {**os.environ, "XDG_RUNTIME_DIR": str(tmp_path)}
+        r = subprocess.run(ibvs_cmd("health", "router", "--endpoint", endpoint, "--timeout", "10"),
+                           capture_output=True, text=True, cwd=REPO, env=env, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert not stale.folder.exists()
+    finally:
+        stop_proc(router)
+
+
 def test_the_onboard_secrets_hold_one_credential_per_service(tmp_path: Path) -> None:
     root = make_secrets(tmp_path / "s", ("127.0.0.1",))
     host = HostSecrets.load("onboard", root / "onboard")
