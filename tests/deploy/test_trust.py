@@ -130,6 +130,14 @@ def test_a_plain_router_on_a_killed_runs_port_lets_the_tools_in(tmp_path: Path) 
                            capture_output=True, text=True, cwd=REPO, env=env, timeout=60)
         assert r.returncode == 0, r.stdout + r.stderr
         assert not stale.folder.exists()
+        # the premise: a run that still has its owner is used, and the open router refuses it,
+        # with an error that names the file the tool logged in with
+        live = RunCredentials.make(tmp_path / "ibvs")
+        live.publish(endpoint, owner_pid=os.getpid())
+        r = subprocess.run(ibvs_cmd("health", "router", "--endpoint", endpoint, "--timeout", "3"),
+                           capture_output=True, text=True, cwd=REPO, env=env, timeout=60)
+        assert r.returncode != 0
+        assert f"it logged in with {live.client_file('tools')}" in r.stdout + r.stderr, r.stdout + r.stderr
     finally:
         stop_proc(router)
 

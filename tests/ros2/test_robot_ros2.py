@@ -43,6 +43,7 @@ from services.common.protocol import ActionClient, GoalEvent
 from services.task_cli import metrics
 from services.task_cli.stack import Stack, StackConfig
 
+COMMAND_LATENCY_S = 0.01
 SIM_MOUNT = "0,0,-0.035,0.7071067811865476,-0.7071067811865476,0,0"  # the sim's camera, looking down
 
 
@@ -83,7 +84,9 @@ def drone(tmp_path_factory) -> Iterator[Drone]:
                                            "--info-topic", "/drone/camera/camera_info",
                                            "--imu-topic", "/drone/imu", "--cmd-topic", "/drone/cmd_vel_in",
                                            "--mount", SIM_MOUNT, "--max-speed", "2.0",
-                                           "--max-yaw-rate", "3.14"))
+                                           "--max-yaw-rate", "3.14",
+                                           # the bridge's hop, stated (robot/info -> the stop test)
+                                           "--command-latency", str(COMMAND_LATENCY_S)))
             with Stack(cfg) as uav:
                 yield Drone(sim, uav, tmp)
         finally:
@@ -124,7 +127,10 @@ def test_ros2_drone_flies_as_the_robot(drone: Drone) -> None:
     with cli_node(drone.uav.settings) as node:
         info = node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10)
     assert info.kind == "ros2" and "state" not in info.provides
+    assert info.command_latency_s == pytest.approx(COMMAND_LATENCY_S)  # what --command-latency said
     fly_large_case(drone)
+    controller_log = drone.uav.child("controller").log_path.read_text()
+    assert "commands act 10.0 ms after their frame's capture" in controller_log  # the stop test took it
     # the ROS 2 driver's own sockets: DDS on 127.0.0.1 (and the multicast group on lo), zenoh too
     robot = drone.uav.child("ros2-robot").proc.pid
     assert sockets(robot) and not beyond_loopback(robot), sockets(robot)
