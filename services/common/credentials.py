@@ -15,7 +15,9 @@ A run gets a folder of its own under :func:`runtime_root` (``$XDG_RUNTIME_DIR/ib
 A run whose owner was killed (SIGKILL, a crash) leaves its folder and link behind. A later plain
 router that gets the same port would then see this user's tools log in as ``tools``, and zenoh
 refuses a client with credentials on a router without them (its handshake times out): so a run
-whose owner is gone is stale, and :func:`find_run` ignores it and removes its folder.
+whose owner is gone is stale, and :func:`find_run` ignores it and removes its folder. A ``run-*``
+folder that names no owner (made by a version before the owner file) is ignored too; compose's
+folder (``compose-*``, made by a one-shot container) names none and is kept.
 
 :func:`find_client_file` is what :func:`services.common.bus.make_config` calls when no config file
 is given: a tool of the same user connects as ``tools`` (it reads everything, sends goals); a
@@ -35,6 +37,7 @@ from pathlib import Path
 from services.common.security import SERVICE_USERS, TOOLS, client_config_text
 
 ENV_RUNTIME = "XDG_RUNTIME_DIR"
+RUN_PREFIX = "run-"  # a process's run (compose's folder is named after its endpoint)
 
 
 def runtime_root() -> Path:
@@ -74,7 +77,7 @@ class RunCredentials:
         password (24 URL-safe characters) per service user."""
         root = _private_dir(root or runtime_root())
         if name is None:
-            folder = Path(tempfile.mkdtemp(prefix="run-", dir=root))  # 0700 by mkdtemp
+            folder = Path(tempfile.mkdtemp(prefix=RUN_PREFIX, dir=root))  # 0700 by mkdtemp
         else:
             folder = root / name
             folder.mkdir(mode=0o700)  # FileExistsError: never mixed with an older run's files
@@ -161,6 +164,8 @@ def find_run(endpoint: str, root: Path | None = None) -> RunCredentials | None:
     if run.owner_gone():
         shutil.rmtree(folder, ignore_errors=True)  # only that dead run's: a newer run has its own
         return None
+    if folder.name.startswith(RUN_PREFIX) and not (folder / "owner").is_file():
+        return None  # a process's run that names no owner: an older version's, whose owner is unknown
     return run
 
 

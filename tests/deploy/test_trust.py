@@ -79,7 +79,7 @@ def test_run_credentials_are_private_and_found_by_endpoint(tmp_path: Path) -> No
     lines = run.users.read_text().splitlines()
     assert len({line.split(":", 1)[1] for line in lines}) == len(SERVICE_USERS)  # a password each
     assert find_client_file("tcp/127.0.0.1:7999", root=tmp_path / "ibvs") is None  # not published yet
-    run.publish("tcp/127.0.0.1:7999")
+    run.publish("tcp/127.0.0.1:7999", owner_pid=os.getpid())
     assert find_client_file("tcp/127.0.0.1:7999", root=tmp_path / "ibvs") == run.client_file("tools")
     assert find_client_file("tcp/127.0.0.1:7998", root=tmp_path / "ibvs") is None
     run.remove()
@@ -96,7 +96,8 @@ def _ended_pid() -> int:
 
 def test_a_run_whose_owner_is_gone_is_stale(tmp_path: Path) -> None:
     """A run names the process that removes it; a run whose owner was killed is not found, and its
-    folder goes. A run with no owner (compose's) stays."""
+    folder goes. A process's run that names no owner (an older version's) is not found either;
+    compose's (no owner) is."""
     root = tmp_path / "ibvs"
     live = RunCredentials.make(root)
     live.publish("tcp/127.0.0.1:7901", owner_pid=os.getpid())
@@ -109,9 +110,12 @@ def test_a_run_whose_owner_is_gone_is_stale(tmp_path: Path) -> None:
     reused.publish("tcp/127.0.0.1:7903", owner_pid=os.getpid())
     (reused.folder / "owner").write_text(f"{os.getpid()} 1\n")
     assert find_client_file("tcp/127.0.0.1:7903", root=root) is None
-    kept = RunCredentials.make(root)
-    kept.publish("tcp/127.0.0.1:7904")
-    assert find_client_file("tcp/127.0.0.1:7904", root=root) == kept.client_file("tools")
+    legacy = RunCredentials.make(root)  # a run-* folder of a version before the owner file
+    legacy.publish("tcp/127.0.0.1:7904")
+    assert find_client_file("tcp/127.0.0.1:7904", root=root) is None
+    kept = RunCredentials.make(root, "compose-tcp-127.0.0.1-7905")  # compose's: no owner, kept
+    kept.publish("tcp/127.0.0.1:7905")
+    assert find_client_file("tcp/127.0.0.1:7905", root=root) == kept.client_file("tools")
 
 
 def test_a_plain_router_on_a_killed_runs_port_lets_the_tools_in(tmp_path: Path) -> None:
