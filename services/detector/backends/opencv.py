@@ -51,6 +51,14 @@ OPENCV_THRESH_WINDOWS = (3, 23, 10)
 COARSE_WINDOWS: tuple[int, int, int] | None = None
 FAST_THRESH_WINDOWS = (3, 3, 10)  # with FAST_COARSE_WINDOWS: Detector.fast()
 FAST_COARSE_WINDOWS = (5, 5, 10)
+# Quads whose contour is shorter than this are not tags: an 8 px square is 1 px per cell of the
+# 8-cell black square, below what any decoding reads (the smallest real tag we decode, on the
+# Swarmathon photos, is 12 px). OpenCV's limit is a rate of the image's larger side (0.03: 19 px
+# at 640 px, quads from 5 px up), and the many small contours that adaptive thresholding makes of
+# texture and noise each cost a polygon fit and checks: at 640x480 this limit (a rate of 0.05)
+# made detection ~1.13x faster with the same recall and corners (bench/detector.py: synthetic set,
+# the Swarmathon, ViSP and pupil-labs photos). A larger image keeps OpenCV's rate (a longer limit).
+MIN_QUAD_PERIMETER_PX = 32.0
 
 
 def opencv_params(refine: str = "subpix", *, thresh_windows: tuple[int, int, int] = DEFAULT_THRESH_WINDOWS
@@ -120,12 +128,23 @@ class OpenCVBackend:
         self._aruco = cv2.aruco.ArucoDetector(dic, self._params)
         self._aruco_roi = cv2.aruco.ArucoDetector(dic, self._params)  # window searches
         self._roi_side = 0  # larger side of the window its parameters are scaled for
+        self._full_side = 0  # larger side of the frame self._params' perimeter limits are for
+        self._default_min_rate = self._params.minMarkerPerimeterRate
         self.coarse_windows = coarse_windows
         self._aruco_coarse = None
         if coarse_windows is not None:
             q = opencv_params("subpix", thresh_windows=coarse_windows)
             self._aruco_coarse = cv2.aruco.ArucoDetector(dic, q)
         self._cells = dic.markerSize + 2  # black-square width in cells
+
+    def _fit_limits(self, full: int) -> None:
+        """The perimeter limits for a frame whose larger side is ``full`` px: at least
+        ``MIN_QUAD_PERIMETER_PX`` (the window searches rescale them from these)."""
+        if full == self._full_side:
+            return
+        self._params.minMarkerPerimeterRate = max(self._default_min_rate, MIN_QUAD_PERIMETER_PX / full)
+        self._aruco.setDetectorParameters(self._params)
+        self._full_side, self._roi_side = full, 0
 
     def _find_quads(self, gray: np.ndarray, roi: Roi
                     ) -> tuple[list[np.ndarray], np.ndarray | None, list[np.ndarray]]:
@@ -164,6 +183,8 @@ class OpenCVBackend:
         if self.denoise and noise_sigma(image) > NOISE_BLUR_ABOVE:
             search = cv2.GaussianBlur(image, (0, 0), DENOISE_SIGMA)
             self.denoised += 1
+        if n == 1:
+            self._fit_limits(max(h, w))
         if roi is not None and n == 1 and (roi[0], roi[1], roi[2], roi[3]) != (0, 0, w, h):
             corners, ids, rejected = self._find_quads(search, clip_roi(roi, w, h))
         elif n > 1 and min(h, w) >= 8 * n:
