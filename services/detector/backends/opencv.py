@@ -91,14 +91,16 @@ DENOISE_SIGMA = 1.0
 def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
     """Robust estimate of the pixel noise (gray levels) from every ``row_step``-th row: the median
     absolute second difference along the row (MAD, scaled for Gaussian noise; edges are rare
-    enough not to move the median), the median by a partial sort (np.partition: ~10 us, a
-    histogram's bincount + cumsum took ~45 us; the same value): ~0.03 ms at 640x480."""
+    enough not to move the median). The lower median is read off OpenCV's histogram of the
+    values (0 .. 1020: exact integer counts): 0.06 ms a 640x480 frame, against 0.16 ms for
+    ``np.partition`` (the same value; measured on bench/detector.py's synthetic frames)."""
     rows = gray[::row_step].astype(np.int16)
-    d2 = np.abs(rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]).ravel()
+    d2 = np.abs(rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:])
     if d2.size == 0:
         return 0.0
-    k = (d2.size + 1) // 2 - 1  # the lower median, as the histogram's search gave it
-    med = float(np.partition(d2, k)[k])
+    k = (d2.size + 1) // 2 - 1  # the lower median: the (k + 1)-th smallest value
+    hist = cv2.calcHist([d2.astype(np.uint16)], [0], None, [1021], [0, 1021]).ravel()
+    med = float(np.searchsorted(np.cumsum(hist), k + 1))
     return med * 1.4826 / math.sqrt(6.0)
 
 
