@@ -101,10 +101,19 @@ def test_yaw0_robot_sees_a_yaw0_tag_upright_and_corner_order(sim):
     expected = sim.cam.project(np.array(sim.world.tag(0).corners_world()), r_body, p_body)
     assert np.abs(official - expected).max() < 1.0
     # the same with AprilTag's own library, when installed: its last corner is the print's top-left
-    pupil = pytest.importorskip("pupil_apriltags")
-    dets = [d for d in pupil.Detector(families="tag36h11").detect(img) if d.tag_id == 0]
+    dets = [d for d in _raw_pupil(decimate=2.0).detect(img) if d.tag_id == 0]
     assert len(dets) == 1
     assert np.abs(dets[0].corners[3] - 0.5 - tl).max() < 1.0  # pupil is +0.5 px from OpenCV
+
+
+def _raw_pupil(decimate: float):
+    """pupil-apriltags' own Detector (its corner order and pixel convention, not ours), the one the
+    backend keeps for the process: deleting one frees memory and then uses it (a CI run's pytest
+    worker died of it here: "malloc(): mismatching next->prev_size", after this module's test)."""
+    pytest.importorskip("pupil_apriltags")
+    from services.detector.detect import _pupil_detector
+
+    return _pupil_detector("36h11", 1, decimate, True)
 
 
 POSES = [
@@ -155,8 +164,7 @@ def test_opencv_tag_corners_within_1px_of_the_pinhole_projection(sim, pose):
 
 
 def test_apriltag_library_corners_within_half_a_pixel_everywhere(sim):
-    pupil = pytest.importorskip("pupil_apriltags")
-    det = pupil.Detector(families="tag36h11", quad_decimate=1.0)
+    det = _raw_pupil(decimate=1.0)
     checked = 0
     for pose in POSES + [(0.0, 0.0, 2.5, 0.0, 0.0, 0.3)]:
         set_pose(sim, *pose)
