@@ -57,7 +57,25 @@ def start_router() -> tuple[subprocess.Popen, str]:
     left its credentials link on that port, so the test's client logged in as ``tools`` on an open
     router, which zenoh refuses. services/common/credentials.py now ignores a run whose owner is
     gone."""
-    proc, endpoint, out = _start_router_once()
+    proc = subprocess.Popen(ibvs_cmd("router", "--endpoint", "tcp/127.0.0.1:0", "--log-level", "WARNING"),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    deadline = time.monotonic() + 20
+    assert proc.stdout is not None
+    out: collections.deque[str] = collections.deque(maxlen=200)
+    endpoint = None
+    while endpoint is None and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        out.append(line.rstrip())
+        if line.startswith("listening on "):
+            endpoint = line.split("listening on ", 1)[1].strip()
+    if endpoint is None:
+        proc.kill()
+        raise RuntimeError(f"router did not start: {list(out)[-20:]}")
+    # keep reading: a pipe nobody reads fills (64 kB) and then blocks the router's next log line,
+    # and with it the router (its clients' sessions time out at open)
+    threading.Thread(target=_drain, args=(proc.stdout, out), daemon=True).start()
     why = _session_fails(endpoint, 10.0)
     if why is not None:
         proc.kill()
@@ -65,26 +83,6 @@ def start_router() -> tuple[subprocess.Popen, str]:
         raise RuntimeError(f"the router on {endpoint} opened no session in 10 s ({why}); its output: "
                            f"{list(out)[-20:]}")
     return proc, endpoint
-
-
-def _start_router_once() -> tuple[subprocess.Popen, str, collections.deque]:
-    proc = subprocess.Popen(ibvs_cmd("router", "--endpoint", "tcp/127.0.0.1:0", "--log-level", "WARNING"),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    deadline = time.monotonic() + 20
-    assert proc.stdout is not None
-    out: collections.deque[str] = collections.deque(maxlen=200)
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        out.append(line.rstrip())
-        if line.startswith("listening on "):
-            # keep reading: a pipe nobody reads fills (64 kB) and then blocks the router's next
-            # log line, and with it the router (its clients' sessions time out at open)
-            threading.Thread(target=_drain, args=(proc.stdout, out), daemon=True).start()
-            return proc, line.split("listening on ", 1)[1].strip(), out
-    proc.kill()
-    raise RuntimeError(f"router did not start: {list(out)[-20:]}")
 
 
 def _drain(stream, out: collections.deque) -> None:
