@@ -8,6 +8,7 @@ import math
 import time
 
 import pytest
+from ibvs_testing import wait_until
 from mavlink_testing import free_port
 
 from services.mavlink.autopilot import PX4_AUTO, PX4_AUTO_LOITER, PX4_OFFBOARD, PX4_POSCTL, px4_mode
@@ -80,10 +81,8 @@ def taken_setpoint(face, gcs, **kw: float) -> None:
     failsafe fired 0.2 s early."""
     n = face.stats.received
     setpoint(gcs, **kw)
-    deadline = time.monotonic() + 5.0
-    while face.stats.received <= n:
-        assert time.monotonic() < deadline, "the stand-in never received the setpoint"
-        time.sleep(0.001)
+    assert wait_until(lambda: face.stats.received > n, 5.0, every=0.001), \
+        "the stand-in never received the setpoint"
 
 
 def settle(face, sim, seconds: float, clock: Clock, gcs=None, seen: dict | None = None) -> None:
