@@ -111,21 +111,14 @@ class RunCredentials:
         self.link = link
         return link
 
-    def owner_gone(self) -> bool:
-        """True when the run names an owner process and that process has ended."""
+    def owner(self) -> tuple[int, str] | None:
+        """(pid, start time) of the process the run names as its owner, or None when it names none
+        (compose's run, an older version's, or not ours to read)."""
         try:
             pid_text, _, start = (self.folder / "owner").read_text().strip().partition(" ")
-            pid = int(pid_text)
+            return int(pid_text), start
         except (OSError, ValueError):
-            return False  # no owner named (compose's run), or not ours to read
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            pass  # a process of another user holds that pid now: checked by its start time
-        now = _start_time(pid)
-        return bool(start) and now is not None and now != start  # the pid was reused
+            return None
 
     def remove(self) -> None:
         if self.link is not None:
@@ -136,6 +129,19 @@ class RunCredentials:
                 pass
             self.link = None
         shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _alive(pid: int, start: str) -> bool:
+    """Whether process ``pid`` runs and is the one that started at ``start`` (not a later process
+    given the same pid; an empty ``start`` is not checked)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass  # a process of another user holds that pid now: checked by its start time
+    now = _start_time(pid)
+    return not start or now is None or now == start
 
 
 def _start_time(pid: int) -> str | None:
@@ -161,11 +167,12 @@ def find_run(endpoint: str, root: Path | None = None) -> RunCredentials | None:
     except (OSError, RuntimeError):  # absent, or a folder this user may not enter
         return None
     run = RunCredentials(folder)
-    if run.owner_gone():
+    owner = run.owner()
+    if owner is None:  # compose's run names none; a process's run that names none is an older
+        return None if folder.name.startswith(RUN_PREFIX) else run  # version's: owner unknown
+    if not _alive(*owner):
         shutil.rmtree(folder, ignore_errors=True)  # only that dead run's: a newer run has its own
         return None
-    if folder.name.startswith(RUN_PREFIX) and not (folder / "owner").is_file():
-        return None  # a process's run that names no owner: an older version's, whose owner is unknown
     return run
 
 
