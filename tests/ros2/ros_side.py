@@ -227,10 +227,15 @@ def rejects(a: argparse.Namespace) -> dict:
     ex = make_executor()
     ex.add_node(node)
     threading.Thread(target=ex.spin, daemon=True).start()
-    seen: list[str] = []
-    node.create_subscription(Rejection, f"/{a.ns}/servo/rejections", lambda m: seen.append(m.reason),
-                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    # (stamp ns, tag_id, tag_family, reason): transient local, so an earlier process's rejections
+    # come too, whenever discovery delivers them; each goal takes only its own (its fields, stamped
+    # after it was sent), as the message's comment says a client should
+    seen: list[tuple[int, int, str, str]] = []
+    node.create_subscription(
+        Rejection, f"/{a.ns}/servo/rejections",
+        lambda m: seen.append((m.stamp.sec * 10**9 + m.stamp.nanosec, m.tag_id, m.tag_family, m.reason)),
+        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL))
     client = ActionClient(node, Servo, f"/{a.ns}/servo")
     if not client.wait_for_server(timeout_sec=20.0):
         return {"error": "no action server"}
@@ -245,16 +250,20 @@ def rejects(a: argparse.Namespace) -> dict:
             g.tag_id = int(value)
         elif key == "nan":
             g.pose.position.z = float("nan")
-        n0 = len(seen)
+        t_sent = node.get_clock().now().nanoseconds
+
+        def mine(t_sent: int = t_sent, tag_id: int = g.tag_id, family: str = g.tag_family) -> list[str]:
+            return [r for st, tag, fam, r in list(seen) if st >= t_sent and tag == tag_id and fam == family]
+
         fut = client.send_goal_async(g)
         end = time.monotonic() + 30
         while not fut.done() and time.monotonic() < end:
             time.sleep(0.01)
-        while len(seen) == n0 and time.monotonic() < end:  # published before the goal response
-            time.sleep(0.01)
         gh = fut.result() if fut.done() else None
+        while gh is not None and not gh.accepted and not mine() and time.monotonic() < end:
+            time.sleep(0.01)  # published before the goal response, but it may arrive after it
         out.append({"bad": spec, "answered": gh is not None, "accepted": bool(gh and gh.accepted),
-                    "reasons": seen[n0:]})
+                    "reasons": mine()})
     return {"goals": out}
 
 

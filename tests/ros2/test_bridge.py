@@ -90,18 +90,14 @@ def test_topics_types_rates_frames_and_loopback(stack) -> None:
               "cmd_vel", "diagnostics", "/tf", "/tf_static"]
     out = ros_side("listen", "--topics", ",".join(topics), "--seconds", "4")
     t = out["topics"]
-    if t["/tf_static"]["count"] == 0:
-        # latched, published once the bridge has asked camera/info and sim/world (0.5 s each, once a
-        # second): on a loaded box that took longer than the 4 s window once; a late subscriber
-        # still gets it (transient local), so listen for it alone until it comes
-        t["/tf_static"] = ros_side("listen", "--topics", "/tf_static", "--seconds", "30", "--until", "1")[
-            "topics"]["/tf_static"]
-    if t["diagnostics"]["count"] == 0:
-        # 1 Hz, and only once the bridge's publisher has matched a subscriber (DDS discovery), each
-        # after a round of diag/* queries (0.5 s timeout each): a clean-clone CI run on the loaded
-        # box got none in the 4 s window once; listen for it alone until it comes
-        t["diagnostics"] = ros_side("listen", "--topics", "diagnostics", "--seconds", "30", "--until", "1")[
-            "topics"]["diagnostics"]
+    # The slow ones: /tf_static (latched, once the bridge has asked camera/info and sim/world, 0.5 s
+    # each, once a second), diagnostics and camera_info (1 Hz, each only once the bridge's publisher
+    # has matched a subscriber, DDS discovery, and its demand timer has declared the zenoh side).
+    # Clean-clone CI runs on the loaded box got none of one of them in the 4 s window (each once):
+    # listen for such a topic alone until it comes.
+    for name in ("/tf_static", "diagnostics", "camera/camera_info"):
+        if t[name]["count"] == 0:
+            t[name] = ros_side("listen", "--topics", name, "--seconds", "30", "--until", "1")["topics"][name]
     for name in topics:
         assert t[name]["types"] == [TYPES[name]], (name, t[name]["types"])
         assert t[name]["count"] > 0, (name, t[name])
