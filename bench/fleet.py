@@ -3,6 +3,7 @@
     python bench/fleet.py --robots 1,2,4          # one fresh fleet per N, table
     python bench/fleet.py --robots 2 --json
     python bench/fleet.py --robots 2,4,8 --shm-compare   # each N by TCP, then by shared memory
+    python bench/fleet.py --robots 4,8 --imu-compare     # each N, then with the imu at frames only
 
 Per N: `ibvs up --robots N` (robots fleet0..fleetN-1, each its own sim, detector, controller and
 tag, camera at --rate Hz, 640x480), every robot reset to the thesis' large case (-0.9, -0.5, 2.0 m,
@@ -92,15 +93,19 @@ def secure_settings(tmp: Path) -> dict:
     return {"role": "onboard", "secrets": root / "onboard", "link": f"tls/127.0.0.1:{port}"}
 
 
-def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False, shm: bool = True) -> dict:
+def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False, shm: bool = True,
+              imu_rate: float | None = None) -> dict:
     with tempfile.TemporaryDirectory(prefix="ibvs-fleet-") as tmp:
         extra = secure_settings(Path(tmp)) if secure else {}
-        return _run_fleet(n, rate, timeout_s, log, extra, shm)
+        return _run_fleet(n, rate, timeout_s, log, extra, shm, imu_rate)
 
 
-def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: bool = True) -> dict:
-    cfg = StackConfig(robots=n, robot="fleet", mode="realtime", driver_args=("--camera-rate", str(rate)),
-                      log_level="WARNING", env={"IBVS_SHM": "1" if shm else "0"}, **extra)
+def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: bool = True,
+               imu_rate: float | None = None) -> dict:
+    imu = () if imu_rate is None else ("--imu-rate", f"{imu_rate:g}")  # None: the sim's default
+    cfg = StackConfig(robots=n, robot="fleet", mode="realtime",
+                      driver_args=("--camera-rate", str(rate), *imu), log_level="WARNING",
+                      env={"IBVS_SHM": "1" if shm else "0"}, **extra)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench", wait_s=10) as node:
         robots = stack.robot_names
         for robot in robots:
@@ -141,7 +146,8 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
                           "loop_p50_ms": d1[r].counters.get("latency_ms_p50")})
     p99s = [x["loop_p99_ms"] for x in per_robot if x["loop_p99_ms"] is not None]
     row = {
-        "robots": n, "secure": bool(extra), "shm": shm, "rate_hz": rate, "wall_s": wall,
+        "robots": n, "secure": bool(extra), "shm": shm, "imu_rate_hz": imu_rate, "rate_hz": rate,
+        "wall_s": wall,
         "succeeded": sum(x["status"] == "SUCCEEDED" for x in per_robot),
         "misses": sum(x["misses"] for x in per_robot), "dropped": sum(x["dropped"] for x in per_robot),
         "loop_p99_ms_max": max(p99s) if p99s else None,
@@ -163,7 +169,8 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
         if row["cpu_ms_per_frame"] else None
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
-    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}: {row['succeeded']}/{n} SUCCEEDED, "
+    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}{_imu_label(imu_rate)}: "
+        f"{row['succeeded']}/{n} SUCCEEDED, "
         f"settling median {row['settling_s_median'] or 0:.2f} s, "
         f"misses {row['misses']}, dropped {row['dropped']}, "
         f"loop p99 max {row['loop_p99_ms_max'] or 0:.1f} ms, "
@@ -173,6 +180,10 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
         f"host busy {row['host_cpu_busy_pct']:.0f}% of {row['cpus']} cores: "
         f"{'holds' if row['holds'] else 'does not hold'}")
     return row
+
+
+def _imu_label(imu_rate: float | None) -> str:
+    return "" if imu_rate is None else f" imu {imu_rate:g} Hz" if imu_rate else " imu at frames"
 
 
 def _median(xs: list[float]) -> float | None:
@@ -191,6 +202,9 @@ def main() -> None:
     ap.add_argument("--secure", action="store_true", help="also each N as a secured onboard stack")
     ap.add_argument("--shm-compare", action="store_true",
                     help="also each N with frames by TCP (IBVS_SHM=0) before the default shared memory")
+    ap.add_argument("--imu-compare", action="store_true",
+                    help="also each N with the sims' imu at the frames only (ibvs sim --imu-rate 0: the "
+                         "samples the controllers use), after the default 100 Hz")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
@@ -201,20 +215,25 @@ def main() -> None:
         if args.shm_compare:
             rows.append(run_fleet(n, args.rate, args.timeout, log, shm=False))
         rows.append(run_fleet(n, args.rate, args.timeout, log))
+        if args.imu_compare:
+            rows.append(run_fleet(n, args.rate, args.timeout, log, imu_rate=0.0))
         if args.secure:
             rows.append(run_fleet(n, args.rate, args.timeout, log, secure=True))
-    held = [r["robots"] for r in rows if r["holds"] and not r["secure"] and r["shm"]]
+    held = [r["robots"] for r in rows  # the default stack's
+            if r["holds"] and not r["secure"] and r["shm"] and r["imu_rate_hz"] is None]
     out = {"rows": rows, "largest_n_holding": max(held) if held else None,
            "target": f"{args.rate:g} Hz, every goal SUCCEEDED, no misses or drops, "
                      f"loop p99 <= {P99_LIMIT_MS:g} ms"}
     if args.json:
         print(json.dumps(out))
     else:
-        print("\n| N | secure | frames by | succeeded | settling median s | misses | dropped "
+        print("\n| N | secure | frames by | imu | succeeded | settling median s | misses | dropped "
               "| loop p99 max ms | fleet CPU cores | per robot | CPU ms/frame | host busy % | holds |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
+            imu = "100 Hz" if r["imu_rate_hz"] is None else _imu_label(r["imu_rate_hz"]).strip()
             print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {'shm' if r['shm'] else 'tcp'} | "
+                  f"{imu} | "
                   f"{r['succeeded']}/{r['robots']} | "
                   f"{r['settling_s_median'] or 0:.2f} | "
                   f"{r['misses']} | {r['dropped']} | {r['loop_p99_ms_max'] or 0:.1f} | "
@@ -224,7 +243,8 @@ def main() -> None:
         print(f"largest N holding the target: {out['largest_n_holding']}")
         for r in rows:
             parts = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_frame_by_process"].items())
-            print(f"N={r['robots']} {'shm' if r['shm'] else 'tcp'}{' secure' if r['secure'] else ''}: CPU ms "
+            print(f"N={r['robots']} {'shm' if r['shm'] else 'tcp'}{' secure' if r['secure'] else ''}"
+                  f"{_imu_label(r['imu_rate_hz'])}: CPU ms "
                   f"per frame {r['cpu_ms_per_frame'] or 0:.2f} = {parts}")
         est = [r["robots_filling_the_cpus_est"] for r in rows if r["robots_filling_the_cpus_est"]]
         if est:

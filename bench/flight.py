@@ -328,7 +328,8 @@ def main() -> None:
     ap.add_argument("--speed-compare", action="store_true",
                     help="only: the large case in lockstep, pipeline before/after issue 24's speed work "
                          "(TCP + refresh on the frame's path | shared memory + deferred refresh | that "
-                         "with one camera period of latency, pipelined), alternating")
+                         "with one camera period of latency, pipelined; after and pipelined again with "
+                         "the imu at the frames only, --imu-rate 0), alternating")
     ap.add_argument("--rounds", type=int, default=2, help="flights per variant of --speed-compare")
     ap.add_argument("--hold-compare", action="store_true",
                     help="only: the large case in wind (--disturbance) without and with Goal.hold")
@@ -452,12 +453,17 @@ def main() -> None:
 # detector's flag: frames by TCP and the tracker's refresh on the frame's path, or frames through shared
 # memory (services/common/shm.py) and the refresh after the tags are out (services/detector/tracking.py);
 # "pipelined": after, with the sim's one camera period of latency (ibvs sim --latency: frame k + 1 is
-# rendered while k is detected; another flight, the answers acting one frame later).
+# rendered while k is detected; another flight, the answers acting one frame later); "+imu0": the
+# same with the imu at the frames only (ibvs sim --imu-rate 0: the samples the controller uses, the
+# same flight; the 3-4 more a frame at 100 Hz cost ~0.5 ms of CPU each across the bus: bench/sim.py
+# --messages).
 # name: (environment, detector arguments, sim arguments)
 SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...], tuple[str, ...]]] = {
     "before": ({"IBVS_SHM": "0"}, ("--no-defer-refresh",), ()),
     "after": ({"IBVS_SHM": "1"}, (), ()),  # a lockstep stack's defaults: --defer-refresh
+    "after+imu0": ({"IBVS_SHM": "1"}, (), ("--imu-rate", "0")),
     "pipelined": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD)),
+    "pipelined+imu0": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD, "--imu-rate", "0")),
 }
 
 
@@ -578,11 +584,14 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
     pa, aa = p["stages_wall_ms"], a["stages_wall_ms"]
     out["pipelined_over_after"] = {"realtime_factor": p["realtime_factor"] / a["realtime_factor"],
                                    "frame_ms": pa["frame_ms"] / aa["frame_ms"]}
-    trajs = {v: [r["iterations"] for r in rs] for v, rs in runs.items()}
-    # before and after fly the same flight; the pipelined one its own, the same every time
-    out["same_iterations"] = len({i for v in ("before", "after") for i in trajs[v]}) == 1
-    out["pipelined_reproducible"] = len({(r["iterations"], r["final_position_error_mm"])
-                                         for r in runs["pipelined"]}) == 1
+    i0 = out["median"]["after+imu0"]
+    out["imu0_over_after"] = {"realtime_factor": i0["realtime_factor"] / a["realtime_factor"],
+                              "pipeline_cpu_ms_per_frame": i0["pipeline_cpu_ms_per_frame"]
+                              / a["pipeline_cpu_ms_per_frame"]}
+    trajs = {v: [(r["iterations"], r["final_position_error_mm"]) for r in rs] for v, rs in runs.items()}
+    # before, after and after+imu0 fly the same flight; the pipelined ones theirs, the same every time
+    out["same_iterations"] = len({i for v in ("before", "after", "after+imu0") for i in trajs[v]}) == 1
+    out["pipelined_reproducible"] = len(set(trajs["pipelined"] + trajs["pipelined+imu0"])) == 1
     log(f"  medians: before {b['realtime_factor']:.2f}x real time, "
         f"{b['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; "
         f"after {a['realtime_factor']:.2f}x, {a['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after/before "
@@ -594,6 +603,14 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
         f"{out['pipelined_over_after']['frame_ms']:.2f}x the wall per frame; "
         f"{p['stages_wall_ms']['frames']:.0f} frames to the goal and 0.5 s after against "
         f"{a['stages_wall_ms']['frames']:.0f}")
+    pi = out["median"]["pipelined+imu0"]
+    log(f"  imu at the frames only (--imu-rate 0): after+imu0 {i0['realtime_factor']:.2f}x real time, "
+        f"{i0['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame "
+        f"({out['imu0_over_after']['realtime_factor']:.2f}x the speed, "
+        f"{out['imu0_over_after']['pipeline_cpu_ms_per_frame']:.2f}x the CPU of after); "
+        f"pipelined+imu0 {pi['realtime_factor']:.2f}x real time, {pi['pipeline_cpu_ms_per_frame']:.2f} CPU "
+        f"ms/frame; same flights: {out['same_iterations']} (before, after, after+imu0), "
+        f"{out['pipelined_reproducible']} (both pipelined)")
     return out
 
 

@@ -4,6 +4,7 @@
     .venv/bin/python bench/sim.py --json     # one JSON object
     .venv/bin/python bench/sim.py --distortion plumb_bob:-0.3,0.09,0,0,0 --distortion-only
                                              # a distorted lens: wider render + remap per frame
+    .venv/bin/python bench/sim.py --messages # what one small message (an Imu) costs, CPU us
 
 Lockstep is measured in-process (``Simulator.step_to_next_frame``, no bus) and as the real
 ``ibvs sim --mode lockstep`` process behind a router, answered at once by an in-process responder
@@ -32,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from schemas import Header, Image, Twist, Vector3  # noqa: E402
+from schemas.codec import encode  # noqa: E402
 from services.common.bus import ENV_SHM, BusSettings, Node, wait_for_liveliness  # noqa: E402
 from services.robot.commander import Commander  # noqa: E402
 from services.sim.camera import CameraConfig  # noqa: E402
@@ -193,6 +195,51 @@ def bench_lockstep_bus(frames: int, width: int = 640, height: int = 480, shm: bo
             "frames_by_shm": by_shm, "cpu_ms_per_frame": cpu}
 
 
+def bench_small_messages(n: int = 2000, rate_hz: float = 100.0) -> dict:
+    """What one small message (an ``Imu``, ~200 B) costs across the bus, in CPU us: a publisher and a
+    callback subscriber (two sessions of this process, as the sim and the controller have them)
+    behind a router, paced at ``rate_hz`` (a sim's imu), against the same loop with no subscriber
+    (zenoh then drops the message at the publisher) and with no message at all (the pacing)."""
+    from schemas import Imu, Quaternion
+
+    router, endpoint = start_router({**os.environ, ENV_SHM: "0"})
+    settings = BusSettings(robot="benchmsg", endpoint=endpoint)
+    msg = Imu(header=Header(stamp=1.0, seq=1, frame_id="body"), orientation=Quaternion(w=1.0),
+              angular_velocity=Vector3(x=0.1), linear_acceleration=Vector3(z=9.81))
+    period = 1.0 / rate_hz
+    out: dict = {"messages": n, "rate_hz": rate_hz, "payload_bytes": len(encode(msg))}
+    try:
+        with Node("bench-pub", settings, liveliness=False, handle_signals=False) as pub_node, \
+                Node("bench-sub", settings, liveliness=False, handle_signals=False) as sub_node:
+            pub = pub_node.publisher(settings.keys.imu, Imu, express=False)  # as the sim's imu
+
+            def run(put: bool) -> tuple[float, float]:
+                c0, r0 = time.process_time(), proc_cpu_s(router.pid)
+                for _ in range(n):
+                    if put:
+                        pub.put(msg)
+                    time.sleep(period)
+                time.sleep(0.3)  # the last ones through
+                return time.process_time() - c0, proc_cpu_s(router.pid) - r0
+
+            idle, _ = run(False)
+            lone, lone_router = run(True)
+            got = [0]
+            sub = sub_node.subscriber(settings.keys.imu, Imu,
+                                      on_message=lambda _m: got.__setitem__(0, got[0] + 1))
+            time.sleep(0.5)
+            both, both_router = run(True)
+            sub.undeclare()
+    finally:
+        stop(router)
+    us = 1e6 / n
+    out.update(received=got[0],
+               no_subscriber_us={"this_process": (lone - idle) * us, "router": lone_router * us},
+               subscribed_us={"publisher_and_subscriber": (both - idle) * us, "router": both_router * us})
+    out["subscribed_us"]["total"] = out["subscribed_us"]["publisher_and_subscriber"] + both_router * us
+    return out
+
+
 def bench_inprocess(frames: int) -> dict:
     """The lockstep loop without a bus: frames/s and CPU ms per frame of ``step_to_next_frame``."""
     with Simulator(camera=CameraConfig(width=640, height=480)) as sim:
@@ -243,9 +290,23 @@ def main() -> None:
     ap.add_argument("--distortion", metavar="MODEL:K1,...", default=None,
                     help="also measure a distorted camera (ibvs sim --distortion): render + remap per frame")
     ap.add_argument("--distortion-only", action="store_true", help="only the --distortion measurement")
+    ap.add_argument("--messages", action="store_true",
+                    help="only: what one small message (an Imu at 100 Hz) costs across the bus, CPU us")
     args = ap.parse_args()
     logging.getLogger("ibvs.sim").setLevel(logging.ERROR)  # the watchdog of an idle sim is expected
     out: dict = {}
+    if args.messages:
+        m = bench_small_messages()
+        if args.json:
+            print(json.dumps(m))
+            return
+        a, b = m["no_subscriber_us"], m["subscribed_us"]
+        print(f"one Imu ({m['payload_bytes']} B) at {m['rate_hz']:g} Hz, {m['messages']} messages, "
+              f"CPU us each (the pacing loop's own taken out):")
+        print(f"  nobody subscribed: publisher {a['this_process']:.0f}, router {a['router']:.0f}")
+        print(f"  one subscriber:    publisher + subscriber {b['publisher_and_subscriber']:.0f}, router "
+              f"{b['router']:.0f}, total {b['total']:.0f} ({m['received']} received)")
+        return
     if args.distortion:
         out["distortion"] = bench_distortion(args.distortion, args.frames)
         if args.distortion_only:

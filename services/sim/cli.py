@@ -84,6 +84,11 @@ def parse_hide(text: str):  # -> TagHide
               help="Lockstep: sim s from a frame's capture until the cmd_vel answering it acts, "
                    "rounded to physics steps, 0 .. one camera period. One period (0.0333 at 30 Hz) "
                    "renders the next frame while this one is detected: faster (docs/speed.md).")
+@click.option("--imu-rate", type=click.FloatRange(min=0.0), default=None, metavar="HZ",
+              help="IMU samples per sim s between camera frames (default: the simulator's 100 Hz); one "
+              "sample is always published at each frame's exact stamp, the one the controller uses. "
+              "0: only those (each imu message costs ~0.5 ms of CPU across the bus, bench/sim.py "
+              "--messages; a lockstep speed run or a fleet needs no others).")
 @click.option("--stats-period", type=float, default=5.0, show_default=True,
               help="Wall s between stats log lines (frames, misses, drops, latency).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")
@@ -96,7 +101,8 @@ def parse_hide(text: str):  # -> TagHide
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
         supersample: int | None, supersample_tags: bool | None, distortion: str | None, start: str,
         noise: float, wind: str, gust: float,
-        hide: tuple[str, ...], lockstep_timeout: float, latency: float, stats_period: float, seed: int,
+        hide: tuple[str, ...], lockstep_timeout: float, latency: float, imu_rate: float | None,
+        stats_period: float, seed: int,
         mavlink_urls: tuple[str, ...], settings: BusSettings) -> None:
     """MuJoCo quadrotor with hector-like velocity control, a downward camera and AprilTags."""
     logging.getLogger("OpenGL").setLevel(logging.WARNING)  # PyOpenGL's import chatter
@@ -139,7 +145,8 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
     try:
-        sim = Simulator(world=world, camera=camera, disturbances=dist, seed=seed, start=(x, y, z, yaw))
+        sim = Simulator(world=world, camera=camera, disturbances=dist, seed=seed, start=(x, y, z, yaw),
+                        **({} if imu_rate is None else {"imu_rate_hz": imu_rate}))
     except ValueError as exc:
         raise click.ClickException(str(exc)) from None
     latency_steps = round(latency / sim.dt)

@@ -4,9 +4,10 @@ The sim is one implementation of the robot contract (docs/robot.md), both roles 
 (token ``alive/robot``): its camera and vehicle halves are :class:`CameraContract` and
 :class:`VehicleContract` (services/robot/contract.py), like every driver's. Publishes
 ``camera/image`` (DROP), ``camera/info`` and ``robot/info`` (at start and every second, also
-served), ``imu`` (>= 100 Hz plus one at every frame's exact stamp), ``state`` (>= 50 Hz; ground
-truth, which only a simulator has); subscribes ``cmd_vel`` from ONE commander (every other source
-is counted as ``foreign`` and logged, never applied); serves ``sim/world`` and ``sim/reset``. For
+served), ``imu`` (100 Hz, ``ibvs sim --imu-rate``, plus one at every frame's exact stamp),
+``state`` (>= 50 Hz; ground truth, which only a simulator has); subscribes ``cmd_vel`` from ONE
+commander (every other source is counted as ``foreign`` and logged, never applied); serves
+``sim/world`` and ``sim/reset``. For
 each frame the imu and state at its stamp are published BEFORE the image, so a consumer of the
 image already has the attitude.
 
@@ -385,10 +386,12 @@ class SimService:
 
     # -- loops ------------------------------------------------------------------------------------
     def run(self) -> LoopStats:
+        sim = self.sim
+        imu = (f"imu every {sim.imu_every} steps and at each frame" if sim.imu_every
+               else "imu at each frame only")
         log.info("simulating in %s mode: camera %dx%d at %g Hz, physics dt %.6f s (%d steps/frame), "
-                 "world tags %s", self.cfg.mode, self.sim.camera.width, self.sim.camera.height,
-                 self.sim.camera.rate_hz, self.sim.dt, self.sim.steps_per_frame,
-                 [t.id for t in self.sim.world.tags])
+                 "%s, world tags %s", self.cfg.mode, sim.camera.width, sim.camera.height,
+                 sim.camera.rate_hz, sim.dt, sim.steps_per_frame, imu, [t.id for t in sim.world.tags])
         if self.cfg.mode == "lockstep" and self.cfg.latency_steps:
             log.info("lockstep latency: a frame's cmd_vel acts %d physics steps (%.1f ms) after its capture",
                      self.cfg.latency_steps, 1e3 * self.cfg.latency_steps * self.sim.dt)
@@ -566,9 +569,9 @@ class SimService:
                 wall0, sim0 = time.monotonic(), sim.time  # re-base the pacing on the new episode
                 continue
             self._take_realtime_commands(answered)
-            # advance to the next imu sample or frame, whichever comes first
-            n = sim.step_index
-            target = min(sim.next_frame_step(), (n // sim.imu_every + 1) * sim.imu_every)
+            # advance to the next imu sample (or command poll) or frame, whichever comes first
+            n, every = sim.step_index, sim.poll_every
+            target = min(sim.next_frame_step(), (n // every + 1) * every)
             sim.advance(target, self._emit)
             lag = (time.monotonic() - wall0) - (sim.time - sim0)
             if lag < 0:

@@ -62,6 +62,8 @@ log = logging.getLogger("ibvs.sim")
 # (RobotInfo) for the controller, which caps its speed parameters by it; commands beyond it are
 # rejected here. 2 m/s is twice the fastest profile (1 m/s); 3.14 rad/s is hector's yaw-rate limit.
 WATCHDOG_S = 0.5  # sim seconds without a valid command -> hover
+IMU_RATE_HZ = 100.0  # imu samples per sim s between frames (plus one at each frame's stamp)
+POLL_RATE_HZ = 100.0  # realtime loop: command intakes per sim s between frames (imu off)
 ROBOT_INFO = RobotInfo(name="sim-quadrotor (hector-like, 1.5 kg)", max_speed=2.0, max_yaw_rate=3.14,
                        kind="sim", clock="sim", provides=["state", "reset", "world", "lockstep"],
                        watchdog_s=WATCHDOG_S)
@@ -129,12 +131,16 @@ class Simulator:
     ``render=False`` skips the Renderer (controller tests, physics benchmarks): ``frame()`` then
     returns a black image. ``skip_ground_pass=False``: a windowed camera renders its point-sampled
     pass even when the view is ground and tags only (the same pixels, slower; for bench/render.py).
+    ``imu_rate_hz``: imu samples between frames (one is always made at each frame's stamp, the one
+    the controller uses); 0: none between frames. A small message costs ~0.5 ms of CPU on this
+    bus at 100 Hz (publisher, router, subscriber: ``bench/sim.py --messages``), and a 100 Hz imu
+    adds 3-4 of them to each 30 Hz frame that no service of the loop uses.
     """
 
     def __init__(self, world: World | None = None, camera: CameraConfig | None = None,
                  disturbances: Disturbances | None = None, gains: ControllerGains | None = None,
                  quad: QuadParams | None = None, seed: int = 0, dt_max: float = 0.002,
-                 imu_rate_hz: float = 100.0, state_rate_hz: float = 50.0,
+                 imu_rate_hz: float = IMU_RATE_HZ, state_rate_hz: float = 50.0,
                  start: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 0.0),
                  render: bool = True, skip_ground_pass: bool = True) -> None:
         self.world = world if world is not None else load_world()
@@ -147,8 +153,13 @@ class Simulator:
             if h.tag_id not in tag_ids:
                 raise ValueError(f"hide-tag: no tag {h.tag_id} in the world (tags {sorted(tag_ids)})")
         self.dt, self.steps_per_frame = physics_timestep(self.camera.rate_hz, dt_max)
-        # imu >= imu_rate_hz and state >= state_rate_hz, on whole physics steps
-        self.imu_every = max(1, math.floor(1.0 / (imu_rate_hz * self.dt) + 1e-9))
+        # imu >= imu_rate_hz and state >= state_rate_hz, on whole physics steps; imu_rate_hz 0: the
+        # imu only at the frames' stamps (imu_every 0), the one sample a frame the controller uses
+        if not math.isfinite(imu_rate_hz) or imu_rate_hz < 0:
+            raise ValueError(f"imu rate {imu_rate_hz} Hz: must be >= 0 (0: at the frames only)")
+        self.imu_every = 0 if imu_rate_hz == 0 else max(1, math.floor(1.0 / (imu_rate_hz * self.dt) + 1e-9))
+        # the realtime loop takes commands in between every this many steps (the imu's, or 100 Hz)
+        self.poll_every = self.imu_every or max(1, math.floor(1.0 / (POLL_RATE_HZ * self.dt) + 1e-9))
         self.state_every = max(1, math.floor(1.0 / (state_rate_hz * self.dt) + 1e-9))
         self.model, self.xml = build_model(self.world, self.camera, self.quad, self.dt)
         self.data = mujoco.MjData(self.model)
@@ -309,7 +320,7 @@ class Simulator:
             self._physics_step()
             n = self._n
             if emit is not None and n % spf != 0:
-                if n % ie == 0:
+                if ie and n % ie == 0:
                     emit(self.imu())
                 if n % se == 0:
                     emit(self.state())

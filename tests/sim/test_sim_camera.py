@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from schemas import Header, Twist, Vector3
 from services.sim.camera import CameraConfig, quat_wxyz_to_mat
 from services.sim.disturbances import Disturbances, TagHide
 from services.sim.simulator import Simulator
@@ -217,6 +218,27 @@ def test_frames_imu_and_state_share_the_exact_stamp():
         assert g.seq == f.seq + 1 and g.stamp > f.stamp  # seqs and time never go back on reset
         # the new episode's first frame is two camera periods after the last: not a regular step
         assert g.stamp - f.stamp == pytest.approx(2 * s.frame_period, abs=1e-9)
+
+
+def test_imu_rate_zero_keeps_only_the_frames_samples():
+    """``imu_rate_hz=0`` (``ibvs sim --imu-rate 0``): no imu between frames, the sample at each
+    frame's stamp the same as at 100 Hz, the physics and the state stream untouched."""
+    with pytest.raises(ValueError, match="must be >= 0"):
+        Simulator(camera=CameraConfig(width=160, height=120), imu_rate_hz=-1.0, render=False)
+    runs = []
+    for rate in (100.0, 0.0):
+        with Simulator(camera=CameraConfig(width=160, height=120), imu_rate_hz=rate, render=False) as s:
+            s.reset(0.1, -0.2, 1.0, 0.3)
+            cmd = Twist(header=Header(stamp=0.0, seq=0), linear=Vector3(x=0.2, z=0.1))
+            frames = [s.step_to_next_frame(cmd) for _ in range(6)]
+            runs.append((s, frames))
+    (fast, a), (lean, b) = runs
+    assert fast.imu_every > 0 and lean.imu_every == 0 and lean.poll_every == fast.poll_every
+    assert all(len(f.imu_samples) >= 3 for f in a) and all(not f.imu_samples for f in b)
+    for fa, fb in zip(a, b, strict=True):
+        assert fb.imu.model_dump(exclude={"header"}) == fa.imu.model_dump(exclude={"header"})
+        assert fb.imu.header.stamp == fa.imu.header.stamp == fb.stamp
+        assert [m.model_dump() for m in fb.state_samples] == [m.model_dump() for m in fa.state_samples]
 
 
 def test_large_image_sizes_render():

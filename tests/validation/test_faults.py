@@ -219,7 +219,8 @@ def test_lockstep_flight_bit_for_bit_through_the_whole_stack():
     """Same start, same controller: the same flight, float for float, in a second episode of the
     same stack and in a fresh stack (sim, detector and controller are all in the loop). The first
     stack runs frames by shared memory (IBVS_SHM=1) and the detector's refresh deferred (the lockstep
-    default), the fresh one the pipeline before them (TCP, --no-defer-refresh): neither changes a bit."""
+    default), the fresh one the pipeline before them (TCP, --no-defer-refresh) with the imu at the
+    frames only (--imu-rate 0: the samples the controller uses): none of them changes a bit."""
     from services.task_cli.flight import Scenario
 
     sc = Scenario("repro", (-0.3, 0.2, 1.5, 12.0))
@@ -230,9 +231,14 @@ def test_lockstep_flight_bit_for_bit_through_the_whole_stack():
         diag = node.call(node.keys.diag("detector"), DiagnosticsRequest(), Diagnostics, timeout=10)
         frames = next(c for c in diag.channels if c.key == node.keys.camera_image)
         assert frames.shm == frames.received > 100, frames  # every frame came by shared memory
-    before = StackConfig(mode="lockstep", env={"IBVS_SHM": "0"}, detector_args=("--no-defer-refresh",))
+    before = StackConfig(mode="lockstep", env={"IBVS_SHM": "0"}, detector_args=("--no-defer-refresh",),
+                         driver_args=("--imu-rate", "0"))
     with Stack(before) as stack, cli_node(stack.settings, "repro") as node:
         reps.append(fly(node, sc, goal=GOAL, hold_s=0.5))
+        diag = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics, timeout=10)
+        sent = {c.key: c.received for c in diag.channels if c.kind == "pub"}
+        # one imu a frame (published with it), where 100 Hz makes 3-4 more
+        assert sent[node.keys.imu] == sent[node.keys.camera_image] > 100, sent
     assert all(r.status == "SUCCEEDED" for r in reps), reps
     trajs = [_trajectory(r) for r in reps]
     n = min(len(t) for t in trajs)
