@@ -455,8 +455,7 @@ def main() -> None:
 # "pipelined": after, with the sim's one camera period of latency (ibvs sim --latency: frame k + 1 is
 # rendered while k is detected; another flight, the answers acting one frame later); "+imu0": the
 # same with the imu at the frames only (ibvs sim --imu-rate 0: the samples the controller uses, the
-# same flight; the 3-4 more a frame at 100 Hz cost ~0.5 ms of CPU each across the bus: bench/sim.py
-# --messages).
+# same flight; the 3-4 more a frame at 100 Hz cost ~1 ms of CPU together across the bus: docs/speed.md).
 # name: (environment, detector arguments, sim arguments)
 SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...], tuple[str, ...]]] = {
     "before": ({"IBVS_SHM": "0"}, ("--no-defer-refresh",), ()),

@@ -213,27 +213,36 @@ def bench_small_messages(n: int = 2000, rate_hz: float = 100.0) -> dict:
                 Node("bench-sub", settings, liveliness=False, handle_signals=False) as sub_node:
             pub = pub_node.publisher(settings.keys.imu, Imu, express=False)  # as the sim's imu
 
-            def run(put: bool) -> tuple[float, float]:
+            def run(what: str) -> tuple[float, float]:
                 c0, r0 = time.process_time(), proc_cpu_s(router.pid)
                 for _ in range(n):
-                    if put:
+                    if what == "put":
                         pub.put(msg)
+                    elif what == "encode":
+                        encode(msg)
                     time.sleep(period)
                 time.sleep(0.3)  # the last ones through
                 return time.process_time() - c0, proc_cpu_s(router.pid) - r0
 
-            idle, _ = run(False)
-            lone, lone_router = run(True)
+            idle, _ = run("")
+            enc, _ = run("encode")
+            c0 = time.process_time()
+            for _ in range(n):
+                encode(msg)
+            enc_hot = time.process_time() - c0
+            lone, lone_router = run("put")
             got = [0]
             sub = sub_node.subscriber(settings.keys.imu, Imu,
                                       on_message=lambda _m: got.__setitem__(0, got[0] + 1))
             time.sleep(0.5)
-            both, both_router = run(True)
+            both, both_router = run("put")
             sub.undeclare()
     finally:
         stop(router)
     us = 1e6 / n
-    out.update(received=got[0],
+    # on a VM a process that sleeps between messages runs each one cold: the encoding alone, paced,
+    # against back to back says how much of the figures is that (a busy sim pays less)
+    out.update(received=got[0], encode_paced_us=(enc - idle) * us, encode_back_to_back_us=enc_hot * us,
                no_subscriber_us={"this_process": (lone - idle) * us, "router": lone_router * us},
                subscribed_us={"publisher_and_subscriber": (both - idle) * us, "router": both_router * us})
     out["subscribed_us"]["total"] = out["subscribed_us"]["publisher_and_subscriber"] + both_router * us
@@ -306,6 +315,9 @@ def main() -> None:
         print(f"  nobody subscribed: publisher {a['this_process']:.0f}, router {a['router']:.0f}")
         print(f"  one subscriber:    publisher + subscriber {b['publisher_and_subscriber']:.0f}, router "
               f"{b['router']:.0f}, total {b['total']:.0f} ({m['received']} received)")
+        print(f"  the msgpack encoding alone: {m['encode_paced_us']:.0f} paced, "
+              f"{m['encode_back_to_back_us']:.0f} back to back (a process woken for each message runs "
+              f"it cold: these are upper bounds for a busy process)")
         return
     if args.distortion:
         out["distortion"] = bench_distortion(args.distortion, args.frames)

@@ -87,8 +87,8 @@ def parse_hide(text: str):  # -> TagHide
 @click.option("--imu-rate", type=click.FloatRange(min=0.0), default=None, metavar="HZ",
               help="IMU samples per sim s between camera frames (default: the simulator's 100 Hz); one "
               "sample is always published at each frame's exact stamp, the one the controller uses. "
-              "0: only those (each imu message costs ~0.5 ms of CPU across the bus, bench/sim.py "
-              "--messages; a lockstep speed run or a fleet needs no others).")
+              "0: only those (each imu message costs ~0.3 ms of CPU across the bus in a flight, "
+              "docs/speed.md; a lockstep speed run or a fleet needs no others).")
 @click.option("--stats-period", type=float, default=5.0, show_default=True,
               help="Wall s between stats log lines (frames, misses, drops, latency).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random disturbances.")

@@ -132,9 +132,9 @@ class Simulator:
     returns a black image. ``skip_ground_pass=False``: a windowed camera renders its point-sampled
     pass even when the view is ground and tags only (the same pixels, slower; for bench/render.py).
     ``imu_rate_hz``: imu samples between frames (one is always made at each frame's stamp, the one
-    the controller uses); 0: none between frames. A small message costs ~0.5 ms of CPU on this
-    bus at 100 Hz (publisher, router, subscriber: ``bench/sim.py --messages``), and a 100 Hz imu
-    adds 3-4 of them to each 30 Hz frame that no service of the loop uses.
+    the controller uses); 0: none between frames. A small message costs ~0.3 ms of CPU on this
+    bus in a flight (publisher, router, subscriber: docs/speed.md), and a 100 Hz imu adds 3-4 of
+    them to each 30 Hz frame that no service of the loop uses.
     """
 
     def __init__(self, world: World | None = None, camera: CameraConfig | None = None,
