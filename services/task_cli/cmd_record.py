@@ -122,7 +122,8 @@ def _print_summary(stats: object) -> None:
 
     assert isinstance(stats, RecordStats)
     console = Console(width=100)
-    console.print(f"{stats.path}: {stats.total} messages in {stats.wall_s:.1f} s")
+    # one line whatever the path's length (scripts and tests read it): no wrapping at the width
+    console.print(f"{stats.path}: {stats.total} messages in {stats.wall_s:.1f} s", soft_wrap=True)
     table = Table()
     table.add_column("channel")
     table.add_column("messages", justify="right")
@@ -141,7 +142,7 @@ def _print_summary(stats: object) -> None:
     if stats.queries_failed:
         extras.append(f"{stats.queries_failed} sim/world or servo/status queries unanswered")
     if extras:
-        console.print("; ".join(extras))
+        console.print("; ".join(extras), soft_wrap=True)
 
 
 def _read(path: Path, **kw: object):  # type: ignore[no-untyped-def]
