@@ -1,7 +1,8 @@
 """A synthetic flight on every recorded channel, for recorder / Foxglove tests (no sim needed).
 
 The thesis' large-displacement case, exponentially converging, is published on every channel of
-``topic_models()``; :func:`serve_world_and_status` serves ``sim/world`` and ``servo/status``.
+``topic_models()``; :func:`serve_world_and_status` serves ``sim/world``, ``robot/info`` and
+``servo/status``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from schemas import (
     Quaternion,
     Result,
     RobotInfo,
+    RobotInfoRequest,
     ServoStatus,
     State,
     StatusRequest,
@@ -51,6 +53,9 @@ T_BC = np.array([0.0, 0.0, -0.05])
 GOAL = Goal(tag_id=0, pose=Pose(position=Vector3(z=1.0)), tolerance_translation=1e-3,
             tolerance_rotation=5e-3)
 WORLD = WorldInfo(tags=[TagInfo(id=0, size=0.2, position=Vector3(), yaw=0.0)])
+# what a sim says of itself (services/sim/simulator.py ROBOT_INFO): the recorder asks sim/world of it
+ROBOT_INFO = RobotInfo(name="test", kind="sim", clock="sim", max_speed=2.0, max_yaw_rate=3.14,
+                       provides=["state", "reset", "world", "lockstep"])
 
 
 def _quat(R: np.ndarray) -> Quaternion:
@@ -97,7 +102,7 @@ def publish_flight(node: Node, frames: int, *, image_px: tuple[int, int] = (32, 
     put("camera/info", CameraInfo(header=Header(stamp=0.0, seq=0, frame_id="camera_optical"), width=w,
                                   height=h, fx=30.0, fy=30.0, cx=w / 2, cy=h / 2,
                                   mount=Pose(position=_v(T_BC), orientation=_quat(R_BC))))
-    put("robot/info", RobotInfo(name="test", max_speed=2.0, max_yaw_rate=3.14))
+    put("robot/info", ROBOT_INFO)
     dt = 1.0 / RATE_HZ
     last_fb_t = 0.0
     for i in range(frames):
@@ -160,8 +165,8 @@ def _Ry(a: float) -> np.ndarray:
 
 
 def serve_world_and_status(node: Node) -> dict:
-    """Serve sim/world and servo/status like the sim and the controller; returns the status
-    state (``active`` flips when the synthetic goal is accepted) and query counters."""
+    """Serve sim/world, robot/info and servo/status like the sim and the controller; returns the
+    status state (``active`` flips when the synthetic goal is accepted) and query counters."""
     state = {"active": False, "status_queries": 0, "world_queries": 0}
 
     def status(_req: StatusRequest) -> ServoStatus:
@@ -176,6 +181,7 @@ def serve_world_and_status(node: Node) -> dict:
 
     node.serve(node.keys.servo_status, StatusRequest, status)
     node.serve(node.keys.sim_world, WorldRequest, world)
+    node.serve(node.keys.robot_info, RobotInfoRequest, lambda _req: ROBOT_INFO)  # a sim: it has a world
     return state
 
 

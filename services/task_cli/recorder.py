@@ -14,9 +14,10 @@ from both):
   = wall clock at reception (the robot's stamps are inside the payloads).
 
 Both: ``sim/world`` and ``servo/status`` are not streams: the recorder queries them (world once at
-start, status at start and on every new goal id seen in feedback/results) and writes the replies
-on their keys; ``diag/<service>`` is queried every :data:`DIAG_PERIOD_S`; so a recording is
-self-contained. Metadata record ``ibvs``: robot, format, image policy, recorder start time.
+start, from a robot whose ``robot/info`` offers it; status at start and on every new goal id seen
+in feedback/results) and writes the replies on their keys; ``diag/<service>`` is queried every
+:data:`DIAG_PERIOD_S`; so a recording is self-contained. Metadata record ``ibvs``: robot, format,
+image policy, recorder start time.
 
 The file is written with Foxglove's ``mcap`` library, the messages are encoded by Foxglove's SDK
 (``foxglove.messages``): the SDK's own MCAP sink takes a log time only (no publish time, no
@@ -479,6 +480,8 @@ class Recorder:
             try:
                 if what == "world":
                     self._last_world_try = time.monotonic()
+                    if not self._robot_has_world():
+                        continue
                     msg: BaseModel = call(self.session, self.keys.sim_world, WorldRequest(), WorldInfo,
                                           timeout=self.query_timeout)
                     key = self.keys.sim_world
@@ -500,6 +503,18 @@ class Recorder:
                 if what == "world":
                     self._world_pending = False
             self._enqueue(key, msg)
+
+    def _robot_has_world(self) -> bool:
+        """Whether to ask ``sim/world``: only a robot whose ``robot/info`` offers it (a sim) serves it.
+        No vehicle answering yet (a camera alone, a replay, a sim not up yet) is no failure: the
+        world is asked again once the stack talks (:meth:`_note`); a vehicle without it (MAVLink,
+        ROS 2) ends the asking."""
+        from services.robot.capabilities import query_robot_info
+
+        info = query_robot_info(self.session, self.keys, timeout=min(0.5, self.query_timeout))
+        if info is not None and "world" not in info.provides:
+            self._world_written = True
+        return info is not None and "world" in info.provides
 
     def _query_diagnostics(self) -> None:
         """The services' counters, for the record (a service that is not running is no error)."""

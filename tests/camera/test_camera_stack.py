@@ -73,14 +73,16 @@ def test_camera_robot_without_a_simulator(tmp_path, video, calibration, node, sp
             rec_path = tmp_path / "desk.mcap"
             env = {**os.environ, "IBVS_ENDPOINT": settings.endpoint, "IBVS_ROBOT": settings.robot}
             rec_log = (tmp_path / "record.log").open("w")
-            # --query-timeout: the recorder asks sim/world first, which a camera robot does not serve;
-            # the goal's servo/status (its Goal, for --compare) is asked after that, while it runs
+            # the recorder asks sim/world only of a robot whose robot/info offers it: a camera alone
+            # has none, so the goal's servo/status (its Goal, for --compare) is asked at once
             recorder = subprocess.Popen(ibvs_cmd("record", str(rec_path), "--duration", "9", "--images",
-                                                 "all", "--raw", "--query-timeout", "0.5"), cwd=REPO, env=env,
+                                                 "all", "--raw"), cwd=REPO, env=env,
                                         stdout=rec_log, stderr=subprocess.STDOUT)
             r = _ibvs(settings, "task", "send", "--tag", "0", "--depth", "1.0", "--json", "--timeout", "6",
                       "--wall-timeout", "60")
             assert recorder.wait(60) == 0, (tmp_path / "record.log").read_text()
+            # no sim/world asked of a robot that has none: nothing unanswered in the summary
+            assert "unanswered" not in (tmp_path / "record.log").read_text()
             lines = [json.loads(x) for x in r.stdout.strip().splitlines()]
             fbs = [Feedback.model_validate(x["feedback"]) for x in lines if x["type"] == "feedback"]
             assert len(fbs) >= 5 and sum(f.tag_visible for f in fbs) >= 5, (r.stdout[-2000:], r.stderr)
