@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
-from aiohttp import WSMsgType, web
+from aiohttp import WSCloseCode, WSMsgType, web
 
 from services.common.bus import BusSettings
 from services.view.bridge import Bridge
@@ -127,7 +127,19 @@ class Hub:
 
     async def sender(self, c: PageClient) -> None:
         """Whatever is new for this page, as fast as its socket drains: only the newest slots
-        and frame, the events queued meanwhile (bounded)."""
+        and frame, the events queued meanwhile (bounded). A failure other than the socket's own
+        closes the socket (the page shows it and reconnects) rather than leaving a connected page
+        that never hears again."""
+        try:
+            await self._send_loop(c)
+        except ConnectionError:  # the page went away mid-send: its handler removes it
+            return
+        except Exception:
+            log.exception("sending to a page failed: closing its socket (the page reconnects)")
+            with contextlib.suppress(Exception):
+                await c.ws.close(code=WSCloseCode.INTERNAL_ERROR, message=b"view server error")
+
+    async def _send_loop(self, c: PageClient) -> None:
         while not c.ws.closed:
             await c.wake.wait()
             c.wake.clear()

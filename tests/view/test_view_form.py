@@ -94,3 +94,45 @@ def test_tags_and_state_slots() -> None:
                linear_velocity=Vector3(), angular_velocity=Vector3(), camera=Pose())
     s = page.state_slot(st)
     assert (s["x"], s["y"], s["z"]) == (1, 2, 3) and s["yaw_deg"] == pytest.approx(30.0)
+
+
+class _Socket:
+    """What the page sender uses of aiohttp's WebSocketResponse; ``fail``: what each send raises."""
+
+    def __init__(self, fail: BaseException) -> None:
+        self.fail, self.closed, self.codes = fail, False, []
+
+    async def send_str(self, _text: str) -> None:
+        raise self.fail
+
+    async def send_bytes(self, _data: bytes) -> None:
+        raise self.fail
+
+    async def close(self, code: int, message: bytes) -> None:
+        self.codes.append(code)
+        self.closed = True
+
+
+@pytest.mark.parametrize(("fail", "codes"), [(TypeError("not JSON serializable"), [1011]),
+                                             (ConnectionResetError("Cannot write to closing transport"), [])])
+def test_a_page_whose_send_fails_is_closed_not_left_unfed(fail: BaseException, codes: list[int],
+                                                          caplog: pytest.LogCaptureFixture) -> None:
+    """A send that fails for any reason but the socket's own closes the page's socket (1011: the
+    page says it lost the server and reconnects), logged; a socket that closed under the send is
+    left to its handler. Either way the sender ends: no page stays connected and never hears."""
+    import asyncio
+
+    from services.view.server import Hub, PageClient
+
+    async def run() -> _Socket:
+        hub = Hub(asyncio.get_running_loop())
+        ws = _Socket(fail)
+        c = PageClient(ws)  # type: ignore[arg-type]
+        hub.add(c)
+        hub.slot("servo", {"state": "idle"})
+        await asyncio.wait_for(hub.sender(c), 5.0)
+        return ws
+
+    ws = asyncio.run(run())
+    assert ws.codes == codes
+    assert ("sending to a page failed" in caplog.text) == bool(codes)
