@@ -21,6 +21,7 @@ from schemas.keys import (
 from schemas.messages import *  # noqa: F403
 from schemas.messages import (
     ALL_MESSAGES,
+    MAX_COMMAND_LATENCY_S,
     TAG_FAMILIES,
     TAG_FAMILY_IDS,
     TEXT_MAX,
@@ -32,5 +33,6 @@ from schemas.messages import (
 __all__ = ["DecodeError", "decode", "encode", "Keys", "DEFAULT_ROBOT", "SERVICES", "PARTS", "PIPELINE",
            "ROBOT",
            "ROBOT_ROLES", "parts_alive", "role_tokens", "ALL_MESSAGES",
-           "TAG_FAMILIES", "TAG_FAMILY_IDS", "TEXT_MAX", "clip", "quat_norm", "tag_id_range"] + [
+           "TAG_FAMILIES", "TAG_FAMILY_IDS", "TEXT_MAX", "MAX_COMMAND_LATENCY_S", "clip", "quat_norm",
+           "tag_id_range"] + [
                m.__name__ for m in ALL_MESSAGES]

@@ -542,6 +542,7 @@ class RobotInfoRequest(Msg):
 
 Capability = Literal["state", "reset", "world", "lockstep"]
 Clock = Literal["sim", "monotonic", "wall"]
+MAX_COMMAND_LATENCY_S = 1.0  # RobotInfo.command_latency_s: a driver's --command-latency takes its bound
 
 
 class RobotInfo(Msg):
@@ -564,7 +565,7 @@ class RobotInfo(Msg):
         "that says nothing offers none"))
     watchdog_s: Positive = Field(default=0.5, description=(
         "the vehicle stops (hovers) when no valid cmd_vel came for this long, seconds of its clock"))
-    command_latency_s: NonNeg = Field(default=0.0, le=1.0, description=(
+    command_latency_s: NonNeg = Field(default=0.0, le=MAX_COMMAND_LATENCY_S, description=(
         "how long after a frame's capture its command starts to act, seconds (a lockstep sim's "
         "--latency; a real vehicle's known camera-to-actuation delay; 0: none or not known). The "
         "controller's stop test extrapolates the motion this much farther (success/coast_s)"))

@@ -12,6 +12,7 @@ import logging
 
 import click
 
+from schemas import MAX_COMMAND_LATENCY_S
 from services.common.bus import BusError, BusSettings, CallError
 from services.common.cli_options import bus_options, requester_name
 
@@ -35,9 +36,10 @@ def vehicle() -> None:
               help="Ceiling, rad/s; robot/info takes the smaller of it and the autopilot's.")
 @click.option("--watchdog", "watchdog_s", type=click.FloatRange(0.05, 5.0), default=0.5, show_default=True,
               help="s without a fresh cmd_vel before zero velocity is sent.")
-@click.option("--command-latency", "command_latency_s", type=click.FloatRange(0.0, 1.0), default=0.0,
-              show_default=True, help="s from a frame's capture until its command acts (camera, companion, "
-              "autopilot), if known: robot/info tells the controller, whose stop test looks that far.")
+@click.option("--command-latency", "command_latency_s", type=click.FloatRange(0.0, MAX_COMMAND_LATENCY_S),
+              default=0.0, show_default=True, help="s from a frame's capture until its command acts "
+              "(camera, companion, autopilot), if known: robot/info tells the controller, whose stop test "
+              "looks that far.")
 @click.option("--system-id", type=click.IntRange(1, 255), default=None,
               help="The vehicle's MAVLink system id (default: the first autopilot heard).")
 @click.option("--source-system", type=click.IntRange(1, 255), default=1, show_default=True,

@@ -37,7 +37,7 @@ from sensor_msgs.msg import CameraInfo as RosCameraInfo
 from sensor_msgs.msg import Image as RosImage
 from sensor_msgs.msg import Imu as RosImu
 
-from schemas import ROBOT, CameraInfo, Imu, Pose, RobotInfo, Twist
+from schemas import MAX_COMMAND_LATENCY_S, ROBOT, CameraInfo, Imu, Pose, RobotInfo, Twist
 from services.common.bus import BusSettings, Node, RateLimitedLog, ServeError
 from services.common.logs import setup_logging
 from services.robot.contract import CameraContract, VehicleContract
@@ -176,10 +176,10 @@ class Ros2Robot:
 
 
 def _latency_s(text: str) -> float:
-    """--command-latency: seconds, 0 .. 1 (RobotInfo.command_latency_s)."""
+    """--command-latency: seconds, within RobotInfo.command_latency_s's bounds."""
     v = float(text)
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text}: 0 .. 1 s")
+    if not 0.0 <= v <= MAX_COMMAND_LATENCY_S:
+        raise argparse.ArgumentTypeError(f"{text}: 0 .. {MAX_COMMAND_LATENCY_S:g} s")
     return v
 
 
@@ -202,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-yaw-rate", type=float, default=1.0, help="ceiling, rad/s")
     ap.add_argument("--watchdog", type=float, default=0.5, help="s without a valid cmd_vel -> zero velocity")
     ap.add_argument("--command-latency", type=_latency_s, default=0.0,
-                    help="s from a frame's capture until its command acts, if known (0..1; robot/info: the "
-                    "controller's stop test looks that far)")
+                    help=f"s from a frame's capture until its command acts, if known "
+                    f"(0..{MAX_COMMAND_LATENCY_S:g}; robot/info: the controller's stop test looks that far)")
     ap.add_argument("--log-level", default="INFO")
     a = ap.parse_args(argv)
     setup_logging(a.log_level)
