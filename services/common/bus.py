@@ -232,30 +232,49 @@ class RateLimitedLog:
 
 class TypedPublisher(Generic[M]):
     """Publishes one model type on one key. With ``shm`` (a :class:`ShmWriter`) each message is
-    written into a shared-memory buffer (same bytes; the plain way when that fails)."""
+    written into a shared-memory buffer (same bytes; the plain way when that fails).
+
+    ``if_matched``: a message that no subscriber would get (zenoh's matching status, kept by a
+    matching listener) is counted but neither encoded nor handed to zenoh, which would drop it
+    at this publisher anyway: for streams nobody may be watching (the sim's ground truth), where
+    that still cost ~0.1 ms a message here (docs/speed.md)."""
 
     def __init__(self, session: zenoh.Session, key: str, model: type[M], *, reliable: bool,
-                 express: bool | None = None, shm: ShmWriter | None = None) -> None:
+                 express: bool | None = None, shm: ShmWriter | None = None, if_matched: bool = False) -> None:
         self.key = key
         self.model = model
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._pub = session.declare_publisher(key, congestion_control=cc,
                                               express=reliable if express is None else express)
         self.shm = shm
-        self.count = 0
+        self.count = 0  # messages put, sent or (if_matched) not wanted by anyone
+        self.unmatched = 0  # of them, not sent: no subscriber matched
+        self._matched = True
+        self._matching = None
+        if if_matched:
+            self._matching = self._pub.declare_matching_listener(self._on_matching)
+            self._matched = bool(self._pub.matching_status.matching)
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:  # zenoh's thread
+        self._matched = bool(status.matching)
 
     def put(self, msg: M) -> None:
         if not isinstance(msg, self.model):
             raise TypeError(f"{self.key} carries {self.model.__name__}, not {type(msg).__name__}")
+        self.count += 1
+        if not self._matched:
+            self.unmatched += 1
+            return
         payload = self.shm.payload(encode_parts(msg)) if self.shm is not None else None
         self._pub.put(payload if payload is not None else encode(msg))
-        self.count += 1
 
     def undeclare(self) -> None:
-        try:
-            self._pub.undeclare()
-        except Exception:  # already closed with its session
-            pass
+        for entity in (self._matching, self._pub):
+            try:
+                if entity is not None:
+                    entity.undeclare()
+            except Exception:  # already closed with its session
+                pass
 
 
 def _in_shm(payload: zenoh.ZBytes) -> bool:
@@ -655,14 +674,17 @@ class Node:
         return self.session
 
     def publisher(self, key: str, model: type[M], *, reliable: bool = True,
-                  express: bool | None = None, shm: bool = False) -> TypedPublisher[M]:
+                  express: bool | None = None, shm: bool = False,
+                  if_matched: bool = False) -> TypedPublisher[M]:
         """``reliable=True``: congestion control BLOCK (commands, goals, results); ``False``:
         DROP (camera frames). ``express`` (default: ``reliable``): written to the socket by the
         caller at once, never batched; not express: queued for zenoh's sender thread (batched
         with what follows; same order within the session). ``shm``: through shared memory when
-        this session has it on (``BusSettings.shm``; camera frames, :mod:`services.common.shm`)."""
+        this session has it on (``BusSettings.shm``; camera frames, :mod:`services.common.shm`).
+        ``if_matched``: not encoded nor sent while no subscriber matches (:class:`TypedPublisher`)."""
         writer = ShmWriter() if shm and self.settings.shm else None
-        pub = TypedPublisher(self._s(), key, model, reliable=reliable, express=express, shm=writer)
+        pub = TypedPublisher(self._s(), key, model, reliable=reliable, express=express, shm=writer,
+                             if_matched=if_matched)
         self._entities.append(pub)
         return pub
 

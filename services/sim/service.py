@@ -179,8 +179,9 @@ class SimService:
                                      info_period_s=cfg.info_period_s)
         self.pub_image = self.camera.pub_image
         # imu and state are queued for zenoh's sender thread (not express): the loop does not wait
-        # for a socket write per sample; they still leave before the frame that follows them
-        self.pub_state = node.publisher(k.state, State, express=False)
+        # for a socket write per sample; they still leave before the frame that follows them. Ground
+        # truth is for tests, recorders and views: not encoded nor sent while nobody subscribes.
+        self.pub_state = node.publisher(k.state, State, express=False, if_matched=True)
         self._world = sim.world_info()
         node.serve(k.sim_world, WorldRequest, self._serve_world)
         node.serve(k.sim_reset, ResetRequest, self._serve_reset)

@@ -26,6 +26,27 @@ def test_typed_pub_sub(node):
     assert [m.header.seq for m in got] == list(range(5))
 
 
+def test_if_matched_publisher_sends_only_while_someone_subscribes(node, settings):
+    """``if_matched``: while no subscriber matches (zenoh's matching status) a put is counted and
+    not sent; one that joins gets every message from then on; after it leaves, none is sent."""
+    from ibvs_testing import wait_until
+
+    pub = node.publisher(node.keys.cmd_vel, Twist, if_matched=True)
+    pub.put(twist(0))
+    assert (pub.count, pub.unmatched) == (1, 1)
+    with Node("listener", settings, liveliness=False, handle_signals=False) as other:
+        sub = other.subscriber(node.keys.cmd_vel, Twist)
+        assert wait_until(lambda: pub._matched, 5.0)
+        for i in range(1, 4):
+            pub.put(twist(i))
+        got = [sub.recv(timeout=2) for _ in range(3)]
+        assert [m.header.seq for m in got] == [1, 2, 3] and (pub.count, pub.unmatched) == (4, 1)
+        sub.undeclare()
+        assert wait_until(lambda: not pub._matched, 5.0)
+    pub.put(twist(4))
+    assert (pub.count, pub.unmatched) == (5, 2)
+
+
 def test_malformed_counted_and_subscriber_keeps_working(node):
     sub = node.subscriber(node.keys.cmd_vel, Twist)
     time.sleep(0.2)
