@@ -150,7 +150,10 @@ class ActionServer(Generic[G, F, R]):
     def __post_init__(self) -> None:
         a, k = self.action, self.node.keys
         self._warn = RateLimitedLog(self.node.log)
-        self.feedback_pub: TypedPublisher[F] = self.node.publisher(a.key(k, "feedback"), a.feedback)
+        # every frame's feedback, for views and recorders: not encoded nor sent while none listens
+        # (the goal's own client gets it on its stream)
+        self.feedback_pub: TypedPublisher[F] = self.node.publisher(a.key(k, "feedback"), a.feedback,
+                                                                   if_matched=True)
         self.result_pub: TypedPublisher[R] = self.node.publisher(a.key(k, "result"), a.result)
         self._goals = self.node.query_inbox(a.key(k, "goal"))
         self._servers = [self.node.serve(a.key(k, "cancel"), CancelRequest, self._on_cancel),
