@@ -29,13 +29,19 @@ class StackDied(RuntimeError):
     """A service of the worker's stack died during a flight; the message has its last log lines."""
 
 
+# The imu at the frames only: the one sample a frame the controller uses, the same flight bit for bit
+# and ~10 % less CPU a frame (docs/speed.md); a sweep records no imu. A flight's own sim_args come
+# after it, so `--imu-rate 100` there wins.
+SWEEP_SIM_ARGS = ("--imu-rate", "0")
+
+
 def stack_config(flight: Flight, robot: str, log_dir: Path | None = None) -> StackConfig:
     return StackConfig(
         mode="lockstep",
         robot=robot,
         profile=flight.profile,
         world=Path(flight.world) if flight.world else None,
-        driver_args=tuple(flight.sim_args),  # the sim driver's `ibvs sim` arguments
+        driver_args=(*SWEEP_SIM_ARGS, *flight.sim_args),  # the sim driver's `ibvs sim` arguments
         log_level="WARNING",
         log_dir=log_dir,
     )
