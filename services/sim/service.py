@@ -7,9 +7,8 @@ The sim is one implementation of the robot contract (docs/robot.md), both roles 
 served), ``imu`` (100 Hz, ``ibvs sim --imu-rate``, plus one at every frame's exact stamp),
 ``state`` (>= 50 Hz; ground truth, which only a simulator has); subscribes ``cmd_vel`` from ONE
 commander (every other source is counted as ``foreign`` and logged, never applied); serves
-``sim/world`` and ``sim/reset``. For
-each frame the imu and state at its stamp are published BEFORE the image, so a consumer of the
-image already has the attitude.
+``sim/world`` and ``sim/reset``. For each frame the imu and state at its stamp are published
+BEFORE the image, so a consumer of the image already has the attitude.
 
 - realtime: paced to the wall clock. A frame that would be more than one period late is dropped
   (not rendered). Commands apply as they arrive; camera-to-command latency (wall time from

@@ -512,9 +512,10 @@ class Recorder:
         from services.robot.capabilities import query_robot_info
 
         info = query_robot_info(self.session, self.keys, timeout=min(0.5, self.query_timeout))
-        if info is not None and "world" not in info.provides:
+        has = info is not None and "world" in info.provides
+        if info is not None and not has:
             self._world_written = True
-        return info is not None and "world" in info.provides
+        return has
 
     def _query_diagnostics(self) -> None:
         """The services' counters, for the record (a service that is not running is no error)."""
