@@ -199,7 +199,8 @@ def bench_small_messages(n: int = 2000, rate_hz: float = 100.0) -> dict:
     """What one small message (an ``Imu``, ~200 B) costs across the bus, in CPU us: a publisher and a
     callback subscriber (two sessions of this process, as the sim and the controller have them)
     behind a router, paced at ``rate_hz`` (a sim's imu), against the same loop with no subscriber
-    (zenoh then drops the message at the publisher) and with no message at all (the pacing)."""
+    (zenoh then drops the message at the publisher; an ``if_matched`` publisher, as the sim's
+    state, does not even encode it) and with no message at all (the pacing)."""
     from schemas import Imu, Quaternion
 
     router, endpoint = start_router({**os.environ, ENV_SHM: "0"})
@@ -212,12 +213,16 @@ def bench_small_messages(n: int = 2000, rate_hz: float = 100.0) -> dict:
         with Node("bench-pub", settings, liveliness=False, handle_signals=False) as pub_node, \
                 Node("bench-sub", settings, liveliness=False, handle_signals=False) as sub_node:
             pub = pub_node.publisher(settings.keys.imu, Imu, express=False)  # as the sim's imu
+            # as the sim's state: nothing encoded nor sent while no subscriber matches
+            gated = pub_node.publisher(settings.keys.state, Imu, express=False, if_matched=True)
 
             def run(what: str) -> tuple[float, float]:
                 c0, r0 = time.process_time(), proc_cpu_s(router.pid)
                 for _ in range(n):
                     if what == "put":
                         pub.put(msg)
+                    elif what == "gated":
+                        gated.put(msg)
                     elif what == "encode":
                         encode(msg)
                     time.sleep(period)
@@ -231,6 +236,7 @@ def bench_small_messages(n: int = 2000, rate_hz: float = 100.0) -> dict:
                 encode(msg)
             enc_hot = time.process_time() - c0
             lone, lone_router = run("put")
+            skipped, _ = run("gated")
             got = [0]
             sub = sub_node.subscriber(settings.keys.imu, Imu,
                                       on_message=lambda _m: got.__setitem__(0, got[0] + 1))
@@ -243,7 +249,8 @@ def bench_small_messages(n: int = 2000, rate_hz: float = 100.0) -> dict:
     # on a VM a process that sleeps between messages runs each one cold: the encoding alone, paced,
     # against back to back says how much of the figures is that (a busy sim pays less)
     out.update(received=got[0], encode_paced_us=(enc - idle) * us, encode_back_to_back_us=enc_hot * us,
-               no_subscriber_us={"this_process": (lone - idle) * us, "router": lone_router * us},
+               no_subscriber_us={"this_process": (lone - idle) * us, "router": lone_router * us,
+                                 "this_process_if_matched": (skipped - idle) * us},
                subscribed_us={"publisher_and_subscriber": (both - idle) * us, "router": both_router * us})
     out["subscribed_us"]["total"] = out["subscribed_us"]["publisher_and_subscriber"] + both_router * us
     return out
@@ -312,7 +319,8 @@ def main() -> None:
         a, b = m["no_subscriber_us"], m["subscribed_us"]
         print(f"one Imu ({m['payload_bytes']} B) at {m['rate_hz']:g} Hz, {m['messages']} messages, "
               f"CPU us each (the pacing loop's own taken out):")
-        print(f"  nobody subscribed: publisher {a['this_process']:.0f}, router {a['router']:.0f}")
+        print(f"  nobody subscribed: publisher {a['this_process']:.0f}, router {a['router']:.0f}; "
+              f"an if_matched publisher {a['this_process_if_matched']:.0f}")
         print(f"  one subscriber:    publisher + subscriber {b['publisher_and_subscriber']:.0f}, router "
               f"{b['router']:.0f}, total {b['total']:.0f} ({m['received']} received)")
         print(f"  the msgpack encoding alone: {m['encode_paced_us']:.0f} paced, "
