@@ -108,6 +108,9 @@ say "base image $base; setup took $(( $(date +%s) - T0 )) s"
 export DOCKER_BUILDKIT=0 IBVS_COMPOSE_TEST=1 IBVS_BASE_IMAGE=$base IBVS_COMPOSE_JSON=${IBVS_COMPOSE_JSON:-$STATE/figures.json} \
   IBVS_COMPOSE_LOGS=${IBVS_COMPOSE_LOGS:-$STATE/compose-logs.txt}
 rc=0
-"$BIN/python" -m pytest -q -s --timeout 1800 tests/deploy/test_compose_live.py::TestLiveStack -p no:cacheprovider "$@" || rc=$?
+# with them the compose file's check by the real `docker compose config`, which `make test` skips
+# on a machine where this script has not installed the plugin yet
+"$BIN/python" -m pytest -q -s --timeout 1800 tests/deploy/test_compose_live.py::TestLiveStack \
+  tests/deploy/test_compose.py::test_docker_compose_config_when_available -p no:cacheprovider "$@" || rc=$?
 say "done in $(( $(date +%s) - T0 )) s (rc $rc)"
 exit $rc
