@@ -169,7 +169,8 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
         if row["cpu_ms_per_frame"] else None
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
-    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}{_imu_label(imu_rate)}: "
+    imu = "" if imu_rate is None else f" {_imu_label(imu_rate)}"  # the default says nothing
+    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}{imu}: "
         f"{row['succeeded']}/{n} SUCCEEDED, "
         f"settling median {row['settling_s_median'] or 0:.2f} s, "
         f"misses {row['misses']}, dropped {row['dropped']}, "
@@ -183,7 +184,8 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
 
 
 def _imu_label(imu_rate: float | None) -> str:
-    return "" if imu_rate is None else f" imu {imu_rate:g} Hz" if imu_rate else " imu at frames"
+    """The sims' imu: None is their default, 0 only the samples at the frames."""
+    return "imu 100 Hz" if imu_rate is None else f"imu {imu_rate:g} Hz" if imu_rate else "imu at frames"
 
 
 def _median(xs: list[float]) -> float | None:
@@ -231,9 +233,8 @@ def main() -> None:
               "| loop p99 max ms | fleet CPU cores | per robot | CPU ms/frame | host busy % | holds |")
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            imu = "100 Hz" if r["imu_rate_hz"] is None else _imu_label(r["imu_rate_hz"]).strip()
             print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {'shm' if r['shm'] else 'tcp'} | "
-                  f"{imu} | "
+                  f"{_imu_label(r['imu_rate_hz'])} | "
                   f"{r['succeeded']}/{r['robots']} | "
                   f"{r['settling_s_median'] or 0:.2f} | "
                   f"{r['misses']} | {r['dropped']} | {r['loop_p99_ms_max'] or 0:.1f} | "
@@ -244,7 +245,7 @@ def main() -> None:
         for r in rows:
             parts = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_frame_by_process"].items())
             print(f"N={r['robots']} {'shm' if r['shm'] else 'tcp'}{' secure' if r['secure'] else ''}"
-                  f"{_imu_label(r['imu_rate_hz'])}: CPU ms "
+                  f"{'' if r['imu_rate_hz'] is None else ' ' + _imu_label(r['imu_rate_hz'])}: CPU ms "
                   f"per frame {r['cpu_ms_per_frame'] or 0:.2f} = {parts}")
         est = [r["robots_filling_the_cpus_est"] for r in rows if r["robots_filling_the_cpus_est"]]
         if est:
