@@ -9,6 +9,7 @@
     python bench/flight.py --hold-compare          # the large case in wind, without / with Goal.hold
     python bench/flight.py --speed-compare         # lockstep speed before/after issue 24 (same run)
     python bench/flight.py --distortion-compare --random 10   # pinhole | lens | lens ignored
+    python bench/flight.py --camera-compare --random 10       # tags drawn | GL's tag windows
 
 Every figure is in simulation seconds (lockstep), measured on ground truth (the sim's `state`):
 settling = from goal acceptance until the camera stays within 1 cm and 0.5 deg of the goal;
@@ -179,6 +180,12 @@ def latency_variants() -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
     return [("no latency", (), ()), ("one period", ("--latency", LATENCY_ONE_PERIOD), ())]
 
 
+def camera_variants() -> list[tuple[str, tuple[str, ...], tuple[str, ...]]]:
+    """(name, sim args, controller args): the default camera (the tags drawn without GL when the
+    view is ground and tags, services/sim/tag_drawing.py) and the same with GL's windows."""
+    return [("tags drawn", (), ()), ("GL tags", ("--gl-tags",), ())]
+
+
 def distortion_compare(profile: str, scenarios: list[tuple[Scenario, bool]], distortion: str,
                        log=print) -> dict:
     return {**variants_compare(profile, scenarios, distortion_variants(distortion), log),
@@ -341,6 +348,10 @@ def main() -> None:
                     help="fly the thesis cases (or --only) and the random set in lockstep without and "
                          f"with one camera period of latency (ibvs sim --latency {LATENCY_ONE_PERIOD}), "
                          "side by side (first of --profiles)")
+    ap.add_argument("--camera-compare", action="store_true",
+                    help="fly the thesis cases (or --only) and the random set in lockstep with the "
+                         "default camera (tags drawn without GL) and with --gl-tags, side by side (first "
+                         "of --profiles)")
     ap.add_argument("--distortion", default=DEFAULT_DISTORTION,
                     help="the lens of --distortion-compare (ibvs sim --distortion; default %(default)s)")
     ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
@@ -372,10 +383,11 @@ def main() -> None:
         pass
     rand = [] if args.only else random_scenarios(args.random, args.seed, tags)
     profiles = [p for p in args.profiles.split(",") if p]
-    if args.distortion_compare or args.latency_compare:
+    if args.distortion_compare or args.latency_compare or args.camera_compare:
         flights = thesis + rand
+        variants = latency_variants() if args.latency_compare else camera_variants()
         res = (distortion_compare(profiles[0], flights, args.distortion, log=log) if args.distortion_compare
-               else variants_compare(profiles[0], flights, latency_variants(), log=log))
+               else variants_compare(profiles[0], flights, variants, log=log))
         res["wall_s"] = time.monotonic() - t0
         if args.json:
             print(json.dumps(res))
@@ -456,6 +468,8 @@ def main() -> None:
 # rendered while k is detected; another flight, the answers acting one frame later); "+imu0": the
 # same with the imu at the frames only (ibvs sim --imu-rate 0: the samples the controller uses, the
 # same flight; the 3-4 more a frame at 100 Hz cost ~1 ms of CPU together across the bus: docs/speed.md).
+# "+gl": the same with the tags' windows rendered by GL (ibvs sim --gl-tags), as before the sim
+# drew them (services/sim/tag_drawing.py; another camera, so another flight).
 # name: (environment, detector arguments, sim arguments)
 SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...], tuple[str, ...]]] = {
     "before": ({"IBVS_SHM": "0"}, ("--no-defer-refresh",), ()),
@@ -463,6 +477,9 @@ SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...], tuple[str, ...]
     "after+imu0": ({"IBVS_SHM": "1"}, (), ("--imu-rate", "0")),
     "pipelined": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD)),
     "pipelined+imu0": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD, "--imu-rate", "0")),
+    "after+gl": ({"IBVS_SHM": "1"}, (), ("--gl-tags",)),
+    "pipelined+imu0+gl": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD, "--imu-rate", "0",
+                                                  "--gl-tags")),
 }
 
 
@@ -587,10 +604,17 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
     out["imu0_over_after"] = {"realtime_factor": i0["realtime_factor"] / a["realtime_factor"],
                               "pipeline_cpu_ms_per_frame": i0["pipeline_cpu_ms_per_frame"]
                               / a["pipeline_cpu_ms_per_frame"]}
+    med = out["median"]
+    out["drawn_over_gl"] = {
+        v: {"realtime_factor": med[v]["realtime_factor"] / med[f"{v}+gl"]["realtime_factor"],
+            "pipeline_cpu_ms_per_frame": med[v]["pipeline_cpu_ms_per_frame"]
+            / med[f"{v}+gl"]["pipeline_cpu_ms_per_frame"]}
+        for v in ("after", "pipelined+imu0")}
     trajs = {v: [(r["iterations"], r["final_position_error_mm"]) for r in rs] for v, rs in runs.items()}
     # before, after and after+imu0 fly the same flight; the pipelined ones theirs, the same every time
     out["same_iterations"] = len({i for v in ("before", "after", "after+imu0") for i in trajs[v]}) == 1
     out["pipelined_reproducible"] = len(set(trajs["pipelined"] + trajs["pipelined+imu0"])) == 1
+    out["gl_reproducible"] = all(len(set(trajs[v])) == 1 for v in ("after+gl", "pipelined+imu0+gl"))
     log(f"  medians: before {b['realtime_factor']:.2f}x real time, "
         f"{b['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; "
         f"after {a['realtime_factor']:.2f}x, {a['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after/before "
@@ -610,6 +634,12 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
         f"pipelined+imu0 {pi['realtime_factor']:.2f}x real time, {pi['pipeline_cpu_ms_per_frame']:.2f} CPU "
         f"ms/frame; same flights: {out['same_iterations']} (before, after, after+imu0), "
         f"{out['pipelined_reproducible']} (both pipelined)")
+    for v, r in out["drawn_over_gl"].items():
+        d, g = med[v], med[f"{v}+gl"]
+        log(f"  tags drawn (the default) against GL's (--gl-tags), {v}: {d['realtime_factor']:.2f}x "
+            f"against {g['realtime_factor']:.2f}x real time ({r['realtime_factor']:.2f}x the speed), "
+            f"{r['pipeline_cpu_ms_per_frame']:.2f}x the CPU a frame (sim {d['cpu_ms_per_frame']['sim']:.2f} "
+            f"against {g['cpu_ms_per_frame']['sim']:.2f} ms)")
     return out
 
 

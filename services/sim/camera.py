@@ -56,6 +56,12 @@ class CameraConfig:
     # render). A pinhole camera only (not with ``distortion``). None: the default, True when S > 1
     # on a pinhole camera.
     supersample_tags: bool | None = None
+    # With supersample_tags, a frame whose whole view is ground and tags has its tag windows drawn
+    # without GL (services.sim.tag_drawing: each print warped onto DRAW_POINTS x DRAW_POINTS points a
+    # pixel, whatever ``supersample``): as accurate as GL's 2x2 points at yaw 0 and more at yaw 45,
+    # for a third of the render's CPU. False: GL renders them (``supersample`` points). None: the
+    # default, True with supersample_tags.
+    draw_tags: bool | None = None
     # The lens (schemas.CameraInfo.distortion_model and its coefficients); () = a pinhole camera.
     distortion_model: str = "plumb_bob"
     distortion: tuple[float, ...] = ()
@@ -69,6 +75,10 @@ class CameraConfig:
             object.__setattr__(self, "supersample", 1 if lens else DEFAULT_SUPERSAMPLE)
         if self.supersample_tags is None:
             object.__setattr__(self, "supersample_tags", self.supersample > 1 and not lens)
+        if self.draw_tags is None:
+            object.__setattr__(self, "draw_tags", bool(self.supersample_tags))
+        if self.draw_tags and not self.supersample_tags:
+            raise ValueError("draw_tags: with supersample_tags only (the tags' windows are what it draws)")
         if not (1 <= self.supersample <= 4):
             raise ValueError(f"supersample {self.supersample}: must be 1..4")
         if self.supersample_tags and self.supersample > 1 and lens:

@@ -64,6 +64,10 @@ def parse_hide(text: str):  # -> TagHide
                    "pinhole camera: the same tag pixels, the rest point-sampled, or the ground's one "
                    "level when the whole view is ground; at 640x480 no more than point sampling), or "
                    "over the whole frame (~S^2 render time).")
+@click.option("--draw-tags/--gl-tags", default=None,
+              help="Around the tags, when the whole view is ground and tags: draw each print without "
+                   "GL, 4x4 points a pixel (the default: a third of GL's CPU, corners as accurate), or "
+                   "render the windows with GL at S x S points.")
 @click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
               help="A distorted lens, published in camera/info: plumb_bob:k1,k2,p1,p2[,k3], "
                    "rational_polynomial:k1,k2,p1,p2,k3,k4,k5,k6 or equidistant:k1,k2,k3,k4 (fisheye), "
@@ -99,7 +103,8 @@ def parse_hide(text: str):  # -> TagHide
                    "camera only (Node 'camera'); `ibvs vehicle mavlink` is its vehicle.")
 @bus_options
 def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, height: int, fov_deg: float,
-        supersample: int | None, supersample_tags: bool | None, distortion: str | None, start: str,
+        supersample: int | None, supersample_tags: bool | None, draw_tags: bool | None,
+        distortion: str | None, start: str,
         noise: float, wind: str, gust: float,
         hide: tuple[str, ...], lockstep_timeout: float, latency: float, imu_rate: float | None,
         stats_period: float, seed: int,
@@ -136,7 +141,7 @@ def sim(mode: str, world_file: Path | None, camera_rate: float, width: int, heig
         lens_model, coeffs = parse_distortion(distortion) if distortion else ("plumb_bob", ())
         camera = CameraConfig(width=width, height=height, fov_deg=fov_deg, rate_hz=camera_rate,
                               supersample=supersample, supersample_tags=supersample_tags,
-                              distortion_model=lens_model, distortion=coeffs)
+                              draw_tags=draw_tags, distortion_model=lens_model, distortion=coeffs)
         dist = Disturbances(wind=Wind(velocity=(wv[0], wv[1], wv[2] if len(wv) > 2 else 0.0),
                                       gust_sigma=gust),
                             camera_noise_sigma=noise, hide=tuple(parse_hide(h) for h in hide))

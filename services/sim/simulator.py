@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -39,6 +40,7 @@ from schemas import (
     Vector3,
     WorldInfo,
 )
+from services.common.tag_images import official_tag_image
 from services.robot.contract import CommandWatchdog
 from services.robot.contract import check_command as contract_check
 from services.sim.camera import CameraConfig, SimCamera, mat_to_quat_xyzw
@@ -54,6 +56,7 @@ from services.sim.model import (
     physics_timestep,
 )
 from services.sim.render import GrayRenderer
+from services.sim.tag_drawing import TagDrawer, TagFace, lit_level
 from services.sim.world import World, load_world
 
 log = logging.getLogger("ibvs.sim")
@@ -83,6 +86,7 @@ class SimStats:
     commands_rejected: int = 0
     watchdog_trips: int = 0
     resets: int = 0
+    drawn_frames: int = 0  # frames whose tags were drawn without GL (CameraConfig.draw_tags)
 
 
 @dataclass
@@ -123,6 +127,16 @@ def check_pose(x: float, y: float, z: float, yaw: float) -> str | None:
     if abs(x) > RESET_XY_MAX or abs(y) > RESET_XY_MAX:
         return f"(x, y) = ({x}, {y}) m is off the ground plane (|x|, |y| <= {RESET_XY_MAX} m)"
     return None
+
+
+def _tag_drawer(world: World) -> TagDrawer:
+    """The tag drawer for ``world``'s prints and lighting (services.sim.tag_drawing): the ground's
+    lit colour converted to gray as the renderer converts GL's RGBA (OpenCV's weights)."""
+    amb, dif = world.light.ambient, world.light.diffuse
+    rgb = np.array([[[lit_level(c, amb, dif) for c in world.ground.rgb]]], np.uint8)
+    ground = int(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)[0, 0])
+    prints = {t.id: official_tag_image(t.id, t.family) for t in world.tags}
+    return TagDrawer(prints, white=lit_level(1.0, amb, dif), black=0, ground=ground)
 
 
 class Simulator:
@@ -194,6 +208,9 @@ class Simulator:
             self._renderer = GrayRenderer(self.model, rh, rw, supersample=self.camera.supersample,
                                          lens_maps=maps, windowed=self.camera.supersample_tags,
                                          skip_ground_pass=skip_ground_pass)
+        self._drawer: TagDrawer | None = None
+        if render and self.camera.draw_tags and self._plain_world:
+            self._drawer = _tag_drawer(self.world)
         self._wind_on = self.disturbances.wind.enabled
         # episode state
         self.episode = -1
@@ -400,6 +417,11 @@ class Simulator:
         """Pixel windows (x0, y0, x1, y1, end exclusive) around the printed face of every visible
         tag in front of the camera, 4 px wider on each side (the edge fit's profiles and the
         decoder's margin ring stay inside): what ``CameraConfig.supersample_tags`` integrates."""
+        return [f.window for f in self._tag_faces(hidden, poses)]
+
+    def _tag_faces(self, hidden: list[int], poses: tuple[np.ndarray, ...] | None = None) -> list[TagFace]:
+        """The printed face of every visible tag in front of the camera, in pixels, with its
+        window (:meth:`_tag_windows`)."""
         p_body, r_body, p_cam, r_world_opt = poses if poses is not None else self._poses()
         cam = self.cam
         out = []
@@ -413,12 +435,13 @@ class Simulator:
             face[:, 2] = sq[:, 2]
             if (((face - p_cam) @ r_world_opt[:, 2]) <= cam.fx * 1e-6).any():  # optical z: behind
                 continue
-            u, v = cam.project(face, r_body, p_body).T  # pinhole (windowed: no lens)
+            uv = cam.project(face, r_body, p_body)  # pinhole (windowed: no lens)
+            u, v = uv.T
             x0, y0 = math.floor(u.min()) - 4, math.floor(v.min()) - 4
             x1, y1 = math.ceil(u.max()) + 5, math.ceil(v.max()) + 5
             if x1 <= 0 or y1 <= 0 or x0 >= cam.width or y0 >= cam.height:
                 continue
-            out.append((x0, y0, x1, y1))
+            out.append(TagFace(t.id, uv, (x0, y0, x1, y1)))
         return out
 
     def _view_on_ground(self, poses: tuple[np.ndarray, ...] | None = None) -> bool:
@@ -448,8 +471,23 @@ class Simulator:
         m, d = self.model, self.data
         mujoco.mj_forward(m, d)  # kinematics of the CURRENT state (mj_step leaves them one step old)
         r = self._renderer
-        r.update(d, self._cam_id, self._scene_opt)
         hidden = self.hidden_tags()
+        poses = self._poses() if r.windowed else None  # once a frame, for the faces and the view
+        if self._drawer is not None and self._view_on_ground(poses):
+            gray = np.full((self.camera.height, self.camera.width), self._drawer.ground, np.uint8)
+            self._drawer.draw(gray, self._tag_faces(hidden, poses))
+            self.stats.drawn_frames += 1
+        else:
+            gray = self._render_gl(hidden, poses)
+        sigma = self.disturbances.camera_noise_sigma
+        if sigma > 0.0:
+            return add_noise(gray, sigma, self._noise_rng)
+        return gray
+
+    def _render_gl(self, hidden: list[int], poses: tuple[np.ndarray, ...] | None) -> np.ndarray:
+        r = self._renderer
+        assert r is not None
+        r.update(self.data, self._cam_id, self._scene_opt)
         if hidden:
             gids = {self._tag_geom[i] for i in hidden}
             scn = r.scene
@@ -458,14 +496,8 @@ class Simulator:
                 if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
                     g.rgba[3] = 0.0
         if r.windowed:
-            poses = self._poses()  # once a frame, for both
-            gray = r.render(self._tag_windows(hidden, poses), ground_only=self._view_on_ground(poses))
-        else:
-            gray = r.render()
-        sigma = self.disturbances.camera_noise_sigma
-        if sigma > 0.0:
-            return add_noise(gray, sigma, self._noise_rng)
-        return gray
+            return r.render(self._tag_windows(hidden, poses), ground_only=self._view_on_ground(poses))
+        return r.render()
 
     def frame(self) -> Frame:
         """Render a camera frame at the current step, with the imu and state at its exact stamp.

@@ -96,7 +96,7 @@ def test_tag_windows_supersampled_like_the_whole_frame() -> None:
         CameraConfig(supersample=2, supersample_tags=True, distortion=(-0.2, 0.05, 0.0, 0.0))
     det = Detector()
     cams = {"ss1": CameraConfig(supersample=1), "ss2": CameraConfig(supersample=2, supersample_tags=False),
-            "tags": CameraConfig()}  # the default camera
+            "tags": CameraConfig(draw_tags=False)}  # GL's windows (the default camera draws them)
     sims = {k: Simulator(camera=c) for k, c in cams.items()}
     try:
         for z, yaw, dx in ((0.6, 0.3, 0.02), (1.5, 1.2, 0.25)):
@@ -134,7 +134,7 @@ def test_ground_only_frames_skip_the_point_sampled_pass_with_the_same_pixels() -
     from services.sim.simulator import Simulator
     from services.sim.world import TAG_TOP_Z
 
-    cam = CameraConfig(supersample=2, supersample_tags=True)
+    cam = CameraConfig(supersample=2, supersample_tags=True, draw_tags=False)
     fast, full = Simulator(camera=cam), Simulator(camera=cam, skip_ground_pass=False)
     try:
         seen_ground = 0
@@ -177,3 +177,82 @@ def test_ground_only_frames_skip_the_point_sampled_pass_with_the_same_pixels() -
     assert _one_level_outside(img, [(1, 1, 4, 3)]) == 115
     img[5, 7] = 116  # a ground that is not one level: never skipped
     assert _one_level_outside(img, [(1, 1, 4, 3)]) is None
+
+
+def _corner_errors(sim, det, tag_ids) -> dict[int, float]:
+    """The largest corner error (px) of each tag the detector finds, against the true projection."""
+    from services.detector.detect import corners_array
+
+    img = sim.render()
+    p, r = sim.body_pose()
+    out = {}
+    for d in det.detect(img):
+        if d.id in tag_ids:
+            truth = sim.cam.project(np.array(sim.world.tag(d.id).corners_world()), r, p)
+            out[d.id] = float(np.linalg.norm(corners_array(d) - truth, axis=1).max())
+    return out
+
+
+@pytest.mark.parametrize("light,ground", [((0.4, 0.6), (0.45, 0.45, 0.45)), ((0.3, 0.5), (0.6, 0.5, 0.4)),
+                                          ((0.2, 0.3), (0.9, 0.9, 0.9))])
+def test_drawn_tags_have_gl_levels_and_pixels(light, ground) -> None:
+    """draw_tags: a ground-and-tags view is drawn without GL (services/sim/tag_drawing.py) in the
+    gray levels GL's lighting gives (measured on GL's point-sampled frame: the ground, the print's
+    white and black), the same pixels outside the tags' windows, and within a few levels of GL's
+    2x2-point windows inside them except on the edges."""
+    from services.sim.camera import CameraConfig
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z, GroundSpec, LightSpec, World, load_world
+
+    world = World(tags=load_world().tags, light=LightSpec(ambient=light[0], diffuse=light[1]),
+                  ground=GroundSpec(rgb=ground))
+    imgs, windows, drawn = {}, [], 0
+    for name, cam in (("point", CameraConfig(supersample=1)), ("gl", CameraConfig(draw_tags=False)),
+                      ("drawn", CameraConfig())):
+        with Simulator(world=world, camera=cam) as sim:  # one GL context at a time
+            sim.reset(0.02, 0.01, TAG_TOP_Z + 0.6 - sim.camera.mount_z, 0.3)
+            imgs[name] = sim.render()
+            if name == "drawn":
+                windows, drawn = sim._tag_windows([]), sim.stats.drawn_frames
+    assert drawn == 1 and windows
+    vals, counts = np.unique(imgs["point"], return_counts=True)
+    top3 = set(vals[np.argsort(counts)[-3:]].tolist())  # ground, white and black
+    assert set(np.unique(imgs["drawn"]).tolist()) >= top3
+    inside = np.zeros(imgs["gl"].shape, bool)
+    for x0, y0, x1, y1 in windows:
+        inside[max(0, y0):y1, max(0, x0):x1] = True
+    assert np.array_equal(imgs["drawn"][~inside], imgs["gl"][~inside])
+    diff = np.abs(imgs["drawn"].astype(int) - imgs["gl"].astype(int))[inside]
+    # the edges differ, each camera its own filter (measured: 0.7 levels on average, 3.6 % over 8)
+    assert diff.mean() < 1.5 and (diff > 8).mean() < 0.06
+
+
+def test_drawn_tags_corners_as_accurate_as_gl() -> None:
+    """The detector's corners on drawn tags are within 0.03 px of the truth at yaw 0 and 45 deg and
+    0.6-2 m (GL's 2x2 points: up to 0.037 px at yaw 45, bench/render.py --accuracy); neighbouring
+    tags whose windows overlap are both drawn whole; a view that reaches the horizon is GL's."""
+    import mujoco as mj
+
+    from services.detector.detect import Detector
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z, TagSpec, World
+
+    det = Detector()
+    # tag 1's face 1 cm from tag 0's: their 4 px margins overlap at any height here
+    world = World(tags=[TagSpec(id=0, size=0.2, x=0.0, y=0.0), TagSpec(id=1, size=0.2, x=0.26, y=0.0)])
+    with Simulator(world=world) as sim:
+        for z, yaw_deg in ((0.6, 0.0), (1.0, 45.0), (2.0, 17.0), (2.0, 45.0)):
+            sim.reset(0.13, 0.004, TAG_TOP_Z + z - sim.camera.mount_z, math.radians(yaw_deg))
+            errs = _corner_errors(sim, det, {0, 1})
+            assert errs.keys() == {0, 1}, (z, yaw_deg)
+            assert max(errs.values()) < 0.03, (z, yaw_deg, errs)
+            win = sim._tag_windows([])
+            (a0, b0, a1, b1), (c0, d0, c1, d1) = win
+            assert a0 < c1 and c0 < a1 and b0 < d1 and d0 < b1  # the windows overlap
+        assert sim.stats.drawn_frames == 4
+        q = np.zeros(4)
+        mj.mju_euler2Quat(q, np.array([0.75, 0.0, 0.0]), "xyz")  # rolled: the horizon in view
+        sim.reset(0.0, 0.0, TAG_TOP_Z + 1.0, 0.0)
+        sim.data.qpos[3:7] = q
+        sim.render()
+        assert not sim._view_on_ground() and sim.stats.drawn_frames == 4
