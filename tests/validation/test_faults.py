@@ -237,8 +237,10 @@ def test_lockstep_flight_bit_for_bit_through_the_whole_stack():
         reps.append(fly(node, sc, goal=GOAL, hold_s=0.5))
         diag = node.call(node.keys.diag("robot"), DiagnosticsRequest(), Diagnostics, timeout=10)
         sent = {c.key: c.received for c in diag.channels if c.kind == "pub"}
-        # one imu a frame (published with it), where 100 Hz makes 3-4 more
-        assert sent[node.keys.imu] == sent[node.keys.camera_image] > 100, sent
+        # one imu a frame (published just before it), where 100 Hz makes 3-4 more; the stack keeps
+        # flying frames after the goal, so the counters may be read between a frame's two puts
+        assert sent[node.keys.camera_image] > 100, sent
+        assert 0 <= sent[node.keys.imu] - sent[node.keys.camera_image] <= 1, sent
     assert all(r.status == "SUCCEEDED" for r in reps), reps
     trajs = [_trajectory(r) for r in reps]
     n = min(len(t) for t in trajs)
