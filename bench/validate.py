@@ -142,6 +142,7 @@ def sweep_section(sweep: dict) -> str:
              "point-sampled camera: that is the sim's default camera.\n")
     L.append(ROTATED_TAGS)
     L.append(TAGS_ONLY_CAMERA)
+    L.append(TAGS_DRAWN)
     return "\n".join(L) + "\n"
 
 
@@ -170,7 +171,23 @@ TAGS_ONLY_CAMERA = """The pixel-area camera can be had for less: `ibvs sim --sup
 | 2.0 | 2.75 | 10.56 | 1.88 | 6.50 | 0.68 |
 | 2.5 | 2.98 | 10.56 | 1.68 | 6.60 | 0.56 |
 
-What the tags-only camera costs is its windows: the textured tag at 2x (its trilinear texture fetches), 4x its area. In a flight it costs no more than the point-sampled camera: the lockstep large case (`ibvs sim --supersample 2 --supersample-tags` against the point-sampled camera, then the default, alternating, 2 flights each) took 12.85 against 13.07 ms a frame (medians) and 3.2 against 3.8 s of the sim's CPU, and came to rest 0.38 against 0.25 mm from the goal. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). Since then the tags-only camera is the sim's default (`ibvs sim --supersample 1` for GL's point sampling; a lens camera stays point-sampled by default, its whole frame remapped), and every flight on this page was flown with it.
+What the tags-only camera costs is its windows: the textured tag at 2x (its trilinear texture fetches), 4x its area. In a flight it costs no more than the point-sampled camera: the lockstep large case (`ibvs sim --supersample 2 --supersample-tags` against the point-sampled camera, then the default, alternating, 2 flights each) took 12.85 against 13.07 ms a frame (medians) and 3.2 against 3.8 s of the sim's CPU, and came to rest 0.38 against 0.25 mm from the goal. Same flights (lockstep, yawed goals with a lateral offset, 2 starts, `python bench/flight.py --depth-sweep --yawed --starts 2 --depths 1.0,2.0 --compare-supersample 2 --compare-tags`), worst error at rest (mm) / angle (deg), re-flown with the one-profile-per-pixel edge fit: point-sampled 0.42 / 0.005 at 1 m, 1.05 / 0.006 at 2 m; 2x whole frame 0.48 / 0.005, 1.08 / 0.006; 2x tags only 0.48 / 0.005, 1.08 / 0.006 (every flight the same to 0.01 mm as with the whole-frame 2x). Since then the tags-only camera is the sim's default (`ibvs sim --supersample 1` for GL's point sampling; a lens camera stays point-sampled by default, its whole frame remapped), and the flights on this page were flown with it until the tags were drawn (below).
+"""
+
+# Measured once by hand (bench/render.py --accuracy, bench/flight.py --camera-compare, 2026-12-18), not
+# re-run by this script: kept as written so that a regeneration does not drop it.
+TAGS_DRAWN = """
+**The tags drawn without GL** (2026-12-18, now the default; `ibvs sim --gl-tags` for GL's windows). When the whole view is ground and tags, the image of a tag is a homography of its print, evenly lit: `services/sim/tag_drawing.py` warps each print (`cv2.warpPerspective`, bilinear) onto 4 x 4 points a pixel and block-averages them, reading a copy of the print prefiltered to at most 2 points a texel (an area-averaged pyramid in 2^(1/4) steps, what GL's mipmaps do); the gray levels are GL's lighting, `round(255 min(1, c (ambient + diffuse)))` (tested against GL's frames for three lights and grounds). No GL call is left in such a frame. The detector's corners on tag 0 at 0.5-2.5 m, 6 quarter-pixel positions each (`python bench/render.py --accuracy`, load 0.2), worst radial bias / largest corner error (px):
+
+| yaw (deg) | GL's windows, 2 x 2 points | drawn, 4 x 4 points |
+|---|---|---|
+| 0 | 0.0137 / 0.0248 | 0.0144 / 0.0154 |
+| 1 | 0.0048 / 0.0354 | 0.0073 / 0.0243 |
+| 17 | 0.0048 / 0.0179 | 0.0065 / 0.0153 |
+| 45 | 0.0330 / 0.0368 | 0.0126 / 0.0238 |
+| 80 | 0.0022 / 0.0101 | 0.0023 / 0.0118 |
+
+Render cost in the same run, thread CPU ms a frame: 1.44 / 0.92 / 0.75 / 0.63 / 0.58 drawn against 3.05 / 1.87 / 1.38 / 1.13 / 1.00 for GL's windows at 0.5 / 1 / 1.5 / 2 / 2.5 m (in a process, llvmpipe also renders on its own threads). The same flights with both (`python bench/flight.py --camera-compare --random 10 --profiles default`, lockstep): the large case 404 iterations either way, at rest 0.09 against 0.38 mm; the small case 0.67 against 0.59 mm; the random 10 all succeed, at rest median 0.40 / 0.40 mm, worst 0.94 / 0.93 mm; pipeline speed median 3.96x against 3.08x real time. Not drawn: the 2 mm sides of a tag's box (GL draws a sliver of ambient gray outside the white margin at oblique views).
 """
 
 
