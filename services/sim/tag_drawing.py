@@ -6,8 +6,8 @@ of a tag is a homography of its print: every pixel's ray meets the plane of the 
 plane is lit evenly (a directional light from above and an ambient one; no shadows, no specular).
 So the tag windows of the pixel-area camera need no rasterizer: each window is a grid of
 ``DRAW_POINTS`` x ``DRAW_POINTS`` points a pixel, each point the print's value where its ray meets
-the face (``cv2.warpPerspective``, bilinear), then each point block averaged (``cv2.INTER_AREA`` at
-an integer factor). The points read a copy of the print prefiltered to at most ``TEXEL_POINTS``
+the face (``cv2.warpPerspective``, bilinear), then each pixel's points averaged (``cv2.INTER_AREA``
+at an integer factor). The points read a copy of the print prefiltered to at most ``TEXEL_POINTS``
 points a texel (an area-averaged pyramid in 2^(1/4) steps: what GL's mipmaps do), so an edge's
 profile is smooth and not aliased to the point grid; the whole acts like a pixel's box plus a blur
 of at most half a pixel, a sensor's pixel behind a sharp lens.
@@ -15,20 +15,20 @@ of at most half a pixel, a sensor's pixel behind a sharp lens.
 Measured against the GL windows it replaces (the 2x2-point camera, tag 0 at 0.5-2.5 m, yaw 0-80
 deg, 6 sub-pixel positions each; the detector's corners against the true projection,
 ``python bench/render.py --accuracy``): the worst radial corner bias 0.014 px at yaw 0 (GL 0.014),
-0.013 at yaw 45 (GL 0.033: its 2x2 points), the largest corner error 0.024 px (GL 0.037); 0.5-1.0 ms
-a frame against GL's 1.4-3.9 (thread CPU, llvmpipe in the thread).
+0.013 at yaw 45 (GL 0.033: its 2x2 points), the largest corner error 0.024 px (GL 0.037); 0.6-1.4 ms
+a frame at 2.5-0.5 m against GL's 1.0-3.1 (thread CPU, llvmpipe in the thread).
 
 The gray levels are those GL's fixed lighting gives a white (1, 1, 1) material and the ground's
 colour: ``round(255 * min(1, c * (ambient + diffuse)))`` for a colour c, the print black 0 and
-white 1. :meth:`GrayRenderer` checks it against the ground level GL rendered and draws nothing
-when they differ. Not drawn: the 2 mm sides of a tag's box (a sliver of ambient gray GL draws at
-its outer edge, outside the white margin), and anything but the tags and the ground (the caller
-then renders with GL).
+white 1, the ground's colour converted to gray with OpenCV's weights as the renderer converts GL's
+RGBA (tests/sim/test_sim_render.py compares them with GL's frames for three lights and grounds).
+Not drawn: the 2 mm sides of a tag's box (a sliver of ambient gray GL draws at its outer edge,
+outside the white margin), and anything but the tags and the ground (the caller then renders with
+GL).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -121,7 +121,3 @@ class TagDrawer:
                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
             out[y0:y1, x0:x1] = cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
 
-
-def face_side_px(uv: np.ndarray) -> float:
-    """Mean side of a projected quad, pixels (for tests and benches)."""
-    return float(np.mean([math.dist(uv[i], uv[(i + 1) % 4]) for i in range(4)]))
