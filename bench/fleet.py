@@ -4,6 +4,7 @@
     python bench/fleet.py --robots 2 --json
     python bench/fleet.py --robots 2,4,8 --shm-compare   # each N by TCP, then by shared memory
     python bench/fleet.py --robots 4,8 --imu-compare     # each N, then with the imu at frames only
+    python bench/fleet.py --robots 2,4 --camera-compare  # each N with GL's tag windows, then drawn
 
 Per N: `ibvs up --robots N` (robots fleet0..fleetN-1, each its own sim, detector, controller and
 tag, camera at --rate Hz, 640x480), every robot reset to the thesis' large case (-0.9, -0.5, 2.0 m,
@@ -94,17 +95,18 @@ def secure_settings(tmp: Path) -> dict:
 
 
 def run_fleet(n: int, rate: float, timeout_s: float, log, secure: bool = False, shm: bool = True,
-              imu_rate: float | None = None) -> dict:
+              imu_rate: float | None = None, gl_tags: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="ibvs-fleet-") as tmp:
         extra = secure_settings(Path(tmp)) if secure else {}
-        return _run_fleet(n, rate, timeout_s, log, extra, shm, imu_rate)
+        return _run_fleet(n, rate, timeout_s, log, extra, shm, imu_rate, gl_tags)
 
 
 def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: bool = True,
-               imu_rate: float | None = None) -> dict:
+               imu_rate: float | None = None, gl_tags: bool = False) -> dict:
     imu = () if imu_rate is None else ("--imu-rate", f"{imu_rate:g}")  # None: the sim's default
+    camera = ("--gl-tags",) if gl_tags else ()  # GL's tag windows instead of the drawn ones
     cfg = StackConfig(robots=n, robot="fleet", mode="realtime",
-                      driver_args=("--camera-rate", str(rate), *imu), log_level="WARNING",
+                      driver_args=("--camera-rate", str(rate), *imu, *camera), log_level="WARNING",
                       env={"IBVS_SHM": "1" if shm else "0"}, **extra)
     with Stack(cfg) as stack, cli_node(stack.settings, "bench", wait_s=10) as node:
         robots = stack.robot_names
@@ -146,7 +148,8 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
                           "loop_p50_ms": d1[r].counters.get("latency_ms_p50")})
     p99s = [x["loop_p99_ms"] for x in per_robot if x["loop_p99_ms"] is not None]
     row = {
-        "robots": n, "secure": bool(extra), "shm": shm, "imu_rate_hz": imu_rate, "rate_hz": rate,
+        "robots": n, "secure": bool(extra), "shm": shm, "imu_rate_hz": imu_rate, "gl_tags": gl_tags,
+        "rate_hz": rate,
         "wall_s": wall,
         "succeeded": sum(x["status"] == "SUCCEEDED" for x in per_robot),
         "misses": sum(x["misses"] for x in per_robot), "dropped": sum(x["dropped"] for x in per_robot),
@@ -170,7 +173,7 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
     imu = "" if imu_rate is None else f" {_imu_label(imu_rate)}"  # the default says nothing
-    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}{imu}: "
+    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}{imu}{' GL tags' if gl_tags else ''}: "
         f"{row['succeeded']}/{n} SUCCEEDED, "
         f"settling median {row['settling_s_median'] or 0:.2f} s, "
         f"misses {row['misses']}, dropped {row['dropped']}, "
@@ -207,6 +210,9 @@ def main() -> None:
     ap.add_argument("--imu-compare", action="store_true",
                     help="also each N with the sims' imu at the frames only (ibvs sim --imu-rate 0: the "
                          "samples the controllers use), after the default 100 Hz")
+    ap.add_argument("--camera-compare", action="store_true",
+                    help="also each N with GL rendering the sims' tag windows (ibvs sim --gl-tags), before "
+                         "the default camera, which draws them without GL")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     log = (lambda *a: print(*a, file=sys.stderr)) if args.json else print
@@ -216,25 +222,27 @@ def main() -> None:
     for n in sizes:
         if args.shm_compare:
             rows.append(run_fleet(n, args.rate, args.timeout, log, shm=False))
+        if args.camera_compare:
+            rows.append(run_fleet(n, args.rate, args.timeout, log, gl_tags=True))
         rows.append(run_fleet(n, args.rate, args.timeout, log))
         if args.imu_compare:
             rows.append(run_fleet(n, args.rate, args.timeout, log, imu_rate=0.0))
         if args.secure:
             rows.append(run_fleet(n, args.rate, args.timeout, log, secure=True))
     held = [r["robots"] for r in rows  # the default stack's
-            if r["holds"] and not r["secure"] and r["shm"] and r["imu_rate_hz"] is None]
+            if r["holds"] and not r["secure"] and r["shm"] and r["imu_rate_hz"] is None and not r["gl_tags"]]
     out = {"rows": rows, "largest_n_holding": max(held) if held else None,
            "target": f"{args.rate:g} Hz, every goal SUCCEEDED, no misses or drops, "
                      f"loop p99 <= {P99_LIMIT_MS:g} ms"}
     if args.json:
         print(json.dumps(out))
     else:
-        print("\n| N | secure | frames by | imu | succeeded | settling median s | misses | dropped "
+        print("\n| N | secure | frames by | imu | tags | succeeded | settling median s | misses | dropped "
               "| loop p99 max ms | fleet CPU cores | per robot | CPU ms/frame | host busy % | holds |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['robots']} | {'yes' if r['secure'] else 'no'} | {'shm' if r['shm'] else 'tcp'} | "
-                  f"{_imu_label(r['imu_rate_hz'])} | "
+                  f"{_imu_label(r['imu_rate_hz'])} | {'GL' if r['gl_tags'] else 'drawn'} | "
                   f"{r['succeeded']}/{r['robots']} | "
                   f"{r['settling_s_median'] or 0:.2f} | "
                   f"{r['misses']} | {r['dropped']} | {r['loop_p99_ms_max'] or 0:.1f} | "
@@ -245,7 +253,8 @@ def main() -> None:
         for r in rows:
             parts = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_frame_by_process"].items())
             print(f"N={r['robots']} {'shm' if r['shm'] else 'tcp'}{' secure' if r['secure'] else ''}"
-                  f"{'' if r['imu_rate_hz'] is None else ' ' + _imu_label(r['imu_rate_hz'])}: CPU ms "
+                  f"{'' if r['imu_rate_hz'] is None else ' ' + _imu_label(r['imu_rate_hz'])}"
+                  f"{' GL tags' if r['gl_tags'] else ''}: CPU ms "
                   f"per frame {r['cpu_ms_per_frame'] or 0:.2f} = {parts}")
         est = [r["robots_filling_the_cpus_est"] for r in rows if r["robots_filling_the_cpus_est"]]
         if est:

@@ -338,6 +338,9 @@ def main() -> None:
                          "with one camera period of latency, pipelined; after and pipelined again with "
                          "the imu at the frames only, --imu-rate 0), alternating")
     ap.add_argument("--rounds", type=int, default=2, help="flights per variant of --speed-compare")
+    ap.add_argument("--variants", default=None, metavar="A,B,...",
+                    help="only these variants of --speed-compare (default: all of "
+                         f"{', '.join(SPEED_VARIANTS)})")
     ap.add_argument("--hold-compare", action="store_true",
                     help="only: the large case in wind (--disturbance) without and with Goal.hold")
     ap.add_argument("--distortion-compare", action="store_true",
@@ -360,7 +363,8 @@ def main() -> None:
     t0 = time.monotonic()
     if args.speed_compare:
         log("lockstep speed, large case, before/after/pipelined (alternating):")
-        res = speed_compare(args.rounds, log=log)
+        res = speed_compare(args.rounds, log=log,
+                            variants=args.variants.split(",") if args.variants else None)
         if args.json:
             print(json.dumps(res))
         return
@@ -572,14 +576,19 @@ def speed_flight(variant: str, scenario: Scenario, log=print) -> dict:
     return row
 
 
-def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) -> dict:
-    """``before``, ``after`` and ``pipelined`` alternating, ``rounds`` each, on the large case:
-    medians and the after/before and pipelined/after ratios from the same run (per frame: the
-    pipelined flight takes more frames to the goal)."""
+def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print,
+                  variants: list[str] | None = None) -> dict:
+    """``SPEED_VARIANTS`` (or ``variants`` of them) alternating, ``rounds`` each, on the large case:
+    medians and the ratios between them from the same run (per frame: the pipelined flight takes
+    more frames to the goal); a ratio is left out when one of its variants was not flown."""
     sc = scenario or THESIS_SCENARIOS["large"]
-    runs: dict[str, list[dict]] = {v: [] for v in SPEED_VARIANTS}
+    names = list(variants or SPEED_VARIANTS)
+    unknown = [v for v in names if v not in SPEED_VARIANTS]
+    if unknown:
+        raise SystemExit(f"--variants: no {', '.join(unknown)} (one of {', '.join(SPEED_VARIANTS)})")
+    runs: dict[str, list[dict]] = {v: [] for v in names}
     for _ in range(rounds):
-        for v in SPEED_VARIANTS:
+        for v in names:
             runs[v].append(speed_flight(v, sc, log))
     out: dict = {"scenario": sc.name, "rounds": rounds, "runs": runs, "median": {}}
     for v, rs in runs.items():
@@ -592,54 +601,64 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print) 
             "host_busy_pct": statistics.median(r["host_busy_pct"] for r in rs),
             "stages_wall_ms": {k: statistics.median(r["stages_wall_ms"][k] or 0.0 for r in rs)
                                for k in rs[0]["stages_wall_ms"]}}
-    a, b = out["median"]["after"], out["median"]["before"]
-    out["after_over_before"] = {"realtime_factor": a["realtime_factor"] / b["realtime_factor"],
-                                "pipeline_cpu_ms_per_frame": a["pipeline_cpu_ms_per_frame"]
-                                / b["pipeline_cpu_ms_per_frame"]}
-    p = out["median"]["pipelined"]
-    pa, aa = p["stages_wall_ms"], a["stages_wall_ms"]
-    out["pipelined_over_after"] = {"realtime_factor": p["realtime_factor"] / a["realtime_factor"],
-                                   "frame_ms": pa["frame_ms"] / aa["frame_ms"]}
-    i0 = out["median"]["after+imu0"]
-    out["imu0_over_after"] = {"realtime_factor": i0["realtime_factor"] / a["realtime_factor"],
-                              "pipeline_cpu_ms_per_frame": i0["pipeline_cpu_ms_per_frame"]
-                              / a["pipeline_cpu_ms_per_frame"]}
     med = out["median"]
-    out["drawn_over_gl"] = {
-        v: {"realtime_factor": med[v]["realtime_factor"] / med[f"{v}+gl"]["realtime_factor"],
-            "pipeline_cpu_ms_per_frame": med[v]["pipeline_cpu_ms_per_frame"]
-            / med[f"{v}+gl"]["pipeline_cpu_ms_per_frame"]}
-        for v in ("after", "pipelined+imu0")}
-    trajs = {v: [(r["iterations"], r["final_position_error_mm"]) for r in rs] for v, rs in runs.items()}
-    # before, after and after+imu0 fly the same flight; the pipelined ones theirs, the same every time
-    out["same_iterations"] = len({i for v in ("before", "after", "after+imu0") for i in trajs[v]}) == 1
-    out["pipelined_reproducible"] = len(set(trajs["pipelined"] + trajs["pipelined+imu0"])) == 1
-    out["gl_reproducible"] = all(len(set(trajs[v])) == 1 for v in ("after+gl", "pipelined+imu0+gl"))
-    log(f"  medians: before {b['realtime_factor']:.2f}x real time, "
-        f"{b['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; "
-        f"after {a['realtime_factor']:.2f}x, {a['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after/before "
-        f"{out['after_over_before']['realtime_factor']:.2f}x speed, "
-        f"{out['after_over_before']['pipeline_cpu_ms_per_frame']:.2f}x CPU (target >= 10x real time)")
-    log(f"  pipelined (one period of latency): {p['realtime_factor']:.2f}x real time, "
-        f"frame {p['stages_wall_ms']['frame_ms']:.2f} ms; pipelined/after "
-        f"{out['pipelined_over_after']['realtime_factor']:.2f}x speed, "
-        f"{out['pipelined_over_after']['frame_ms']:.2f}x the wall per frame; "
-        f"{p['stages_wall_ms']['frames']:.0f} frames to the goal and 0.5 s after against "
-        f"{a['stages_wall_ms']['frames']:.0f}")
-    pi = out["median"]["pipelined+imu0"]
-    log(f"  imu at the frames only (--imu-rate 0): after+imu0 {i0['realtime_factor']:.2f}x real time, "
-        f"{i0['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame "
-        f"({out['imu0_over_after']['realtime_factor']:.2f}x the speed, "
-        f"{out['imu0_over_after']['pipeline_cpu_ms_per_frame']:.2f}x the CPU of after); "
-        f"pipelined+imu0 {pi['realtime_factor']:.2f}x real time, {pi['pipeline_cpu_ms_per_frame']:.2f} CPU "
-        f"ms/frame; same flights: {out['same_iterations']} (before, after, after+imu0), "
-        f"{out['pipelined_reproducible']} (both pipelined)")
+
+    def flown(*vs: str) -> bool:
+        return all(v in med for v in vs)
+
+    def ratio(a: str, b: str) -> dict:
+        return {"realtime_factor": med[a]["realtime_factor"] / med[b]["realtime_factor"],
+                "pipeline_cpu_ms_per_frame": med[a]["pipeline_cpu_ms_per_frame"]
+                / med[b]["pipeline_cpu_ms_per_frame"]}
+
+    trajs = {v: {(r["iterations"], r["final_position_error_mm"]) for r in rs} for v, rs in runs.items()}
+    # before, after and after+imu0 fly the same flight; the pipelined ones theirs, the same every time;
+    # each +gl variant its own, the same every time
+    same = [v for v in ("before", "after", "after+imu0") if v in trajs]
+    out["same_iterations"] = len(set().union(*(trajs[v] for v in same))) == 1 if same else None
+    piped = [v for v in ("pipelined", "pipelined+imu0") if v in trajs]
+    out["pipelined_reproducible"] = len(set().union(*(trajs[v] for v in piped))) == 1 if piped else None
+    out["gl_reproducible"] = all(len(trajs[v]) == 1 for v in ("after+gl", "pipelined+imu0+gl") if v in trajs)
+    if flown("after", "before"):
+        a, b = med["after"], med["before"]
+        out["after_over_before"] = ratio("after", "before")
+        log(f"  medians: before {b['realtime_factor']:.2f}x real time, "
+            f"{b['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after {a['realtime_factor']:.2f}x, "
+            f"{a['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame; after/before "
+            f"{out['after_over_before']['realtime_factor']:.2f}x speed, "
+            f"{out['after_over_before']['pipeline_cpu_ms_per_frame']:.2f}x CPU (target >= 10x real time)")
+    if flown("pipelined", "after"):
+        p, a = med["pipelined"], med["after"]
+        pa, aa = p["stages_wall_ms"], a["stages_wall_ms"]
+        out["pipelined_over_after"] = {"realtime_factor": p["realtime_factor"] / a["realtime_factor"],
+                                       "frame_ms": pa["frame_ms"] / aa["frame_ms"]}
+        log(f"  pipelined (one period of latency): {p['realtime_factor']:.2f}x real time, "
+            f"frame {p['stages_wall_ms']['frame_ms']:.2f} ms; pipelined/after "
+            f"{out['pipelined_over_after']['realtime_factor']:.2f}x speed, "
+            f"{out['pipelined_over_after']['frame_ms']:.2f}x the wall per frame; "
+            f"{p['stages_wall_ms']['frames']:.0f} frames to the goal and 0.5 s after against "
+            f"{a['stages_wall_ms']['frames']:.0f}")
+    if flown("after+imu0", "after"):
+        i0 = med["after+imu0"]
+        out["imu0_over_after"] = ratio("after+imu0", "after")
+        log(f"  imu at the frames only (--imu-rate 0): after+imu0 {i0['realtime_factor']:.2f}x real time, "
+            f"{i0['pipeline_cpu_ms_per_frame']:.2f} CPU ms/frame "
+            f"({out['imu0_over_after']['realtime_factor']:.2f}x the speed, "
+            f"{out['imu0_over_after']['pipeline_cpu_ms_per_frame']:.2f}x the CPU of after)")
+    if flown("pipelined+imu0"):
+        pi = med["pipelined+imu0"]
+        log(f"  pipelined+imu0 {pi['realtime_factor']:.2f}x real time, {pi['pipeline_cpu_ms_per_frame']:.2f} "
+            f"CPU ms/frame")
+    out["drawn_over_gl"] = {v: ratio(v, f"{v}+gl") for v in ("after", "pipelined+imu0")
+                            if flown(v, f"{v}+gl")}
     for v, r in out["drawn_over_gl"].items():
         d, g = med[v], med[f"{v}+gl"]
         log(f"  tags drawn (the default) against GL's (--gl-tags), {v}: {d['realtime_factor']:.2f}x "
             f"against {g['realtime_factor']:.2f}x real time ({r['realtime_factor']:.2f}x the speed), "
             f"{r['pipeline_cpu_ms_per_frame']:.2f}x the CPU a frame (sim {d['cpu_ms_per_frame']['sim']:.2f} "
             f"against {g['cpu_ms_per_frame']['sim']:.2f} ms)")
+    log(f"  same flights: {out['same_iterations']} (before, after, after+imu0), "
+        f"{out['pipelined_reproducible']} (both pipelined), {out['gl_reproducible']} (each +gl)")
     return out
 
 

@@ -27,10 +27,13 @@ Public API (import from the submodules; nothing here needs zenoh except ``servic
 
 ``services.sim.camera``
     ``CameraConfig(width=640, height=480, fov_deg=100 (horizontal), rate_hz=30, mount_z=-0.035,
-    supersample=None, supersample_tags=None, distortion_model="plumb_bob", distortion=())``
+    supersample=None, supersample_tags=None, draw_tags=None, distortion_model="plumb_bob",
+    distortion=())``
     (``supersample`` S: each pixel the mean of S x S rendered points, a sensor's area integration;
     1 is GL's point sampling; ``supersample_tags``: only in windows around the tags; the default
-    is 2, around the tags, on a pinhole camera and 1 with a lens;
+    is 2, around the tags, on a pinhole camera and 1 with a lens; ``draw_tags``: when the view is
+    ground and tags, those windows drawn without GL, 4 x 4 points a pixel
+    (``services.sim.tag_drawing``), the default with ``supersample_tags``;
     ``distortion``: a lens, rendered as a wider pinhole image remapped by
     ``services.sim.distortion.LensMaps``, published in ``camera/info``);
     ``SimCamera.from_model(model, cfg)``: intrinsics, lens and mount read back from the compiled model.
