@@ -223,6 +223,7 @@ class SimService:
         counters["sim_time_s"] = lambda: self.sim.time
         counters["episode"] = lambda: self.sim.episode
         counters["watchdog_trips"] = lambda: self.sim.stats.watchdog_trips
+        counters["frames_drawn"] = lambda: self.sim.stats.drawn_frames  # tags drawn without GL
 
         def lat(i: int) -> float:
             v = s.latency_summary_ms()

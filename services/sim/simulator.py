@@ -473,18 +473,20 @@ class Simulator:
         r = self._renderer
         hidden = self.hidden_tags()
         poses = self._poses() if r.windowed else None  # once a frame, for the faces and the view
-        if self._drawer is not None and self._view_on_ground(poses):
+        on_ground = r.windowed and self._view_on_ground(poses)
+        if self._drawer is not None and on_ground:
             gray = np.full((self.camera.height, self.camera.width), self._drawer.ground, np.uint8)
             self._drawer.draw(gray, self._tag_faces(hidden, poses))
             self.stats.drawn_frames += 1
         else:
-            gray = self._render_gl(hidden, poses)
+            gray = self._render_gl(hidden, poses, on_ground)
         sigma = self.disturbances.camera_noise_sigma
         if sigma > 0.0:
             return add_noise(gray, sigma, self._noise_rng)
         return gray
 
-    def _render_gl(self, hidden: list[int], poses: tuple[np.ndarray, ...] | None) -> np.ndarray:
+    def _render_gl(self, hidden: list[int], poses: tuple[np.ndarray, ...] | None,
+                   on_ground: bool) -> np.ndarray:
         r = self._renderer
         assert r is not None
         r.update(self.data, self._cam_id, self._scene_opt)
@@ -496,7 +498,7 @@ class Simulator:
                 if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in gids:
                     g.rgba[3] = 0.0
         if r.windowed:
-            return r.render(self._tag_windows(hidden, poses), ground_only=self._view_on_ground(poses))
+            return r.render(self._tag_windows(hidden, poses), ground_only=on_ground)
         return r.render()
 
     def frame(self) -> Frame:

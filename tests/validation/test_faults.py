@@ -241,6 +241,7 @@ def test_lockstep_flight_bit_for_bit_through_the_whole_stack():
         # flying frames after the goal, so the counters may be read between a frame's two puts
         assert sent[node.keys.camera_image] > 100, sent
         assert 0 <= sent[node.keys.imu] - sent[node.keys.camera_image] <= 1, sent
+        assert diag.counters["frames_drawn"] > 100, diag.counters  # the view is ground and tags: no GL
     assert all(r.status == "SUCCEEDED" for r in reps), reps
     trajs = [_trajectory(r) for r in reps]
     n = min(len(t) for t in trajs)
