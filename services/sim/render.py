@@ -181,6 +181,7 @@ class GrayRenderer:
         return cv2.flip(self._gray, 0)  # GL's row 0 is the bottom
 
     def close(self) -> None:
+        """Free the GL objects in this renderer's own context, then the context."""
         if self._mjr is not None and self._context is not None:
             self._context.make_current()
             self._mjr.free()
@@ -188,3 +189,13 @@ class GrayRenderer:
         if self._context is not None:
             self._context.free()
         self._context = None
+
+    def __del__(self) -> None:
+        # A renderer dropped without close(): MjrContext's own finalizer would free its textures and
+        # framebuffer by id in whatever context is current, i.e. another renderer's (GL names are per
+        # context and numbered alike), and that renderer's next frame came out garbled (measured: a
+        # Simulator replaced by a new one rendered max level 85 instead of 255).
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: GL may be gone already
+            pass

@@ -256,3 +256,24 @@ def test_drawn_tags_corners_as_accurate_as_gl() -> None:
         sim.data.qpos[3:7] = q
         sim.render()
         assert not sim._view_on_ground() and sim.stats.drawn_frames == 4
+
+
+def test_a_dropped_simulator_leaves_the_next_ones_frames_alone() -> None:
+    """A Simulator dropped without close() frees its GL objects in its own context: before, they
+    were freed by id in the context current at collection time (the newer renderer's), whose next
+    frame then came out garbled."""
+    from services.sim.camera import CameraConfig
+    from services.sim.simulator import Simulator
+    from services.sim.world import TAG_TOP_Z
+
+    def frame(sim: Simulator) -> np.ndarray:
+        sim.reset(0.02, 0.01, TAG_TOP_Z + 0.6 - sim.camera.mount_z, 0.3)
+        return sim.render()
+
+    cam = CameraConfig(supersample=1)  # GL renders every frame
+    sim = Simulator(camera=cam)
+    first = frame(sim)
+    for _ in range(2):
+        sim = Simulator(camera=cam)  # the previous one is collected right here, after the new one's GL
+        assert np.array_equal(frame(sim), first)
+    sim.close()
