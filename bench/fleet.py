@@ -172,8 +172,7 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
         if row["cpu_ms_per_frame"] else None
     row["holds"] = (row["succeeded"] == n and row["misses"] == 0 and row["dropped"] == 0
                     and row["loop_p99_ms_max"] is not None and row["loop_p99_ms_max"] <= P99_LIMIT_MS)
-    imu = "" if imu_rate is None else f" {_imu_label(imu_rate)}"  # the default says nothing
-    log(f"  N={n}{' secure' if extra else ''}{'' if shm else ' tcp'}{imu}{' GL tags' if gl_tags else ''}: "
+    log(f"  {_row_label(row)}: "
         f"{row['succeeded']}/{n} SUCCEEDED, "
         f"settling median {row['settling_s_median'] or 0:.2f} s, "
         f"misses {row['misses']}, dropped {row['dropped']}, "
@@ -184,6 +183,14 @@ def _run_fleet(n: int, rate: float, timeout_s: float, log, extra: dict, shm: boo
         f"host busy {row['host_cpu_busy_pct']:.0f}% of {row['cpus']} cores: "
         f"{'holds' if row['holds'] else 'does not hold'}")
     return row
+
+
+def _row_label(row: dict) -> str:
+    """``N=4 secure tcp imu at frames GL tags``: the fleet's size and what differs from the default
+    stack (the log lines and the per-process summary)."""
+    imu = "" if row["imu_rate_hz"] is None else f" {_imu_label(row['imu_rate_hz'])}"
+    return (f"N={row['robots']}{' secure' if row['secure'] else ''}{'' if row['shm'] else ' tcp'}{imu}"
+            f"{' GL tags' if row['gl_tags'] else ''}")
 
 
 def _imu_label(imu_rate: float | None) -> str:
@@ -252,9 +259,7 @@ def main() -> None:
         print(f"largest N holding the target: {out['largest_n_holding']}")
         for r in rows:
             parts = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_frame_by_process"].items())
-            print(f"N={r['robots']} {'shm' if r['shm'] else 'tcp'}{' secure' if r['secure'] else ''}"
-                  f"{'' if r['imu_rate_hz'] is None else ' ' + _imu_label(r['imu_rate_hz'])}"
-                  f"{' GL tags' if r['gl_tags'] else ''}: CPU ms "
+            print(f"{_row_label(r)}: CPU ms "
                   f"per frame {r['cpu_ms_per_frame'] or 0:.2f} = {parts}")
         est = [r["robots_filling_the_cpus_est"] for r in rows if r["robots_filling_the_cpus_est"]]
         if est:

@@ -59,7 +59,7 @@ class CameraConfig:
     # With supersample_tags, a frame whose whole view is ground and tags has its tag windows drawn
     # without GL (services.sim.tag_drawing: each print warped onto DRAW_POINTS x DRAW_POINTS points a
     # pixel, whatever ``supersample``): as accurate as GL's 2x2 points at yaw 0 and more at yaw 45,
-    # for a third of the render's CPU. False: GL renders them (``supersample`` points). None: the
+    # for about half the render's CPU. False: GL renders them (``supersample`` points). None: the
     # default, True with supersample_tags.
     draw_tags: bool | None = None
     # The lens (schemas.CameraInfo.distortion_model and its coefficients); () = a pinhole camera.

@@ -66,7 +66,7 @@ def parse_hide(text: str):  # -> TagHide
                    "over the whole frame (~S^2 render time).")
 @click.option("--draw-tags/--gl-tags", default=None,
               help="Around the tags, when the whole view is ground and tags: draw each print without "
-                   "GL, 4x4 points a pixel (the default: a third of GL's CPU, corners as accurate), or "
+                   "GL, 4x4 points a pixel (the default: about half GL's CPU, corners as accurate), or "
                    "render the windows with GL at S x S points.")
 @click.option("--distortion", default=None, metavar="MODEL:K1,K2,...",
               help="A distorted lens, published in camera/info: plumb_bob:k1,k2,p1,p2[,k3], "
