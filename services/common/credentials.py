@@ -19,6 +19,11 @@ whose owner is gone is stale, and :func:`find_run` ignores it and removes its fo
 folder that names no owner (made by a version before the owner file) is ignored too; compose's
 folder (``compose-*``, made by a one-shot container) names none and is kept.
 
+:func:`find_run` only meets the run of the endpoint it looks up, and most runs are on a port
+that no later run gets (``tcp/127.0.0.1:0``, every test's and bench's stack): their folders, the
+passwords in them, would pile up. So every new run first removes the stale runs of the folder and
+the links that lead nowhere (:func:`remove_stale_runs`).
+
 :func:`find_client_file` is what :func:`services.common.bus.make_config` calls when no config file
 is given: a tool of the same user connects as ``tools`` (it reads everything, sends goals); a
 process that cannot read the file (another user) connects with no credentials and is refused.
@@ -76,6 +81,7 @@ class RunCredentials:
         """A new folder (``run-XXXXXXXX``, or ``name``: it must not exist yet) with a random
         password (24 URL-safe characters) per service user."""
         root = _private_dir(root or runtime_root())
+        remove_stale_runs(root)
         if name is None:
             folder = Path(tempfile.mkdtemp(prefix=RUN_PREFIX, dir=root))  # 0700 by mkdtemp
         else:
@@ -153,6 +159,54 @@ def _start_time(pid: int) -> str | None:
         return None
     fields = stat.rpartition(")")[2].split()  # the command name, in parentheses, may hold spaces
     return fields[19] if len(fields) > 19 else None
+
+
+def remove_stale_runs(root: Path | None = None) -> list[Path]:
+    """Remove the ``run-*`` folders whose owner has ended (killed: its own cleanup never ran), then
+    the links to folders that are gone. Kept: live runs, compose's folders and a run that names no
+    owner yet (:meth:`RunCredentials.make` writes the folder before :meth:`~RunCredentials.publish`
+    names its owner: another process's run may be between the two). Returns what was removed."""
+    root = root or runtime_root()
+    removed: list[Path] = []
+    try:
+        entries = sorted(root.iterdir())
+    except OSError:
+        return removed
+    for path in entries:
+        if path.name.startswith(RUN_PREFIX) and not path.is_symlink() and path.is_dir():
+            owner = RunCredentials(path).owner()
+            if owner is not None and not _alive(*owner):
+                shutil.rmtree(path, ignore_errors=True)
+                removed.append(path)
+    for path in entries:
+        if path.is_symlink() and not path.name.startswith(".") and not path.exists() \
+                and _drop_dangling_link(path):
+            removed.append(path)
+    return removed
+
+
+def _drop_dangling_link(link: Path) -> bool:
+    """Unlink ``link`` if it still leads nowhere. Another run may :meth:`~RunCredentials.publish`
+    a live link of that name at any moment: the link is first moved aside (atomic, so what is moved
+    is whatever was there), and one that turns out to lead somewhere is put back unless a newer
+    one took its place (``os.link`` never overwrites)."""
+    aside = link.parent / f".{link.name}.sweep.{os.getpid()}"
+    try:
+        os.replace(link, aside)
+    except OSError:
+        return False
+    if not aside.exists():  # still dangling: it was the stale one
+        aside.unlink(missing_ok=True)
+        return True
+    try:
+        os.link(aside, link, follow_symlinks=False)
+    except FileExistsError:
+        pass  # a newer run's link is there now
+    except OSError:
+        os.replace(aside, link)
+        return False
+    aside.unlink(missing_ok=True)
+    return False
 
 
 def find_run(endpoint: str, root: Path | None = None) -> RunCredentials | None:

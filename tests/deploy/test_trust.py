@@ -118,6 +118,49 @@ def test_a_run_whose_owner_is_gone_is_stale(tmp_path: Path) -> None:
     assert find_client_file("tcp/127.0.0.1:7905", root=root) == kept.client_file("tools")
 
 
+def test_a_new_run_removes_the_stale_runs_of_other_ports(tmp_path: Path) -> None:
+    """Killed runs on ports no later run gets (every test's stack is on port 0) would leave their
+    folders, passwords included, for good: a new run removes every run whose owner has ended, and
+    the links to them. Live runs, compose's folder, a run not yet published (no owner yet) and
+    their links stay."""
+    root = tmp_path / "ibvs"
+    live = RunCredentials.make(root)
+    live.publish("tcp/127.0.0.1:7911", owner_pid=os.getpid())
+    dead = [RunCredentials.make(root) for _ in range(3)]
+    for i, run in enumerate(dead):
+        run.publish(f"tcp/127.0.0.1:{7912 + i}", owner_pid=os.getpid())
+    compose = RunCredentials.make(root, "compose-tcp-127.0.0.1-7920")
+    compose.publish("tcp/127.0.0.1:7920")
+    unpublished = RunCredentials.make(root)  # between make() and publish(): no owner file yet
+    for run in dead:  # their owners are killed now
+        (run.folder / "owner").write_text(f"{_ended_pid()}\n")
+    new = RunCredentials.make(root)
+    assert not any(run.folder.exists() or run.link.is_symlink() for run in dead)
+    for run in (live, compose, unpublished, new):
+        assert run.folder.is_dir()
+    assert find_client_file("tcp/127.0.0.1:7911", root=root) == live.client_file("tools")
+    assert find_client_file("tcp/127.0.0.1:7920", root=root) == compose.client_file("tools")
+    assert sorted(p.name for p in root.iterdir()) == sorted(
+        [live.folder.name, live.link.name, compose.folder.name, compose.link.name,
+         unpublished.folder.name, new.folder.name])
+
+
+def test_the_sweep_keeps_a_link_that_a_new_run_published_meanwhile(tmp_path: Path) -> None:
+    """The dangling link is moved aside before it is dropped: a live one that took its name in the
+    meantime is put back (the sweep never removes another run's fresh link)."""
+    from services.common.credentials import _drop_dangling_link
+
+    root = tmp_path / "ibvs"
+    live = RunCredentials.make(root)
+    live.publish("tcp/127.0.0.1:7930", owner_pid=os.getpid())
+    assert live.link is not None and not _drop_dangling_link(live.link)
+    assert find_client_file("tcp/127.0.0.1:7930", root=root) == live.client_file("tools")
+    assert sorted(p.name for p in root.iterdir()) == sorted([live.folder.name, live.link.name])
+    gone = root / "tcp-127.0.0.1-7931"
+    gone.symlink_to("run-neverwas")
+    assert _drop_dangling_link(gone) and not gone.is_symlink()
+
+
 def test_a_plain_router_on_a_killed_runs_port_lets_the_tools_in(tmp_path: Path) -> None:
     """A closed run that was killed left its link to its port; a plain router that later gets that
     port must not see this user's tools log in with the dead run's credentials (zenoh times out a
