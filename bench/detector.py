@@ -8,8 +8,10 @@
 
 Every configuration runs on ONE thread (``cv2.setNumThreads(1)``, pupil ``nthreads=1``) on the same
 seeded synthetic 640x480 set (1-3 tags of 20-250 px, any yaw, tilt <= 40 deg, noise, blur,
-contrast; exact corners known) and tag-free frames, then on the photos of ``../shared/realdata``
-against AprilTag's own reference outputs (those measure agreement with AprilTag, not truth).
+contrast; exact corners known) and tag-free frames, on dim one-tag scenes ("low c": 26-38 gray
+levels from black to white, 16-100 px; services.detector.synthetic.low_contrast_scene), then on
+the photos of ``../shared/realdata`` against AprilTag's own reference outputs (those measure
+agreement with AprilTag, not truth).
 
 Targets (issue 4): >= 200 frames/s at 640x480 on one core, median corner error <= 0.3 px on the
 synthetic set, real-photo recall not below pupil-apriltags' at its default settings.
@@ -50,7 +52,15 @@ from services.detector.reference import (  # noqa: E402
     read_swarmathon,
     read_visp_detections,
 )
-from services.detector.synthetic import match, radial_bias, random_scene, tag_free_scene  # noqa: E402
+from services.detector.synthetic import (  # noqa: E402
+    LOW_CONTRAST_SIZES_PX,
+    LOW_CONTRASTS,
+    low_contrast_scene,
+    match,
+    radial_bias,
+    random_scene,
+    tag_free_scene,
+)
 
 REALDATA = REPO.parent / "shared" / "realdata"
 TARGET_FPS = 200.0
@@ -97,6 +107,29 @@ def synthetic_set(n: int, seed: int) -> tuple[list, list[np.ndarray]]:
     kinds = ("texture", "noise", "checker", "flat", "aruco")
     free = [tag_free_scene(rng, kinds[i % len(kinds)]) for i in range(max(10, n // 5))]
     return scenes, free
+
+
+def low_contrast_set(per_cell: int, seed: int) -> list[tuple[float, float, object]]:
+    """(contrast, size px, scene): ``per_cell`` one-tag scenes per contrast and size
+    (services.detector.synthetic.LOW_CONTRASTS x LOW_CONTRAST_SIZES_PX)."""
+    rng = np.random.default_rng(seed + 1)
+    return [(c, size, low_contrast_scene(rng, c, size))
+            for c in LOW_CONTRASTS for size in LOW_CONTRAST_SIZES_PX for _ in range(per_cell)]
+
+
+def bench_low_contrast(det: Detector, scenes: list[tuple[float, float, object]]) -> dict:
+    """Tags found on the dim scenes: in all and per contrast x size (matched of the cell's)."""
+    cells: dict[str, list[int]] = {}
+    for c, size, sc in scenes:
+        m, _errs, _false = match(sc.tags, det.detect(sc.image))
+        cell = cells.setdefault(f"{c:g}@{size:g}", [0, 0])
+        cell[0] += m
+        cell[1] += len(sc.tags)
+    matched, tags = sum(v[0] for v in cells.values()), sum(v[1] for v in cells.values())
+    return {"matched": matched, "tags": tags, "recall": round(matched / max(1, tags), 4),
+            "contrast_levels": [round(c * 255) for c in LOW_CONTRASTS],
+            "sizes_px": list(LOW_CONTRAST_SIZES_PX),
+            "cells": {k: v[0] for k, v in cells.items()}}
 
 
 def time_interleaved(dets: dict[str, Detector], images: list[np.ndarray],
@@ -443,6 +476,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--configs", default=DEFAULT_CONFIGS,
                     help=f"comma list of {', '.join(c.name for c in CONFIGS)} or 'all' "
                          f"(default: {DEFAULT_CONFIGS})")
+    ap.add_argument("--low-n", type=int, default=20,
+                    help="dim one-tag scenes per contrast and size (default 20; 0: none)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--no-rendered", action="store_true",
                     help="skip the simulator's frames (bias table, noise, tracking cost)")
@@ -471,11 +506,13 @@ def main(argv: list[str] | None = None) -> int:
             continue
         dets[cfg.name] = cfg.make()
     times = time_interleaved(dets, [sc.image for sc in scenes], args.repeat)
+    dim = low_contrast_set(args.low_n, args.seed) if args.low_n > 0 else []
     for cfg in CONFIGS:
         if cfg.name in dets:
             det = dets[cfg.name]
             syn = bench_synthetic(det, scenes, free, times[cfg.name])
-            results[cfg.name] = {"note": cfg.note, "synthetic": syn, "real": bench_real(det)}
+            results[cfg.name] = {"note": cfg.note, "synthetic": syn, "real": bench_real(det),
+                                 "low_contrast": bench_low_contrast(det, dim) if dim else None}
 
     report: dict = {
         "machine": {"python": platform.python_version(), "opencv": cv2.__version__,
@@ -492,6 +529,8 @@ def main(argv: list[str] | None = None) -> int:
                    "corner_err_median_px": o["synthetic"]["corner_err_median_px"],
                    "corner_err_target_px": TARGET_MEDIAN_ERR,
                    "corner_err_ok": (o["synthetic"]["corner_err_median_px"] or 1e9) <= TARGET_MEDIAN_ERR}
+        if o["low_contrast"]:
+            t["low_contrast_recall"] = o["low_contrast"]["recall"]
         if "pupil-d2" in results:
             t["real_matched"] = real_matched(o["real"])
             t["real_matched_pupil_default"] = real_matched(results["pupil-d2"]["real"])
@@ -561,8 +600,8 @@ def print_table(rep: dict) -> None:
           f"load {rep['load_average_1min']}; time = thread CPU time, best of {rep['timing_repeat']} "
           f"per frame, interleaved")
     hdr = (f"{'config':<18} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
-           f"{'err p95':>8} {'false':>6} | {'swarm':>9} {'visp':>6} {'visp px':>8} {'rendered':>8} "
-           f"{'pl tags':>7}")
+           f"{'err p95':>8} {'false':>6} {'low c':>7} | {'swarm':>9} {'visp':>6} {'visp px':>8} "
+           f"{'rendered':>8} {'pl tags':>7}")
     print(hdr)
     print("-" * len(hdr))
     for name, r in rep["configs"].items():
@@ -570,14 +609,18 @@ def print_table(rep: dict) -> None:
         vp = real.get("visp_photo")
         vp_err = vp["corner_err_mean_px"] if vp and vp["corner_err_mean_px"] is not None else float("nan")
         false = s["false_detections"] + s["tag_free_false_detections"]
+        lc = r.get("low_contrast")
+        low = f"{lc['recall']:.1%}" if lc else "-"
         print(f"{name:<18} {s['ms_median']:>7.2f} {s['ms_p95']:>7.2f} {s['fps_median']:>6.0f} "
               f"{s['recall']:>7.1%} {s['corner_err_median_px']:>8.3f} {s['corner_err_p95_px']:>8.3f} "
-              f"{false:>6} | {_frac(real.get('swarmathon'), True):>9} {_frac(vp):>6} {vp_err:>8.3f} "
-              f"{_frac(real.get('visp_rendered')):>8} {real.get('pupil_labs_tags_reported', '-'):>7}")
+              f"{false:>6} {low:>7} | {_frac(real.get('swarmathon'), True):>9} {_frac(vp):>6} "
+              f"{vp_err:>8.3f} {_frac(real.get('visp_rendered')):>8} "
+              f"{real.get('pupil_labs_tags_reported', '-'):>7}")
     if rep["skipped_configs"]:
         print(f"skipped (pupil-apriltags not installed): {', '.join(rep['skipped_configs'])}")
     print("err = corner distance to the exact synthetic corners (px); false = false detections incl. "
-          "tag-free frames;\nswarm = Swarmathon tags matched/reference+extra; visp px = mean corner "
+          "tag-free frames;\nlow c = tags found on dim one-tag scenes (black to white 26, 31, 38 gray "
+          "levels; 16-100 px);\nswarm = Swarmathon tags matched/reference+extra; visp px = mean corner "
           "distance to ViSP's reference;\npl tags = tags reported on the pupil-labs photos (no truth)")
     t = rep.get("targets")
     if t:
@@ -587,6 +630,8 @@ def print_table(rep: dict) -> None:
         if "real_recall_ok" in t:
             line += (f", real tags matched {t['real_matched']} vs pupil default "
                      f"{t['real_matched_pupil_default']} ({_ok(t['real_recall_ok'])})")
+        if "low_contrast_recall" in t:
+            line += f", dim tags found {t['low_contrast_recall']:.1%}"
         print(line)
     rb = rep.get("rendered_bias")
     if rb:

@@ -92,6 +92,7 @@ class Detector:
     coarse_windows: tuple[int, int, int] | None = COARSE_WINDOWS  # opencv: windows run on the 1/2 image
     decode_rejected: bool = True  # opencv + edges: second-chance decoding (services.detector.decode)
     denoise: bool = True  # opencv: noisy frames searched on a blurred copy (backends/opencv.py)
+    stretch: bool = True  # opencv: dim frames searched on a contrast-stretched copy (backends/opencv.py)
 
     @classmethod
     def fast(cls, **kw: object) -> Detector:
@@ -110,6 +111,16 @@ class Detector:
     def edge_fallbacks(self) -> int:
         """Tags whose edge fit failed (opencv backend; SUBPIX used instead)."""
         return int(getattr(self._backend, "edge_fallbacks", 0))
+
+    @property
+    def dim_frames(self) -> int:
+        """Frames searched on a contrast-stretched copy (opencv backend, ``stretch``)."""
+        return int(getattr(self._backend, "stretched", 0))
+
+    @property
+    def noisy_frames(self) -> int:
+        """Frames searched on a blurred copy (opencv backend, ``denoise``)."""
+        return int(getattr(self._backend, "denoised", 0))
 
     def set_lens(self, lens: Lens | None) -> None:
         """The camera's lens (None or a pinhole: none). The opencv backend's edge fit then fits

@@ -172,9 +172,11 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                         tracker.reset()
             if time.monotonic() - last_stats >= stats_period_s:
                 last_stats = time.monotonic()
-                log.info("processed %d frames, skipped %d, malformed %d, bad %d, failed %d",
-                         stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed)
-        log.info("stopping: processed %d frames, skipped %d, malformed %d, bad %d, failed %d%s",
-                 stats.processed, frames.dropped, frames.malformed, stats.bad, stats.failed,
+                log.info("processed %d frames (dim %d, noisy %d), skipped %d, malformed %d, bad %d, "
+                         "failed %d", stats.processed, detector.dim_frames, detector.noisy_frames,
+                         frames.dropped, frames.malformed, stats.bad, stats.failed)
+        log.info("stopping: processed %d frames (dim %d, noisy %d), skipped %d, malformed %d, bad %d, "
+                 "failed %d%s", stats.processed, detector.dim_frames, detector.noisy_frames, frames.dropped,
+                 frames.malformed, stats.bad, stats.failed,
                  "" if tracker is None else f", tracking {tracker.stats}")
     return stats

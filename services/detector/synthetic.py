@@ -142,6 +142,28 @@ def random_scene(rng: np.random.Generator, *, width: int = 640, height: int = 48
                   contrast=float(rng.uniform(0.6, 1.0)))
 
 
+# Dim or flat light: the gray levels between a tag's black and white, as rates of 255 (26, 31, 38
+# levels). random_scene's contrast (0.6-1.0) never goes there, and a faster threshold can lose
+# exactly these tags: OpenCV's adaptiveThreshConstant 9 instead of 7 searched the synthetic set
+# 1.22x faster with the same recall there and on the real photos, but found 20 instead of 39 of 40
+# 100 px tags at 31 levels (bench/detector.py, "low c").
+LOW_CONTRASTS = (0.10, 0.12, 0.15)
+LOW_CONTRAST_SIZES_PX = (16.0, 24.0, 40.0, 100.0)
+
+
+def low_contrast_scene(rng: np.random.Generator, contrast: float, size_px: float, *, width: int = 640,
+                       height: int = 480, family: str = "36h11", max_tilt_deg: float = 30.0) -> Scene:
+    """One tag of ``size_px`` at ``contrast`` (a rate of 255 between black and white), any yaw, tilt
+    up to ``max_tilt_deg`` per axis, noise 0-3 levels, blur up to 0.8 px, on the textured
+    background."""
+    spec = dict(id=int(rng.integers(0, 100)),
+                center=(float(rng.uniform(0.19, 0.81) * width), float(rng.uniform(0.25, 0.75) * height)),
+                size_px=size_px, yaw=float(rng.uniform(-math.pi, math.pi)),
+                tilt=tuple(float(a) for a in np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg, 2))))
+    return render(rng, [spec], width=width, height=height, family=family, noise=float(rng.uniform(0, 3)),
+                  blur=float(rng.uniform(0, 0.8)), contrast=contrast)
+
+
 def tag_free_scene(rng: np.random.Generator, kind: str, *, width: int = 640, height: int = 480) -> np.ndarray:
     """Frames with no tag: 'texture', 'noise', 'checker', 'flat', 'aruco' (another family's markers)."""
     if kind == "texture":

@@ -20,7 +20,15 @@ from services.detector.detect import (
     tag_yaw,
 )
 from services.detector.main import BadFrame, frame_to_array, process_frame
-from services.detector.synthetic import match, radial_bias, random_scene, render, tag_free_scene
+from services.detector.synthetic import (
+    LOW_CONTRAST_SIZES_PX,
+    low_contrast_scene,
+    match,
+    radial_bias,
+    random_scene,
+    render,
+    tag_free_scene,
+)
 
 cv2.setNumThreads(1)
 
@@ -84,6 +92,45 @@ def test_edge_fit_refuses_what_it_cannot_fit() -> None:
     quad = np.array([[20.0, 20.0], [80.0, 20.0], [80.0, 80.0], [20.0, 80.0]])
     assert refine_quad_edges(flat, quad, 8) is None  # no edges at all
     assert refine_quad_edges(flat, quad / 30.0, 8) is None  # too small
+
+
+def test_dim_frames_are_searched_stretched_and_found() -> None:
+    """A frame whose gray levels span 26-31 levels (black to white): the quads are searched on a
+    stretched copy and the corners fitted on the original. The premise: without the stretch the
+    absolute threshold step (7 levels) loses many of these tags."""
+    rng = np.random.default_rng(7)
+    scenes = [low_contrast_scene(rng, c, size) for c in (0.10, 0.12) for size in LOW_CONTRAST_SIZES_PX
+              for _ in range(6)]
+    found: dict[bool, int] = {}
+    errs: list[float] = []
+    for stretch in (True, False):
+        det = Detector(stretch=stretch)
+        found[stretch] = 0
+        for sc in scenes:
+            m, e, false = match(sc.tags, det.detect(sc.image))
+            assert false == 0
+            found[stretch] += m
+            if stretch:
+                errs += e
+        assert det.dim_frames == (len(scenes) if stretch else 0)
+    assert found[True] >= 0.95 * len(scenes), found
+    assert found[False] <= 0.9 * len(scenes), found  # what the stretch is for
+    assert float(np.median(errs)) < 0.1, np.median(errs)
+
+
+def test_frames_with_their_contrast_are_not_stretched(detector: Detector) -> None:
+    """Full-contrast scenes, tag-free frames (flat, noise, texture) and a small tag on plain ground
+    keep the plain search."""
+    det = Detector()
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        det.detect(random_scene(rng).image)
+    for kind in ("texture", "noise", "checker", "flat", "aruco"):
+        det.detect(tag_free_scene(rng, kind))
+    small = render(rng, [dict(id=3, center=(320.0, 240.0), size_px=20.0)], noise=1.0,
+                   bg=np.full((480, 640), 150.0))
+    assert [d.id for d in det.detect(small.image)] == [3]
+    assert det.dim_frames == 0
 
 
 def test_tag_free_frames_give_nothing(detector: Detector) -> None:

@@ -104,12 +104,53 @@ def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
     return med * 1.4826 / math.sqrt(6.0)
 
 
+# Dim frames: the adaptive threshold marks a pixel when it is ``adaptiveThreshConstant`` (7) levels
+# darker than its window's mean, an absolute step. A tag whose black and white lie 26-38 gray
+# levels apart (an underexposed camera, dusk, haze) then leaves broken contours: the opencv backend
+# found 83 % of the dim one-tag scenes of bench/detector.py ("low c"), AprilTag 3 at decimate 1
+# (pupil-d1), which thresholds half-way between local extremes, 99.6 %. A frame whose 1-99 % gray
+# levels span less than DIM_RANGE_BELOW (and at least DIM_RANGE_MIN and DIM_RANGE_NOISE noise
+# sigmas: a flat frame has nothing to find and stretching its noise only makes contours) is searched
+# on a copy stretched to 0..255 by a lookup table (~0.1 ms); the edges are fitted and the bits read
+# on the original, as for the blurred copy. Whether the copy is then blurred is decided on the
+# original's noise: the stretched noise is no more noise than before (blurring on it lost 16 px
+# tags). Measured (bench/detector.py --against, same run): the dim scenes' recall 83.3 -> 98.3 %
+# (opencv-fast 33.3 -> 96.2 %); the normal synthetic set, the real photos and the simulator's rendered
+# frames have no stretched frame (0 of 360 frames' corners differ), +0.02 ms a frame for the range.
+# Not handled: a dim tag in a bright frame (a shadow over it) keeps its local contrast problem.
+DIM_RANGE_BELOW = 64
+DIM_RANGE_MIN = 16
+DIM_RANGE_NOISE = 6.0
+
+
+def value_range(gray: np.ndarray, row_step: int = 8, rate: float = 0.001) -> tuple[int, int]:
+    """(low, high): the ``rate`` and 1 - ``rate`` quantiles of the gray levels of every
+    ``row_step``-th row (~38 pixels at 640x480: a few hot pixels do not set the range, and a tag
+    of ~20 px does). The 1 % quantiles instead called 2 of 140 of the simulator's frames dim (a
+    small tag on plain ground, bench/detector.py's rendered set); these call none, and every dim
+    scene dim."""
+    c = np.cumsum(cv2.calcHist([np.ascontiguousarray(gray[::row_step])], [0], None, [256], [0, 256]).ravel())
+    n = c[-1]
+    return int(np.searchsorted(c, rate * n)), int(np.searchsorted(c, (1.0 - rate) * n))
+
+
+def stretched(gray: np.ndarray, sigma: float) -> np.ndarray | None:
+    """``gray`` with its gray levels stretched to 0..255 when the frame is dim (DIM_RANGE_BELOW;
+    ``sigma``: its noise, :func:`noise_sigma`), else None."""
+    lo, hi = value_range(gray)
+    span = hi - lo
+    if not (DIM_RANGE_MIN <= span < DIM_RANGE_BELOW and span >= DIM_RANGE_NOISE * sigma):
+        return None
+    lut = np.clip((np.arange(256, dtype=np.float32) - lo) * (255.0 / span), 0, 255).astype(np.uint8)
+    return cv2.LUT(gray, lut)
+
+
 class OpenCVBackend:
     supports_roi = True
 
     def __init__(self, family: str, refine: str, thresh_windows: tuple[int, int, int],
                  decimate: int = 1, decode_rejected: bool = True, denoise: bool = True,
-                 coarse_windows: tuple[int, int, int] | None = None) -> None:
+                 coarse_windows: tuple[int, int, int] | None = None, stretch: bool = True) -> None:
         if refine not in _REFINE_METHODS:
             raise ValueError(f"refine {refine!r}: one of {', '.join(_REFINE_METHODS)}")
         self.family, self.refine, self.decimate = family, refine, decimate
@@ -118,6 +159,8 @@ class OpenCVBackend:
         self.rescued = 0  # tags decoded by the second chance (services.detector.decode)
         self.denoise = denoise
         self.denoised = 0  # frames searched on the blurred copy
+        self.stretch = stretch
+        self.stretched = 0  # dim frames searched on the stretched copy (DIM_RANGE_BELOW)
         self.edge_fallbacks = 0  # tags whose edge fit failed (SUBPIX used instead)
         self.lens: Lens | None = None  # a distorted camera: the edge fit's sides are straight undistorted
         dic = cv2.aruco.getPredefinedDictionary(OPENCV_DICTS[family])
@@ -181,9 +224,17 @@ class OpenCVBackend:
     def _detect(self, image: np.ndarray, roi: Roi | None, *, refine: bool) -> list[TagDetection]:
         n = self.decimate
         h, w = image.shape
-        search = fit = image  # a noisy frame: quads searched on a blurred copy (NOISE_BLUR_ABOVE)
-        if self.denoise and noise_sigma(image) > NOISE_BLUR_ABOVE:
-            search = cv2.GaussianBlur(image, (0, 0), DENOISE_SIGMA)
+        # a dim frame: quads searched on a stretched copy (DIM_RANGE_BELOW), a noisy one on a blurred
+        # copy (NOISE_BLUR_ABOVE); the edges are fitted on the original
+        search = fit = image
+        sigma = noise_sigma(image) if self.denoise or self.stretch else 0.0
+        if self.stretch:
+            bright = stretched(image, sigma)
+            if bright is not None:
+                search = bright
+                self.stretched += 1
+        if self.denoise and sigma > NOISE_BLUR_ABOVE:
+            search = cv2.GaussianBlur(search, (0, 0), DENOISE_SIGMA)
             self.denoised += 1
         if n == 1:
             self._fit_limits(max(h, w))
@@ -299,4 +350,5 @@ class OpenCVBackend:
 
 def make(settings: Detector) -> OpenCVBackend:
     return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate,
-                         settings.decode_rejected, settings.denoise, settings.coarse_windows)
+                         settings.decode_rejected, settings.denoise, settings.coarse_windows,
+                         settings.stretch)
