@@ -116,22 +116,23 @@ def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
 # original's noise: the stretched noise is no more noise than before (blurring on it lost 16 px
 # tags). Measured (bench/detector.py --against, same run): the dim scenes' recall 83.3 -> 98.3 %
 # (opencv-fast 33.3 -> 96.2 %); the normal synthetic set, the real photos and the simulator's rendered
-# frames have no stretched frame (0 of 360 frames' corners differ), +0.02 ms a frame for the range.
+# frames have no stretched frame (0 of 360 frames' corners differ); the range costs ~0.03 ms a frame
+# (value_range; --against the parent, 4 runs: x0.986-1.001 frames/s).
 # Not handled: a dim tag in a bright frame (a shadow over it) keeps its local contrast problem.
 DIM_RANGE_BELOW = 64
 DIM_RANGE_MIN = 16
 DIM_RANGE_NOISE = 6.0
 
 
-def value_range(gray: np.ndarray, row_step: int = 8, rate: float = 0.001) -> tuple[int, int]:
+def value_range(gray: np.ndarray, row_step: int = 16, rate: float = 0.001) -> tuple[int, int]:
     """(low, high): the ``rate`` and 1 - ``rate`` quantiles of the gray levels of every
-    ``row_step``-th row (~38 pixels at 640x480: a few hot pixels do not set the range, and a tag
+    ``row_step``-th row (~19 pixels at 640x480: a few hot pixels do not set the range, and a tag
     of ~20 px does). The 1 % quantiles instead called 2 of 140 of the simulator's frames dim (a
     small tag on plain ground, bench/detector.py's rendered set); these call none, and every dim
-    scene dim."""
-    c = np.cumsum(cv2.calcHist([np.ascontiguousarray(gray[::row_step])], [0], None, [256], [0, 256]).ravel())
+    scene dim. ~20 us a 640x480 frame."""
+    c = cv2.calcHist([gray[::row_step]], [0], None, [256], [0, 256]).ravel().cumsum()
     n = c[-1]
-    return int(np.searchsorted(c, rate * n)), int(np.searchsorted(c, (1.0 - rate) * n))
+    return int(c.searchsorted(rate * n)), int(c.searchsorted((1.0 - rate) * n))
 
 
 def stretched(gray: np.ndarray, sigma: float) -> np.ndarray | None:
