@@ -731,13 +731,18 @@ def sweep_scenarios(depths: tuple[float, ...] = SWEEP_DEPTHS, starts: int = 3,
     return out
 
 
-def sweep_camera(res: dict) -> str:
-    """A depth sweep's sim camera in words."""
+DEFAULT_CAMERA = "the tags drawn, 4x4 points a pixel (default)"  # the sim's camera with no option
+
+
+def sweep_camera(res: dict, md: bool = False) -> str:
+    """A depth sweep's sim camera in words (``md``: options in backticks, for docs/validation.md).
+    A sweep names its default camera when flown (``camera``): the default may change after."""
     ss, tags = res.get("supersample"), res.get("supersample_tags")
     if ss is None and tags is None:
-        return "default (pixel area around the tags)"
+        return res.get("camera") or DEFAULT_CAMERA
+    q = "`" if md else ""
     if ss == 1:
-        return "point-sampled (--supersample 1)"
+        return f"point-sampled ({q}--supersample 1{q})"
     where = "whole frame" if tags is False else "around the tags"
     return f"pixel area {ss}x{ss} ({where})" if ss is not None else f"pixel area ({where})"
 
@@ -800,8 +805,9 @@ def depth_sweep(profile: str = "default", *, starts: int = 3, detector_args: tup
         r["duration_s_max"] = max(f["duration_s"] for f in fl)
         r["ok"] = all(f["status"] == "SUCCEEDED" for f in fl) and r["error_mm_max"] is not None \
             and r["error_mm_max"] <= r["target_mm"] and r["angle_deg_max"] <= SWEEP_MAX_ANGLE_DEG
-    return {"profile": profile, "detector_args": list(detector_args), "supersample": supersample,
-            "supersample_tags": supersample_tags, "starts": starts, "goal": overrides,
+    camera = {"supersample": supersample, "supersample_tags": supersample_tags}
+    return {"profile": profile, "detector_args": list(detector_args), **camera,
+            "camera": sweep_camera(camera), "starts": starts, "goal": overrides,
             "yawed": yawed, "params": params or {},
             "measured": f"ground truth {REST_S:g} s (sim) after the result",
             "max_angle_deg": SWEEP_MAX_ANGLE_DEG,

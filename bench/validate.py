@@ -125,9 +125,7 @@ def sweep_section(sweep: dict) -> str:
          "| goals, sim camera | " + " | ".join(f"{d} m" for d in sweep["runs"][0]["depths"]) + " | all within |",
          "|---|" + "---|" * (len(sweep["runs"][0]["depths"]) + 1)]
     for run in sweep["runs"]:
-        cam = ("point-sampled (`--supersample 1`)" if run["supersample"] == 1 else
-               "pixel area around the tags (default)" if run["supersample"] is None else
-               f"`--supersample {run['supersample']}` (pixel area)")
+        cam = flight_bench.sweep_camera(run, md=True)
         goals = "yawed + offset" if run.get("yawed") else "straight"
         cells = [f"{f(r['error_mm_max'])} / {r['target_mm']:.1f} mm, {f(r.get('angle_deg_max'), 3)} deg "
                  f"{'ok' if r['ok'] else 'MISSED'}" for r in run["depths"].values()]
@@ -139,7 +137,8 @@ def sweep_section(sweep: dict) -> str:
              "goal yaw 0 of these flights ends at. A camera that integrates each pixel over its area, as a "
              "sensor does, brings that to <= 0.017 px (`services/detector/edges.py`); over the whole frame "
              "it costs about 3.5x the render time, in windows around the tags (below) no more than the "
-             "point-sampled camera: that is the sim's default camera.\n")
+             "point-sampled camera. The sim's default camera now draws the tags itself, 4x4 points a pixel, "
+             "for less than GL's point sampling (below, \"The tags drawn without GL\").\n")
     L.append(ROTATED_TAGS)
     L.append(TAGS_ONLY_CAMERA)
     L.append(TAGS_DRAWN)
