@@ -201,6 +201,7 @@ class SimService:
         else:
             self.vehicle = None
         self._held: Frame | None = None  # the first frame of a paused episode, until sim/resume
+        self._ahead: Frame | None = None  # pipelined lockstep: the next frame, made before its turn
         self._published_wall: dict[int, float] = {}  # frame seq -> wall time published
         self._episode_first_seq = 0
         self._last_answered = -1  # highest frame seq that got its command
@@ -369,6 +370,9 @@ class SimService:
             pending.done.set()
             return
         self.stats.resets += 1
+        if self._ahead is not None:  # the old episode's next frame will never go out: seqs stay gap-free
+            self.sim.discard(self._ahead)
+            self._ahead = None
         if self.face is not None:  # a reset jumps the sim clock (two frames): camera stamps follow
             self._stamp_offset = time.monotonic() - t
         log.info("reset to (%.3f, %.3f, %.3f) yaw %.3f rad: episode %d at t=%.3f s", r.x, r.y, r.z, r.yaw,
@@ -446,7 +450,9 @@ class SimService:
                 sim.advance(n_k + d, self._emit)  # with the answer to frame k - 1
                 if d == spf:
                     ahead = sim.frame()  # frame k + 1, held until k's answer
+            self._ahead = ahead  # a reset meanwhile discards it (_apply_reset)
             got = self._await_answer(k)
+            self._ahead = None
             if self.node.stopped:
                 break
             if got.restarted:

@@ -511,6 +511,19 @@ class Simulator:
         img = Image(header=hdr, width=self.camera.width, height=self.camera.height, data=pixels.tobytes())
         return Frame(image=img, imu=self.imu(), state=self.state(), pixels=pixels)
 
+    def discard(self, fr: Frame) -> None:
+        """Take back the seqs of ``fr``, the last frame made, which will never be published (the
+        pipelined lockstep loop's frame ahead when a reset comes first): frame seqs stay gap-free,
+        so a gap is a dropped frame."""
+        if fr.seq != self.frame_seq:
+            raise ValueError(f"frame {fr.seq} is not the last one made ({self.frame_seq})")
+        self.frame_seq -= 1
+        self.stats.frames -= 1
+        if fr.imu.header.seq == self._imu_seq:
+            self._imu_seq -= 1
+        if fr.state.header.seq == self._state_seq:
+            self._state_seq -= 1
+
     # -- descriptions -----------------------------------------------------------------------------
     def camera_info(self) -> CameraInfo:
         return self.cam.camera_info(stamp=self.time)
