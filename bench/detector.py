@@ -9,7 +9,8 @@
 Every configuration runs on ONE thread (``cv2.setNumThreads(1)``, pupil ``nthreads=1``) on the same
 seeded synthetic 640x480 set (1-3 tags of 20-250 px, any yaw, tilt <= 40 deg, noise, blur,
 contrast; exact corners known) and tag-free frames, on dim one-tag scenes ("low c": 26-38 gray
-levels from black to white, 16-100 px; services.detector.synthetic.low_contrast_scene), then on
+levels from black to white, 16-100 px; services.detector.synthetic.low_contrast_scene) and the same
+tags faint in frames of full contrast ("faint"), then on
 the photos of ``../shared/realdata`` against AprilTag's own reference outputs (those measure
 agreement with AprilTag, not truth).
 
@@ -109,11 +110,12 @@ def synthetic_set(n: int, seed: int) -> tuple[list, list[np.ndarray]]:
     return scenes, free
 
 
-def low_contrast_set(per_cell: int, seed: int) -> list[tuple[float, float, object]]:
+def low_contrast_set(per_cell: int, seed: int, faint: bool = False) -> list[tuple[float, float, object]]:
     """(contrast, size px, scene): ``per_cell`` one-tag scenes per contrast and size
-    (services.detector.synthetic.LOW_CONTRASTS x LOW_CONTRAST_SIZES_PX)."""
-    rng = np.random.default_rng(seed + 1)
-    return [(c, size, low_contrast_scene(rng, c, size))
+    (services.detector.synthetic.LOW_CONTRASTS x LOW_CONTRAST_SIZES_PX): dim frames, or with
+    ``faint`` a faint tag in a frame of full contrast."""
+    rng = np.random.default_rng(seed + (2 if faint else 1))
+    return [(c, size, low_contrast_scene(rng, c, size, faint=faint))
             for c in LOW_CONTRASTS for size in LOW_CONTRAST_SIZES_PX for _ in range(per_cell)]
 
 
@@ -507,12 +509,14 @@ def main(argv: list[str] | None = None) -> int:
         dets[cfg.name] = cfg.make()
     times = time_interleaved(dets, [sc.image for sc in scenes], args.repeat)
     dim = low_contrast_set(args.low_n, args.seed) if args.low_n > 0 else []
+    faint = low_contrast_set(args.low_n, args.seed, faint=True) if args.low_n > 0 else []
     for cfg in CONFIGS:
         if cfg.name in dets:
             det = dets[cfg.name]
             syn = bench_synthetic(det, scenes, free, times[cfg.name])
             results[cfg.name] = {"note": cfg.note, "synthetic": syn, "real": bench_real(det),
-                                 "low_contrast": bench_low_contrast(det, dim) if dim else None}
+                                 "low_contrast": bench_low_contrast(det, dim) if dim else None,
+                                 "faint": bench_low_contrast(det, faint) if faint else None}
 
     report: dict = {
         "machine": {"python": platform.python_version(), "opencv": cv2.__version__,
@@ -531,6 +535,7 @@ def main(argv: list[str] | None = None) -> int:
                    "corner_err_ok": (o["synthetic"]["corner_err_median_px"] or 1e9) <= TARGET_MEDIAN_ERR}
         if o["low_contrast"]:
             t["low_contrast_recall"] = o["low_contrast"]["recall"]
+            t["faint_recall"] = o["faint"]["recall"]
         if "pupil-d2" in results:
             t["real_matched"] = real_matched(o["real"])
             t["real_matched_pupil_default"] = real_matched(results["pupil-d2"]["real"])
@@ -600,7 +605,7 @@ def print_table(rep: dict) -> None:
           f"load {rep['load_average_1min']}; time = thread CPU time, best of {rep['timing_repeat']} "
           f"per frame, interleaved")
     hdr = (f"{'config':<18} {'ms med':>7} {'ms p95':>7} {'fps':>6} {'recall':>7} {'err med':>8} "
-           f"{'err p95':>8} {'false':>6} {'low c':>7} | {'swarm':>9} {'visp':>6} {'visp px':>8} "
+           f"{'err p95':>8} {'false':>6} {'low c':>7} {'faint':>7} | {'swarm':>9} {'visp':>6} {'visp px':>8} "
            f"{'rendered':>8} {'pl tags':>7}")
     print(hdr)
     print("-" * len(hdr))
@@ -609,19 +614,21 @@ def print_table(rep: dict) -> None:
         vp = real.get("visp_photo")
         vp_err = vp["corner_err_mean_px"] if vp and vp["corner_err_mean_px"] is not None else float("nan")
         false = s["false_detections"] + s["tag_free_false_detections"]
-        lc = r.get("low_contrast")
+        lc, fa = r.get("low_contrast"), r.get("faint")
         low = f"{lc['recall']:.1%}" if lc else "-"
+        fnt = f"{fa['recall']:.1%}" if fa else "-"
         print(f"{name:<18} {s['ms_median']:>7.2f} {s['ms_p95']:>7.2f} {s['fps_median']:>6.0f} "
               f"{s['recall']:>7.1%} {s['corner_err_median_px']:>8.3f} {s['corner_err_p95_px']:>8.3f} "
-              f"{false:>6} {low:>7} | {_frac(real.get('swarmathon'), True):>9} {_frac(vp):>6} "
+              f"{false:>6} {low:>7} {fnt:>7} | {_frac(real.get('swarmathon'), True):>9} {_frac(vp):>6} "
               f"{vp_err:>8.3f} {_frac(real.get('visp_rendered')):>8} "
               f"{real.get('pupil_labs_tags_reported', '-'):>7}")
     if rep["skipped_configs"]:
         print(f"skipped (pupil-apriltags not installed): {', '.join(rep['skipped_configs'])}")
     print("err = corner distance to the exact synthetic corners (px); false = false detections incl. "
           "tag-free frames;\nlow c = tags found on dim one-tag scenes (black to white 26, 31, 38 gray "
-          "levels; 16-100 px);\nswarm = Swarmathon tags matched/reference+extra; visp px = mean corner "
-          "distance to ViSP's reference;\npl tags = tags reported on the pupil-labs photos (no truth)")
+          "levels; 16-100 px); faint = the same tags in frames of full contrast;\nswarm = Swarmathon tags "
+          "matched/reference+extra; visp px = mean corner distance to ViSP's reference;\n"
+          "pl tags = tags reported on the pupil-labs photos (no truth)")
     t = rep.get("targets")
     if t:
         line = (f"targets: {t['fps_median']:.0f} fps (>= {t['fps_target']:.0f}: {_ok(t['fps_ok'])}), "
@@ -631,7 +638,7 @@ def print_table(rep: dict) -> None:
             line += (f", real tags matched {t['real_matched']} vs pupil default "
                      f"{t['real_matched_pupil_default']} ({_ok(t['real_recall_ok'])})")
         if "low_contrast_recall" in t:
-            line += f", dim tags found {t['low_contrast_recall']:.1%}"
+            line += f", dim tags found {t['low_contrast_recall']:.1%}, faint ones {t['faint_recall']:.1%}"
         print(line)
     rb = rep.get("rendered_bias")
     if rb:

@@ -31,15 +31,19 @@ from services.detector import backends
               help="With --track: the periodic whole-frame search runs after the frame's tags are "
                    "published, off the loop's critical path, for one more window search per refresh "
                    "(a tag entering the view is reported one frame later). Lockstep stacks turn it on.")
+@click.option("--faint/--no-faint", default=True, show_default=True,
+              help="opencv backend: a frame in which no tag was found is searched again with a finer "
+                   "threshold step (a faint tag: shadow or glare on it). Frames with no tag cost 1.8-3x "
+                   "as much; frames with a tag are unchanged (docs/camera.md, 'Dim and noisy frames').")
 @bus_options
 def detector(settings: BusSettings, family: str, backend: str, threads: int, track: bool,
-             defer_refresh: bool) -> None:
+             defer_refresh: bool, faint: bool) -> None:
     """Detect AprilTags on every camera/image frame (latest only) and publish tags for each."""
     from services.detector.main import run
 
     try:
         run(settings, family=family, backend=backend, threads=threads, track=track,  # type: ignore[arg-type]
-            defer_refresh=defer_refresh)
+            defer_refresh=defer_refresh, faint=faint)
     except ValueError as exc:  # bad family/backend combination, pupil missing
         raise click.UsageError(str(exc)) from None
     except BusError as exc:

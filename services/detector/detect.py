@@ -93,6 +93,7 @@ class Detector:
     decode_rejected: bool = True  # opencv + edges: second-chance decoding (services.detector.decode)
     denoise: bool = True  # opencv: noisy frames searched on a blurred copy (backends/opencv.py)
     stretch: bool = True  # opencv: dim frames searched on a contrast-stretched copy (backends/opencv.py)
+    faint: bool = True  # opencv: a frame with no tag found searched again, smaller step (backends/opencv.py)
 
     @classmethod
     def fast(cls, **kw: object) -> Detector:
@@ -116,6 +117,11 @@ class Detector:
     def dim_frames(self) -> int:
         """Frames searched on a contrast-stretched copy (opencv backend, ``stretch``)."""
         return int(getattr(self._backend, "stretched", 0))
+
+    @property
+    def faint_frames(self) -> int:
+        """Frames in which only the second, finer search found a tag (opencv backend, ``faint``)."""
+        return int(getattr(self._backend, "faint_found", 0))
 
     @property
     def noisy_frames(self) -> int:

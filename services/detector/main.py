@@ -104,11 +104,12 @@ class _LatestInfo:
 
 
 def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "opencv", threads: int = 1,
-        track: bool = True, defer_refresh: bool = False, stats_period_s: float = 30.0) -> Stats:
+        track: bool = True, defer_refresh: bool = False, stats_period_s: float = 30.0,
+        faint: bool = True) -> Stats:
     """Run until SIGINT/SIGTERM. ``threads``: OpenCV's (and pupil's) worker threads; 1 makes the
-    output a pure function of the frames (lockstep determinism)."""
+    output a pure function of the frames (lockstep determinism). ``faint``: :class:`Detector`'s."""
     cv2.setNumThreads(threads)
-    detector = Detector(family=family, backend=backend, threads=threads)
+    detector = Detector(family=family, backend=backend, threads=threads, faint=faint)
     # defer_refresh: the refresh search after the tags went out, off a lockstep loop's path (tracking.py)
     tracker = TagTracker(detector, defer_refresh=defer_refresh) if track else None
     stats = Stats()
@@ -172,11 +173,11 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                         tracker.reset()
             if time.monotonic() - last_stats >= stats_period_s:
                 last_stats = time.monotonic()
-                log.info("processed %d frames (dim %d, noisy %d), skipped %d, malformed %d, bad %d, "
-                         "failed %d", stats.processed, detector.dim_frames, detector.noisy_frames,
-                         frames.dropped, frames.malformed, stats.bad, stats.failed)
-        log.info("stopping: processed %d frames (dim %d, noisy %d), skipped %d, malformed %d, bad %d, "
-                 "failed %d%s", stats.processed, detector.dim_frames, detector.noisy_frames, frames.dropped,
-                 frames.malformed, stats.bad, stats.failed,
+                log.info("processed %d frames (dim %d, noisy %d, faint %d), skipped %d, malformed %d, "
+                         "bad %d, failed %d", stats.processed, detector.dim_frames, detector.noisy_frames,
+                         detector.faint_frames, frames.dropped, frames.malformed, stats.bad, stats.failed)
+        log.info("stopping: processed %d frames (dim %d, noisy %d, faint %d), skipped %d, malformed %d, "
+                 "bad %d, failed %d%s", stats.processed, detector.dim_frames, detector.noisy_frames,
+                 detector.faint_frames, frames.dropped, frames.malformed, stats.bad, stats.failed,
                  "" if tracker is None else f", tracking {tracker.stats}")
     return stats

@@ -82,8 +82,10 @@ def background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
 
 def render(rng: np.random.Generator, tags: list[dict], *, width: int = 640, height: int = 480,
            family: str = "36h11", noise: float = 2.0, blur: float = 0.0, contrast: float = 1.0,
-           bg: np.ndarray | None = None) -> Scene:
-    """Render ``tags`` (dicts with ``id, center, size_px, yaw, tilt``) over a background."""
+           bg: np.ndarray | None = None, tag_contrast: float = 1.0) -> Scene:
+    """Render ``tags`` (dicts with ``id, center, size_px, yaw, tilt``) over a background.
+    ``contrast`` scales the whole frame about mid gray, ``tag_contrast`` the tags' prints only (a
+    faint tag: shadow or glare on it, a worn print)."""
     k = SUPERSAMPLE
     base = background(rng, width, height) if bg is None else bg.astype(np.float32)
     hi = cv2.resize(base, (width * k, height * k), interpolation=cv2.INTER_LINEAR)
@@ -92,6 +94,8 @@ def render(rng: np.random.Generator, tags: list[dict], *, width: int = 640, heig
     truths = []
     for spec in tags:
         pic = official_tag_image(spec["id"], family, cell_px=_CELL_PX).astype(np.float32)
+        if tag_contrast != 1.0:
+            pic = 128.0 + (pic - 127.5) * tag_contrast
         side = pic.shape[0]
         cells = side // _CELL_PX
         H = tag_homography(spec["center"], spec["size_px"], spec.get("yaw", 0.0),
@@ -152,16 +156,19 @@ LOW_CONTRAST_SIZES_PX = (16.0, 24.0, 40.0, 100.0)
 
 
 def low_contrast_scene(rng: np.random.Generator, contrast: float, size_px: float, *, width: int = 640,
-                       height: int = 480, family: str = "36h11", max_tilt_deg: float = 30.0) -> Scene:
+                       height: int = 480, family: str = "36h11", max_tilt_deg: float = 30.0,
+                       faint: bool = False) -> Scene:
     """One tag of ``size_px`` at ``contrast`` (a rate of 255 between black and white), any yaw, tilt
     up to ``max_tilt_deg`` per axis, noise 0-3 levels, blur up to 0.8 px, on the textured
-    background."""
+    background. ``faint``: only the tag's print has that contrast, the frame around it its full one
+    (a dim frame otherwise)."""
     spec = dict(id=int(rng.integers(0, 100)),
                 center=(float(rng.uniform(0.19, 0.81) * width), float(rng.uniform(0.25, 0.75) * height)),
                 size_px=size_px, yaw=float(rng.uniform(-math.pi, math.pi)),
                 tilt=tuple(float(a) for a in np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg, 2))))
     return render(rng, [spec], width=width, height=height, family=family, noise=float(rng.uniform(0, 3)),
-                  blur=float(rng.uniform(0, 0.8)), contrast=contrast)
+                  blur=float(rng.uniform(0, 0.8)), contrast=1.0 if faint else contrast,
+                  tag_contrast=contrast if faint else 1.0)
 
 
 def tag_free_scene(rng: np.random.Generator, kind: str, *, width: int = 640, height: int = 480) -> np.ndarray:

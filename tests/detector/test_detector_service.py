@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import threading
 import time
@@ -15,8 +16,8 @@ from ibvs_testing import REPO, ibvs_cmd
 
 from schemas import Header, Image, TagDetections
 from services.common.bus import BusSettings, Node
-from services.detector.detect import tag_size_px, tag_yaw
-from services.detector.synthetic import render
+from services.detector.detect import Detector, tag_size_px, tag_yaw
+from services.detector.synthetic import low_contrast_scene, render
 
 RNG_SEED = 21
 TAG_SPECS = [dict(id=8, center=(200.0, 220.0), size_px=110.0, yaw=0.3),
@@ -34,8 +35,8 @@ def _image(arr: np.ndarray, seq: int) -> Image:
                  data=arr.tobytes())
 
 
-def _start_detector(spawn, node: Node):
-    proc = spawn("detector", "--log-level", "INFO")
+def _start_detector(spawn, node: Node, *args: str):
+    proc = spawn("detector", "--log-level", "INFO", *args)
     spawn.wait_alive(node, "detector")
     return proc
 
@@ -130,6 +131,30 @@ def _run_tags(settings: BusSettings, *args: str, timeout: float = 30.0) -> subpr
 
     return subprocess.run(ibvs_cmd("tags", *args), capture_output=True, text=True, cwd=REPO,
                           env={**os.environ, **env}, timeout=timeout)
+
+
+@pytest.mark.parametrize(("args", "found"), [((), True), (("--no-faint",), False)], ids=["faint", "no-faint"])
+def test_a_faint_tag_is_found_unless_no_faint(spawn, node: Node, args: tuple[str, ...], found: bool) -> None:
+    """A tag of 26 gray levels in a frame of full contrast: the service's second search finds it,
+    ``--no-faint`` does not search again (and logs the count at the end)."""
+    rng = np.random.default_rng(11)
+    one_search = Detector(faint=False)
+    scene = next(sc for sc in (low_contrast_scene(rng, 0.10, 100.0, faint=True) for _ in range(20))
+                 if not one_search.detect(sc.image))  # one that the first search misses
+    tags = node.subscriber(node.keys.tags, TagDetections, depth=64)
+    frames = node.publisher(node.keys.camera_image, Image, reliable=True)
+    proc = _start_detector(spawn, node, "--no-track", *args)
+    msg = None
+    for seq in range(100):  # until the detector's subscriber is up
+        frames.put(_image(scene.image, seq))
+        msg = tags.recv(timeout=0.2)
+        if msg is not None:
+            break
+    assert msg is not None, spawn.log_of(proc)
+    assert [d.id for d in msg.detections] == ([scene.tags[0].id] if found else [])
+    spawn.stop_all()
+    counts = re.findall(r"stopping: processed \d+ frames \(dim 0, noisy 0, faint (\d+)\)", spawn.log_of(proc))
+    assert counts and (int(counts[-1]) > 0) == found, spawn.log_of(proc)
 
 
 def test_ibvs_tags_json_table_and_snapshot(spawn, node: Node, settings: BusSettings, tag_frame: np.ndarray,

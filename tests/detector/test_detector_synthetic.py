@@ -104,7 +104,7 @@ def test_dim_frames_are_searched_stretched_and_found() -> None:
     found: dict[bool, int] = {}
     errs: list[float] = []
     for stretch in (True, False):
-        det = Detector(stretch=stretch)
+        det = Detector(stretch=stretch, faint=False)  # faint: the search after nothing was found
         found[stretch] = 0
         for sc in scenes:
             m, e, false = match(sc.tags, det.detect(sc.image))
@@ -116,6 +116,26 @@ def test_dim_frames_are_searched_stretched_and_found() -> None:
     assert found[True] >= 0.95 * len(scenes), found
     assert found[False] <= 0.9 * len(scenes), found  # what the stretch is for
     assert float(np.median(errs)) < 0.1, np.median(errs)
+
+
+def test_a_faint_tag_in_a_bright_frame_is_found_by_the_second_search() -> None:
+    """A tag whose print spans 26 gray levels in a frame of full contrast (a shadow or glare on it):
+    nothing to stretch, and the 7-level step misses it; the frame, in which nothing was found, is
+    searched again with a 4-level step. Frames with a tag are searched once."""
+    rng = np.random.default_rng(11)
+    scenes = [low_contrast_scene(rng, 0.10, 100.0, faint=True) for _ in range(10)]
+    found, second = {}, {}
+    for faint in (True, False):
+        det = Detector(faint=faint)
+        found[faint] = sum(match(sc.tags, det.detect(sc.image))[0] for sc in scenes)
+        assert det.dim_frames == 0
+        second[faint] = det.faint_frames
+    assert found[True] >= 9 and found[False] <= 6, found
+    assert second == {True: found[True] - found[False], False: 0}  # the same first search, then more
+    det = Detector()
+    for _ in range(10):
+        assert det.detect(random_scene(rng).image)
+    assert det._backend.faint_searches == 0  # a frame with a tag is not searched again
 
 
 def test_frames_with_their_contrast_are_not_stretched(detector: Detector) -> None:

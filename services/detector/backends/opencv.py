@@ -120,6 +120,18 @@ def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
 # (value_range; --against the parent, 4 runs: x0.986-1.001 frames/s).
 # Not handled: a dim tag in a bright frame (a shadow over it) keeps its local contrast problem.
 DIM_RANGE_BELOW = 64
+# A faint tag in a frame of full contrast (a shadow or glare on the tag, a worn print): the frame's
+# range is wide, nothing is stretched, and the 7-level step breaks its contours as in a dim frame.
+# A frame where the search found nothing at all is searched once more with the same windows and a
+# step of FAINT_STEP levels. Frames with a tag never pay for it, so a flight's frames and corners
+# are unchanged; a faint tag beside a found one is not looked for. Measured (bench/detector.py,
+# "faint": one tag of 16-100 px, 26-38 levels from black to white, in a frame of full contrast):
+# 48.8 -> 68.3 % found (AprilTag 3 at decimate 1: 37.5 %), no false detection on the tag-free frames;
+# a frame with no tag costs 1.8-3x (plain ground 0.65 -> 1.2 ms, textured 2.7 -> 7.9 ms). The same
+# step on every frame would cost every frame (1.3x with 5 levels, measured), and a second search on
+# the 1/2 image was cheaper on tag-free frames (2x) but found 59.6 %. The lockstep flights of
+# bench/flight.py --random 8 --extras (noise and gusts included) are the same flights with it.
+FAINT_STEP = 4.0
 DIM_RANGE_MIN = 16
 DIM_RANGE_NOISE = 6.0
 
@@ -151,7 +163,8 @@ class OpenCVBackend:
 
     def __init__(self, family: str, refine: str, thresh_windows: tuple[int, int, int],
                  decimate: int = 1, decode_rejected: bool = True, denoise: bool = True,
-                 coarse_windows: tuple[int, int, int] | None = None, stretch: bool = True) -> None:
+                 coarse_windows: tuple[int, int, int] | None = None, stretch: bool = True,
+                 faint: bool = True) -> None:
         if refine not in _REFINE_METHODS:
             raise ValueError(f"refine {refine!r}: one of {', '.join(_REFINE_METHODS)}")
         self.family, self.refine, self.decimate = family, refine, decimate
@@ -182,6 +195,11 @@ class OpenCVBackend:
             q = opencv_params("subpix", thresh_windows=coarse_windows)
             self._aruco_coarse = cv2.aruco.ArucoDetector(dic, q)
         self._cells = dic.markerSize + 2  # black-square width in cells
+        # the second search of a frame where nothing was found (FAINT_STEP); full size only
+        self.faint = faint and decimate == 1 and coarse_windows is None
+        self._aruco_faint = cv2.aruco.ArucoDetector(dic, self._params) if self.faint else None
+        self.faint_searches = 0  # frames searched again
+        self.faint_found = 0  # ... in which that found a tag
 
     def _fit_limits(self, full: int) -> None:
         """The perimeter limits for a frame whose larger side is ``full`` px: at least
@@ -190,6 +208,11 @@ class OpenCVBackend:
             return
         self._params.minMarkerPerimeterRate = max(self._default_min_rate, MIN_QUAD_PERIMETER_PX / full)
         self._aruco.setDetectorParameters(self._params)
+        if self._aruco_faint is not None:
+            q = opencv_params(self._aruco_refine, thresh_windows=self.thresh_windows)
+            q.minMarkerPerimeterRate = self._params.minMarkerPerimeterRate
+            q.adaptiveThreshConstant = FAINT_STEP
+            self._aruco_faint.setDetectorParameters(q)
         self._full_side, self._roi_side = full, 0
 
     def _find_quads(self, gray: np.ndarray, roi: Roi
@@ -239,7 +262,8 @@ class OpenCVBackend:
             self.denoised += 1
         if n == 1:
             self._fit_limits(max(h, w))
-        if roi is not None and n == 1 and (roi[0], roi[1], roi[2], roi[3]) != (0, 0, w, h):
+        windowed = roi is not None and n == 1 and (roi[0], roi[1], roi[2], roi[3]) != (0, 0, w, h)
+        if windowed:
             corners, ids, rejected = self._find_quads(search, clip_roi(roi, w, h))
         elif n > 1 and min(h, w) >= 8 * n:
             small = cv2.resize(search, (w // n, h // n), interpolation=cv2.INTER_AREA)
@@ -251,6 +275,18 @@ class OpenCVBackend:
             corners, ids, rejected = self._two_scale(search)
         else:
             corners, ids, rejected = self._aruco.detectMarkers(search)
+        out = self._tags(corners, ids, rejected, fit, image, refine)
+        if not out and not windowed and self._aruco_faint is not None:
+            # nothing found in the whole frame: once more with the smaller threshold step (FAINT_STEP)
+            self.faint_searches += 1
+            out = self._tags(*self._aruco_faint.detectMarkers(search), fit, image, refine)
+            self.faint_found += bool(out)
+        return out
+
+    def _tags(self, corners: list[np.ndarray], ids: np.ndarray | None, rejected: list[np.ndarray],
+              fit: np.ndarray, image: np.ndarray, refine: bool) -> list[TagDetection]:
+        """Detections of one search's quads: corners placed on ``fit`` (``refine``), then the second
+        chance for its rejected candidates."""
         # OpenCV 5: no tags -> ids is an EMPTY array (not None), shape (N,) (4.x: (N, 1)).
         ids = np.zeros(0, int) if ids is None else np.asarray(ids).reshape(-1)
         out = []
@@ -258,7 +294,7 @@ class OpenCVBackend:
             quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
             if refine and self.refine == "edges":
                 quad = self._refine_edges(fit, quad)
-            elif refine and n > 1 and self.refine == "subpix":
+            elif refine and self.decimate > 1 and self.refine == "subpix":
                 quad = self._subpix(fit, quad)
             out.append(make_detection(int(i), quad, self.family))
         if self.decode_rejected and len(rejected):
@@ -352,4 +388,4 @@ class OpenCVBackend:
 def make(settings: Detector) -> OpenCVBackend:
     return OpenCVBackend(settings.family, settings.refine, settings.thresh_windows, settings.opencv_decimate,
                          settings.decode_rejected, settings.denoise, settings.coarse_windows,
-                         settings.stretch)
+                         settings.stretch, settings.faint)
