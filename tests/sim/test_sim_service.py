@@ -3,6 +3,7 @@ lockstep reproducibility. Small images keep it quick; no timing assertions on sp
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 import time
@@ -213,56 +214,53 @@ def test_lockstep_with_one_period_of_latency_is_bit_identical(spawn, node):
     assert a_state.body.position.x != c_state.body.position.x  # the same answers, acting later
 
 
+def lockstep_sim(spawn, node, *args: str) -> tuple:
+    """A lockstep sim (``args`` added) and what a commander needs: (frames, cmd_vel publisher,
+    Commander). ``Recorder``s made after this see every state of the episode the caller resets to."""
+    spawn("sim", "--mode", "lockstep", "--lockstep-timeout", "30", *args, *SMALL)
+    spawn.wait_alive(node, "robot")
+    frames = node.subscriber(node.keys.camera_image, Image, depth=64)
+    return frames, node.publisher(node.keys.cmd_vel, Twist), Commander(node.session, node.keys)
+
+
+def episode_frames(frames, since: float):
+    """The frames of the episode that began at stamp ``since``, as they come (older ones skipped)."""
+    while True:
+        img = frames.recv(timeout=20)
+        assert img is not None, "lockstep sim stopped publishing"
+        if img.header.stamp >= since:
+            yield img
+
+
 def test_a_reset_in_the_pipelined_loop_leaves_no_gap_in_the_frame_seqs(spawn, node):
     """With one period of latency the next frame is made before the answer to this one; a reset
     that comes first discards it, so the new episode's first frame takes its seq (a gap in the seqs
     would read as a dropped frame)."""
-    spawn("sim", "--mode", "lockstep", "--lockstep-timeout", "30", "--latency", f"{PERIOD:.4f}", *SMALL)
-    spawn.wait_alive(node, "robot")
-    frames = node.subscriber(node.keys.camera_image, Image, depth=64)
-    pub = node.publisher(node.keys.cmd_vel, Twist)
-    cmdr = Commander(node.session, node.keys)
+    frames, pub, cmdr = lockstep_sim(spawn, node, "--latency", f"{PERIOD:.4f}")
     r = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2), ResetResponse)
     assert r.ok
     seqs: list[int] = []
-    while len(seqs) < 5:
-        img = frames.recv(timeout=20)
-        assert img is not None, "lockstep sim stopped publishing"
-        if img.header.stamp < r.stamp:
-            continue
+    for img in episode_frames(frames, r.stamp):
         seqs.append(img.header.seq)
-        if len(seqs) < 5:  # the fifth stays unanswered: the sim holds the sixth, made ahead
-            pub.put(cmdr.stamp(twist(img.header.seq, img.header.stamp, vx=0.1)))
+        if len(seqs) == 5:  # the fifth stays unanswered: the sim holds the sixth, made ahead
+            break
+        pub.put(cmdr.stamp(twist(img.header.seq, img.header.stamp, vx=0.1)))
     assert seqs == list(range(seqs[0], seqs[0] + 5))
     r2 = node.call(node.keys.sim_reset, ResetRequest(x=0.3, y=0.0, z=1.2), ResetResponse)
     assert r2.ok
-    img = frames.recv(timeout=20)
-    while img is not None and img.header.stamp < r2.stamp:
-        img = frames.recv(timeout=20)
-    assert img is not None
-    assert img.header.seq == seqs[-1] + 1
+    assert next(episode_frames(frames, r2.stamp)).header.seq == seqs[-1] + 1
     cmdr.undeclare()
 
 
 def first_moving_frame(spawn, node, latency: str) -> int:
     """Answer frames 0..5 of an episode with zeros and frame 6 with vx = 0.5 m/s (then zeros);
     the index (in the episode) of the first frame whose ground truth moves."""
-    spawn("sim", "--mode", "lockstep", "--start", "0,0,1.2,0", "--lockstep-timeout", "30", "--latency",
-          latency, *SMALL)
-    spawn.wait_alive(node, "robot")
+    frames, pub, cmdr = lockstep_sim(spawn, node, "--start", "0,0,1.2,0", "--latency", latency)
     states = Recorder(node, node.keys.state, State)
-    frames = node.subscriber(node.keys.camera_image, Image, depth=64)
-    pub = node.publisher(node.keys.cmd_vel, Twist)
-    cmdr = Commander(node.session, node.keys)
     r = node.call(node.keys.sim_reset, ResetRequest(x=0.0, y=0.0, z=1.2, yaw=0.0), ResetResponse)
     assert r.ok
     stamps: list[float] = []
-    while len(stamps) < 12:
-        img = frames.recv(timeout=20)
-        assert img is not None, "lockstep sim stopped publishing"
-        if img.header.stamp < r.stamp:
-            continue
-        i = len(stamps)
+    for i, img in enumerate(itertools.islice(episode_frames(frames, r.stamp), 12)):
         stamps.append(img.header.stamp)
         pub.put(cmdr.stamp(twist(img.header.seq, img.header.stamp, vx=0.5 if i == 6 else 0.0)))
     cmdr.undeclare()  # else it renews its lease on the next sim of this test and holds it
