@@ -77,6 +77,11 @@ class Detector:
     - ``backend="pupil"`` (:mod:`services.detector.backends.pupil`, optional extra):
       pupil-apriltags; ``decimate`` is its ``quad_decimate``, ``refine_edges`` its own.
 
+    - opencv, the frames it searches on another copy (:mod:`services.detector.backends.opencv`):
+      ``denoise`` a noisy frame blurred, ``stretch`` a dim frame stretched to 0..255, ``faint`` a
+      frame with no tag found searched again with a finer threshold step (counted in
+      :attr:`noisy_frames`, :attr:`dim_frames`, :attr:`faint_frames`).
+
     ``decision_margin`` and ``hamming`` come from pupil only; OpenCV does not report them (0).
     Detections are sorted by id, then by centre row and column.
     """

@@ -108,18 +108,20 @@ def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
 # darker than its window's mean, an absolute step. A tag whose black and white lie 26-38 gray
 # levels apart (an underexposed camera, dusk, haze) then leaves broken contours: the opencv backend
 # found 83 % of the dim one-tag scenes of bench/detector.py ("low c"), AprilTag 3 at decimate 1
-# (pupil-d1), which thresholds half-way between local extremes, 99.6 %. A frame whose 1-99 % gray
-# levels span less than DIM_RANGE_BELOW (and at least DIM_RANGE_MIN and DIM_RANGE_NOISE noise
+# (pupil-d1), which thresholds half-way between local extremes, 99.6 %. A frame whose 0.1-99.9 % gray
+# levels (value_range) span less than DIM_RANGE_BELOW (and at least DIM_RANGE_MIN and DIM_RANGE_NOISE noise
 # sigmas: a flat frame has nothing to find and stretching its noise only makes contours) is searched
-# on a copy stretched to 0..255 by a lookup table (~0.1 ms); the edges are fitted and the bits read
+# on a copy stretched to 0..255 by a lookup table (0.12 ms); the edges are fitted and the bits read
 # on the original, as for the blurred copy. Whether the copy is then blurred is decided on the
 # original's noise: the stretched noise is no more noise than before (blurring on it lost 16 px
 # tags). Measured (bench/detector.py --against, same run): the dim scenes' recall 83.3 -> 98.3 %
 # (opencv-fast 33.3 -> 96.2 %); the normal synthetic set, the real photos and the simulator's rendered
 # frames have no stretched frame (0 of 360 frames' corners differ); the range costs ~0.03 ms a frame
-# (value_range; --against the parent, 4 runs: x0.986-1.001 frames/s).
-# Not handled: a dim tag in a bright frame (a shadow over it) keeps its local contrast problem.
+# (value_range; --against the parent, 4 runs: x0.986-1.001 frames/s). A faint tag in a bright frame
+# is not helped by this (the frame's range is wide): FAINT_STEP is for that.
 DIM_RANGE_BELOW = 64
+DIM_RANGE_MIN = 16
+DIM_RANGE_NOISE = 6.0
 # A faint tag in a frame of full contrast (a shadow or glare on the tag, a worn print): the frame's
 # range is wide, nothing is stretched, and the 7-level step breaks its contours as in a dim frame.
 # A frame where the search found nothing at all is searched once more with the same windows and a
@@ -132,8 +134,6 @@ DIM_RANGE_BELOW = 64
 # the 1/2 image was cheaper on tag-free frames (2x) but found 59.6 %. The lockstep flights of
 # bench/flight.py --random 8 --extras (noise and gusts included) are the same flights with it.
 FAINT_STEP = 4.0
-DIM_RANGE_MIN = 16
-DIM_RANGE_NOISE = 6.0
 
 
 def value_range(gray: np.ndarray, row_step: int = 16, rate: float = 0.001) -> tuple[int, int]:
@@ -141,7 +141,7 @@ def value_range(gray: np.ndarray, row_step: int = 16, rate: float = 0.001) -> tu
     ``row_step``-th row (~19 pixels at 640x480: a few hot pixels do not set the range, and a tag
     of ~20 px does). The 1 % quantiles instead called 2 of 140 of the simulator's frames dim (a
     small tag on plain ground, bench/detector.py's rendered set); these call none, and every dim
-    scene dim. ~20 us a 640x480 frame."""
+    scene dim. ~30 us a 640x480 frame."""
     c = cv2.calcHist([gray[::row_step]], [0], None, [256], [0, 256]).ravel().cumsum()
     n = c[-1]
     return int(c.searchsorted(rate * n)), int(c.searchsorted((1.0 - rate) * n))
