@@ -138,6 +138,25 @@ def test_a_faint_tag_in_a_bright_frame_is_found_by_the_second_search() -> None:
     assert det._backend.faint_searches == 0  # a frame with a tag is not searched again
 
 
+def test_a_checkerboard_floor_is_not_searched_square_by_square() -> None:
+    """Every square of a fine checkerboard is a quad aruco rejects: past SECOND_CHANCE_MAX only the
+    largest get the second chance, and the faint search is skipped. A tag on that floor is found."""
+    from services.detector.backends.opencv import BUSY_CANDIDATES, SECOND_CHANCE_MAX
+
+    yy, xx = np.mgrid[0:480, 0:640]
+    floor = (((yy // 9) + (xx // 9)) % 2) * 200.0 + 30.0
+    det = Detector()
+    rng = np.random.default_rng(12)
+    plain = np.clip(floor + rng.normal(0.0, 2.0, floor.shape), 0, 255).astype(np.uint8)
+    assert det.detect(plain) == []
+    assert det._backend.busy_frames == 1 and det._backend.faint_searches == 0
+    tagged = render(rng, [dict(id=21, center=(300.0, 250.0), size_px=90.0, yaw=0.4)], bg=floor)
+    assert [d.id for d in det.detect(tagged.image)] == [21]
+    _, errs, _ = match(tagged.tags, det.detect(tagged.image))
+    assert max(errs) < 0.1
+    assert SECOND_CHANCE_MAX >= 35 and BUSY_CANDIDATES >= 35  # the real photos' most: 35 rejected
+
+
 def test_frames_with_their_contrast_are_not_stretched(detector: Detector) -> None:
     """Full-contrast scenes, tag-free frames (flat, noise, texture) and a small tag on plain ground
     keep the plain search."""

@@ -134,6 +134,17 @@ DIM_RANGE_NOISE = 6.0
 # the 1/2 image was cheaper on tag-free frames (2x) but found 59.6 %. The lockstep flights of
 # bench/flight.py --random 8 --extras (noise and gusts included) are the same flights with it.
 FAINT_STEP = 4.0
+# A frame full of quads that are not tags (a checkerboard floor, tiles, a calibration target): every
+# square is a candidate that aruco rejects. bench/detector.py's tag-free checkerboards (8-60 px
+# squares) made up to 1,820 a frame, and the second chance pre-checked and fitted each (~0.3 ms:
+# a checker square passes looks_like_a_tag, dark inside a bright margin): 0.3-0.8 s a frame, of
+# which detectMarkers itself 12-270 ms. Past SECOND_CHANCE_MAX rejected candidates only the largest
+# get the second chance, and past BUSY_CANDIDATES the faint search (which would make and check
+# still more) is skipped. Neither limit is reached on the synthetic set (at most 12 rejected a
+# frame), the real photos (35), the dim and faint scenes or the simulator's frames (4): their tags
+# and corners are unchanged.
+SECOND_CHANCE_MAX = 64
+BUSY_CANDIDATES = 64
 
 
 def value_range(gray: np.ndarray, row_step: int = 16, rate: float = 0.001) -> tuple[int, int]:
@@ -199,6 +210,7 @@ class OpenCVBackend:
         self.faint = faint and decimate == 1 and coarse_windows is None
         self._aruco_faint = cv2.aruco.ArucoDetector(dic, self._params) if self.faint else None
         self.faint_searches = 0  # frames searched again
+        self.busy_frames = 0  # searches with more rejected candidates than SECOND_CHANCE_MAX
         self.faint_found = 0  # ... in which that found a tag
 
     def _fit_limits(self, full: int) -> None:
@@ -276,7 +288,7 @@ class OpenCVBackend:
         else:
             corners, ids, rejected = self._aruco.detectMarkers(search)
         out = self._tags(corners, ids, rejected, fit, image, refine)
-        if not out and not windowed and self._aruco_faint is not None:
+        if not out and not windowed and self._aruco_faint is not None and len(rejected) <= BUSY_CANDIDATES:
             # nothing found in the whole frame: once more with the smaller threshold step (FAINT_STEP)
             self.faint_searches += 1
             out = self._tags(*self._aruco_faint.detectMarkers(search), fit, image, refine)
@@ -331,6 +343,11 @@ class OpenCVBackend:
         (services.detector.decode)."""
         taken = [np.array([[p.u, p.v] for p in d.corners], np.float32) for d in found]
         out: list[TagDetection] = []
+        if len(rejected) > SECOND_CHANCE_MAX:  # a checkerboard's squares: the largest only (BUSY_CANDIDATES)
+            area = [abs(cv2.contourArea(np.asarray(c, np.float32).reshape(4, 2))) for c in rejected]
+            order = sorted(range(len(rejected)), key=lambda i: -area[i])[:SECOND_CHANCE_MAX]
+            rejected = [rejected[i] for i in order]
+            self.busy_frames += 1
         for c in rejected:
             q = np.asarray(c, dtype=np.float64).reshape(4, 2)
             ctr = q.mean(axis=0)
