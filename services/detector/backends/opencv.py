@@ -142,7 +142,9 @@ FAINT_STEP = 4.0
 # get the second chance, and past BUSY_CANDIDATES the faint search (which would make and check
 # still more) is skipped. Neither limit is reached on the synthetic set (at most 12 rejected a
 # frame), the real photos (35), the dim and faint scenes or the simulator's frames (4): their tags
-# and corners are unchanged.
+# and corners are unchanged. What is left on a floor of 8-9 px squares is detectMarkers' own (up to
+# ~260 ms): MIN_QUAD_PERIMETER_PX 40 instead of 32 would cut that frame to 55 ms, with the same
+# synthetic corners, but loses a real 10 px tag on a Swarmathon photo (kept at 32).
 SECOND_CHANCE_MAX = 64
 BUSY_CANDIDATES = 64
 
