@@ -114,6 +114,10 @@ class MavlinkDriver:
             self.send_errors += 1
             self._warn.warning("MAVLink send failed: %s", exc)
             return False
+        except Exception as exc:  # pymavlink's own failure: counted and logged, the link goes on
+            self.send_errors += 1
+            self._warn.warning("MAVLink send failed: %r", exc)
+            return False
 
     def _target(self) -> tuple[int, int]:
         v = self.vehicle

@@ -9,6 +9,7 @@ is a serial port (default 57600 baud, the telemetry radios' rate).
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 from urllib.parse import urlsplit
 
@@ -86,4 +87,26 @@ def open_link(spec: LinkSpec, *, source_system: int, source_component: int):
     except Exception as exc:  # OSError, serial errors
         raise LinkError(f"cannot open {spec.device}: {exc}") from None
     conn.mav.robust_parsing = True  # garbage bytes become BAD_DATA, counted, never an exception
+    _serialize_io(conn)
     return conn
+
+
+def _serialize_io(conn) -> None:
+    """One lock around the connection's raw ``recv`` and ``write``, so that one thread may receive
+    while another sends. pymavlink's udpin connection adds every new peer to a set in ``recv`` and
+    iterates that set in ``write``: a peer heard while a setpoint went out raised "Set changed size
+    during iteration" in the sending thread and ended the driver (a flood from 200 source ports did
+    it within half a second; tests/mavlink/test_link.py). ``recv`` does not block (pymavlink waits
+    in ``select`` outside it), so a send waits at most for one datagram's read."""
+    lock = threading.Lock()
+    raw_recv, raw_write = conn.recv, conn.write
+
+    def recv(*args, **kwargs):
+        with lock:
+            return raw_recv(*args, **kwargs)
+
+    def write(buf):
+        with lock:
+            return raw_write(buf)
+
+    conn.recv, conn.write = recv, write
