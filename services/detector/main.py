@@ -119,6 +119,13 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
         tags = node.publisher(node.keys.tags, TagDetections, reliable=True)
         infos = _LatestInfo()
         node.subscriber(node.keys.camera_info, CameraInfo, on_message=infos.put)
+        # diag/detector (ibvs diag): what happened to the frames, beside the channels' counters
+        for name in ("processed", "bad", "failed", "bad_info"):
+            node.counters[f"frames_{name}"] = lambda n=name: getattr(stats, n)
+        node.counters["frames_dim"] = lambda: detector.dim_frames  # searched stretched
+        node.counters["frames_noisy"] = lambda: detector.noisy_frames  # searched blurred
+        node.counters["frames_faint"] = lambda: detector.faint_frames  # a tag found by the second search
+        node.counters["edge_fallbacks"] = lambda: detector.edge_fallbacks
 
         def fetch_info() -> None:  # late joining: the sim published its first info before we came
             while not node.stopped and not infos.seen.is_set():

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from ibvs_testing import REPO, ibvs_cmd
 
-from schemas import Header, Image, TagDetections
+from schemas import Diagnostics, DiagnosticsRequest, Header, Image, TagDetections
 from services.common.bus import BusSettings, Node
 from services.detector.detect import Detector, tag_size_px, tag_yaw
 from services.detector.synthetic import low_contrast_scene, render
@@ -152,6 +152,10 @@ def test_a_faint_tag_is_found_unless_no_faint(spawn, node: Node, args: tuple[str
             break
     assert msg is not None, spawn.log_of(proc)
     assert [d.id for d in msg.detections] == ([scene.tags[0].id] if found else [])
+    diag = node.call(node.keys.diag("detector"), DiagnosticsRequest(), Diagnostics, timeout=10)
+    c = diag.counters
+    assert c["frames_processed"] >= 1 and c["frames_dim"] == 0 and c["frames_noisy"] == 0, c
+    assert (c["frames_faint"] >= 1) == found and c["frames_bad"] == 0 and c["frames_failed"] == 0, c
     spawn.stop_all()
     counts = re.findall(r"stopping: processed \d+ frames \(dim 0, noisy 0, faint (\d+)\)", spawn.log_of(proc))
     assert counts and (int(counts[-1]) > 0) == found, spawn.log_of(proc)
