@@ -65,6 +65,15 @@ LOSS_CONFIRM_S = 0.3  # a token's loss is decided this long after it (the link w
 LINK_GRACE_S = 3.0  # a loss this soon after our own router link was down is the router's, not the part's
 
 
+# A lockstep sim publishes an imu sample at every frame's exact stamp, just before the frame. The
+# tags of that frame can still come first (another process, another path), and imu_wait_s (20 ms
+# of wall time) is what a realtime loop can afford: on a starved box the sample came later, the
+# step took an older one and the flight was no longer the same bit for bit (a clean-clone CI run:
+# tests/validation/test_faults.py's three flights parted at 2.7 s, by 5e-11 m). In lockstep the
+# clock waits for this step anyway: wait up to this long (wall s) for the frame's own sample.
+LOCKSTEP_IMU_WAIT_S = 1.0
+
+
 def feedback_of(goal_id: str, msg: TagDetections, out: StepOutput, desired: list[Point2]) -> Feedback:
     """The goal's feature set's rows (names, units, s, s*, e) as the servo measured them."""
     names = out.feature_names
@@ -410,8 +419,10 @@ class ControllerService:
         P = self.params
         imu = None
         if P["attitude_compensation"] and self.servo.active:  # a goal, or a hold after one
-            imu = self.imu.at(msg.header.stamp, P["imu_max_age"],
-                              P["imu_wait_s"] if len(self.imu) else 0.0)
+            wait = P["imu_wait_s"]
+            if self.robot is not None and "lockstep" in self.robot.provides:
+                wait = max(wait, LOCKSTEP_IMU_WAIT_S)
+            imu = self.imu.at(msg.header.stamp, P["imu_max_age"], wait if len(self.imu) else 0.0)
         h = self.handle
         desired = self._desired_corners()  # before the step: a finishing step ends the task
         try:

@@ -191,8 +191,11 @@ class SimService:
         # stays, a test aid (it moves the vehicle under the stand-in autopilot's feet).
         self._stamp_offset = 0.0
         if face is None:
-            # the modelled latency is the vehicle's to tell (the controller's stop test reads it)
-            info = ROBOT_INFO.model_copy(update={"command_latency_s": cfg.latency_steps * sim.dt})
+            # the modelled latency is the vehicle's to tell (the controller's stop test reads it);
+            # 'lockstep' only when this sim runs so (the controller then waits for each frame's imu)
+            provides = [c for c in ROBOT_INFO.provides if c != "lockstep" or cfg.mode == "lockstep"]
+            info = ROBOT_INFO.model_copy(update={"command_latency_s": cfg.latency_steps * sim.dt,
+                                                 "provides": provides})
             self.vehicle: VehicleContract | None = VehicleContract(
                 node, info, on_command=self.inbox.on_command, info_period_s=cfg.info_period_s)
             self.sub_cmd = self.vehicle.sub_cmd

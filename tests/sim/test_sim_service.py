@@ -292,7 +292,13 @@ def test_robot_info_tells_the_modelled_latency(spawn, node):
     spawn.stop_all()
     spawn("sim", "--mode", "lockstep", *SMALL)
     spawn.wait_alive(node, "robot")
-    assert node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10).command_latency_s == 0.0
+    info = node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10)
+    assert info.command_latency_s == 0.0 and "lockstep" in info.provides, info
+    spawn.stop_all()
+    spawn("sim", "--mode", "realtime", *SMALL)  # 'lockstep' is what it runs, not what it could
+    spawn.wait_alive(node, "robot")
+    info = node.call(node.keys.robot_info, RobotInfoRequest(), RobotInfo, timeout=10)
+    assert "lockstep" not in info.provides and {"state", "reset", "world"} <= set(info.provides), info
 
 
 def test_a_paused_reset_does_not_wait_for_an_answer_already_refused(spawn, node):
