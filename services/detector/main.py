@@ -169,8 +169,8 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                     stats.failed += 1
                     log.exception("detection failed on frame seq %s", msg.header.seq)
                     continue
+                stats.processed += 1  # before the put: whoever has the tags finds the frame counted
                 tags.put(out)
-                stats.processed += 1
                 if tracker is not None and tracker.refresh_pending:
                     try:
                         tracker.finish_refresh()  # while the controller and the sim work on this frame
