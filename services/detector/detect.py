@@ -113,25 +113,29 @@ class Detector:
         self._backend = backends.create(self.backend, self)
         self.lens: Lens | None = None
 
+    def _count(self, name: str) -> int:
+        """The backend's counter ``name`` (0 for a backend that keeps none)."""
+        return int(getattr(self._backend, name, 0))
+
     @property
     def edge_fallbacks(self) -> int:
         """Tags whose edge fit failed (opencv backend; SUBPIX used instead)."""
-        return int(getattr(self._backend, "edge_fallbacks", 0))
+        return self._count("edge_fallbacks")
 
     @property
     def dim_frames(self) -> int:
         """Frames searched on a contrast-stretched copy (opencv backend, ``stretch``)."""
-        return int(getattr(self._backend, "stretched", 0))
+        return self._count("stretched")
 
     @property
     def faint_frames(self) -> int:
         """Frames in which only the second, finer search found a tag (opencv backend, ``faint``)."""
-        return int(getattr(self._backend, "faint_found", 0))
+        return self._count("faint_found")
 
     @property
     def noisy_frames(self) -> int:
         """Frames searched on a blurred copy (opencv backend, ``denoise``)."""
-        return int(getattr(self._backend, "denoised", 0))
+        return self._count("denoised")
 
     def set_lens(self, lens: Lens | None) -> None:
         """The camera's lens (None or a pinhole: none). The opencv backend's edge fit then fits
