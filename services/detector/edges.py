@@ -58,6 +58,8 @@ _EDGE_K = (6, 40)  # profiles per side: min, max (one per px of side: the module
 _SEARCH_CELLS = 0.9  # the profile spans +-0.9 cell: never past the white margin or the border
 _AREA_HALF_PX = 1.5  # half-width of the area correction's window (a sharp edge spans +-1 px)
 _NEXT = np.array([1, 2, 3, 0])
+# np.add.reduce & co. below, not ndarray.sum/min/max: the same ufunc reductions without the
+# methods' Python wrappers (~20 a tag; with the layout of edge_offsets, the fit is ~6 % faster)
 _PREV = np.array([3, 0, 1, 2])
 
 
@@ -72,13 +74,13 @@ def _sample_t(k: int) -> np.ndarray:
 def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Weighted total-least-squares lines through the points of each row: E (4, K, 2), W (4, K).
     Returns (centroids (4, 2), unit normals (4, 2)); closed form, no per-side loop."""
-    sw = np.maximum(W.sum(axis=1), 1e-12)
-    mu = (E * W[..., None]).sum(axis=1) / sw[:, None]
+    sw = np.maximum(np.add.reduce(W, axis=1), 1e-12)
+    mu = np.add.reduce(E * W[..., None], axis=1) / sw[:, None]
     q = E - mu[:, None, :]
     q0, q1 = q[..., 0], q[..., 1]
-    sxx = (W * q0**2).sum(axis=1)
-    syy = (W * q1**2).sum(axis=1)
-    sxy = (W * q0 * q1).sum(axis=1)
+    sxx = np.add.reduce(W * q0**2, axis=1)
+    syy = np.add.reduce(W * q1**2, axis=1)
+    sxy = np.add.reduce(W * q0 * q1, axis=1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
     nrm = np.empty((4, 2))
     np.negative(np.sin(theta), out=nrm[:, 0])
@@ -91,30 +93,48 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
     profiles of S sides, K samples each, at offsets ``offs`` (M, regular step). Returns
     (offset (S, K), weight (S, K)); weight 0 = no edge found in that profile."""
     S, K, M = vals.shape
+    N = S * K
     h = float(offs[1] - offs[0])
     avg = np.add.reduce(vals, axis=1)  # vals.mean(axis=1), the same two ufunc calls without its wrapper
     np.true_divide(avg, np.intp(K), out=avg, casting="unsafe")
-    lo, hi = avg.min(axis=1), avg.max(axis=1)
+    lo, hi = np.minimum.reduce(avg, axis=1), np.maximum.reduce(avg, axis=1)
     con = np.maximum(hi - lo, 1e-6)
-    u = ((vals - lo[:, None, None]) * (1.0 / con)[:, None, None]).reshape(S * K, M)  # 0 dark, 1 bright
-    a0, a1 = u[:, :-1], u[:, 1:]
+    # the normalized profiles, one column each: u[i, p] is sample i of profile p (0 dark, 1 bright).
+    # A step along the profiles is then a whole row: numpy's cumulative sum below runs down rows
+    # 1.6x faster than along 160 short ones. The arithmetic is the same, operation for operation
+    # and in the same dtypes, as the row-per-profile layout before: the corners are bit for bit
+    # unchanged (bench/detector.py --against)
+    u = np.empty((M, S, K), dtype=vals.dtype)
+    ut = u.transpose(1, 2, 0)
+    np.subtract(vals, lo[:, None, None], out=ut)
+    ut *= (1.0 / con)[:, None, None]
+    u = u.reshape(M, N)
+    a0, a1 = u[:-1], u[1:]
     up = (a0 < 0.5) & (a1 >= 0.5)  # dark -> bright crossings of the mid level
     du = a1 - a0
-    s_cross = offs[:-1] + h * (0.5 - a0) / np.where(up, du, 1.0)
+    s_cross = np.subtract(0.5, a0)
+    s_cross *= h
+    s_cross /= np.where(up, du, 1.0)
+    s_cross = s_cross.astype(np.float64)
+    s_cross += offs[:-1, None]
     dist = np.where(up, np.abs(s_cross), np.inf)  # the crossing nearest to the current edge
-    # flat indices into the (S*K, M-1) arrays: plain take() is the cheapest gather for small arrays
-    j = dist.argmin(axis=1)
-    j += np.arange(0, S * K * (M - 1), M - 1)
+    # flat indices into the (M-1, N) arrays: plain take() is the cheapest gather for small arrays
+    j = dist.argmin(axis=0)
+    j *= N
+    j += np.arange(N)
     found = np.isfinite(dist.take(j))
     s0 = np.where(found, s_cross.take(j), 0.0)
     w = np.where(found, du.take(j), 0.0).reshape(S, K) * (hi - lo >= 4.0)[:, None]
     # area correction over [s0 - a, s0 + a]: the integral of u there is a for an edge at s0
-    C = np.zeros((S * K, M))
-    (0.5 * h * (a0 + a1)).cumsum(axis=1, out=C[:, 1:])
+    C = np.empty((M, N))
+    C[0] = 0.0
+    step = a0 + a1
+    step *= 0.5 * h
+    np.add.accumulate(step.astype(np.float64), axis=0, out=C[1:])
     a = np.minimum(_AREA_HALF_PX, offs[-1] - np.abs(s0) - 1e-9)
 
     # the integral from the start of the profile to s0 + a and to s0 - a, both in one pass
-    q = np.empty((S * K, 2))
+    q = np.empty((N, 2))
     np.add(s0, a, out=q[:, 0])
     np.subtract(s0, a, out=q[:, 1])
     q -= offs[0]
@@ -123,9 +143,10 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
     np.maximum(i0, 0, out=i0)  # clip to 0 .. M - 2
     np.minimum(i0, M - 2, out=i0)
     f = q - i0
-    i0 += np.arange(0, S * K * M, M)[:, None]  # flat indices into C
+    i0 *= N  # flat indices into C
+    i0 += np.arange(N)[:, None]
     c0 = C.take(i0)
-    cum = c0 + f * (C.take(i0 + 1) - c0)
+    cum = c0 + f * (C.take(i0 + N) - c0)
     area = cum[:, 0] - cum[:, 1]
     s = np.where(a > 0.2, s0 + a - area, s0)
     return s.reshape(S, K), w
@@ -146,7 +167,7 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     nxt = c[_NEXT]
     side = nxt - c
     L = np.hypot(side[:, 0], side[:, 1])
-    L_min = float(L.min())
+    L_min = float(np.minimum.reduce(L))
     if L_min < 4.0:
         return None
     # shoelace sign: > 0 means clockwise on screen (y down), the black square on the right-hand
@@ -168,8 +189,9 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     Y = P[..., 1, None] + offs * n[:, None, 1, None]
     # crop the tag's neighbourhood before the float conversion (the whole frame costs ~0.3 ms)
     h, w = gray.shape
-    x0, y0 = max(0, int(X.min()) - 1), max(0, int(Y.min()) - 1)
-    x1, y1 = min(w, int(X.max()) + 3), min(h, int(Y.max()) + 3)
+    mn, mx = np.minimum.reduce, np.maximum.reduce
+    x0, y0 = max(0, int(mn(X, axis=None)) - 1), max(0, int(mn(Y, axis=None)) - 1)
+    x1, y1 = min(w, int(mx(X, axis=None)) + 3), min(h, int(mx(Y, axis=None)) + 3)
     if x1 - x0 < 2 or y1 - y0 < 2:
         return None
     roi = gray[y0:y1, x0:x1].astype(np.float32)
@@ -177,7 +199,7 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
                      (Y - y0).reshape(4 * k, -1).astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1)
     s0, W = edge_offsets(vals, offs)
-    if ((W != 0).sum(axis=1) < 3).any():  # fewer than 3 edge points on a side
+    if (np.add.reduce(W != 0, axis=1) < 3).any():  # fewer than 3 edge points on a side
         return None
     E = P + s0[..., None] * n[:, None, :]
     if lens is not None:  # fit in the undistorted image, where the sides are straight lines
@@ -185,16 +207,16 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     mu, nrm = _weighted_lines(E, W)
     # one outlier pass: drop edge points far from their side's line, refit
     res = np.abs(((E - mu[:, None, :]) * nrm[:, None, :]).sum(axis=2))
-    sd = np.sqrt((W * res**2).sum(axis=1) / np.maximum(W.sum(axis=1), 1e-12))
+    sd = np.sqrt(np.add.reduce(W * res**2, axis=1) / np.maximum(np.add.reduce(W, axis=1), 1e-12))
     keep = res <= 2.5 * sd[:, None] + 0.05
     if not keep.all():
         W2 = np.where(keep, W, 0.0)
-        if ((W2 != 0).sum(axis=1) >= 3).all():
+        if (np.add.reduce(W2 != 0, axis=1) >= 3).all():
             mu, nrm = _weighted_lines(E, W2)
     # corner i = intersection of side i-1 and side i (Cramer's rule)
     n1, n2 = nrm[_PREV], nrm
-    b1 = (n1 * mu[_PREV]).sum(axis=1)
-    b2 = (n2 * mu).sum(axis=1)
+    b1 = np.add.reduce(n1 * mu[_PREV], axis=1)
+    b2 = np.add.reduce(n2 * mu, axis=1)
     det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
     if (np.abs(det) < 1e-6).any():
         return None

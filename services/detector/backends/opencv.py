@@ -88,18 +88,25 @@ NOISE_BLUR_ABOVE = 6.0
 DENOISE_SIGMA = 1.0
 
 
+_SECOND_DIFF = np.array([[1.0, -2.0, 1.0]], np.float32)
+
+
 def noise_sigma(gray: np.ndarray, row_step: int = 16) -> float:
     """Robust estimate of the pixel noise (gray levels) from every ``row_step``-th row: the median
     absolute second difference along the row (MAD, scaled for Gaussian noise; edges are rare
     enough not to move the median). The lower median is read off OpenCV's histogram of the
-    values (0 .. 1020: exact integer counts): 0.06 ms a 640x480 frame, against 0.16 ms for
-    ``np.partition`` (the same value; measured on bench/detector.py's synthetic frames)."""
-    rows = gray[::row_step].astype(np.int16)
-    d2 = np.abs(rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:])
-    if d2.size == 0:
+    values (exact integer counts), against ``np.partition``'s 0.16 ms. The differences are taken
+    by OpenCV's filter (exact: integer taps on 8-bit pixels) and saturated at 255 for the
+    histogram: that moves no median below 255, and one at 255 or above (sigma > 150 levels) is
+    noise to both tests that read it. 0.043 ms a 640x480 frame, against 0.056 ms for the same
+    value from numpy's int16 differences (bench/detector.py's synthetic frames)."""
+    rows = gray[::row_step]
+    if rows.shape[1] < 3:
         return 0.0
+    d2 = cv2.filter2D(rows, cv2.CV_16S, _SECOND_DIFF, anchor=(1, 0), borderType=cv2.BORDER_CONSTANT)
+    d2 = cv2.convertScaleAbs(d2[:, 1:-1])  # |x[i - 1] - 2 x[i] + x[i + 1]|, saturated at 255
     k = (d2.size + 1) // 2 - 1  # the lower median: the (k + 1)-th smallest value
-    hist = cv2.calcHist([d2.astype(np.uint16)], [0], None, [1021], [0, 1021]).ravel()
+    hist = cv2.calcHist([d2], [0], None, [256], [0, 256]).ravel()
     med = float(np.searchsorted(np.cumsum(hist), k + 1))
     return med * 1.4826 / math.sqrt(6.0)
 
