@@ -46,6 +46,7 @@ help (it keeps their sum). The sim's ``--supersample 2`` (pixel-area integration
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -72,8 +73,8 @@ def _sample_t(k: int) -> np.ndarray:
 
 
 def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted total-least-squares lines through the points of each row: E (4, K, 2), W (4, K).
-    Returns (centroids (4, 2), unit normals (4, 2)); closed form, no per-side loop."""
+    """Weighted total-least-squares lines through the points of each row: E (S, K, 2), W (S, K).
+    Returns (centroids (S, 2), unit normals (S, 2)); closed form, no per-side loop."""
     sw = np.maximum(np.add.reduce(W, axis=1), 1e-12)
     mu = np.add.reduce(E * W[..., None], axis=1) / sw[:, None]
     q = E - mu[:, None, :]
@@ -82,7 +83,7 @@ def _weighted_lines(E: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarra
     syy = np.add.reduce(W * q1**2, axis=1)
     sxy = np.add.reduce(W * q0 * q1, axis=1)
     theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of the line
-    nrm = np.empty((4, 2))
+    nrm = np.empty((len(theta), 2))
     np.negative(np.sin(theta), out=nrm[:, 0])
     np.cos(theta, out=nrm[:, 1])
     return mu, nrm
@@ -152,17 +153,23 @@ def edge_offsets(vals: np.ndarray, offs: np.ndarray) -> tuple[np.ndarray, np.nda
     return s.reshape(S, K), w
 
 
-def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
-                      max_move_cells: float = 0.5, lens: Lens | None = None) -> np.ndarray | None:
-    """Corners of the black square from its four edges (see the module docstring).
+@dataclass
+class _Profiles:
+    """One quad's profiles across its sides, ready for :func:`edge_offsets`."""
 
-    ``corners``: (4, 2) cyclic quad, OpenCV pixel centres; ``cells``: black-square width in cells
-    (the profiles stay within 0.9 cell of the side). ``lens`` (a distorted camera): the sides are
-    straight only in the undistorted image, so the edge points are undistorted (to the pinhole
-    pixels of the same intrinsics) before the line fit and the intersections distorted back: the
-    corners stay raw pixels. Returns the refined (4, 2) corners, or None
-    when the fit is unusable (the caller falls back), including a fit that moves a corner by more
-    than ``max_move_cells`` cells (and 1.5 px): it latched onto something else."""
+    c: np.ndarray  # (4, 2) the quad
+    n: np.ndarray  # (4, 2) the sides' outward unit normals
+    P: np.ndarray  # (4, k, 2) the sample points on the sides
+    offs: np.ndarray  # (m,) the offsets along the normals
+    vals: np.ndarray  # (4, k, m) the image there
+    cell: float  # px
+
+    def key(self) -> tuple[int, bytes]:
+        """Quads with the same key are fitted in one pass (:func:`refine_quads_edges`)."""
+        return self.vals.shape[1], self.offs.tobytes()
+
+
+def _profiles(gray: np.ndarray, corners: np.ndarray, cells: int) -> _Profiles | None:
     c = np.asarray(corners, dtype=np.float64)
     nxt = c[_NEXT]
     side = nxt - c
@@ -198,33 +205,94 @@ def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
     vals = cv2.remap(roi, (X - x0).reshape(4 * k, -1).astype(np.float32),
                      (Y - y0).reshape(4 * k, -1).astype(np.float32), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).reshape(4, k, -1)
-    s0, W = edge_offsets(vals, offs)
-    if (np.add.reduce(W != 0, axis=1) < 3).any():  # fewer than 3 edge points on a side
-        return None
+    return _Profiles(c, n, P, offs, vals, cell)
+
+
+def _corners(group: list[_Profiles], max_move_cells: float, lens: Lens | None) -> list[np.ndarray | None]:
+    """The corners of quads with the same profile layout (:meth:`_Profiles.key`), their 4 T sides
+    as the rows of one set of arrays. Every row goes through the same operations as alone, and
+    the quads' sums run along their own rows: each quad's corners are those of a fit of it alone,
+    bit for bit, for a fraction of the per-call cost (tests/detector/test_detector_edges.py)."""
+    T = len(group)
+    out: list[np.ndarray | None] = [None] * T
+    vals = group[0].vals if T == 1 else np.concatenate([g.vals for g in group])
+    s0, W = edge_offsets(vals, group[0].offs)
+    ok = (np.add.reduce(W != 0, axis=1) >= 3).reshape(T, 4).all(axis=1)  # 3 edge points a side
+    live = [i for i in range(T) if ok[i]]
+    if not live:
+        return out
+    if len(live) < T:
+        rows = (4 * np.array(live)[:, None] + np.arange(4)).ravel()
+        s0, W = s0[rows], W[rows]
+    P = np.concatenate([group[i].P for i in live])
+    n = np.concatenate([group[i].n for i in live])
     E = P + s0[..., None] * n[:, None, :]
     if lens is not None:  # fit in the undistorted image, where the sides are straight lines
-        E = lens.pinhole().distort(lens.undistort(E.reshape(-1, 2))).reshape(E.shape)
+        for j in range(len(live)):
+            side = slice(4 * j, 4 * j + 4)
+            E[side] = lens.pinhole().distort(lens.undistort(E[side].reshape(-1, 2))).reshape(E[side].shape)
     mu, nrm = _weighted_lines(E, W)
-    # one outlier pass: drop edge points far from their side's line, refit
+    # one outlier pass: drop edge points far from their side's line, refit the quads that had any
     res = np.abs(((E - mu[:, None, :]) * nrm[:, None, :]).sum(axis=2))
     sd = np.sqrt(np.add.reduce(W * res**2, axis=1) / np.maximum(np.add.reduce(W, axis=1), 1e-12))
     keep = res <= 2.5 * sd[:, None] + 0.05
     if not keep.all():
         W2 = np.where(keep, W, 0.0)
-        if (np.add.reduce(W2 != 0, axis=1) >= 3).all():
-            mu, nrm = _weighted_lines(E, W2)
+        refit = ((~keep).reshape(len(live), -1).any(axis=1)
+                 & (np.add.reduce(W2 != 0, axis=1) >= 3).reshape(-1, 4).all(axis=1))
+        if refit.any():  # the others' lines come out the same from the same weights
+            mu, nrm = _weighted_lines(E, np.where(np.repeat(refit, 4)[:, None], W2, W))
     # corner i = intersection of side i-1 and side i (Cramer's rule)
-    n1, n2 = nrm[_PREV], nrm
-    b1 = np.add.reduce(n1 * mu[_PREV], axis=1)
+    prev = (4 * np.arange(len(live))[:, None] + _PREV).ravel()
+    n1, n2 = nrm[prev], nrm
+    b1 = np.add.reduce(n1 * mu[prev], axis=1)
     b2 = np.add.reduce(n2 * mu, axis=1)
     det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
-    if (np.abs(det) < 1e-6).any():
-        return None
-    out = np.empty((4, 2))
-    np.divide(b1 * n2[:, 1] - b2 * n1[:, 1], det, out=out[:, 0])
-    np.divide(n1[:, 0] * b2 - n2[:, 0] * b1, det, out=out[:, 1])
-    if lens is not None:
-        out = lens.distort(lens.pinhole().undistort(out))
-    if np.abs(out - c).max() > max(1.5, max_move_cells * cell):
-        return None
+    good = ~(np.abs(det) < 1e-6).reshape(-1, 4).any(axis=1)
+    if not good.all():  # parallel sides: no corner (and no division by ~0 for the others)
+        rows = np.repeat(good, 4)
+        n1, n2, b1, b2, det = n1[rows], n2[rows], b1[rows], b2[rows], det[rows]
+        live = [i for i, g in zip(live, good, strict=True) if g]
+    xy = np.empty((len(det), 2))
+    np.divide(b1 * n2[:, 1] - b2 * n1[:, 1], det, out=xy[:, 0])
+    np.divide(n1[:, 0] * b2 - n2[:, 0] * b1, det, out=xy[:, 1])
+    for j, i in enumerate(live):
+        q = xy[4 * j:4 * j + 4]
+        if lens is not None:
+            q = lens.distort(lens.pinhole().undistort(q))
+        g = group[i]
+        if np.abs(q - g.c).max() <= max(1.5, max_move_cells * g.cell):
+            out[i] = q
     return out
+
+
+def refine_quads_edges(gray: np.ndarray, quads: list[np.ndarray], cells: int, *,
+                       max_move_cells: float = 0.5, lens: Lens | None = None) -> list[np.ndarray | None]:
+    """:func:`refine_quad_edges` of each quad of a frame, the same corners bit for bit. Quads whose
+    profiles have the same layout (every quad with sides of 45 px or more: 40 profiles of 33
+    samples) are fitted in one pass, which costs about as much as one quad alone."""
+    profs = [_profiles(gray, q, cells) for q in quads]
+    out: list[np.ndarray | None] = [None] * len(quads)
+    groups: dict[tuple[int, bytes], list[int]] = {}
+    for i, p in enumerate(profs):
+        if p is not None:
+            groups.setdefault(p.key(), []).append(i)
+    for idx in groups.values():
+        for i, q in zip(idx, _corners([profs[i] for i in idx], max_move_cells, lens), strict=True):
+            out[i] = q
+    return out
+
+
+def refine_quad_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
+                      max_move_cells: float = 0.5, lens: Lens | None = None) -> np.ndarray | None:
+    """Corners of the black square from its four edges (see the module docstring).
+
+    ``corners``: (4, 2) cyclic quad, OpenCV pixel centres; ``cells``: black-square width in cells
+    (the profiles stay within 0.9 cell of the side). ``lens`` (a distorted camera): the sides are
+    straight only in the undistorted image, so the edge points are undistorted (to the pinhole
+    pixels of the same intrinsics) before the line fit and the intersections distorted back: the
+    corners stay raw pixels. Returns the refined (4, 2) corners, or None
+    when the fit is unusable (the caller falls back), including a fit that moves a corner by more
+    than ``max_move_cells`` cells (and 1.5 px): it latched onto something else."""
+    p = _profiles(gray, corners, cells)
+    return None if p is None else _corners([p], max_move_cells, lens)[0]

@@ -94,6 +94,36 @@ def test_edge_fit_refuses_what_it_cannot_fit() -> None:
     assert refine_quad_edges(flat, quad / 30.0, 8) is None  # too small
 
 
+def test_a_frames_quads_fitted_in_one_pass_have_each_ones_own_corners() -> None:
+    """refine_quads_edges (the backend's call: a frame's quads, those of one layout in one pass)
+    gives every quad the corners of refine_quad_edges on it alone, bit for bit: large and small
+    tags, a quad it refuses among them, and with a distorted lens."""
+    from services.common.lens import Lens
+    from services.detector.detect import refine_quad_edges
+    from services.detector.edges import _profiles, refine_quads_edges
+
+    rng = np.random.default_rng(7)
+    flat = np.full((480, 640), 128, np.uint8)
+    lens = Lens(model="plumb_bob", fx=400.0, fy=400.0, cx=319.5, cy=239.5, coeffs=(-0.2, 0.05, 0.0, 0.0, 0.0))
+    batched = 0
+    for _ in range(12):
+        scene = random_scene(rng, n_max=4, size_range=(20.0, 150.0))
+        starts = [corners_array(d) + rng.uniform(-0.8, 0.8, (4, 2)) for d in Detector().detect(scene.image)]
+        starts.insert(1, np.array([[20.0, 20.0], [80.0, 20.0], [80.0, 80.0], [20.0, 80.0]]))  # nothing there
+        image = scene.image.copy()
+        image[15:86, 15:86] = flat[15:86, 15:86]
+        keys = [p.key() for p in (_profiles(image, q, 8) for q in starts) if p is not None]
+        batched += len(keys) - len(set(keys))  # quads that shared a pass
+        for distortion in (None, lens):
+            together = refine_quads_edges(image, starts, 8, lens=distortion)
+            assert together[1] is None
+            for q, got in zip(starts, together, strict=True):
+                alone = refine_quad_edges(image, q, 8, lens=distortion)
+                assert (got is None) == (alone is None)
+                assert got is None or np.array_equal(got, alone)
+    assert batched >= 5
+
+
 def test_dim_frames_are_searched_stretched_and_found() -> None:
     """A frame whose gray levels span 26-31 levels (black to white): the quads are searched on a
     stretched copy and the corners fitted on the original. The premise: without the stretch the

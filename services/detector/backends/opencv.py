@@ -17,7 +17,7 @@ from services.common.lens import Lens
 from services.common.tag_images import OPENCV_DICTS
 from services.detector.conventions import OPENCV_TO_OURS, Roi, clip_roi, make_detection
 from services.detector.decode import decode_quad, looks_like_a_tag
-from services.detector.edges import refine_quad_edges
+from services.detector.edges import refine_quad_edges, refine_quads_edges
 
 if TYPE_CHECKING:
     from services.detector.detect import Detector
@@ -310,14 +310,12 @@ class OpenCVBackend:
         chance for its rejected candidates."""
         # OpenCV 5: no tags -> ids is an EMPTY array (not None), shape (N,) (4.x: (N, 1)).
         ids = np.zeros(0, int) if ids is None else np.asarray(ids).reshape(-1)
-        out = []
-        for i, c in zip(ids, corners, strict=True):
-            quad = np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS]
-            if refine and self.refine == "edges":
-                quad = self._refine_edges(fit, quad)
-            elif refine and self.decimate > 1 and self.refine == "subpix":
-                quad = self._subpix(fit, quad)
-            out.append(make_detection(int(i), quad, self.family))
+        quads = [np.asarray(c, dtype=np.float64).reshape(4, 2)[OPENCV_TO_OURS] for c in corners]
+        if refine and self.refine == "edges":
+            quads = self._refine_edges(fit, quads)
+        elif refine and self.decimate > 1 and self.refine == "subpix":
+            quads = [self._subpix(fit, q) for q in quads]
+        out = [make_detection(int(i), q, self.family) for i, q in zip(ids, quads, strict=True)]
         if self.decode_rejected and len(rejected):
             out += self._second_chance(fit, image, rejected, out)
         return out
@@ -383,23 +381,32 @@ class OpenCVBackend:
             self.rescued += 1
         return out
 
-    def _fit(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+    def _fit(self, gray: np.ndarray, quad: np.ndarray, *, first_done: bool = False) -> np.ndarray | None:
         """The edge fit; if it refuses (corners 2-3 px off: a small tag's polygon approximation,
         or quads found on the blurred copy of a noisy frame), a first fit may move them by up to a
-        cell and a second one must confirm the square."""
+        cell and a second one must confirm the square. ``first_done``: the plain fit was already
+        tried (and refused)."""
         lens = self.lens
-        fitted = refine_quad_edges(gray, quad, self._cells, lens=lens)
+        fitted = None if first_done else refine_quad_edges(gray, quad, self._cells, lens=lens)
         if fitted is None:
             first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0, lens=lens)
             fitted = None if first is None else refine_quad_edges(gray, first, self._cells, lens=lens)
         return fitted
 
-    def _refine_edges(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
-        fitted = self._fit(gray, quad)
-        if fitted is not None:
-            return fitted
-        self.edge_fallbacks += 1
-        return self._subpix(gray, quad)
+    def _refine_edges(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[np.ndarray]:
+        """The edge fit of a frame's quads, in one pass where their layouts match
+        (:func:`~services.detector.edges.refine_quads_edges`); a quad it refuses gets
+        :meth:`_fit`'s second try, then SUBPIX (counted in ``edge_fallbacks``)."""
+        out = []
+        for quad, fitted in zip(quads, refine_quads_edges(gray, quads, self._cells, lens=self.lens),
+                                strict=True):
+            if fitted is None:
+                fitted = self._fit(gray, quad, first_done=True)
+            if fitted is None:
+                self.edge_fallbacks += 1
+                fitted = self._subpix(gray, quad)
+            out.append(fitted)
+        return out
 
     def _subpix(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray:
         # OpenCV's SUBPIX on one tag with its own window rule: half-window = 0.3 cell, 1..5 px
