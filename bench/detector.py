@@ -67,6 +67,7 @@ REALDATA = REPO.parent / "shared" / "realdata"
 TARGET_FPS = 200.0
 TARGET_MEDIAN_ERR = 0.3
 TARGET_FPS_16 = 250.0  # issue 16: with the recall and bias fixes
+TARGET_FPS_24 = 300.0  # issue 24: with the same recall on the real photos and the same corners
 TARGET_NOISE_MS = 5.0  # issue 16: camera noise sigma 0.1
 TARGET_SWARMATHON = 44  # issue 16: AprilTag 3 (pupil-apriltags, decimate 1) finds 44 of 47
 
@@ -565,6 +566,10 @@ def main(argv: list[str] | None = None) -> int:
         t = report["targets"]
         t["fps_target_issue16"] = TARGET_FPS_16
         t["fps_ok_issue16"] = t["fps_median"] >= TARGET_FPS_16
+        t["fps_target_issue24"] = TARGET_FPS_24
+        t["fps_ok_issue24"] = t["fps_median"] >= TARGET_FPS_24
+        if "pupil-d2" in results:  # AprilTag 3 at its default decimation, the same run
+            t["fps_pupil_d2"] = results["pupil-d2"]["synthetic"]["fps_median"]
         rb = report.get("rendered_bias", {}).get("configs", {}).get("opencv")
         if rb:
             t["rendered_bias_mean_px"] = rb["mean_px"]
@@ -688,6 +693,11 @@ def print_table(rep: dict) -> None:
               + (f", service Swarmathon {t['service_swarmathon_matched']}/47 "
                  f"({_ok(t['service_swarmathon_ok'])})" if "service_swarmathon_ok" in t else "")
               + (f", ViSP {_ok(t['service_visp_ok'])}" if "service_visp_ok" in t else ""))
+    if "fps_ok_issue24" in t:
+        print(f"issue 24 target: fps {t['fps_median']:.0f} (>= {t['fps_target_issue24']:.0f}: "
+              f"{_ok(t['fps_ok_issue24'])})"
+              + (f"; pupil-d2 {t['fps_pupil_d2']:.0f} in the same run "
+                 f"(x{t['fps_median'] / t['fps_pupil_d2']:.2f})" if t.get("fps_pupil_d2") else ""))
     if "against" in rep:
         g = rep["against"]
         print(f"\nagainst {g['rev']} (default config, interleaved): {g['ms_median_before']} -> "
