@@ -472,6 +472,8 @@ def main() -> None:
 # rendered while k is detected; another flight, the answers acting one frame later); "+imu0": the
 # same with the imu at the frames only (ibvs sim --imu-rate 0: the samples the controller uses, the
 # same flight; the 3-4 more a frame at 100 Hz cost ~1 ms of CPU together across the bus: docs/speed.md).
+# "+inline": the same with the deferred refresh in the detector's own thread, as before it ran on a
+# nice-19 thread of its own (ibvs detector --no-refresh-thread; the same flight).
 # "+gl": the same with the tags' windows rendered by GL (ibvs sim --gl-tags), as before the sim
 # drew them (services/sim/tag_drawing.py; another camera, so another flight).
 # name: (environment, detector arguments, sim arguments)
@@ -481,6 +483,8 @@ SPEED_VARIANTS: dict[str, tuple[dict[str, str], tuple[str, ...], tuple[str, ...]
     "after+imu0": ({"IBVS_SHM": "1"}, (), ("--imu-rate", "0")),
     "pipelined": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD)),
     "pipelined+imu0": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD, "--imu-rate", "0")),
+    "pipelined+imu0+inline": ({"IBVS_SHM": "1"}, ("--no-refresh-thread",),
+                              ("--latency", LATENCY_ONE_PERIOD, "--imu-rate", "0")),
     "after+gl": ({"IBVS_SHM": "1"}, (), ("--gl-tags",)),
     "pipelined+imu0+gl": ({"IBVS_SHM": "1"}, (), ("--latency", LATENCY_ONE_PERIOD, "--imu-rate", "0",
                                                   "--gl-tags")),
@@ -616,7 +620,7 @@ def speed_compare(rounds: int = 2, scenario: Scenario | None = None, log=print,
     # each +gl variant its own, the same every time
     same = [v for v in ("before", "after", "after+imu0") if v in trajs]
     out["same_iterations"] = len(set().union(*(trajs[v] for v in same))) == 1 if same else None
-    piped = [v for v in ("pipelined", "pipelined+imu0") if v in trajs]
+    piped = [v for v in ("pipelined", "pipelined+imu0", "pipelined+imu0+inline") if v in trajs]
     out["pipelined_reproducible"] = len(set().union(*(trajs[v] for v in piped))) == 1 if piped else None
     out["gl_reproducible"] = all(len(trajs[v]) == 1 for v in ("after+gl", "pipelined+imu0+gl") if v in trajs)
     if flown("after", "before"):

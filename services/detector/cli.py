@@ -31,19 +31,24 @@ from services.detector import backends
               help="With --track: the periodic whole-frame search runs after the frame's tags are "
                    "published, off the loop's critical path, for one more window search per refresh "
                    "(a tag entering the view is reported one frame later). Lockstep stacks turn it on.")
+@click.option("--refresh-thread/--no-refresh-thread", default=True, show_default=True,
+              help="With --defer-refresh: that search runs on a thread of its own at the lowest priority "
+                   "(nice 19), on the CPU the loop leaves idle, and places the window a frame later (a "
+                   "tag entering the view: one more frame); the same corners, deterministic "
+                   "(services/detector/tracking.py).")
 @click.option("--faint/--no-faint", default=True, show_default=True,
               help="opencv backend: a frame in which no tag was found is searched again with a finer "
                    "threshold step (a faint tag: shadow or glare on it). Frames with no tag cost 1.8-3x "
                    "as much; frames with a tag are unchanged (docs/camera.md, 'Dim and noisy frames').")
 @bus_options
 def detector(settings: BusSettings, family: str, backend: str, threads: int, track: bool,
-             defer_refresh: bool, faint: bool) -> None:
+             defer_refresh: bool, refresh_thread: bool, faint: bool) -> None:
     """Detect AprilTags on every camera/image frame (latest only) and publish tags for each."""
     from services.detector.main import run
 
     try:
         run(settings, family=family, backend=backend, threads=threads, track=track,  # type: ignore[arg-type]
-            defer_refresh=defer_refresh, faint=faint)
+            defer_refresh=defer_refresh, refresh_thread=refresh_thread, faint=faint)
     except ValueError as exc:  # bad family/backend combination, pupil missing
         raise click.UsageError(str(exc)) from None
     except BusError as exc:

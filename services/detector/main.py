@@ -104,14 +104,17 @@ class _LatestInfo:
 
 
 def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "opencv", threads: int = 1,
-        track: bool = True, defer_refresh: bool = False, stats_period_s: float = 30.0,
-        faint: bool = True) -> Stats:
+        track: bool = True, defer_refresh: bool = False, refresh_thread: bool = True,
+        stats_period_s: float = 30.0, faint: bool = True) -> Stats:
     """Run until SIGINT/SIGTERM. ``threads``: OpenCV's (and pupil's) worker threads; 1 makes the
-    output a pure function of the frames (lockstep determinism). ``faint``: :class:`Detector`'s."""
+    output a pure function of the frames (lockstep determinism). ``faint``: :class:`Detector`'s.
+    ``refresh_thread`` (with ``defer_refresh``): that refresh on a thread of its own
+    (:class:`TagTracker`'s ``background``)."""
     cv2.setNumThreads(threads)
     detector = Detector(family=family, backend=backend, threads=threads, faint=faint)
     # defer_refresh: the refresh search after the tags went out, off a lockstep loop's path (tracking.py)
-    tracker = TagTracker(detector, defer_refresh=defer_refresh) if track else None
+    tracker = (TagTracker(detector, defer_refresh=defer_refresh, background=defer_refresh and refresh_thread)
+               if track else None)
     stats = Stats()
     warn = RateLimitedLog(log)
     with Node("detector", settings) as node:
@@ -154,7 +157,7 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                 else:
                     if new != lens:
                         lens = new
-                        detector.set_lens(lens)
+                        (tracker or detector).set_lens(lens)
                         log.info("lens: %s", "pinhole" if lens is None else
                                  f"{lens.model} {list(lens.coeffs)} (sides fitted undistorted)")
             msg = frames.recv(timeout=0.2)
@@ -183,6 +186,8 @@ def run(settings: BusSettings, *, family: str = "36h11", backend: Backend = "ope
                 log.info("processed %d frames (dim %d, noisy %d, faint %d), skipped %d, malformed %d, "
                          "bad %d, failed %d", stats.processed, detector.dim_frames, detector.noisy_frames,
                          detector.faint_frames, frames.dropped, frames.malformed, stats.bad, stats.failed)
+        if tracker is not None:
+            tracker.close()
         log.info("stopping: processed %d frames (dim %d, noisy %d, faint %d), skipped %d, malformed %d, "
                  "bad %d, failed %d%s", stats.processed, detector.dim_frames, detector.noisy_frames,
                  detector.faint_frames, frames.dropped, frames.malformed, stats.bad, stats.failed,

@@ -36,10 +36,25 @@ search only says where the next window goes, so it skips the corner refinement
 (:meth:`Detector.locate`: the edge fit was ~30 % of the detector's CPU in a lockstep flight); the
 window is grown by at least ``margin_px`` around those corners, which are within a pixel or two.
 Discontinuities and lost tags are still searched whole at once.
+
+``background=True`` (with ``defer_refresh``; the detector service in a lockstep stack): the deferred
+search runs on a thread of its own, at the lowest scheduling priority (nice 19), with a detector of
+its own (OpenCV's search releases the GIL), and its tags join the window one frame later: the
+refresh of frame k places the window of frame k + 2, beside frame k + 1's tags. Frame k + 1 does
+not wait for it, so on 2 cores the search takes the CPU the loop leaves idle instead of delaying
+the controller and the next frame. Deterministic all the same: frame k + 2 always waits for that
+search, whenever it ends. A tag coming into view outside the window is reported one frame later
+again (at most ``refresh`` + 2 frames after it appears); the tracked tags keep their corners (the
+window moves by a pixel or so, far inside its margin).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import logging
+import os
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +67,16 @@ STAMP_TOL_S = 1e-6  # two stamp steps within this are the same step (sim stamps 
 # adaptive threshold looks at up to half its largest window around a pixel (13 px -> 6; 5 px on the
 # 1/2 image -> 5), and the quad's contour must not touch the cut.
 EDGE_GUARD_PX = 8
+REFRESH_NICE = 19  # the background refresh's thread (Linux: per thread): only the CPU nobody else wants
+
+log = logging.getLogger(__name__)
+
+
+def _lower_priority(nice: int) -> None:
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (OSError, AttributeError):  # not Linux, or not allowed: the same tags at normal priority
+        pass
 
 
 @dataclass
@@ -61,6 +86,7 @@ class TrackerStats:
     lost: int = 0  # window searches that lost a tag and searched the whole frame again
     edge: int = 0  # window searches with a tag at the window's side: searched whole again
     deferred: int = 0  # refreshes done after the frame's tags went out (defer_refresh), in `full` too
+    refresh_failed: int = 0  # background refreshes that raised (logged; the next frame searched whole)
 
 
 class TagTracker:
@@ -73,12 +99,24 @@ class TagTracker:
     """
 
     def __init__(self, detector: Detector, *, refresh: int = 2, margin_px: int = 32,
-                 margin_rate: float = 0.5, max_area: float = 0.5, defer_refresh: bool = False) -> None:
+                 margin_rate: float = 0.5, max_area: float = 0.5, defer_refresh: bool = False,
+                 background: bool = False) -> None:
         if refresh < 1:
             raise ValueError(f"refresh {refresh}: must be >= 1")
+        if background and not defer_refresh:
+            raise ValueError("background: a deferred refresh only (defer_refresh=True)")
         self.detector = detector
         self.defer_refresh = defer_refresh
         self._pending: np.ndarray | None = None  # a frame whose refresh is still to be done
+        # background: the refresh's own detector and thread, the search in flight and its age (frames)
+        self._locator = dataclasses.replace(detector) if background else None
+        if self._locator is not None:
+            self._locator.set_lens(detector.lens)
+        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="refresh",
+                                         initializer=_lower_priority, initargs=(REFRESH_NICE,))
+                      if background else None)
+        self._job: Future | None = None
+        self._job_age = 0
         self.refresh, self.margin_px = refresh, margin_px
         self.margin_rate, self.max_area = margin_rate, max_area
         self.stats = TrackerStats()
@@ -89,10 +127,44 @@ class TagTracker:
         self._since_full = 0
         self._shape: tuple[int, ...] | None = None
 
+    @property
+    def background(self) -> bool:
+        return self._pool is not None
+
+    def close(self) -> None:
+        """Stop the background refresh's thread (after the search in flight, if any)."""
+        self._drop_job()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+
+    def set_lens(self, lens) -> None:
+        """:meth:`Detector.set_lens` on the detector and the background refresh's, between searches."""
+        self._drop_job()
+        self.detector.set_lens(lens)
+        if self._locator is not None:
+            self._locator.set_lens(lens)
+
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole."""
+        self._drop_job()
         self._seq, self._step, self._prev, self._since_full, self._shape = None, None, [], 0, None
         self._pending = None
+
+    def _take_job(self) -> list[TagDetection] | None:
+        """Wait for the background search in flight: its tags, or None (none, or it failed)."""
+        job, self._job = self._job, None
+        if job is None:
+            return None
+        try:
+            return job.result()
+        except Exception:  # a detector bug must not stop the stream: the next frame is searched whole
+            self.stats.refresh_failed += 1
+            log.exception("background refresh search failed (%d so far)", self.stats.refresh_failed)
+            self._seq = None
+            return None
+
+    def _drop_job(self) -> None:
+        self._take_job()
 
     def _continuous(self, header: Header, shape: tuple[int, ...]) -> bool:
         step = header.stamp - self._stamp
@@ -131,16 +203,30 @@ class TagTracker:
         image, self._pending = self._pending, None
         if image is None:
             return
-        self._prev = self.detector.locate(image)  # only the next window: no corner refinement
         self.stats.full += 1
         self.stats.deferred += 1
         self._since_full = 1
+        if self._pool is not None:  # the search on the refresh thread; its tags join frame k + 2's window
+            self._drop_job()
+            self._job, self._job_age = self._pool.submit(self._locator.locate, image), 0
+            return
+        self._prev = self.detector.locate(image)  # only the next window: no corner refinement
 
     def detect(self, header: Header, image: np.ndarray) -> list[TagDetection]:
         self.finish_refresh()
         h, w = image.shape[:2]
         roi = None
+        if self._job is not None:
+            if self._job_age >= 1:  # the refresh of two frames ago: its new tags join the window
+                found = self._take_job()
+                if found is not None:
+                    known = {d.id for d in self._prev}
+                    self._prev = self._prev + [d for d in found if d.id not in known]
+            else:
+                self._job_age += 1
         continuous = self._continuous(header, image.shape)
+        if not continuous:
+            self._drop_job()
         due = self._since_full >= self.refresh
         if continuous and (not due or self.defer_refresh):
             roi = self.window(w, h)

@@ -4,6 +4,9 @@ every tag it reports has exactly the full-frame search's corners, and the window
 from __future__ import annotations
 
 import math
+import os
+import threading
+import time
 
 import cv2
 import numpy as np
@@ -12,7 +15,7 @@ from ibvs_testing import simulator_or_skip
 
 from schemas import Header, Twist, Vector3
 from services.detector.detect import Detector, corners_array
-from services.detector.tracking import TagTracker
+from services.detector.tracking import REFRESH_NICE, TagTracker
 
 cv2.setNumThreads(1)
 
@@ -189,3 +192,113 @@ def test_deferred_refresh_finds_a_new_tag_within_3_frames() -> None:
             if 7 in ids and seen is None:
                 seen = i
         assert seen is not None and seen - k <= 2, (k, seen)
+
+
+def _background(**kw: object) -> TagTracker:
+    return TagTracker(Detector(), defer_refresh=True, background=True, **kw)  # type: ignore[arg-type]
+
+
+def test_background_refresh_reports_the_full_frame_corners_from_a_low_priority_thread(flight) -> None:
+    """The lockstep service's mode (background): the tags are those of the refresh run in line,
+    with the full-frame search's corners; its searches ran on the refresh thread at nice 19, with
+    a detector of their own."""
+    det, inline, background = Detector(), TagTracker(Detector(), defer_refresh=True), _background()
+    assert background._locator is not background.detector
+    seen: list[tuple[str, int]] = []
+    locate = background._locator.locate
+
+    def noted(image: np.ndarray) -> list:
+        nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        seen.append((threading.current_thread().name, nice))
+        return locate(image)
+
+    background._locator.locate = noted  # type: ignore[method-assign]
+    late = 0
+    try:
+        for header, img in flight:
+            want = {d.id: corners_array(d) for d in det.detect(img)}
+            a = {d.id: corners_array(d) for d in inline.detect(header, img)}
+            b = {d.id: corners_array(d) for d in background.detect(header, img)}
+            for i, c in b.items():
+                assert np.array_equal(c, want[i]), header.seq
+                assert i not in a or np.array_equal(c, a[i])
+            late += len(set(want) - set(b))
+            inline.finish_refresh()
+            background.finish_refresh()
+    finally:
+        background.close()
+    assert background.stats.deferred > 0.3 * len(flight)
+    assert len(seen) == background.stats.deferred
+    assert {name.startswith("refresh") for name, _ in seen} == {True}
+    assert {nice for _, nice in seen} == {REFRESH_NICE}
+    assert late <= 2 * (background.refresh + 2)  # a tag coming into view: two frames later at most
+
+
+def test_background_refresh_gives_the_same_tags_however_long_its_search_takes(flight) -> None:
+    """Deterministic: frame k + 2 always waits for frame k's search, so a slow search changes
+    nothing (lockstep flights stay bit for bit)."""
+    fast, slow = _background(), _background()
+    locate = slow._locator.locate
+
+    def late(image: np.ndarray) -> list:
+        time.sleep(0.02)  # longer than a frame's own search
+        return locate(image)
+
+    slow._locator.locate = late  # type: ignore[method-assign]
+    try:
+        for header, img in flight[:60]:
+            a, b = fast.detect(header, img), slow.detect(header, img)
+            assert [(d.id, corners_array(d).tolist()) for d in a] == \
+                [(d.id, corners_array(d).tolist()) for d in b], header.seq
+            fast.finish_refresh()
+            slow.finish_refresh()
+    finally:
+        fast.close()
+        slow.close()
+    assert fast.stats == slow.stats
+
+
+def test_background_refresh_finds_a_new_tag_within_4_frames() -> None:
+    """As test_deferred_refresh_finds_a_new_tag_within_3_frames, one frame later: tag 7 appears
+    at frame k, reported by k + 3."""
+    a, b = _tag_7_appears()
+    for k in range(2, 6):
+        tracker = _background()
+        seen = None
+        try:
+            for i in range(k + 5):
+                ids = {d.id for d in tracker.detect(Header(stamp=i / 30.0, seq=i), b if i >= k else a)}
+                tracker.finish_refresh()
+                if 7 in ids and seen is None:
+                    seen = i
+        finally:
+            tracker.close()
+        assert seen is not None and seen - k <= 3, (k, seen)
+
+
+def test_a_failed_background_refresh_is_counted_and_the_next_frame_searched_whole(flight) -> None:
+    tracker = _background()
+
+    def broken(image: np.ndarray) -> list:
+        raise RuntimeError("a detector bug")
+
+    tracker._locator.locate = broken  # type: ignore[method-assign]
+    try:
+        k = 0
+        while tracker.stats.deferred == 0:  # up to the first refresh handed to the thread
+            tracker.detect(*flight[k])
+            tracker.finish_refresh()
+            k += 1
+        tracker.detect(*flight[k])  # the next frame does not wait for it
+        full = tracker.stats.full
+        got = tracker.detect(*flight[k + 1])  # this one does: it failed, so the frame is searched whole
+    finally:
+        tracker.close()
+    assert tracker.stats.refresh_failed == 1
+    assert tracker.stats.full == full + 1
+    assert [d.id for d in got] == [d.id for d in Detector().detect(flight[k + 1][1])]
+
+
+def test_background_needs_a_deferred_refresh() -> None:
+    with pytest.raises(ValueError, match="deferred"):
+        TagTracker(Detector(), background=True)
