@@ -170,6 +170,8 @@ class _Profiles:
 
 
 def _profiles(gray: np.ndarray, corners: np.ndarray, cells: int) -> _Profiles | None:
+    """The image along the quad's sides (one profile per px of side), or None: too small a quad,
+    or one outside the image."""
     c = np.asarray(corners, dtype=np.float64)
     nxt = c[_NEXT]
     side = nxt - c

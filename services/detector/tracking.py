@@ -60,6 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from schemas import Header, TagDetection
+from services.common.lens import Lens
 from services.detector.detect import Detector, Roi, corners_array
 
 STAMP_TOL_S = 1e-6  # two stamp steps within this are the same step (sim stamps are exact multiples)
@@ -127,17 +128,13 @@ class TagTracker:
         self._since_full = 0
         self._shape: tuple[int, ...] | None = None
 
-    @property
-    def background(self) -> bool:
-        return self._pool is not None
-
     def close(self) -> None:
         """Stop the background refresh's thread (after the search in flight, if any)."""
         self._drop_job()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
 
-    def set_lens(self, lens) -> None:
+    def set_lens(self, lens: Lens | None) -> None:
         """:meth:`Detector.set_lens` on the detector and the background refresh's, between searches."""
         self._drop_job()
         self.detector.set_lens(lens)
@@ -164,6 +161,7 @@ class TagTracker:
             return None
 
     def _drop_job(self) -> None:
+        """Wait for the background search in flight and forget it (a reset, a new lens, the end)."""
         self._take_job()
 
     def _continuous(self, header: Header, shape: tuple[int, ...]) -> bool:
