@@ -23,6 +23,7 @@ never call zenoh). A malformed payload is counted and logged (rate-limited), nev
 from __future__ import annotations
 
 import collections
+import gc
 import json
 import logging
 import os
@@ -540,6 +541,24 @@ class Server(Generic[M]):
         self._inbox.undeclare()
 
 
+_heap_settled = False
+
+
+def settle_heap() -> None:
+    """Once per process, when its service is ready: a full collection, then every object alive
+    (modules, schemas, the service's own state) moved to the collector's permanent generation
+    (``gc.freeze``). A later full collection walks only what the service allocated since. Without
+    it a controller's full collection took 31-34 ms (gc.callbacks, in a fleet of 4), longer than a
+    30 Hz camera period; frozen, none came in the flight. ``bench/fleet.py --robots 4``, 10 runs
+    each alternating: 16 frames missed in all before, 7 after (the rest is not the collector)."""
+    global _heap_settled
+    if _heap_settled:
+        return
+    _heap_settled = True
+    gc.collect()
+    gc.freeze()
+
+
 @dataclass
 class Node:
     """A service's bus presence. Use as a context manager::
@@ -591,8 +610,13 @@ class Node:
     def ready(self) -> None:
         """Declare the liveliness token ``alive/<service>``: call it once every subscriber and
         queryable is declared, so that whoever waits for the token (``ibvs up``, clients) never
-        talks to a half-built service. Idempotent."""
+        talks to a half-built service. Idempotent. The first call also settles the process's heap
+        (:func:`settle_heap`), reported in ``diag/<service>`` (``gc_frozen_objects``,
+        ``gc_full_collections``)."""
         if self.liveliness and self._token is None and self.session is not None:
+            settle_heap()
+            self.counters.setdefault("gc_frozen_objects", gc.get_freeze_count)
+            self.counters.setdefault("gc_full_collections", lambda: gc.get_stats()[2]["collections"])
             self._token = self.session.liveliness().declare_token(self.keys.alive(self.service))
             self.log.info("ready: %s", self.keys.alive(self.service))
 

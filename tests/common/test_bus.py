@@ -171,3 +171,23 @@ def test_diagnostics_queryable_counts_malformed(settings, node):
     ch = next(c for c in d.channels if c.key == node.keys.cmd_vel)
     assert (ch.kind, ch.received, ch.malformed) == ("sub", 1, 1)
     assert d.counters == {"frames": 3.0, "lazy": 4.5} and d.service == "svc"
+
+
+def test_ready_settles_the_heap_once(settings) -> None:
+    """Node.ready: one full collection, then the objects alive frozen (bus.settle_heap); a second
+    ready in the same process does not collect again."""
+    import gc
+
+    from services.common import bus
+
+    bus._heap_settled = False
+    with Node("svc", settings, handle_signals=False) as svc:
+        full = gc.get_stats()[2]["collections"]
+        svc.ready()
+        assert gc.get_freeze_count() > 10_000
+        assert gc.get_stats()[2]["collections"] == full + 1
+        svc.unready()
+        svc.ready()
+        assert gc.get_stats()[2]["collections"] == full + 1
+        assert svc.counters["gc_frozen_objects"]() == gc.get_freeze_count()
+    gc.unfreeze()  # the rest of this test process collects as before

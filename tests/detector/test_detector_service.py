@@ -156,6 +156,8 @@ def test_a_faint_tag_is_found_unless_no_faint(spawn, node: Node, args: tuple[str
     c = diag.counters
     assert c["frames_processed"] >= 1 and c["frames_dim"] == 0 and c["frames_noisy"] == 0, c
     assert (c["frames_faint"] >= 1) == found and c["frames_bad"] == 0 and c["frames_failed"] == 0, c
+    # ready: the heap settled (bus.settle_heap), so a full collection skips what start-up made
+    assert c["gc_frozen_objects"] > 10_000 and c["gc_full_collections"] >= 1, c
     spawn.stop_all()
     counts = re.findall(r"stopping: processed \d+ frames \(dim 0, noisy 0, faint (\d+)\)", spawn.log_of(proc))
     assert counts and (int(counts[-1]) > 0) == found, spawn.log_of(proc)
