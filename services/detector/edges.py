@@ -214,7 +214,7 @@ def _corners(group: list[_Profiles], max_move_cells: float, lens: Lens | None) -
     """The corners of quads with the same profile layout (:meth:`_Profiles.key`), their 4 T sides
     as the rows of one set of arrays. Every row goes through the same operations as alone, and
     the quads' sums run along their own rows: each quad's corners are those of a fit of it alone,
-    bit for bit, for a fraction of the per-call cost (tests/detector/test_detector_edges.py)."""
+    bit for bit, for a fraction of the per-call cost (tests/detector/test_detector_synthetic.py)."""
     T = len(group)
     out: list[np.ndarray | None] = [None] * T
     vals = group[0].vals if T == 1 else np.concatenate([g.vals for g in group])

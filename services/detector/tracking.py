@@ -130,25 +130,26 @@ class TagTracker:
 
     def close(self) -> None:
         """Stop the background refresh's thread (after the search in flight, if any)."""
-        self._drop_job()
+        self._take_job()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
 
     def set_lens(self, lens: Lens | None) -> None:
         """:meth:`Detector.set_lens` on the detector and the background refresh's, between searches."""
-        self._drop_job()
+        self._take_job()
         self.detector.set_lens(lens)
         if self._locator is not None:
             self._locator.set_lens(lens)
 
     def reset(self) -> None:
         """Forget the previous frames: the next one is searched whole."""
-        self._drop_job()
+        self._take_job()
         self._seq, self._step, self._prev, self._since_full, self._shape = None, None, [], 0, None
         self._pending = None
 
     def _take_job(self) -> list[TagDetection] | None:
-        """Wait for the background search in flight: its tags, or None (none, or it failed)."""
+        """Wait for the background search in flight: its tags, or None (none, or it failed). The
+        callers that only need it done (a reset, a new lens, the end) drop what it returns."""
         job, self._job = self._job, None
         if job is None:
             return None
@@ -159,10 +160,6 @@ class TagTracker:
             log.exception("background refresh search failed (%d so far)", self.stats.refresh_failed)
             self._seq = None
             return None
-
-    def _drop_job(self) -> None:
-        """Wait for the background search in flight and forget it (a reset, a new lens, the end)."""
-        self._take_job()
 
     def _continuous(self, header: Header, shape: tuple[int, ...]) -> bool:
         step = header.stamp - self._stamp
@@ -205,7 +202,7 @@ class TagTracker:
         self.stats.deferred += 1
         self._since_full = 1
         if self._pool is not None:  # the search on the refresh thread; its tags join frame k + 2's window
-            self._drop_job()
+            self._take_job()
             self._job, self._job_age = self._pool.submit(self._locator.locate, image), 0
             return
         self._prev = self.detector.locate(image)  # only the next window: no corner refinement
@@ -224,7 +221,7 @@ class TagTracker:
                 self._job_age += 1
         continuous = self._continuous(header, image.shape)
         if not continuous:
-            self._drop_job()
+            self._take_job()
         due = self._since_full >= self.refresh
         if continuous and (not due or self.defer_refresh):
             roi = self.window(w, h)

@@ -381,27 +381,28 @@ class OpenCVBackend:
             self.rescued += 1
         return out
 
-    def _fit(self, gray: np.ndarray, quad: np.ndarray, *, first_done: bool = False) -> np.ndarray | None:
-        """The edge fit; if it refuses (corners 2-3 px off: a small tag's polygon approximation,
-        or quads found on the blurred copy of a noisy frame), a first fit may move them by up to a
-        cell and a second one must confirm the square. ``first_done``: the plain fit was already
-        tried (and refused)."""
+    def _fit(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+        """The edge fit, or :meth:`_refit` when it refuses."""
+        fitted = refine_quad_edges(gray, quad, self._cells, lens=self.lens)
+        return fitted if fitted is not None else self._refit(gray, quad)
+
+    def _refit(self, gray: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+        """A quad the edge fit refused (corners 2-3 px off: a small tag's polygon approximation, or
+        quads found on the blurred copy of a noisy frame): a first fit may move them by up to a
+        cell and a second one must confirm the square."""
         lens = self.lens
-        fitted = None if first_done else refine_quad_edges(gray, quad, self._cells, lens=lens)
-        if fitted is None:
-            first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0, lens=lens)
-            fitted = None if first is None else refine_quad_edges(gray, first, self._cells, lens=lens)
-        return fitted
+        first = refine_quad_edges(gray, quad, self._cells, max_move_cells=1.0, lens=lens)
+        return None if first is None else refine_quad_edges(gray, first, self._cells, lens=lens)
 
     def _refine_edges(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[np.ndarray]:
         """The edge fit of a frame's quads, in one pass where their layouts match
         (:func:`~services.detector.edges.refine_quads_edges`); a quad it refuses gets
-        :meth:`_fit`'s second try, then SUBPIX (counted in ``edge_fallbacks``)."""
+        :meth:`_refit`, then SUBPIX (counted in ``edge_fallbacks``)."""
         out = []
         for quad, fitted in zip(quads, refine_quads_edges(gray, quads, self._cells, lens=self.lens),
                                 strict=True):
             if fitted is None:
-                fitted = self._fit(gray, quad, first_done=True)
+                fitted = self._refit(gray, quad)
             if fitted is None:
                 self.edge_fallbacks += 1
                 fitted = self._subpix(gray, quad)
